@@ -1,0 +1,1 @@
+"""Actuator parameter and calibration files (TOML); this file makes them package data."""

@@ -1,0 +1,1 @@
+"""Built-in protocol definitions (TOML files); this file makes them package data."""

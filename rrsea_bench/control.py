@@ -1,0 +1,105 @@
+"""Torque control: the paper's cascade PI (§III.B) in discrete time, and setpoint → command.
+
+Outer loop:  θ̇_d = (K_pt + K_it/s)(τ_d - τ_e),  τ_e = spring model at the measured β.
+Inner loop:  n·k_m·i = (K_pv + K_iv/s)(θ̇_d - θ̇), θ̇ from ω_c·s/(s + ω_c) on θ.
+Current saturates at the drive's limit; both integrators stop while it pushes further in.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+
+from rrsea_bench.hal import Command, DriveMode, State
+from rrsea_bench.model import SpringModel
+from rrsea_bench.params import ControllerParams, DriveParams
+
+
+class SetpointMode(enum.IntEnum):
+    """What a protocol's reference means."""
+
+    OFF = 0         # drive disabled
+    TORQUE = 1      # τ_d in N·m, through the cascade PI
+    DEFLECTION = 2  # β_d in rad, through the driver's position loop
+    CURRENT = 3     # motor current in A, open loop
+
+
+class Differentiator:
+    """ω_c·s/(s + ω_c), backward Euler: a derivative that rolls off above ω_c."""
+
+    def __init__(self, cutoff_hz: float, dt_s: float) -> None:
+        wc_dt = 2.0 * math.pi * cutoff_hz * dt_s
+        self._a = 1.0 / (1.0 + wc_dt)
+        self._b = wc_dt / (1.0 + wc_dt) / dt_s
+        self._x = math.nan
+        self.value = 0.0
+
+    def update(self, x: float) -> float:
+        if self._x != self._x:  # first sample: no history, no derivative
+            self._x = x
+        self.value = self._a * self.value + self._b * (x - self._x)
+        self._x = x
+        return self.value
+
+
+class CascadePI:
+    """The paper's cascade PI torque controller with current limit and anti-windup."""
+
+    def __init__(self, gains: ControllerParams, drive: DriveParams, model: SpringModel) -> None:
+        self.gains = gains
+        self.model = model
+        self.dt_s = 1.0 / gains.loop_rate_hz
+        self.torque_per_amp = drive.plate_torque_per_amp
+        self.current_limit_a = drive.current_limit_a
+        self.velocity = Differentiator(gains.velocity_filter_hz, self.dt_s)
+        self.torque_integral = 0.0    # rad/s
+        self.velocity_integral = 0.0  # N·m at the inner plate
+        self.tau_model_nm = 0.0
+        self.saturated = False
+
+    def update(self, tau_desired_nm: float, state: State) -> float:
+        """One tick: the motor current command in A."""
+        g = self.gains
+        self.tau_model_nm = self.model.torque_at(state.deflection_rad)
+        theta_dot = self.velocity.update(state.inner_angle_rad)
+        e_tau = tau_desired_nm - self.tau_model_nm
+        theta_dot_d = g.kpt * e_tau + self.torque_integral
+        e_vel = theta_dot_d - theta_dot
+        plate_torque = g.kpv * e_vel + self.velocity_integral
+        current = plate_torque / self.torque_per_amp
+        limit = self.current_limit_a
+        self.saturated = abs(current) > limit
+        if self.saturated:
+            current = math.copysign(limit, current)
+        # Clamping anti-windup: integrate only when that does not push deeper into saturation.
+        if not self.saturated or (e_vel * current) < 0.0:
+            self.velocity_integral += g.kiv * e_vel * self.dt_s
+        if not self.saturated or (e_tau * current) < 0.0:
+            self.torque_integral += g.kit * e_tau * self.dt_s
+        return current
+
+
+class Commander:
+    """Turns a protocol's setpoint into the drive command for this tick."""
+
+    def __init__(self, controller: CascadePI, belt_ratio: float) -> None:
+        self.controller = controller
+        self.belt_ratio = belt_ratio
+        self._motor_offset_rad = math.nan
+
+    def command(self, mode: int, value: float, state: State) -> Command:
+        if mode == SetpointMode.TORQUE:
+            return Command(DriveMode.CURRENT, current_a=self.controller.update(value, state))
+        # Keep the torque estimate and the velocity filter current in every mode.
+        self.controller.tau_model_nm = self.controller.model.torque_at(state.deflection_rad)
+        self.controller.velocity.update(state.inner_angle_rad)
+        if mode == SetpointMode.DEFLECTION:
+            if self._motor_offset_rad != self._motor_offset_rad:
+                # Motor and plate encoders have unrelated zeros; fix the relation once.
+                self._motor_offset_rad = (state.motor_angle_rad
+                                          - self.belt_ratio * state.inner_angle_rad)
+            target = self.belt_ratio * (state.outer_angle_rad + value) + self._motor_offset_rad
+            return Command(DriveMode.POSITION, position_rad=target)
+        if mode == SetpointMode.CURRENT:
+            return Command(DriveMode.CURRENT, current_a=value)
+        return Command(DriveMode.OFF)

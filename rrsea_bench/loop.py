@@ -1,0 +1,84 @@
+"""The fixed-rate control loop: sleep to the deadline → read → reference → control → write → record."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+from rrsea_bench.clock import Clock
+from rrsea_bench.control import Commander, SetpointMode
+from rrsea_bench.errors import RunAborted
+from rrsea_bench.hal import Backend, Fault
+from rrsea_bench.protocol import Signal
+from rrsea_bench.recording import Recorder
+
+ProgressCallback = Callable[[int, int], None]
+
+
+class ControlLoop:
+    """Runs one protocol signal through a backend; `tick` and `t_s` say how far it got."""
+
+    def __init__(self, backend: Backend, clock: Clock, commander: Commander, signal: Signal,
+                 mode: SetpointMode, recorder: Recorder, dt_s: float,
+                 progress: ProgressCallback | None = None) -> None:
+        self.backend = backend
+        self.clock = clock
+        self.commander = commander
+        self.signal = signal
+        self.mode = mode
+        self.recorder = recorder
+        self.dt_s = dt_s
+        self.progress = progress
+        self.tick = 0
+        self.t_s = 0.0
+
+    def run(self) -> None:
+        """Every tick of the signal, in order. Raises RunAborted on a device fault."""
+        backend, clock, commander, recorder = self.backend, self.clock, self.commander, self.recorder
+        controller = commander.controller
+        values, phases, names = self.signal.value, self.signal.phase, self.signal.phase_names
+        n = values.size
+        mode = int(self.mode)
+        torque_mode = self.mode == SetpointMode.TORQUE
+        nan = math.nan
+        report_every = max(1, n // 200)
+        t0 = clock.now()
+        phase = -1
+        for k in range(n):
+            deadline = t0 + k * self.dt_s
+            clock.sleep_until(deadline)
+            t = clock.now() - t0
+            self.tick, self.t_s = k, t
+            state = backend.read()
+            if phases[k] != phase:
+                phase = int(phases[k])
+                recorder.event(t, "phase", index=phase, name=names[phase])
+            if state.faults:
+                raise RunAborted(f"device fault at t = {t:.3f} s: {Fault(state.faults)!r}")
+            setpoint = float(values[k])
+            command = commander.command(mode, setpoint, state)
+            backend.write(command)
+            # In STATE_FIELD_NAMES order: one tuple a tick is all the loop pays for the log.
+            recorder.state((
+                k, t, phase, mode, setpoint,
+                setpoint if torque_mode else nan,
+                controller.tau_model_nm,
+                state.sensor_torque_nm,
+                state.inner_angle_rad - state.outer_angle_rad,
+                state.inner_angle_rad,
+                state.outer_angle_rad,
+                state.motor_angle_rad,
+                state.motor_velocity_rad_s,
+                controller.velocity.value,
+                state.motor_current_a,
+                int(command.mode),
+                command.current_a,
+                command.position_rad,
+                state.faults,
+                t - k * self.dt_s,
+            ))
+            if self.progress is not None and k % report_every == 0:
+                self.progress(k, n)
+        self.tick = n
+        if self.progress is not None:
+            self.progress(n, n)

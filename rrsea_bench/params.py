@@ -1,0 +1,187 @@
+"""Actuator parameters: the spring element, drive chain, controller gains, simulator assumptions.
+
+A parameter file is TOML (see calib/rrseans_prototype.toml). A named configuration
+(`high`, `medium`, `low`) is the prototype file with one [configurations.NAME] table applied.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from rrsea_bench.config import field, from_table, read_toml
+from rrsea_bench.errors import ConfigError
+
+PROTOTYPE = "rrseans_prototype"
+
+
+@dataclass(frozen=True, kw_only=True)
+class SpringParams:
+    """The rotary series elastic element, paper eq. 1-6 (lengths in m, angles in degrees)."""
+
+    configuration: int = field(range=(1, 3), doc="1: pre-tension, 2: φ1=-φ2, 3: φ1=φ2")
+    pairs: int = field(range=(1, 6), doc="number of spring pairs m")
+    stiffness_n_per_m: float = field(range=(1.0, 1e6), doc="k_s")
+    rest_length_m: float = field(range=(1e-3, 0.2), doc="l0")
+    inner_radius_m: float = field(range=(1e-3, 0.2), doc="r1")
+    pretension_m: float = field(range=(1e-5, 0.05), doc="Δl; r2 = r1 + l0 + Δl")
+    offset_deg: float = field(0.0, range=(0.0, 60.0), doc="φ of configurations 2 and 3")
+    max_extension_m: float = field(range=(1e-4, 0.1), doc="largest spring extension l - l0")
+
+    @property
+    def outer_radius_m(self) -> float:
+        """r2, paper eq. 1."""
+        return self.inner_radius_m + self.rest_length_m + self.pretension_m
+
+    @property
+    def offsets_rad(self) -> tuple[float, ...]:
+        """The offset angle of every spring, 2·m entries."""
+        phi = math.radians(self.offset_deg)
+        if self.configuration == 1:
+            return (0.0, 0.0) * self.pairs
+        # Configuration 3 hitches both springs of a pair at +φ; the pairs alternate in
+        # direction so the element stays odd-symmetric (the paper's 1.5x ratio to conf. 2).
+        return (phi, -phi) * self.pairs
+
+
+@dataclass(frozen=True, kw_only=True)
+class DriveParams:
+    """Motor and belt, paper eq. 9-10 (referred as stated in each field)."""
+
+    structure_inertia_kg_m2: float = field(range=(0.0, 1.0), doc="J_s at the inner plate")
+    motor_inertia_kg_m2: float = field(range=(0.0, 1.0), doc="J_m at the motor output")
+    motor_damping_nms_per_rad: float = field(range=(0.0, 10.0), doc="b_m")
+    torque_constant_nm_per_a: float = field(range=(1e-3, 10.0), doc="k_m at the motor output")
+    belt_ratio: float = field(range=(0.1, 20.0), doc="motor angle / inner plate angle")
+    current_limit_a: float = field(range=(0.1, 200.0), doc="drive current saturation")
+
+    @property
+    def reflected_inertia_kg_m2(self) -> float:
+        """J_s + n²·J_m, the inertia seen at the inner plate."""
+        return self.structure_inertia_kg_m2 + self.belt_ratio**2 * self.motor_inertia_kg_m2
+
+    @property
+    def plate_torque_per_amp(self) -> float:
+        """n·k_m: N·m at the inner plate per ampere."""
+        return self.belt_ratio * self.torque_constant_nm_per_a
+
+
+@dataclass(frozen=True, kw_only=True)
+class ControllerParams:
+    """Cascade PI torque controller, paper §III.B, plus what a discrete implementation needs."""
+
+    kpt: float = field(range=(0.0, 1e3), doc="outer P: (rad/s) per N·m")
+    kit: float = field(range=(0.0, 1e5), doc="outer I: (rad/s²) per N·m")
+    kpv: float = field(range=(0.0, 1e3), doc="inner P: N·m per (rad/s)")
+    kiv: float = field(range=(0.0, 1e5), doc="inner I: N·m per rad")
+    velocity_filter_hz: float = field(range=(1.0, 5000.0), doc="ω_c of the differentiator")
+    loop_rate_hz: float = field(range=(10.0, 20000.0), doc="control tick rate")
+
+
+@dataclass(frozen=True, kw_only=True)
+class DriveLoopParams:
+    """The motor driver's own position and velocity loops (motor side), used in those modes."""
+
+    position_kp_per_s: float = field(range=(0.0, 1e4))
+    velocity_kp_a_s_per_rad: float = field(range=(0.0, 100.0))
+    velocity_ki_a_per_rad: float = field(range=(0.0, 1e5))
+    max_velocity_rad_s: float = field(range=(0.1, 1000.0))
+
+
+@dataclass(frozen=True, kw_only=True)
+class PlantDeviation:
+    """How the simulated unit differs from its drawing, as a real unit does."""
+
+    stiffness_scale: float = field(range=(0.5, 2.0))
+    pretension_error_m: float = field(range=(-0.002, 0.002))
+    offset_error_deg: float = field(range=(-5.0, 5.0))
+    encoder_zero_offset_deg: float = field(range=(-5.0, 5.0))
+    torque_sensor_bias_nm: float = field(range=(-5.0, 5.0))
+
+
+@dataclass(frozen=True, kw_only=True)
+class SimParams:
+    """Assumptions of the simulator that the paper does not give."""
+
+    substeps: int = field(range=(1, 100), doc="plant integration steps per control tick")
+    coulomb_friction_nm: float = field(range=(0.0, 10.0), doc="at the inner plate")
+    viscous_friction_nms_per_rad: float = field(range=(0.0, 10.0), doc="at the inner plate")
+    friction_velocity_rad_s: float = field(range=(1e-5, 1.0), doc="tanh width of Coulomb")
+    hysteresis_nm: float = field(range=(0.0, 5.0), doc="half-width of the spring loop")
+    hysteresis_stiffness_nm_per_rad: float = field(range=(1.0, 1e6), doc="Dahl σ")
+    encoder_bits: int = field(range=(8, 32))
+    torque_sensor_resolution_nm: float = field(range=(0.0, 1.0))
+    torque_sensor_noise_nm: float = field(range=(0.0, 1.0))
+    current_noise_a: float = field(range=(0.0, 10.0))
+    loop_delay_samples: int = field(range=(0, 10))
+    drive: DriveLoopParams = field()
+    plant: PlantDeviation = field()
+
+
+@dataclass(frozen=True, kw_only=True)
+class ConfigurationOverride:
+    """A named configuration: the spring fields it changes."""
+
+    description: str = field("")
+    configuration: int | None = field(None, range=(1, 3))
+    pairs: int | None = field(None, range=(1, 6))
+    pretension_m: float | None = field(None, range=(1e-5, 0.05))
+    offset_deg: float | None = field(None, range=(0.0, 60.0))
+
+
+@dataclass(frozen=True, kw_only=True)
+class ActuatorParams:
+    """Everything known about one actuator: one parameter file, one configuration applied."""
+
+    name: str = field()
+    description: str = field("")
+    spring: SpringParams = field()
+    drive: DriveParams = field()
+    controller: ControllerParams = field()
+    sim: SimParams = field()
+    configurations: dict[str, ConfigurationOverride] = field({})
+    source: str = field("", doc="the file these came from, set by the loader")
+    configuration_name: str = field("", doc="the named configuration applied, if any")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+def builtin_calib_dir() -> Path:
+    return Path(str(resources.files("rrsea_bench.calib")))
+
+
+def builtin_configurations() -> list[str]:
+    return sorted(_load_file(builtin_calib_dir() / f"{PROTOTYPE}.toml").configurations)
+
+
+def load_params(config: str | Path | None = None) -> ActuatorParams:
+    """Load `high`/`medium`/`low` (named configurations of the prototype) or a parameter file."""
+    if config is None:
+        return _load_file(builtin_calib_dir() / f"{PROTOTYPE}.toml")
+    path = Path(config)
+    if path.suffix == ".toml" or path.exists():
+        return _load_file(path)
+    base = _load_file(builtin_calib_dir() / f"{PROTOTYPE}.toml")
+    if str(config) not in base.configurations:
+        names = ", ".join(sorted(base.configurations))
+        raise ConfigError(f"--config: unknown configuration '{config}' (named: {names}, or a .toml file)")
+    return apply_configuration(base, str(config))
+
+
+def apply_configuration(params: ActuatorParams, name: str) -> ActuatorParams:
+    override = params.configurations[name]
+    changes = {k: v for k, v in dataclasses.asdict(override).items()
+               if v is not None and k != "description"}
+    spring = dataclasses.replace(params.spring, **changes)
+    return dataclasses.replace(params, spring=spring, configuration_name=name)
+
+
+def _load_file(path: Path) -> ActuatorParams:
+    table = read_toml(path)
+    params = from_table(ActuatorParams, table, str(path))
+    return dataclasses.replace(params, source=str(path))

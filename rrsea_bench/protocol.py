@@ -1,0 +1,169 @@
+"""Declarative test protocols (protocols/*.toml) and the reference signals they define.
+
+A protocol names the fixture, the setpoint mode, an excitation and its analysis with
+pass/fail limits. Excitation values are in the mode's unit: torque → N·m, current → A,
+deflection → N·m too: the nominal model's deflection at that torque, so one file suits every
+configuration (clipped to `working_space_fraction` of the element's deflection limits).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rrsea_bench.config import field, from_table, read_toml
+from rrsea_bench.control import SetpointMode
+from rrsea_bench.errors import ConfigError
+from rrsea_bench.metrics import Limit
+
+MODES = {"off": SetpointMode.OFF, "torque": SetpointMode.TORQUE,
+         "deflection": SetpointMode.DEFLECTION, "current": SetpointMode.CURRENT}
+
+
+@dataclass(frozen=True, kw_only=True)
+class Signal:
+    """Reference samples on the tick grid, with the phase each tick belongs to."""
+
+    value: NDArray[np.float64]
+    phase: NDArray[np.int32]
+    phase_names: tuple[str, ...]
+
+
+class Excitation:
+    """Base of the excitation kinds; `samples(t)` is the reference after the settle phase."""
+
+    kind: ClassVar[str]
+    phase_names: ClassVar[tuple[str, ...]] = ("run",)
+
+    def duration_s(self) -> float:
+        raise NotImplementedError
+
+    def initial(self) -> float:
+        """The value held during the settle phase."""
+        return 0.0
+
+    def samples(self, t: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.int32]]:
+        raise NotImplementedError
+
+
+@dataclass(frozen=True, kw_only=True)
+class Triangle(Excitation):
+    """0 → +A → -A → 0, `cycles` times, at constant rate."""
+
+    kind: ClassVar[str] = "triangle"
+    amplitude: float = field(range=(-1e3, 1e3))
+    period_s: float = field(range=(0.01, 1e4))
+    cycles: int = field(1, range=(1, 1000))
+
+    def duration_s(self) -> float:
+        return self.period_s * self.cycles
+
+    def samples(self, t: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.int32]]:
+        x = (t / self.period_s + 0.25) % 1.0  # phase so that t = 0 starts at 0 going up
+        tri = 4.0 * np.abs(x - 0.5) - 1.0
+        return -self.amplitude * tri, np.zeros(t.size, dtype=np.int32)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Sine(Excitation):
+    """bias + A·sin(2π f t) for a whole number of cycles."""
+
+    kind: ClassVar[str] = "sine"
+    amplitude: float = field(range=(-1e3, 1e3))
+    frequency_hz: float = field(range=(1e-3, 1e3))
+    cycles: int = field(1, range=(1, 10000))
+    bias: float = field(0.0, range=(-1e3, 1e3))
+
+    def duration_s(self) -> float:
+        return self.cycles / self.frequency_hz
+
+    def initial(self) -> float:
+        return self.bias
+
+    def samples(self, t: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.int32]]:
+        value = self.bias + self.amplitude * np.sin(2.0 * np.pi * self.frequency_hz * t)
+        return value, np.zeros(t.size, dtype=np.int32)
+
+
+EXCITATIONS: dict[str, type[Excitation]] = {c.kind: c for c in (Triangle, Sine)}
+
+
+@dataclass(frozen=True, kw_only=True)
+class ProtocolFile:
+    """The TOML table of a protocol file, validated."""
+
+    name: str = field()
+    description: str = field("")
+    fixture: str = field("locked")
+    fixture_options: dict[str, Any] = field({})
+    mode: str = field(choices=tuple(MODES))
+    settle_s: float = field(0.5, range=(0.0, 600.0))
+    working_space_fraction: float = field(0.9, range=(0.05, 1.0))
+    analysis: str = field()
+    excitation: dict[str, Any] = field()
+    limits: dict[str, Limit] = field({})
+
+
+@dataclass(frozen=True)
+class Protocol:
+    """A loaded protocol: its definition, excitation and where it came from."""
+
+    spec: ProtocolFile
+    excitation: Excitation
+    path: Path
+
+    @property
+    def name(self) -> str:
+        return self.spec.name
+
+    @property
+    def mode(self) -> SetpointMode:
+        return MODES[self.spec.mode]
+
+    def duration_s(self) -> float:
+        return self.spec.settle_s + self.excitation.duration_s()
+
+    def signal(self, dt_s: float) -> Signal:
+        """The reference on the tick grid: settle phase (0), then the excitation's phases."""
+        n = round(self.duration_s() / dt_s)
+        t = np.arange(n) * dt_s
+        value = np.full(n, self.excitation.initial())
+        phase = np.zeros(n, dtype=np.int32)
+        running = t >= self.spec.settle_s - 0.5 * dt_s
+        v, p = self.excitation.samples(t[running] - self.spec.settle_s)
+        value[running] = v
+        phase[running] = p + 1
+        return Signal(value=value, phase=phase,
+                      phase_names=("settle", *self.excitation.phase_names))
+
+
+def builtin_protocol_dir() -> Path:
+    return Path(str(resources.files("rrsea_bench.protocols")))
+
+
+def builtin_protocols() -> list[str]:
+    return sorted(p.stem for p in builtin_protocol_dir().glob("*.toml"))
+
+
+def load_protocol(name_or_path: str | Path) -> Protocol:
+    """A built-in protocol by name, or a protocol file by path."""
+    path = Path(name_or_path)
+    if path.suffix != ".toml":
+        path = builtin_protocol_dir() / f"{name_or_path}.toml"
+        if not path.exists():
+            known = ", ".join(builtin_protocols())
+            raise ConfigError(f"unknown protocol '{name_or_path}' (built in: {known}; or a .toml file)")
+    source = str(path)
+    spec = from_table(ProtocolFile, read_toml(path), source)
+    table = dict(spec.excitation)
+    kind = table.pop("kind", None)
+    if kind not in EXCITATIONS:
+        raise ConfigError(f"{source}: 'excitation.kind' = {kind!r} is not one of: "
+                          f"{', '.join(EXCITATIONS)}")
+    excitation = from_table(EXCITATIONS[kind], table, source, "excitation")
+    return Protocol(spec, excitation, path)

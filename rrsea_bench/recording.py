@@ -1,0 +1,247 @@
+"""Writing run logs in MCAP: per-tick protobuf samples, JSON events, metadata and attachments.
+
+Channels: /sea/state (protobuf `rrsea.SeaState`, one message a tick, sequence = tick),
+/sea/events and /sea/config (JSON). log_time = the run's wall-clock start + sample time.
+The file is flushed periodically and finished on every exit path, so it is never unreadable.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import pickle
+import queue
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import IO, Any
+
+from google.protobuf import descriptor_pb2, descriptor_pool
+from google.protobuf.message_factory import GetMessageClass
+from mcap.writer import CompressionType, Writer
+
+from rrsea_bench.errors import DataError
+
+STATE_TOPIC = "/sea/state"
+EVENTS_TOPIC = "/sea/events"
+CONFIG_TOPIC = "/sea/config"
+SCHEMA_NAME = "rrsea.SeaState"
+
+_F = descriptor_pb2.FieldDescriptorProto
+# (name, protobuf type, meaning). Append only: field numbers are positions in this list.
+STATE_FIELDS: tuple[tuple[str, int, str], ...] = (
+    ("tick", _F.TYPE_UINT64, "tick number from 0"),
+    ("t_s", _F.TYPE_DOUBLE, "sample time since the run started, s"),
+    ("phase", _F.TYPE_INT32, "protocol phase index (names in the start event)"),
+    ("setpoint_mode", _F.TYPE_INT32, "SetpointMode: 0 off, 1 torque, 2 deflection, 3 current"),
+    ("setpoint", _F.TYPE_DOUBLE, "the protocol's reference in the mode's unit"),
+    ("tau_desired_nm", _F.TYPE_DOUBLE, "desired torque, NaN unless torque mode"),
+    ("tau_model_nm", _F.TYPE_DOUBLE, "spring model at the measured deflection"),
+    ("tau_sensor_nm", _F.TYPE_DOUBLE, "torque sensor, NaN where there is none"),
+    ("deflection_rad", _F.TYPE_DOUBLE, "β = θ - q"),
+    ("inner_angle_rad", _F.TYPE_DOUBLE, "θ, inner plate encoder"),
+    ("outer_angle_rad", _F.TYPE_DOUBLE, "q, outer plate encoder"),
+    ("motor_angle_rad", _F.TYPE_DOUBLE, "motor encoder"),
+    ("motor_velocity_rad_s", _F.TYPE_DOUBLE, "motor velocity from the drive"),
+    ("velocity_estimate_rad_s", _F.TYPE_DOUBLE, "θ̇ from the controller's differentiator"),
+    ("motor_current_a", _F.TYPE_DOUBLE, "measured motor current"),
+    ("command_mode", _F.TYPE_INT32, "DriveMode sent: 0 off, 1 current, 2 velocity, 3 position"),
+    ("current_command_a", _F.TYPE_DOUBLE, "current sent, in current mode"),
+    ("position_command_rad", _F.TYPE_DOUBLE, "motor position sent, in position mode"),
+    ("faults", _F.TYPE_UINT32, "Fault flags"),
+    ("lateness_s", _F.TYPE_DOUBLE, "how late the tick started against its deadline"),
+)
+STATE_FIELD_NAMES = tuple(name for name, _, _ in STATE_FIELDS)
+
+
+def _state_message_class() -> Any:
+    fdp = descriptor_pb2.FileDescriptorProto(name="rrsea/sea_state.proto", package="rrsea",
+                                             syntax="proto3")
+    msg = fdp.message_type.add(name="SeaState")
+    for number, (name, ftype, _) in enumerate(STATE_FIELDS, start=1):
+        msg.field.add(name=name, number=number, type=ftype, label=_F.LABEL_OPTIONAL)
+    pool = descriptor_pool.DescriptorPool()
+    pool.Add(fdp)
+    descriptor = pool.FindMessageTypeByName(SCHEMA_NAME)
+    fds = descriptor_pb2.FileDescriptorSet(file=[fdp])
+    return GetMessageClass(descriptor), fds.SerializeToString()
+
+
+SeaState, _SCHEMA_BYTES = _state_message_class()
+
+
+class McapSink:
+    """Writes one run's MCAP file in the calling process."""
+
+    def __init__(self, path: Path, *, metadata: dict[str, dict[str, str]],
+                 attachments: dict[str, tuple[str, bytes]], config: dict[str, Any],
+                 start_ns: int, flush_every_s: float = 0.5) -> None:
+        self._stream: IO[bytes] = open(path, "wb")  # noqa: SIM115 - closed in finish()
+        w = self._writer = Writer(self._stream, compression=CompressionType.ZSTD)
+        w.start(profile="", library="rrsea-bench")
+        self.start_ns = start_ns
+        schema = w.register_schema(SCHEMA_NAME, "protobuf", _SCHEMA_BYTES)
+        self._state_channel = w.register_channel(STATE_TOPIC, "protobuf", schema)
+        json_schema = w.register_schema("rrsea.Event", "jsonschema", b'{"type": "object"}')
+        self._events_channel = w.register_channel(EVENTS_TOPIC, "json", json_schema)
+        self._config_channel = w.register_channel(CONFIG_TOPIC, "json", json_schema)
+        for name, data in metadata.items():
+            w.add_metadata(name, data)
+        for name, (media_type, data) in attachments.items():
+            w.add_attachment(start_ns, start_ns, name, media_type, data)
+        self.json(self._config_channel, 0.0, config)
+        self._flush_every_s = flush_every_s
+        self._next_flush = time.monotonic() + flush_every_s
+
+    def rows(self, rows: list[tuple[Any, ...]]) -> None:
+        """Samples as tuples in STATE_FIELD_NAMES order; field 0 is the tick, 1 the time."""
+        add, channel, start_ns = self._writer.add_message, self._state_channel, self.start_ns
+        for row in rows:
+            log_time = start_ns + int(row[1] * 1e9)
+            data = SeaState(**dict(zip(STATE_FIELD_NAMES, row, strict=True))).SerializeToString()
+            add(channel, log_time, data, log_time, sequence=row[0])
+        if time.monotonic() >= self._next_flush:
+            self._writer.flush()
+            self._next_flush = time.monotonic() + self._flush_every_s
+
+    def event(self, payload: dict[str, Any]) -> None:
+        self.json(self._events_channel, payload["t_s"], payload)
+
+    def json(self, channel: int, t_s: float, payload: dict[str, Any]) -> None:
+        log_time = self.start_ns + int(t_s * 1e9)
+        self._writer.add_message(channel, log_time, json.dumps(payload, default=str).encode(),
+                                 log_time)
+
+    def finish(self) -> None:
+        try:
+            self._writer.finish()
+        finally:
+            self._stream.close()
+
+
+def writer_main() -> None:
+    """Body of the writer process: unpickle items from stdin into the MCAP file until EOF.
+
+    The first item holds the sink's arguments. EOF without a "close" item means the run's
+    process died: the file is still finished, with that as its end.
+    """
+    stream = sys.stdin.buffer
+    path, sink_args = pickle.load(stream)
+    sink = McapSink(path, **sink_args)
+    try:
+        while True:
+            try:
+                kind, payload = pickle.load(stream)
+            except EOFError:
+                sink.event({"kind": "end", "t_s": 0.0,
+                            "reason": "recorder lost the run's process (killed?)"})
+                return
+            if kind == "rows":
+                sink.rows(payload)
+            elif kind == "event":
+                sink.event(payload)
+            elif kind == "close":
+                return
+    finally:
+        sink.finish()
+
+
+class Recorder:
+    """Records one run to MCAP from the control loop without stalling it.
+
+    The loop hands over a tuple per tick. Batches go into a bounded queue; a feeder thread
+    pipes them to a writer process that encodes, compresses and writes on the other core.
+    On a real-time loop a full queue drops the batch and counts it (the count is in the end
+    event); on simulated time (`drop_when_full=False`) the loop waits for the writer instead.
+    `close(reason)` drains everything and finishes the file.
+    """
+
+    BATCH = 100
+
+    def __init__(self, path: Path, *, metadata: dict[str, dict[str, str]],
+                 attachments: dict[str, tuple[str, bytes]], config: dict[str, Any],
+                 queue_batches: int = 200, drop_when_full: bool = True) -> None:
+        self.path = path
+        self.drop_when_full = drop_when_full
+        self.start_ns = time.time_ns()
+        # A session of its own: Ctrl-C at the terminal reaches the run, which then closes
+        # the log; the writer must not die of the same signal first.
+        self._process = subprocess.Popen(
+            [sys.executable, "-c", "from rrsea_bench.recording import writer_main; writer_main()"],
+            stdin=subprocess.PIPE, start_new_session=True)
+        self._pipe = self._process.stdin
+        sink_args = {"metadata": metadata, "attachments": attachments, "config": config,
+                     "start_ns": self.start_ns}
+        self._pipe.write(pickle.dumps((path, sink_args)))
+        self._queue: queue.Queue[tuple[str, Any] | None] = queue.Queue(maxsize=queue_batches)
+        self._feed_error: BaseException | None = None
+        self._feeder = threading.Thread(target=self._feed, name="rrsea-recorder-feed", daemon=True)
+        self._feeder.start()
+        self._batch: list[tuple[Any, ...]] = []
+        self.samples = 0
+        self.dropped = 0
+        self.closed = False
+
+    def state(self, row: tuple[Any, ...]) -> None:
+        """One tick's sample: a tuple in STATE_FIELD_NAMES order."""
+        self._batch.append(row)
+        if len(self._batch) >= self.BATCH:
+            self._send_batch()
+
+    def event(self, t_s: float, kind: str, **data: Any) -> None:
+        self._send_batch()
+        self._put(("event", {"kind": kind, "t_s": t_s, **data}), block=True)
+
+    def close(self, reason: str, t_s: float = 0.0, **data: Any) -> None:
+        """Record why the run ended and finish the file. Idempotent."""
+        if self.closed:
+            return
+        self.closed = True
+        try:
+            self._send_batch(block=True)
+            self._put(("event", {"kind": "end", "t_s": t_s, "reason": reason,
+                                 "samples": self.samples, "dropped_samples": self.dropped,
+                                 **data}), block=True)
+            self._put(("close", None), block=True)
+        finally:
+            self._queue.put(None)
+            self._feeder.join(timeout=60.0)
+            code = self._process.wait(timeout=60.0)
+        if code != 0 or self._feed_error is not None:
+            raise DataError(f"{self.path}: the recorder process failed (exit code {code})")
+
+    def _feed(self) -> None:
+        pipe = self._pipe
+        try:
+            while (item := self._queue.get()) is not None:
+                pipe.write(pickle.dumps(item, protocol=pickle.HIGHEST_PROTOCOL))
+                if self._queue.empty():
+                    pipe.flush()
+        except (BrokenPipeError, OSError) as e:
+            self._feed_error = e
+        finally:
+            with contextlib.suppress(OSError):
+                pipe.close()
+
+    def _send_batch(self, block: bool = False) -> None:
+        if not self._batch:
+            return
+        batch, self._batch = self._batch, []
+        if self._put(("rows", batch), block=block or not self.drop_when_full):
+            self.samples += len(batch)
+        else:
+            self.dropped += len(batch)
+
+    def _put(self, item: tuple[str, Any], block: bool) -> bool:
+        if self._feed_error is not None or self._process.poll() is not None:
+            raise DataError(f"{self.path}: the recorder process died "
+                            f"(exit code {self._process.poll()})")
+        try:
+            self._queue.put(item, block=block, timeout=30.0 if block else None)
+            return True
+        except queue.Full:
+            if block:
+                raise DataError(f"{self.path}: the recorder stopped taking samples") from None
+            return False

@@ -1,0 +1,1 @@
+"""Simulated RRSEAns bench: the plant, its output fixtures, and the `sim` backend."""

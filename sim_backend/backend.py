@@ -1,0 +1,116 @@
+"""The `sim` backend: the plant behind sensors as the bench has them.
+
+17-bit plate encoders (with the unit's zero offset), a torque sensor with noise, bias and
+1/160 N·m resolution, a noisy current reading, and a transport delay of whole ticks
+between a command and its effect. Runs on simulated time: the clock's sleep steps the plant.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+
+from rrsea_bench.clock import Clock
+from rrsea_bench.hal import ZERO_CURRENT, Backend, BackendOptions, Command, DriveMode, State
+from sim_backend.fixtures import make_fixture
+from sim_backend.plant import Plant
+
+_NOISE_BLOCK = 4096
+
+
+class SimClock(Clock):
+    """Simulated time: sleeping until t integrates the plant up to t."""
+
+    def __init__(self, backend: SimBackend) -> None:
+        self._backend = backend
+
+    def now(self) -> float:
+        return self._backend.plant.t_s
+
+    def sleep_until(self, t_s: float) -> None:
+        self._backend.advance_to(t_s)
+
+
+class SimBackend(Backend):
+    """Simulated RRSEAns on the bench; deterministic for a given seed."""
+
+    name = "sim"
+    realtime = False
+
+    def __init__(self, options: BackendOptions) -> None:
+        super().__init__(options)
+        p = options.params
+        self.sim = p.sim
+        self.tick_s = 1.0 / p.controller.loop_rate_hz
+        self.dt_s = self.tick_s / p.sim.substeps
+        self.encoder_step_rad = 2.0 * math.pi / 2**p.sim.encoder_bits
+        self.encoder_zero_rad = math.radians(p.sim.plant.encoder_zero_offset_deg)
+        self.rng = np.random.default_rng(options.seed)
+        self._noise = np.empty(0)
+        self._noise_i = 0
+        fixture = make_fixture(options.fixture, dict(options.fixture_options))
+        self.plant = Plant(p, fixture)
+        self._pending: deque[Command] = deque()
+        self._active_command = ZERO_CURRENT
+
+    def clock(self) -> Clock:
+        return SimClock(self)
+
+    def advance_to(self, t_s: float) -> None:
+        """Integrate the plant to t_s, one tick of commands at a time."""
+        plant = self.plant
+        n_steps = round((t_s - plant.t_s) / self.dt_s)
+        steps_per_tick = self.sim.substeps
+        for i in range(n_steps):
+            if i % steps_per_tick == 0 and len(self._pending) > self.sim.loop_delay_samples:
+                self._active_command = self._pending.popleft()
+            c = self._active_command
+            plant.step(self.dt_s, c.mode, c.current_a, c.velocity_rad_s, c.position_rad)
+
+    def _on_configure(self) -> None:
+        self._pending.clear()
+        self._active_command = Command(DriveMode.OFF)
+
+    def _on_activate(self) -> None:
+        self._active_command = ZERO_CURRENT
+
+    def _read(self) -> State:
+        plant = self.plant
+        q = plant.fixture.q_rad
+        sensor = plant.fixture.sensor_torque_nm(plant.spring_torque_nm)
+        if sensor == sensor:  # a sensor is fitted: bias, noise, then its resolution
+            sensor += self.sim.plant.torque_sensor_bias_nm + self._gauss() * self.sim.torque_sensor_noise_nm
+            res = self.sim.torque_sensor_resolution_nm
+            if res > 0.0:
+                sensor = round(sensor / res) * res
+        n = plant.n
+        return State(
+            t_s=plant.t_s,
+            motor_angle_rad=n * plant.theta,
+            motor_velocity_rad_s=n * plant.theta_dot,
+            motor_current_a=plant.current_a + self._gauss() * self.sim.current_noise_a,
+            inner_angle_rad=self._encoder(plant.theta + self.encoder_zero_rad),
+            outer_angle_rad=self._encoder(q),
+            sensor_torque_nm=sensor,
+        )
+
+    def _write(self, command: Command) -> None:
+        self._pending.append(command)
+
+    def _on_deactivate(self) -> None:
+        # Deactivation is immediate, not delayed: the drive's enable line drops now.
+        self._pending.clear()
+        self._active_command = Command(DriveMode.OFF)
+
+    def _encoder(self, angle_rad: float) -> float:
+        step = self.encoder_step_rad
+        return round(angle_rad / step) * step
+
+    def _gauss(self) -> float:
+        if self._noise_i >= self._noise.size:
+            self._noise = self.rng.standard_normal(_NOISE_BLOCK)
+            self._noise_i = 0
+        self._noise_i += 1
+        return float(self._noise[self._noise_i - 1])
