@@ -12,14 +12,20 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
+try:  # typer ≥ 0.22 carries its own copy of click
+    from typer._click import exceptions as click_errors
+except ImportError:  # pragma: no cover - older typer on click
+    from click import exceptions as click_errors  # type: ignore[no-redef]
+
 from rrsea_bench import __version__
 from rrsea_bench.errors import BenchError, RunAborted
-from rrsea_bench.hal import available_backends
+from rrsea_bench.hal import available_backends, create_backend
 from rrsea_bench.params import builtin_configurations, load_params
 from rrsea_bench.protocol import builtin_protocols, load_protocol
-from rrsea_bench.runner import Terminated, default_out_dir, run_protocol
+from rrsea_bench.runlog import load_run, summarize
+from rrsea_bench.runner import Terminated, backend_options, default_out_dir, run_protocol
 
-app = typer.Typer(add_completion=False, no_args_is_help=True,
+app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Bench tests and data acquisition for rotary series elastic actuators.")
 console = Console()
 err_console = Console(stderr=True)
@@ -48,13 +54,14 @@ def run(
     try:
         proto = load_protocol(protocol)
         params = load_params(config)
+        drive = create_backend(backend, backend_options(proto, params, seed, bench))
         out_dir = out or default_out_dir(proto.name)
         with Progress(TextColumn("[bold]{task.description}"), BarColumn(),
                       TextColumn("{task.percentage:>3.0f}%"), TimeRemainingColumn(),
                       console=err_console, disable=quiet, transient=True) as bar:
             task = bar.add_task(f"{proto.name} · {params.configuration_name or params.name} · {backend}",
                                 total=1.0)
-            result = run_protocol(proto, params, backend, out_dir, seed=seed, bench_path=bench,
+            result = run_protocol(proto, params, drive, out_dir,
                                   progress=lambda k, n: bar.update(task, completed=k / n))
     except (KeyboardInterrupt, Terminated):
         raise _fail(f"interrupted; the drive was set to zero current and the log closed in "
@@ -87,45 +94,26 @@ def protocols() -> None:
 @app.command()
 def inspect(log: Annotated[Path, typer.Argument(help="a run.mcap file")]) -> None:
     """Say what a run log holds."""
-    from mcap.exceptions import McapError
-    from mcap.reader import make_reader
-
     try:
-        with open(log, "rb") as f:
-            reader = make_reader(f)
-            summary = reader.get_summary()
-            metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-            attachments = [(a.name, len(a.data)) for a in reader.iter_attachments()]
-    except FileNotFoundError:
-        raise _fail(f"{log}: no such file") from None
-    except (McapError, ValueError, EOFError) as e:
-        raise _fail(f"{log}: not a readable MCAP file ({e})") from None
-    if summary is None or summary.statistics is None:
-        raise _fail(f"{log}: MCAP file has no summary (was it finished?)")
-    stats = summary.statistics
-    duration = (stats.message_end_time - stats.message_start_time) / 1e9
-    console.print(f"[bold]{log}[/]  {stats.message_count} messages over {duration:.3f} s, "
-                  f"{stats.chunk_count} chunks", highlight=False)
-    table = Table("topic", "encoding", "schema", "messages", box=None)
-    for cid, channel in sorted(summary.channels.items()):
-        schema = summary.schemas.get(channel.schema_id)
-        table.add_row(channel.topic, channel.message_encoding, schema.name if schema else "",
-                      str(stats.channel_message_counts.get(cid, 0)))
-    console.print(table)
-    for name, data in metadata.items():
-        console.print(f"[bold]metadata {name}[/]: " + ", ".join(
-            f"{k}={v}" for k, v in list(data.items())[:12]) + (" …" if len(data) > 12 else ""),
-            highlight=False)
-    for name, size in attachments:
-        console.print(f"attachment {name} ({size} bytes)", highlight=False)
-    from rrsea_bench.runlog import load_run
-
-    try:
+        summary = summarize(log)
         end = load_run(log).event("end")
-    except BenchError:
-        end = None
+    except BenchError as e:
+        raise _fail(str(e)) from None
+    console.print(f"[bold]{log}[/]  {summary.messages} messages over {summary.duration_s:.3f} s, "
+                  f"{summary.chunks} chunks", highlight=False)
+    table = Table("topic", "encoding", "schema", "messages", box=None)
+    for topic, encoding, schema, count in summary.channels:
+        table.add_row(topic, encoding, schema, str(count))
+    console.print(table)
+    for name, data in summary.metadata.items():
+        shown = ", ".join(f"{k}={v}" for k, v in list(data.items())[:12])
+        console.print(f"[bold]metadata {name}[/]: {shown}" + (" …" if len(data) > 12 else ""),
+                      highlight=False)
+    for name, size in summary.attachments:
+        console.print(f"attachment {name} ({size} bytes)", highlight=False)
     if end:
-        console.print(f"ended: {end.get('reason')} after {end.get('samples')} samples", highlight=False)
+        console.print(f"ended: {end.get('reason')} after {end.get('samples')} samples "
+                      f"({end.get('dropped_samples', 0)} dropped)", highlight=False)
 
 
 def _print_metrics(result: dict[str, object]) -> None:
@@ -154,11 +142,23 @@ def version() -> None:
 
 
 def main() -> None:
+    """Entry point: every usage or input error is one line on stderr and exit code 2."""
     try:
-        app()
-    except BenchError as e:  # anything a command did not catch itself
-        err_console.print(f"[bold red]error:[/] {e}", highlight=False)
+        code = app(standalone_mode=False)
+    except click_errors.NoArgsIsHelpError as e:
+        err_console.print(e.ctx.get_help() if e.ctx else str(e))
         sys.exit(EXIT_USAGE)
+    except click_errors.UsageError as e:
+        hint = f" (see '{e.ctx.command_path} --help')" if e.ctx else ""
+        err_console.print(f"[bold red]error:[/] {e.format_message()}{hint}", highlight=False,
+                          soft_wrap=True)
+        sys.exit(EXIT_USAGE)
+    except typer.Abort:
+        sys.exit(EXIT_ABORTED)
+    except BenchError as e:  # anything a command did not catch itself
+        err_console.print(f"[bold red]error:[/] {e}", highlight=False, soft_wrap=True)
+        sys.exit(EXIT_USAGE)
+    sys.exit(code if isinstance(code, int) else 0)
 
 
 if __name__ == "__main__":

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from collections import Counter
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -41,7 +42,6 @@ class SpringModel:
             raise ConfigError("spring: r2 - r1 must exceed l0 (a slack element has K_eq = 0)")
         # Unique offsets with multiplicity: the per-tick scalar path evaluates each once.
         object.__setattr__(self, "_groups", tuple(Counter(self.offsets_rad).items()))
-        object.__setattr__(self, "_table", None)
 
     # -- vectorised over β ---------------------------------------------------------------
 
@@ -87,14 +87,31 @@ class SpringModel:
     # -- working space and inverse -------------------------------------------------------
 
     def deflection_limits_rad(self) -> tuple[float, float]:
-        """(β_min, β_max): where the most extended spring reaches its extension limit."""
+        """(β_min, β_max) of the working space: no spring beyond its extension limit, and
+        K_eq > 0 all the way from rest (a strongly pre-tensioned offset element softens)."""
+        return self._limits
+
+    @cached_property
+    def _limits(self) -> tuple[float, float]:
         r1, r2 = self.inner_radius_m, self.outer_radius_m
         l_max = self.rest_length_m + self.max_extension_m
         cos_a = (r1 * r1 + r2 * r2 - l_max * l_max) / (2.0 * r1 * r2)
         if cos_a >= 1.0:
             raise ConfigError("spring: the pre-tension already exceeds the extension limit")
         a_max = math.acos(max(cos_a, -1.0))
-        return max(-a_max - p for p in self.offsets_rad), min(a_max - p for p in self.offsets_rad)
+        lo = max(-a_max - p for p in self.offsets_rad)
+        hi = min(a_max - p for p in self.offsets_rad)
+        if lo >= 0.0 or hi <= 0.0:
+            raise ConfigError("spring: at rest a spring is already beyond its extension limit")
+        if self.stiffness_nm_per_rad(0.0) <= 0.0:
+            raise ConfigError("spring: K_eq <= 0 at rest; the element is unstable")
+        return self._stiff_until(lo), self._stiff_until(hi)
+
+    def _stiff_until(self, end: float) -> float:
+        """The deflection short of `end` where K_eq first stops being positive."""
+        beta = np.linspace(0.0, end, _INVERSE_TABLE_POINTS)
+        soft = np.flatnonzero(self.stiffness_nm_per_rad(beta) <= 0.0)
+        return float(beta[soft[0] - 1]) if soft.size else end
 
     def in_working_space(self, beta_rad: ArrayLike) -> NDArray[np.bool_]:
         lo, hi = self.deflection_limits_rad()
@@ -119,11 +136,10 @@ class SpringModel:
         return beta
 
     def _inverse_table(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        if self._table is None:  # type: ignore[has-type]
-            lo, hi = self.deflection_limits_rad()
-            betas = np.linspace(lo, hi, _INVERSE_TABLE_POINTS)
-            taus = self.torque_nm(betas)
-            if np.any(np.diff(taus) <= 0.0):
-                raise ConfigError("spring: τ_e is not monotonic on the working space")
-            object.__setattr__(self, "_table", (betas, taus))
-        return self._table  # type: ignore[return-value]
+        return self._table
+
+    @cached_property
+    def _table(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        lo, hi = self.deflection_limits_rad()
+        betas = np.linspace(lo, hi, _INVERSE_TABLE_POINTS)
+        return betas, self.torque_nm(betas)

@@ -92,6 +92,7 @@ class McapSink:
         for name, (media_type, data) in attachments.items():
             w.add_attachment(start_ns, start_ns, name, media_type, data)
         self.json(self._config_channel, 0.0, config)
+        self.last_t_s = 0.0
         self._flush_every_s = flush_every_s
         self._next_flush = time.monotonic() + flush_every_s
 
@@ -99,9 +100,11 @@ class McapSink:
         """Samples as tuples in STATE_FIELD_NAMES order; field 0 is the tick, 1 the time."""
         add, channel, start_ns = self._writer.add_message, self._state_channel, self.start_ns
         for row in rows:
-            log_time = start_ns + int(row[1] * 1e9)
+            log_time = start_ns + round(row[1] * 1e9)
             data = SeaState(**dict(zip(STATE_FIELD_NAMES, row, strict=True))).SerializeToString()
             add(channel, log_time, data, log_time, sequence=row[0])
+        if rows:
+            self.last_t_s = rows[-1][1]
         if time.monotonic() >= self._next_flush:
             self._writer.flush()
             self._next_flush = time.monotonic() + self._flush_every_s
@@ -110,7 +113,7 @@ class McapSink:
         self.json(self._events_channel, payload["t_s"], payload)
 
     def json(self, channel: int, t_s: float, payload: dict[str, Any]) -> None:
-        log_time = self.start_ns + int(t_s * 1e9)
+        log_time = self.start_ns + round(t_s * 1e9)
         self._writer.add_message(channel, log_time, json.dumps(payload, default=str).encode(),
                                  log_time)
 
@@ -135,7 +138,7 @@ def writer_main() -> None:
             try:
                 kind, payload = pickle.load(stream)
             except EOFError:
-                sink.event({"kind": "end", "t_s": 0.0,
+                sink.event({"kind": "end", "t_s": sink.last_t_s,
                             "reason": "recorder lost the run's process (killed?)"})
                 return
             if kind == "rows":
@@ -206,11 +209,19 @@ class Recorder:
                                  **data}), block=True)
             self._put(("close", None), block=True)
         finally:
-            self._queue.put(None)
-            self._feeder.join(timeout=60.0)
+            self._stop_feeder()
             code = self._process.wait(timeout=60.0)
         if code != 0 or self._feed_error is not None:
             raise DataError(f"{self.path}: the recorder process failed (exit code {code})")
+
+    def _stop_feeder(self) -> None:
+        while self._feeder.is_alive():
+            try:
+                self._queue.put(None, timeout=0.2)
+                break
+            except queue.Full:
+                continue
+        self._feeder.join(timeout=60.0)
 
     def _feed(self) -> None:
         pipe = self._pipe
@@ -235,13 +246,17 @@ class Recorder:
             self.dropped += len(batch)
 
     def _put(self, item: tuple[str, Any], block: bool) -> bool:
-        if self._feed_error is not None or self._process.poll() is not None:
-            raise DataError(f"{self.path}: the recorder process died "
-                            f"(exit code {self._process.poll()})")
-        try:
-            self._queue.put(item, block=block, timeout=30.0 if block else None)
-            return True
-        except queue.Full:
-            if block:
-                raise DataError(f"{self.path}: the recorder stopped taking samples") from None
-            return False
+        """Queue an item; False if the queue is full and `block` is off."""
+        deadline = time.monotonic() + 30.0
+        while True:
+            if self._feed_error is not None or self._process.poll() is not None:
+                raise DataError(f"{self.path}: the recorder process died "
+                                f"(exit code {self._process.poll()})")
+            try:
+                self._queue.put(item, block=block, timeout=0.2 if block else None)
+                return True
+            except queue.Full:
+                if not block:
+                    return False
+                if time.monotonic() > deadline:
+                    raise DataError(f"{self.path}: the recorder stopped taking samples") from None

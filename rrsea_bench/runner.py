@@ -22,7 +22,7 @@ from rrsea_bench import __version__
 from rrsea_bench.analysis import ANALYSES, Analysis, analyze
 from rrsea_bench.control import CascadePI, Commander, SetpointMode
 from rrsea_bench.errors import ConfigError
-from rrsea_bench.hal import BackendOptions, create_backend
+from rrsea_bench.hal import Backend, BackendOptions, create_backend
 from rrsea_bench.loop import ControlLoop, ProgressCallback
 from rrsea_bench.model import SpringModel
 from rrsea_bench.params import ActuatorParams
@@ -67,10 +67,11 @@ def reference_signal(protocol: Protocol, params: ActuatorParams) -> Signal:
     return dataclasses.replace(signal_, value=beta)
 
 
-def run_protocol(protocol: Protocol, params: ActuatorParams, backend_name: str, out_dir: Path,
+def run_protocol(protocol: Protocol, params: ActuatorParams, backend: str | Backend, out_dir: Path,
                  *, seed: int = 0, bench_path: Path | None = None,
                  progress: ProgressCallback | None = None) -> RunResult:
-    """Run `protocol` on a backend; write run.mcap, metrics.json and plots into out_dir.
+    """Run `protocol` on a backend (a registered name, or an instance made with
+    `backend_options`); write run.mcap, metrics.json and plots into out_dir.
 
     Whatever ends the run, the drive is deactivated (zero current) and the log is finished
     with the reason before the exception goes on.
@@ -80,10 +81,9 @@ def run_protocol(protocol: Protocol, params: ActuatorParams, backend_name: str, 
         raise ConfigError(f"{protocol.path}: 'analysis' = {spec.analysis!r} is not one of: "
                           f"{', '.join(ANALYSES)}")
     reference = reference_signal(protocol, params)
-    options = BackendOptions(params=params, fixture=spec.fixture,
-                             fixture_options=dict(spec.fixture_options), seed=seed,
-                             bench_path=bench_path)
-    backend = create_backend(backend_name, options)
+    if isinstance(backend, str):
+        backend = create_backend(backend, backend_options(protocol, params, seed, bench_path))
+    backend_name = backend.name
     out_dir.mkdir(parents=True, exist_ok=True)
     mcap_path = out_dir / "run.mcap"
     recorder = Recorder(
@@ -120,6 +120,14 @@ def run_protocol(protocol: Protocol, params: ActuatorParams, backend_name: str, 
     (out_dir / "metrics.json").write_text(json.dumps(analysis.to_dict(), indent=2) + "\n")
     plots = plot_run(log, analysis, out_dir)
     return RunResult(out_dir, mcap_path, analysis, plots, wall_s, loop.tick * dt_s)
+
+
+def backend_options(protocol: Protocol, params: ActuatorParams, seed: int = 0,
+                    bench_path: Path | None = None) -> BackendOptions:
+    """What a backend needs to run `protocol`: parameters, fixture, seed, bench file."""
+    return BackendOptions(params=params, fixture=protocol.spec.fixture,
+                          fixture_options=dict(protocol.spec.fixture_options), seed=seed,
+                          bench_path=bench_path)
 
 
 @contextlib.contextmanager

@@ -27,7 +27,7 @@ class SimClock(Clock):
         self._backend = backend
 
     def now(self) -> float:
-        return self._backend.plant.t_s
+        return self._backend.time_s
 
     def sleep_until(self, t_s: float) -> None:
         self._backend.advance_to(t_s)
@@ -52,22 +52,30 @@ class SimBackend(Backend):
         self._noise_i = 0
         fixture = make_fixture(options.fixture, dict(options.fixture_options))
         self.plant = Plant(p, fixture)
-        self._pending: deque[Command] = deque()
+        # (time it takes effect, command); half a plant step of slack absorbs rounding.
+        self._pending: deque[tuple[float, Command]] = deque()
+        self.delay_s = p.sim.loop_delay_samples * self.tick_s - 0.5 * self.dt_s
         self._active_command = ZERO_CURRENT
+        self._steps = 0
 
     def clock(self) -> Clock:
         return SimClock(self)
 
     def advance_to(self, t_s: float) -> None:
-        """Integrate the plant to t_s, one tick of commands at a time."""
-        plant = self.plant
-        n_steps = round((t_s - plant.t_s) / self.dt_s)
-        steps_per_tick = self.sim.substeps
-        for i in range(n_steps):
-            if i % steps_per_tick == 0 and len(self._pending) > self.sim.loop_delay_samples:
-                self._active_command = self._pending.popleft()
+        """Integrate the plant to t_s; a command acts from `loop_delay_samples` ticks after
+        it was written."""
+        plant, pending, dt = self.plant, self._pending, self.dt_s
+        for _ in range(round((t_s - self.time_s) / dt)):
+            while pending and pending[0][0] <= self.time_s:
+                self._active_command = pending.popleft()[1]
             c = self._active_command
-            plant.step(self.dt_s, c.mode, c.current_a, c.velocity_rad_s, c.position_rad)
+            plant.step(dt, c.mode, c.current_a, c.velocity_rad_s, c.position_rad)
+            self._steps += 1
+
+    @property
+    def time_s(self) -> float:
+        """Simulated time, counted in whole plant steps so that it never drifts."""
+        return self._steps * self.dt_s
 
     def _on_configure(self) -> None:
         self._pending.clear()
@@ -87,7 +95,7 @@ class SimBackend(Backend):
                 sensor = round(sensor / res) * res
         n = plant.n
         return State(
-            t_s=plant.t_s,
+            t_s=self.time_s,
             motor_angle_rad=n * plant.theta,
             motor_velocity_rad_s=n * plant.theta_dot,
             motor_current_a=plant.current_a + self._gauss() * self.sim.current_noise_a,
@@ -97,7 +105,7 @@ class SimBackend(Backend):
         )
 
     def _write(self, command: Command) -> None:
-        self._pending.append(command)
+        self._pending.append((self.time_s + self.delay_s, command))
 
     def _on_deactivate(self) -> None:
         # Deactivation is immediate, not delayed: the drive's enable line drops now.

@@ -1,0 +1,46 @@
+"""Test helpers: drive the simulated backend tick by tick, open loop or through the cascade PI."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from rrsea_bench.control import CascadePI, Commander, SetpointMode
+from rrsea_bench.hal import BackendOptions, Command, State, create_backend
+from rrsea_bench.model import SpringModel
+from rrsea_bench.params import ActuatorParams
+
+
+def with_sim(params: ActuatorParams, **changes: object) -> ActuatorParams:
+    return dataclasses.replace(params, sim=dataclasses.replace(params.sim, **changes))
+
+
+def drive(params: ActuatorParams, commands: list[Command], seed: int = 0) -> list[State]:
+    """Write commands[k] at tick k (or keep the last), returning the state read each tick."""
+    b = create_backend("sim", BackendOptions(params=params, seed=seed))
+    clock, dt = b.clock(), 1.0 / params.controller.loop_rate_hz
+    states = []
+    with b:
+        for k, cmd in enumerate(commands):
+            clock.sleep_until(k * dt)
+            states.append(b.read())
+            if cmd is not None:
+                b.write(cmd)
+    return states
+
+
+def torque_loop(params: ActuatorParams, reference: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Cascade PI on the sim: (torque sensor, spring estimate) per tick."""
+    b = create_backend("sim", BackendOptions(params=params))
+    commander = Commander(CascadePI(params.controller, params.drive,
+                                    SpringModel.from_params(params.spring)), params.drive.belt_ratio)
+    clock = b.clock()
+    sensor, model = np.empty(reference.size), np.empty(reference.size)
+    with b:
+        for k, tau_d in enumerate(reference):
+            clock.sleep_until(k * 1e-3)
+            s = b.read()
+            b.write(commander.command(SetpointMode.TORQUE, float(tau_d), s))
+            sensor[k], model[k] = s.sensor_torque_nm, commander.controller.tau_model_nm
+    return sensor, model

@@ -1,0 +1,194 @@
+"""Run logs: what the plain mcap reader sees, and what survives a run that ends badly."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
+
+from rrsea_bench.errors import DataError
+from rrsea_bench.hal import BackendOptions, State
+from rrsea_bench.model import SpringModel
+from rrsea_bench.params import load_params
+from rrsea_bench.protocol import load_protocol
+from rrsea_bench.recording import STATE_FIELD_NAMES, Recorder
+from rrsea_bench.runlog import load_run
+from rrsea_bench.runner import RunResult, backend_options, run_protocol
+from sim_backend.backend import SimBackend
+
+
+def plain_read(path: Path) -> tuple[list[object], list[dict[str, object]], dict[str, dict[str, str]]]:
+    """Samples, events and metadata through the mcap library alone."""
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        states = [(m.sequence, m.log_time, d) for _, _, m, d in
+                  reader.iter_decoded_messages(topics=["/sea/state"])]
+        events = [json.loads(m.data) for _, _, m in reader.iter_messages(topics=["/sea/events"])]
+        metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+    return states, events, metadata
+
+
+def finished(path: Path) -> bool:
+    """True once the file has its summary section: the writer called finish()."""
+    with open(path, "rb") as f:
+        try:
+            return make_reader(f).get_summary() is not None
+        except Exception:
+            return False
+
+
+class FailingSim(SimBackend):
+    """The simulated bench, with an exception raised from its read at a given time."""
+
+    def __init__(self, options: BackendOptions, at_s: float, error: BaseException) -> None:
+        super().__init__(options)
+        self.at_s, self.error = at_s, error
+
+    def _read(self) -> State:
+        state = super()._read()
+        if state.t_s >= self.at_s - 1e-9:
+            raise self.error
+        return state
+
+
+def test_plain_mcap_reader_decodes_every_tick(quasi_static_run: RunResult) -> None:
+    states, events, metadata = plain_read(quasi_static_run.mcap_path)
+    assert [s[0] for s in states] == list(range(len(states)))  # sequence = tick, none missing
+    assert len(states) == 40500
+    times = np.array([s[1] for s in states])
+    assert np.all(np.diff(times) == 1_000_000)  # log_time steps by one 1 kHz tick
+    first = states[100][2]
+    assert first.tick == 100 and first.t_s == pytest.approx(0.1)
+    assert set(STATE_FIELD_NAMES) <= {f.name for f in first.DESCRIPTOR.fields}
+    assert [e["kind"] for e in events] == ["phase", "phase", "end"]
+    assert events[-1]["reason"] == "completed" and events[-1]["samples"] == 40500
+    run = metadata["run"]
+    assert run["protocol"] == "quasi_static" and run["backend"] == "sim"
+    assert run["configuration"] == "high" and run["seed"] == "1"
+    assert {"version", "git_commit", "started_utc"} <= set(run)
+    assert metadata["parameters"]["spring.offset_deg"] == "0.0"
+
+
+def test_attachments_hold_the_protocol_and_parameter_files(quasi_static_run: RunResult) -> None:
+    log = load_run(quasi_static_run.mcap_path)
+    assert b'name = "quasi_static"' in log.attachments["protocol/quasi_static.toml"]
+    assert b"[configurations.high]" in log.attachments["calib/rrseans_prototype.toml"]
+    assert log.config["params"]["configuration_name"] == "high"
+
+
+def test_metrics_json_is_computed_from_the_recorded_samples(quasi_static_run: RunResult) -> None:
+    states, _, _ = plain_read(quasi_static_run.mcap_path)
+    swept = [d for _, _, d in states if d.phase >= 1]
+    beta = np.array([d.deflection_rad for d in swept])
+    sensor = np.array([d.tau_sensor_nm for d in swept])
+    model = SpringModel.from_params(load_params("high").spring)
+    rms = math.sqrt(np.mean((sensor - model.torque_nm(beta)) ** 2))
+    written = json.loads((quasi_static_run.out_dir / "metrics.json").read_text())
+    assert written["metrics"]["rms_error_nm"] == pytest.approx(rms, rel=1e-12)
+    assert written["outcome"] == "PASS"
+
+
+@pytest.mark.parametrize(("error", "reason"), [
+    (RuntimeError("injected"), "RuntimeError: injected"),
+    (KeyboardInterrupt(), "interrupted (Ctrl-C)"),
+])
+def test_an_aborted_run_keeps_every_sample_before_the_abort_and_the_reason(
+        tmp_path: Path, short_protocol: Path, error: BaseException, reason: str) -> None:
+    protocol, params = load_protocol(short_protocol), load_params("medium")
+    backend = FailingSim(backend_options(protocol, params), at_s=1.5, error=error)
+    with pytest.raises(type(error)):
+        run_protocol(protocol, params, backend, tmp_path)
+    states, events, _ = plain_read(tmp_path / "run.mcap")
+    assert [s[0] for s in states] == list(range(1500))  # ticks 0 .. 1499, the last before 1.5 s
+    end = events[-1]
+    assert end["kind"] == "end" and end["reason"] == reason
+    assert end["ticks"] == 1500 and end["samples"] == 1500
+    assert end["last_command"] == {"mode": 1, "current_a": 0.0, "velocity_rad_s": 0.0,
+                                   "position_rad": 0.0}
+    assert backend.last_command is not None and backend.last_command.current_a == 0.0
+
+
+def _start_cli_run(tmp_path: Path) -> tuple[subprocess.Popen[bytes], Path]:
+    protocol = tmp_path / "slow.toml"
+    protocol.write_text((Path(__file__).parent / "data" / "slow_quasi_static.toml").read_text())
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "rrsea_bench.cli", "run", str(protocol),
+                             "--out", str(out), "--quiet"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    mcap = out / "run.mcap"
+    deadline = time.monotonic() + 60
+    while not (mcap.exists() and mcap.stat().st_size > 200_000):  # a few flushes in
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, "run did not start writing"
+        time.sleep(0.05)
+    return proc, mcap
+
+
+@pytest.mark.parametrize(("sig", "reason"), [(signal.SIGINT, "interrupted (Ctrl-C)"),
+                                             (signal.SIGTERM, "Terminated: SIGTERM")])
+def test_a_signal_ends_the_cli_run_safely(tmp_path: Path, sig: int, reason: str) -> None:
+    proc, mcap = _start_cli_run(tmp_path)
+    proc.send_signal(sig)
+    _, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 3
+    lines = stderr.decode().strip().splitlines()
+    assert len(lines) == 1 and "interrupted" in lines[0] and "run.mcap" in lines[0]
+    assert finished(mcap)
+    states, events, _ = plain_read(mcap)
+    assert len(states) > 1000
+    assert [s[0] for s in states] == list(range(len(states)))
+    assert events[-1]["reason"] == reason
+    assert events[-1]["last_command"]["current_a"] == 0.0
+
+
+def test_a_killed_run_still_leaves_a_finished_log(tmp_path: Path) -> None:
+    proc, mcap = _start_cli_run(tmp_path)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=10)
+    deadline = time.monotonic() + 30
+    while not finished(mcap):  # the writer notices, writes the end and finishes the file
+        assert time.monotonic() < deadline, "log never finished"
+        time.sleep(0.1)
+    states, events, _ = plain_read(mcap)
+    assert len(states) > 1000
+    assert [s[0] for s in states] == list(range(len(states)))
+    assert "lost the run's process" in events[-1]["reason"]
+
+
+def test_a_real_time_recorder_drops_and_counts_when_the_writer_falls_behind(tmp_path: Path) -> None:
+    rec = Recorder(tmp_path / "r.mcap", metadata={}, attachments={}, config={},
+                   queue_batches=1, drop_when_full=True)
+    ints = {"tick", "phase", "setpoint_mode", "command_mode", "faults"}
+    for k in range(50_000):  # far faster than the writer takes them
+        rec.state(tuple(k if n == "tick" else k * 1e-3 if n == "t_s" else 0 if n in ints else 0.5
+                        for n in STATE_FIELD_NAMES))
+    rec.close("completed")
+    states, events, _ = plain_read(tmp_path / "r.mcap")
+    end = events[-1]
+    assert end["dropped_samples"] > 0
+    assert end["samples"] + end["dropped_samples"] == 50_000
+    assert len(states) == end["samples"]
+
+
+def test_a_dead_writer_is_an_error_not_a_hang(tmp_path: Path) -> None:
+    rec = Recorder(tmp_path / "r.mcap", metadata={}, attachments={}, config={})
+    rec.state(("not a tick",) * len(STATE_FIELD_NAMES))  # the writer cannot encode this
+    with pytest.raises(DataError, match="recorder process"):
+        rec.close("completed")
+
+
+def test_load_run_names_the_file_it_cannot_read(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"\x89MCAP0\r\n" + b"garbage" * 20)
+    with pytest.raises(DataError, match=r"bad.mcap: not a readable MCAP run log"):
+        load_run(bad)
