@@ -11,12 +11,22 @@ import dataclasses
 import tomllib
 import types
 import typing
+from importlib import resources
 from pathlib import Path
 from typing import Any, TypeVar
 
 from rrsea_bench.errors import ConfigError
 
 T = TypeVar("T")
+
+
+def data_dir(name: str) -> Path:
+    """The shipped `protocols` or `calib` folder: package data when installed, else the
+    folder beside the package in a source checkout (as with `python -m` from the repo)."""
+    try:
+        return Path(str(resources.files(f"rrsea_bench.{name}")))
+    except ModuleNotFoundError:
+        return Path(__file__).resolve().parent.parent / name
 
 
 def read_toml(path: Path) -> dict[str, Any]:

@@ -9,11 +9,10 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from rrsea_bench.config import field, from_table, read_toml
+from rrsea_bench.config import data_dir, field, from_table, read_toml
 from rrsea_bench.errors import ConfigError
 
 PROTOTYPE = "rrseans_prototype"
@@ -152,7 +151,7 @@ class ActuatorParams:
 
 
 def builtin_calib_dir() -> Path:
-    return Path(str(resources.files("rrsea_bench.calib")))
+    return data_dir("calib")
 
 
 def builtin_configurations() -> list[str]:

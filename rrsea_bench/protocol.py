@@ -9,14 +9,13 @@ configuration (clipped to `working_space_fraction` of the element's deflection l
 from __future__ import annotations
 
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
 
-from rrsea_bench.config import field, from_table, read_toml
+from rrsea_bench.config import data_dir, field, from_table, read_toml
 from rrsea_bench.control import SetpointMode
 from rrsea_bench.errors import ConfigError
 from rrsea_bench.metrics import Limit
@@ -143,7 +142,7 @@ class Protocol:
 
 
 def builtin_protocol_dir() -> Path:
-    return Path(str(resources.files("rrsea_bench.protocols")))
+    return data_dir("protocols")
 
 
 def builtin_protocols() -> list[str]:

@@ -26,6 +26,8 @@ from rrsea_bench.runlog import load_run
 from rrsea_bench.runner import RunResult, backend_options, run_protocol
 from sim_backend.backend import SimBackend
 
+CLI = str(Path(sys.executable).with_name("rrsea-bench"))
+
 
 def plain_read(path: Path) -> tuple[list[object], list[dict[str, object]], dict[str, dict[str, str]]]:
     """Samples, events and metadata through the mcap library alone."""
@@ -122,7 +124,7 @@ def _start_cli_run(tmp_path: Path) -> tuple[subprocess.Popen[bytes], Path]:
     protocol = tmp_path / "slow.toml"
     protocol.write_text((Path(__file__).parent / "data" / "slow_quasi_static.toml").read_text())
     out = tmp_path / "run"
-    proc = subprocess.Popen([sys.executable, "-m", "rrsea_bench.cli", "run", str(protocol),
+    proc = subprocess.Popen([CLI, "run", str(protocol),
                              "--out", str(out), "--quiet"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     mcap = out / "run.mcap"
