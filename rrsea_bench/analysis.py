@@ -7,9 +7,24 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+from numpy.typing import NDArray
+
 from rrsea_bench.config import from_table
 from rrsea_bench.errors import DataError
-from rrsea_bench.metrics import Limit, quasi_static
+from rrsea_bench.metrics import (
+    DEG,
+    Limit,
+    bandwidth_hz,
+    collision_recovery,
+    frequency_response,
+    interaction,
+    quasi_static,
+    sine_fit,
+    step_response,
+    tracking,
+    whole_periods,
+)
 from rrsea_bench.model import SpringModel
 from rrsea_bench.params import ActuatorParams
 from rrsea_bench.runlog import RunLog
@@ -23,7 +38,113 @@ def _quasi_static(log: RunLog, params: ActuatorParams) -> dict[str, float]:
                         SpringModel.from_params(params.spring))
 
 
-ANALYSES: dict[str, Analyzer] = {"quasi_static": _quasi_static}
+def level_names(count: int) -> list[str]:
+    """Names of a protocol's excitation levels: low/high for two, else level_1, level_2, ..."""
+    return ["low", "high"] if count == 2 else [f"level_{i + 1}" for i in range(count)]
+
+
+def chirp_responses(log: RunLog, params: ActuatorParams
+                    ) -> list[tuple[str, NDArray[np.float64], NDArray[np.complex128], NDArray[np.float64]]]:
+    """Per bias level: (name, f, H1, γ²) from the commanded setpoint to the torque sensor,
+    over whole chirp periods after the lead-in and the first period."""
+    return [(name, *frequency_response(u, y, fs, period))
+            for name, u, y, _, fs, period in _chirp_levels(log, params)]
+
+
+def _chirp_levels(log: RunLog, params: ActuatorParams
+                  ) -> list[tuple[str, NDArray[np.float64], NDArray[np.float64], float, float, int]]:
+    """Per bias level: name, input, output, mean deflection, sample rate, period in samples."""
+    exc = _excitation(log)
+    fs = params.controller.loop_rate_hz
+    period = round(exc["period_s"] * fs)
+    out = []
+    for i, name in enumerate(level_names(len(exc["biases"]))):
+        s = log.samples[log.samples.phase == i + 1]
+        first = round(exc["lead_s"] * fs) + period
+        usable = (len(s) - first) // period * period
+        if usable < 2 * period:
+            raise DataError(f"{log.path}: level '{name}' holds fewer than two whole chirp periods")
+        u = s.setpoint.to_numpy()[first:first + usable]
+        y = s.tau_sensor_nm.to_numpy()[first:first + usable]
+        beta = float(s.deflection_rad.to_numpy()[first:first + usable].mean())
+        out.append((name, u, y, beta, fs, period))
+    return out
+
+
+def _frequency_response(log: RunLog, params: ActuatorParams) -> dict[str, float]:
+    metrics: dict[str, float] = {}
+    exc = _excitation(log)
+    model = SpringModel.from_params(params.spring)
+    for name, u, y, beta, fs, period in _chirp_levels(log, params):
+        f, h, coh = frequency_response(u, y, fs, period)
+        for key, value in bandwidth_hz(f, h, coh, exc["exact_f0_hz"], exc["exact_f1_hz"]).items():
+            metrics[f"{key}_{name}" if key != "bandwidth_hz" else f"bandwidth_{name}_hz"] = value
+        metrics[f"stiffness_{name}_nm_per_deg"] = float(model.stiffness_nm_per_rad(beta)) * DEG
+    return metrics
+
+
+def _tracking(log: RunLog, params: ActuatorParams) -> dict[str, float]:
+    exc = _excitation(log)
+    s = log.samples[log.samples.phase >= 1]
+    t, desired = s.t_s.to_numpy(), s.tau_desired_nm.to_numpy()
+    args = (exc["frequency_hz"], exc["amplitude"])
+    metrics = tracking(t, desired, s.tau_model_nm.to_numpy(), *args)
+    sensor = tracking(t, desired, s.tau_sensor_nm.to_numpy(), *args)
+    metrics.update({f"sensor_{k}": v for k, v in sensor.items()})
+    return metrics
+
+
+def _steps(log: RunLog, params: ActuatorParams) -> dict[str, float]:
+    exc = _excitation(log)
+    metrics: dict[str, float] = {}
+    for i, level in enumerate(exc["levels"]):
+        s = log.samples[log.samples.phase == i + 1]
+        up = s[s.t_s < s.t_s.iloc[0] + exc["hold_s"] - 1e-9]
+        for key, value in step_response(up.t_s.to_numpy(), up.tau_model_nm.to_numpy(), level).items():
+            metrics[f"{key}_{level:g}nm"] = value
+        final_sensor = up.tau_sensor_nm.to_numpy()[int(0.8 * len(up)):].mean()
+        metrics[f"sensor_steady_state_error_nm_{level:g}nm"] = float(final_sensor - level)
+    return metrics
+
+
+def _collision(log: RunLog, params: ActuatorParams) -> dict[str, float]:
+    release = float(log.config["protocol"]["fixture_options"]["release_s"])
+    s = log.samples[log.samples.phase >= 1]
+    desired = s.tau_desired_nm.to_numpy()
+    error = s.tau_model_nm.to_numpy() - desired
+    return collision_recovery(s.t_s.to_numpy(), error, release, float(np.median(desired)))
+
+
+def _interaction(log: RunLog, params: ActuatorParams) -> dict[str, float]:
+    options = log.config["protocol"]["fixture_options"]
+    frequency = float(options["motion_frequency_hz"])
+    s = log.samples[log.samples.phase >= 1]
+    t = s.t_s.to_numpy()
+    keep = whole_periods(t, frequency)
+    s = s[keep]
+    desired = float(np.nan_to_num(s.tau_desired_nm.to_numpy(), nan=0.0).mean())
+    beta_d = float(SpringModel.from_params(params.spring).deflection_rad(desired))
+    metrics = interaction(s.tau_sensor_nm.to_numpy(), s.deflection_rad.to_numpy(), desired, beta_d)
+    phasor = sine_fit(s.t_s.to_numpy(), s.outer_angle_rad.to_numpy(), frequency)
+    metrics["motion_amplitude_deg"] = abs(phasor) / DEG
+    metrics["motion_frequency_hz"] = frequency
+    return metrics
+
+
+def _excitation(log: RunLog) -> dict[str, Any]:
+    if "excitation" not in log.config:
+        raise DataError(f"{log.path}: no excitation recorded on /sea/config")
+    return log.config["excitation"]
+
+
+ANALYSES: dict[str, Analyzer] = {
+    "quasi_static": _quasi_static,
+    "frequency_response": _frequency_response,
+    "tracking": _tracking,
+    "steps": _steps,
+    "collision": _collision,
+    "interaction": _interaction,
+}
 
 
 @dataclass

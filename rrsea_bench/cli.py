@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import sys
 from pathlib import Path
@@ -18,12 +19,15 @@ except ImportError:  # pragma: no cover - older typer on click
     from click import exceptions as click_errors  # type: ignore[no-redef]
 
 from rrsea_bench import __version__
+from rrsea_bench.analysis import analyze as analyze_log
 from rrsea_bench.errors import BenchError, RunAborted
 from rrsea_bench.hal import available_backends, create_backend
 from rrsea_bench.params import builtin_configurations, load_params
+from rrsea_bench.plots import plot_run
 from rrsea_bench.protocol import builtin_protocols, load_protocol
 from rrsea_bench.runlog import load_run, summarize
 from rrsea_bench.runner import Terminated, backend_options, default_out_dir, run_protocol
+from rrsea_bench.suite import run_all
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Bench tests and data acquisition for rotary series elastic actuators.")
@@ -50,7 +54,10 @@ def run(
     bench: Annotated[Path | None, typer.Option(help="bench file (hardware backends)")] = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="no progress bar")] = False,
 ) -> None:
-    """Run one protocol and write run.mcap, metrics.json and plots to the run folder."""
+    """Run one protocol (or `all`) and write run.mcap, metrics.json and plots to the run folder."""
+    if protocol == "all":
+        _run_all(backend, out, seed, quiet)
+        return
     try:
         proto = load_protocol(protocol)
         params = load_params(config)
@@ -75,6 +82,62 @@ def run(
                   f"({result.sim_s:.1f} s simulated in {result.wall_s:.1f} s, "
                   f"{result.real_time_factor:.0f}x)", highlight=False)
     if result.analysis.outcome != "PASS":
+        raise typer.Exit(EXIT_FAIL)
+
+
+def _run_all(backend: str, out: Path | None, seed: int, quiet: bool) -> None:
+    out_dir = out or default_out_dir("all")
+    try:
+        with Progress(TextColumn("[bold]{task.description}"), BarColumn(),
+                      TextColumn("{task.completed}/{task.total}"), TimeRemainingColumn(),
+                      console=err_console, disable=quiet, transient=True) as bar:
+            task = bar.add_task("suite", total=1)
+
+            def progress(label: str, done: int, total: int) -> None:
+                bar.update(task, description=label, completed=done, total=total)
+
+            suite = run_all(out_dir, backend=backend, seed=seed, progress=progress)
+    except (KeyboardInterrupt, Terminated):
+        raise _fail(f"interrupted; finished runs are in {out_dir}", EXIT_ABORTED) from None
+    except RunAborted as e:
+        raise _fail(f"run aborted: {e}; logs in {out_dir}", EXIT_ABORTED) from None
+    except BenchError as e:
+        raise _fail(str(e)) from None
+    table = Table("paper's figure", "config", "paper", "ours", "ratio", box=None)
+    for row in suite.comparison:
+        ratio = f"{row['ratio']:.2f}" + (" [yellow]>2x[/]" if row["beyond_factor_2"] else "")
+        table.add_row(f"{row['protocol']}: {row['what']}", row["config"],
+                      f"{row['paper']:g} {row['unit']}", f"{row['ours']:.3g} {row['unit']}", ratio)
+    console.print(table)
+    for t in suite.trends:
+        mark = "[green]holds[/]" if t["holds"] else "[red]does not hold[/]"
+        console.print(f"{mark}: {t['claim']} ({t['evidence']})", highlight=False)
+    verdict = "PASS" if suite.all_passed else "FAIL"
+    console.print(f"[bold]{verdict}[/]  {out_dir}/summary.md  ({suite.sim_s:.0f} s simulated)",
+                  highlight=False)
+    if not suite.all_passed:
+        raise typer.Exit(EXIT_FAIL)
+
+
+@app.command()
+def analyze(log: Annotated[Path, typer.Argument(help="a run.mcap file")],
+            out: Annotated[Path | None, typer.Option(help="where to write metrics.json "
+                                                     "(default: beside the log)")] = None,
+            plots: Annotated[bool, typer.Option(help="redraw the run's plots too")] = True) -> None:
+    """Recompute metrics.json (and the plots) of a run from its log alone."""
+    try:
+        run_log = load_run(log)
+        analysis = analyze_log(run_log)
+    except BenchError as e:
+        raise _fail(str(e)) from None
+    out_dir = out or log.parent
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "metrics.json").write_text(json.dumps(analysis.to_dict(), indent=2) + "\n")
+    if plots:
+        plot_run(run_log, analysis, out_dir)
+    _print_metrics(analysis.to_dict())
+    console.print(f"[bold]{analysis.outcome}[/]  {out_dir / 'metrics.json'}", highlight=False)
+    if analysis.outcome != "PASS":
         raise typer.Exit(EXIT_FAIL)
 
 

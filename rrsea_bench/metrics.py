@@ -93,3 +93,173 @@ def _branch_gap(beta: NDArray[np.float64], tau: NDArray[np.float64], rising: NDA
     grid = np.linspace(lo, hi, bins)
     gap = np.interp(grid, up_x, up_y) - np.interp(grid, dn_x, dn_y)
     return float(np.mean(np.abs(gap)) / 2.0)
+
+
+def sine_fit(t: NDArray[np.float64], x: NDArray[np.float64], frequency_hz: float) -> complex:
+    """Least-squares phasor of x at frequency_hz (with an offset): amplitude and phase."""
+    w = 2.0 * np.pi * frequency_hz * t
+    basis = np.column_stack([np.sin(w), np.cos(w), np.ones_like(t)])
+    (a, b, _), *_ = np.linalg.lstsq(basis, x, rcond=None)
+    return complex(a, b)  # a·sin + b·cos = |z|·sin(w + angle(z))
+
+
+def whole_periods(t: NDArray[np.float64], frequency_hz: float, skip: int = 1) -> NDArray[np.bool_]:
+    """Mask of the samples in whole periods after dropping the first `skip`."""
+    period = 1.0 / frequency_hz
+    elapsed = t - t[0]
+    n = int(np.floor(elapsed[-1] / period + 1e-9))
+    return (elapsed >= skip * period - 1e-9) & (elapsed < n * period - 1e-9)
+
+
+def tracking(t: ArrayLike, desired: ArrayLike, measured: ArrayLike, frequency_hz: float,
+             amplitude: float) -> dict[str, float]:
+    """Sine tracking: RMS error over whole periods after the first, max error, gain, phase."""
+    t, d, y = (np.asarray(a, dtype=float) for a in (t, desired, measured))
+    keep = whole_periods(t, frequency_hz)
+    if keep.sum() < 10:
+        raise DataError("tracking analysis: less than two whole periods recorded")
+    t, d, y = t[keep], d[keep], y[keep]
+    e = y - d
+    ratio = sine_fit(t, y, frequency_hz) / sine_fit(t, d, frequency_hz)
+    return {
+        "rms_error_nm": rms(e),
+        "rms_error_pct_amplitude": 100.0 * rms(e) / abs(amplitude),
+        "max_abs_error_nm": float(np.max(np.abs(e))),
+        "gain": float(abs(ratio)),
+        "phase_deg": float(np.degrees(np.angle(ratio))),
+    }
+
+
+def step_response(t: ArrayLike, measured: ArrayLike, level: float, start: float = 0.0,
+                  band: float = 0.02) -> dict[str, float]:
+    """One step from `start` to `level` at t[0]: rise 10-90 %, overshoot, settling, final value.
+
+    Final value = mean of the last 20 % of the window; settling = last entry into ±band·step.
+    """
+    t, y = np.asarray(t, dtype=float), np.asarray(measured, dtype=float)
+    t = t - t[0]
+    step = level - start
+    x = (y - start) / step  # normalised: 0 before, 1 at the target
+    final = float(np.mean(y[int(0.8 * y.size):]))
+    outside = np.flatnonzero(np.abs(y - final) > band * abs(step))
+    settling = float(t[outside[-1] + 1]) if outside.size and outside[-1] + 1 < t.size else 0.0
+    peak = float(np.max(x))
+    return {
+        "rise_time_s": _first_crossing(t, x, 0.9) - _first_crossing(t, x, 0.1),
+        "overshoot_pct": 100.0 * max(0.0, (peak * step + start - final) / step),
+        "settling_time_s": settling,
+        "final_nm": final,
+        "steady_state_error_nm": final - level,
+    }
+
+
+def _first_crossing(t: NDArray[np.float64], x: NDArray[np.float64], level: float) -> float:
+    """Time x first reaches `level`, interpolated between samples; NaN if never."""
+    above = np.flatnonzero(x >= level)
+    if not above.size:
+        return math.nan
+    i = above[0]
+    if i == 0:
+        return float(t[0])
+    return float(t[i - 1] + (level - x[i - 1]) / (x[i] - x[i - 1]) * (t[i] - t[i - 1]))
+
+
+def frequency_response(u: ArrayLike, y: ArrayLike, fs_hz: float, segment: int
+                       ) -> tuple[NDArray[np.float64], NDArray[np.complex128], NDArray[np.float64]]:
+    """H1 = S_uy / S_uu and coherence, boxcar segments of `segment` samples, no overlap.
+
+    For a periodic excitation, one period a segment makes the estimate leak-free.
+    """
+    from scipy import signal
+
+    u, y = np.asarray(u, dtype=float), np.asarray(y, dtype=float)
+    u, y = u - u.mean(), y - y.mean()
+    kw = {"fs": fs_hz, "window": "boxcar", "nperseg": segment, "noverlap": 0, "detrend": False}
+    f, s_uu = signal.welch(u, **kw)
+    _, s_uy = signal.csd(u, y, **kw)
+    _, coh = signal.coherence(u, y, **kw)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        h = s_uy / s_uu
+    return f, h, coh
+
+
+def bandwidth_hz(f: NDArray[np.float64], h: NDArray[np.complex128], coherence: NDArray[np.float64],
+                 f_min_hz: float, f_max_hz: float, min_coherence: float = 0.9) -> dict[str, float]:
+    """−3 dB bandwidth against the low-frequency gain G0, on the excited band [f_min, f_max]
+    where γ² ≥ min_coherence (harmonics of a periodic signal are coherent but not excited).
+
+    G0 is the mean |H| over the first three masked frequencies. Also the first frequency
+    where the phase crosses −90° and the resonant peak.
+    """
+    mask = (coherence >= min_coherence) & (f >= f_min_hz) & (f <= f_max_hz) & np.isfinite(h)
+    fm, hm = f[mask], h[mask]
+    if fm.size < 5:
+        raise DataError(f"frequency response: only {fm.size} frequencies with coherence ≥ {min_coherence}")
+    g0 = float(np.mean(np.abs(hm[:3])))
+    db = 20.0 * np.log10(np.abs(hm) / g0)
+    phase = np.degrees(np.unwrap(np.angle(hm)))
+    phase -= 360.0 * np.round(phase[0] / 360.0)
+    return {
+        "bandwidth_hz": _log_crossing(fm, db, -3.0),
+        "phase_90_hz": _log_crossing(fm, phase, -90.0),
+        "low_frequency_gain": g0,
+        "peak_db": float(np.max(db)),
+        "max_coherent_hz": float(fm[-1]),
+    }
+
+
+def _log_crossing(f: NDArray[np.float64], x: NDArray[np.float64], level: float) -> float:
+    """First frequency where x falls below level, interpolated on log frequency; NaN if never."""
+    below = np.flatnonzero(x < level)
+    if not below.size or below[0] == 0:
+        return math.nan
+    i = below[0]
+    lf0, lf1 = np.log10(f[i - 1]), np.log10(f[i])
+    frac = (level - x[i - 1]) / (x[i] - x[i - 1])
+    return float(10.0 ** (lf0 + frac * (lf1 - lf0)))
+
+
+def collision_recovery(t: ArrayLike, error: ArrayLike, t_release: float, desired: float,
+                       hold_s: float = 0.1) -> dict[str, float]:
+    """Recovery after an impact: from the first |e| > max(0.5 N·m, 5σ before release) until |e|
+    stays within max(0.1 N·m, 5 % of |τ_d|) for hold_s. Also peak error, ∫|e|dt and how often
+    the error left the band again after recovering (0: no chattering)."""
+    t, e = np.asarray(t, dtype=float), np.asarray(error, dtype=float)
+    before = e[(t < t_release) & (t >= t_release - 1.0)]
+    threshold = max(0.5, 5.0 * float(np.std(before))) if before.size else 0.5
+    band = max(0.1, 0.05 * abs(desired))
+    after = t >= t_release
+    hits = np.flatnonzero(after & (np.abs(e) > threshold))
+    if not hits.size:
+        raise DataError("collision analysis: no impact in the error after the release")
+    i0 = hits[0]
+    dt = float(np.median(np.diff(t)))
+    need = max(1, round(hold_s / dt))
+    inside = np.abs(e[i0:]) <= band
+    run = np.convolve(inside.astype(int), np.ones(need, dtype=int), mode="valid")
+    settled = np.flatnonzero(run == need)
+    recovery = float(t[i0 + settled[0]] - t[i0]) if settled.size else math.nan
+    exits = 0
+    if settled.size:
+        tail = inside[settled[0]:]
+        exits = int(np.count_nonzero(tail[1:] < tail[:-1]))
+    return {
+        "recovery_time_s": recovery,
+        "peak_error_nm": float(np.max(np.abs(e[i0:]))),
+        "integral_abs_error_nm_s": float(np.sum(np.abs(e[i0:])) * dt),
+        "impact_time_s": float(t[i0]),
+        "band_exits_after_recovery": float(exits),
+    }
+
+
+def interaction(torque_nm: ArrayLike, deflection_rad: ArrayLike, desired_torque_nm: float,
+                desired_deflection_rad: float) -> dict[str, float]:
+    """pHRI: RMS and max interaction torque error, RMS deflection error (degrees)."""
+    tau = np.asarray(torque_nm, dtype=float) - desired_torque_nm
+    beta = np.asarray(deflection_rad, dtype=float) - desired_deflection_rad
+    return {
+        "rms_torque_error_nm": rms(tau),
+        "max_abs_torque_error_nm": float(np.max(np.abs(tau))),
+        "rms_deflection_error_deg": rms(beta) / DEG,
+        "max_abs_deflection_error_deg": float(np.max(np.abs(beta)) / DEG),
+    }

@@ -103,13 +103,25 @@ class PlantDeviation:
 
 
 @dataclass(frozen=True, kw_only=True)
+class FixtureParams:
+    """The simulated bench's output side: handle, person, hard stop. One set for every protocol."""
+
+    handle_inertia_kg_m2: float = field(range=(1e-5, 1.0), doc="handle, output plate and sensor")
+    arm_stiffness_nm_per_rad: float = field(range=(0.0, 1e4), doc="the person's grip and arm")
+    arm_damping_nms_per_rad: float = field(range=(0.0, 1e3))
+    stop_offset_deg: float = field(range=(0.5, 90.0), doc="hard stop, from where the handle is let go")
+    contact_stiffness_nm_per_rad: float = field(range=(1.0, 1e6))
+    contact_damping_nms_per_rad: float = field(range=(0.0, 1e3))
+
+
+@dataclass(frozen=True, kw_only=True)
 class SimParams:
     """Assumptions of the simulator that the paper does not give."""
 
     substeps: int = field(range=(1, 100), doc="plant integration steps per control tick")
     coulomb_friction_nm: float = field(range=(0.0, 10.0), doc="at the inner plate")
+    unpowered_friction_nm: float = field(range=(0.0, 20.0), doc="extra drag with the drive off")
     viscous_friction_nms_per_rad: float = field(range=(0.0, 10.0), doc="at the inner plate")
-    friction_velocity_rad_s: float = field(range=(1e-5, 1.0), doc="tanh width of Coulomb")
     hysteresis_nm: float = field(range=(0.0, 5.0), doc="half-width of the spring loop")
     hysteresis_stiffness_nm_per_rad: float = field(range=(1.0, 1e6), doc="Dahl σ")
     encoder_bits: int = field(range=(8, 32))
@@ -119,6 +131,7 @@ class SimParams:
     loop_delay_samples: int = field(range=(0, 10))
     drive: DriveLoopParams = field()
     plant: PlantDeviation = field()
+    fixtures: FixtureParams = field()
 
 
 @dataclass(frozen=True, kw_only=True)

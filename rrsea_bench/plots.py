@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -11,7 +12,7 @@ matplotlib.use("Agg")  # files only; never needs a display
 import matplotlib.pyplot as plt
 import numpy as np
 
-from rrsea_bench.analysis import Analysis, params_from_log
+from rrsea_bench.analysis import Analysis, chirp_responses, params_from_log
 from rrsea_bench.metrics import DEG
 from rrsea_bench.model import SpringModel
 from rrsea_bench.runlog import RunLog
@@ -53,14 +54,84 @@ def quasi_static(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path]:
     ax_err.set_xlabel("deflection β (°)")
     ax_err.set_ylabel("sensor − model (N·m)")
     ax_err.grid(alpha=0.3)
+    return _save(fig, out_dir / "torque_deflection.png")
+
+
+
+
+def _save(fig: Any, path: Path) -> list[Path]:
     fig.tight_layout()
-    path = out_dir / "torque_deflection.png"
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return [path]
 
 
-PLOTS: dict[str, Plotter] = {"quasi_static": quasi_static}
+def bode(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path]:
+    """Magnitude and phase per torque level, coherent and excited frequencies only."""
+    exc = log.config["excitation"]
+    fig, (ax_m, ax_p) = plt.subplots(2, 1, figsize=(7.5, 7), sharex=True)
+    for name, f, h, coh in chirp_responses(log, params_from_log(log)):
+        keep = (coh >= 0.9) & (f >= exc["exact_f0_hz"]) & (f <= exc["exact_f1_hz"])
+        g0 = analysis.metrics.get(f"low_frequency_gain_{name}", 1.0)
+        bw = analysis.metrics.get(f"bandwidth_{name}_hz", float("nan"))
+        line, = ax_m.semilogx(f[keep], 20 * np.log10(np.abs(h[keep]) / g0),
+                              label=f"{name} torque: −3 dB at {bw:.1f} Hz")
+        ax_p.semilogx(f[keep], np.degrees(np.unwrap(np.angle(h[keep]))), color=line.get_color())
+        if np.isfinite(bw):
+            ax_m.axvline(bw, color=line.get_color(), ls=":", lw=1)
+    ax_m.axhline(-3.0, color="k", lw=0.8, ls="--")
+    ax_m.set_ylabel("|H| / G0 (dB)")
+    ax_m.set_title(_title(log))
+    ax_m.legend()
+    ax_m.grid(alpha=0.3, which="both")
+    ax_p.set_ylabel("phase (°)")
+    ax_p.set_xlabel("frequency (Hz)")
+    ax_p.grid(alpha=0.3, which="both")
+    return _save(fig, out_dir / "bode.png")
+
+
+def time_traces(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path]:
+    """Desired, spring-estimated and sensor torque, the error, and the angles over the run."""
+    s = log.samples
+    t = s.t_s.to_numpy()
+    fig, (ax, ax_e, ax_a) = plt.subplots(3, 1, figsize=(8, 8), sharex=True,
+                                         gridspec_kw={"height_ratios": [3, 1.4, 1.4]})
+    desired = s.tau_desired_nm.to_numpy()
+    if np.isfinite(desired).any():
+        ax.plot(t, desired, "k--", lw=1.2, label="desired τ_d")
+    ax.plot(t, s.tau_model_nm, lw=1.0, label="spring estimate τ_e(β)")
+    ax.plot(t, s.tau_sensor_nm, lw=0.8, alpha=0.8, label="torque sensor")
+    ax.set_ylabel("torque (N·m)")
+    ax.set_title(_title(log))
+    ax.legend(loc="upper right", fontsize=8)
+    ax.grid(alpha=0.3)
+    reference = np.nan_to_num(desired, nan=0.0)
+    ax_e.plot(t, s.tau_model_nm - reference, lw=0.8, label="spring estimate − desired")
+    ax_e.plot(t, s.tau_sensor_nm - reference, lw=0.8, alpha=0.7, label="sensor − desired")
+    ax_e.set_ylabel("error (N·m)")
+    ax_e.legend(loc="upper right", fontsize=8)
+    ax_e.grid(alpha=0.3)
+    ax_a.plot(t, np.degrees(s.deflection_rad), lw=0.9, label="deflection β")
+    ax_a.plot(t, np.degrees(s.outer_angle_rad), lw=0.9, label="output q")
+    ax_a.set_ylabel("angle (°)")
+    ax_a.set_xlabel("time (s)")
+    ax_a.legend(loc="upper right", fontsize=8)
+    ax_a.grid(alpha=0.3)
+    _annotate(ax, analysis)
+    return _save(fig, out_dir / "traces.png")
+
+
+def _annotate(ax: Any, analysis: Analysis) -> None:
+    keys = [k for k in analysis.metrics if "rms" in k or "recovery" in k or "overshoot" in k][:4]
+    text = "\n".join(f"{k} = {analysis.metrics[k]:.3g}" for k in keys)
+    if text:
+        ax.text(0.01, 0.03, text, transform=ax.transAxes, fontsize=8, va="bottom",
+                bbox={"facecolor": "white", "alpha": 0.8, "edgecolor": "0.8"})
+
+
+PLOTS: dict[str, Plotter] = {"quasi_static": quasi_static, "frequency_response": bode,
+                             "tracking": time_traces, "steps": time_traces,
+                             "collision": time_traces, "interaction": time_traces}
 
 
 def plot_run(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path]:

@@ -8,6 +8,8 @@ configuration (clipped to `working_space_fraction` of the element's deflection l
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
@@ -49,6 +51,10 @@ class Excitation:
     def samples(self, t: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.int32]]:
         raise NotImplementedError
 
+    def describe(self) -> dict[str, Any]:
+        """What an analysis needs to know of the excitation, recorded with the run."""
+        return {"kind": self.kind, **dataclasses.asdict(self)}  # type: ignore[call-overload]
+
 
 @dataclass(frozen=True, kw_only=True)
 class Triangle(Excitation):
@@ -89,7 +95,102 @@ class Sine(Excitation):
         return value, np.zeros(t.size, dtype=np.int32)
 
 
-EXCITATIONS: dict[str, type[Excitation]] = {c.kind: c for c in (Triangle, Sine)}
+@dataclass(frozen=True, kw_only=True)
+class Constant(Excitation):
+    """One value held for hold_s."""
+
+    kind: ClassVar[str] = "constant"
+    value: float = field(range=(-1e3, 1e3))
+    hold_s: float = field(range=(0.001, 1e5))
+
+    def duration_s(self) -> float:
+        return self.hold_s
+
+    def initial(self) -> float:
+        return self.value
+
+    def samples(self, t: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.int32]]:
+        return np.full(t.size, self.value), np.zeros(t.size, dtype=np.int32)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Steps(Excitation):
+    """From 0 to each level and back, holding each for hold_s: one phase a level."""
+
+    kind: ClassVar[str] = "steps"
+    levels: list[float] = field(doc="step heights")
+    hold_s: float = field(range=(0.01, 1e4))
+
+    @property
+    def phase_names(self) -> tuple[str, ...]:  # type: ignore[override]
+        return tuple(f"step {level:g}" for level in self.levels)
+
+    def duration_s(self) -> float:
+        return 2.0 * self.hold_s * len(self.levels)
+
+    def samples(self, t: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.int32]]:
+        segment = np.minimum((t // self.hold_s).astype(int), 2 * len(self.levels) - 1)
+        levels = np.asarray(self.levels, dtype=float)
+        value = np.where(segment % 2 == 0, levels[segment // 2], 0.0)
+        return value, (segment // 2).astype(np.int32)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Chirp(Excitation):
+    """bias + A·(periodic logarithmic chirp f0 → f1), `periods` periods at each bias level.
+
+    Each level is one phase: `lead_s` of its bias alone, then the periods. f0 and f1 are
+    moved together (same ratio) so that a period holds a whole number of cycles: the signal
+    is periodic and, with period_s a whole number of ticks, leak-free.
+    """
+
+    kind: ClassVar[str] = "chirp"
+    f0_hz: float = field(range=(1e-3, 1e3))
+    f1_hz: float = field(range=(1e-3, 1e4))
+    period_s: float = field(range=(0.1, 1e3))
+    periods: int = field(5, range=(2, 1000))
+    amplitude: float = field(range=(-1e3, 1e3))
+    biases: list[float] = field([0.0])
+    lead_s: float = field(1.0, range=(0.0, 100.0))
+
+    @property
+    def phase_names(self) -> tuple[str, ...]:  # type: ignore[override]
+        return tuple(f"bias {b:g}" for b in self.biases)
+
+    def exact_f0_hz(self) -> float:
+        k = self.f1_hz / self.f0_hz
+        cycles = max(1, round(self.f0_hz * self.period_s * (k - 1.0) / math.log(k)))
+        return cycles * math.log(k) / (self.period_s * (k - 1.0))
+
+    def level_s(self) -> float:
+        return self.lead_s + self.periods * self.period_s
+
+    def describe(self) -> dict[str, Any]:
+        f0 = self.exact_f0_hz()
+        return {**super().describe(), "exact_f0_hz": f0, "exact_f1_hz": f0 * self.f1_hz / self.f0_hz,
+                "level_s": self.level_s()}
+
+    def duration_s(self) -> float:
+        return self.level_s() * len(self.biases)
+
+    def initial(self) -> float:
+        return self.biases[0]
+
+    def unit_chirp(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The periodic chirp of unit amplitude at times t from the start of a period train."""
+        rate = math.log(self.f1_hz / self.f0_hz) / self.period_s
+        tau = np.mod(t, self.period_s)
+        return np.sin(2.0 * np.pi * self.exact_f0_hz() * (np.exp(rate * tau) - 1.0) / rate)
+
+    def samples(self, t: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.int32]]:
+        level = np.minimum((t // self.level_s()).astype(int), len(self.biases) - 1)
+        local = t - level * self.level_s() - self.lead_s
+        chirp = np.where(local >= 0.0, self.unit_chirp(np.maximum(local, 0.0)), 0.0)
+        value = np.asarray(self.biases, dtype=float)[level] + self.amplitude * chirp
+        return value, level.astype(np.int32)
+
+
+EXCITATIONS: dict[str, type[Excitation]] = {c.kind: c for c in (Triangle, Sine, Constant, Steps, Chirp)}
 
 
 @dataclass(frozen=True, kw_only=True)

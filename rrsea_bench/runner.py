@@ -90,7 +90,8 @@ def run_protocol(protocol: Protocol, params: ActuatorParams, backend: str | Back
         mcap_path,
         metadata=_metadata(protocol, params, backend_name, seed),
         attachments=_attachments(protocol, params),
-        config={"protocol": dataclasses.asdict(spec), "params": params.to_dict(),
+        config={"protocol": dataclasses.asdict(spec), "excitation": protocol.excitation.describe(),
+                "params": params.to_dict(),
                 "backend": backend_name, "seed": seed, "version": __version__},
         drop_when_full=backend.realtime,
     )

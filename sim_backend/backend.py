@@ -50,7 +50,7 @@ class SimBackend(Backend):
         self.rng = np.random.default_rng(options.seed)
         self._noise = np.empty(0)
         self._noise_i = 0
-        fixture = make_fixture(options.fixture, dict(options.fixture_options))
+        fixture = make_fixture(options.fixture, dict(options.fixture_options), p.sim.fixtures)
         self.plant = Plant(p, fixture)
         # (time it takes effect, command); half a plant step of slack absorbs rounding.
         self._pending: deque[tuple[float, Command]] = deque()

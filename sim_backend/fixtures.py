@@ -7,6 +7,7 @@ from abc import ABC, abstractmethod
 from typing import Any
 
 from rrsea_bench.errors import ConfigError
+from rrsea_bench.params import FixtureParams
 
 
 class Fixture(ABC):
@@ -38,10 +39,91 @@ class LockedOutput(Fixture):
         return spring_torque_nm
 
 
-FIXTURES: dict[str, type[Fixture]] = {"locked": LockedOutput}
+class Handle(Fixture):
+    """A handle on the output moved by a person: a position source x_p(t) behind the arm's
+    impedance. The sensor between handle and hand reads the torque the actuator applies to
+    the person."""
+
+    def __init__(self, params: FixtureParams, motion_amplitude_deg: float = 0.0,
+                 motion_frequency_hz: float = 0.2, fade_in_s: float = 1.0) -> None:
+        self.inertia = params.handle_inertia_kg_m2
+        self.k_arm = params.arm_stiffness_nm_per_rad
+        self.b_arm = params.arm_damping_nms_per_rad
+        self.amplitude_rad = math.radians(motion_amplitude_deg)
+        self.omega = 2.0 * math.pi * motion_frequency_hz
+        self.fade_in_s = fade_in_s
+        self.hand_torque_nm = 0.0
+
+    def person(self, t_s: float) -> tuple[float, float]:
+        """The person's intended angle and velocity: a sine faded in over fade_in_s."""
+        if self.amplitude_rad == 0.0:
+            return 0.0, 0.0
+        ramp, ramp_dot = 1.0, 0.0
+        if t_s < self.fade_in_s:
+            ramp, ramp_dot = t_s / self.fade_in_s, 1.0 / self.fade_in_s
+        s, c = math.sin(self.omega * t_s), math.cos(self.omega * t_s)
+        a = self.amplitude_rad
+        return a * ramp * s, a * (ramp_dot * s + ramp * self.omega * c)
+
+    def step(self, t_s: float, dt_s: float, spring_torque_nm: float) -> None:
+        x, x_dot = self.person(t_s)
+        self.hand_torque_nm = self.k_arm * (x - self.q_rad) + self.b_arm * (x_dot - self.q_dot_rad_s)
+        self._move(dt_s, spring_torque_nm + self.hand_torque_nm)
+
+    def _move(self, dt_s: float, torque_nm: float) -> None:
+        self.q_dot_rad_s += torque_nm / self.inertia * dt_s
+        self.q_rad += self.q_dot_rad_s * dt_s
+
+    def sensor_torque_nm(self, spring_torque_nm: float) -> float:
+        return -self.hand_torque_nm
 
 
-def make_fixture(name: str, options: dict[str, Any]) -> Fixture:
+class Collision(Handle):
+    """The person holds the handle still, lets go at release_s; it swings into a hard stop
+    stop_offset_deg further on. The sensor reads the hand, then the stop."""
+
+    def __init__(self, params: FixtureParams, release_s: float) -> None:
+        super().__init__(params)
+        self.release_s = release_s
+        self.stop_offset_rad = math.radians(params.stop_offset_deg)
+        self.k_contact = params.contact_stiffness_nm_per_rad
+        self.b_contact = params.contact_damping_nms_per_rad
+        self.stop_rad = math.inf
+        self.direction = 1.0
+        self.stop_torque_nm = 0.0
+
+    def step(self, t_s: float, dt_s: float, spring_torque_nm: float) -> None:
+        if t_s < self.release_s:
+            super().step(t_s, dt_s, spring_torque_nm)
+            return
+        if self.stop_rad == math.inf:  # let go: the stop lies ahead, where the spring pushes
+            self.direction = math.copysign(1.0, spring_torque_nm)
+            self.stop_rad = self.q_rad + self.direction * self.stop_offset_rad
+            self.hand_torque_nm = 0.0
+        d = self.direction
+        penetration = d * (self.q_rad - self.stop_rad)
+        # Unilateral contact: the stop pushes back, never pulls.
+        self.stop_torque_nm = -d * max(0.0, self.k_contact * penetration
+                                       + self.b_contact * d * self.q_dot_rad_s) if penetration > 0 else 0.0
+        self._move(dt_s, spring_torque_nm + self.stop_torque_nm)
+
+    def sensor_torque_nm(self, spring_torque_nm: float) -> float:
+        if self.stop_rad == math.inf:
+            return -self.hand_torque_nm
+        return -self.stop_torque_nm
+
+
+FIXTURES: dict[str, type[Fixture]] = {"locked": LockedOutput, "handle": Handle,
+                                      "collision": Collision}
+
+
+def make_fixture(name: str, options: dict[str, Any], params: FixtureParams) -> Fixture:
+    """The fixture `name`, with the protocol's options; one-line errors for bad options."""
     if name not in FIXTURES:
         raise ConfigError(f"fixture: unknown fixture '{name}' (known: {', '.join(FIXTURES)})")
-    return FIXTURES[name](**options)
+    if name == "locked":
+        return LockedOutput(**options)
+    try:
+        return FIXTURES[name](params, **options)  # type: ignore[call-arg]
+    except TypeError as e:
+        raise ConfigError(f"fixture_options for '{name}': {e}") from None

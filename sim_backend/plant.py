@@ -1,6 +1,6 @@
 """The simulated actuator (paper eq. 9-10) with its own "true" parameters.
 
-Inner plate: J·θ̈ = n·k_m·i - τ_s - b·θ̇ - F_c·tanh(θ̇/v_s),  J = J_s + n²·J_m,
+Inner plate: J·θ̈ = n·k_m·i - τ_s - b·θ̇ - F_c·sgn(θ̇) (stick-slip),  J = J_s + n²·J_m,
 τ_s = τ_e,true(θ - q) + τ_h, with τ_h a Dahl hysteresis of the spring's hitch friction.
 The motor driver's own position and velocity loops run at the plant rate.
 Integration is semi-implicit Euler, fixed step.
@@ -42,7 +42,7 @@ class Plant:
         self.current_limit_a = d.current_limit_a
         self.damping = self.n**2 * d.motor_damping_nms_per_rad + sim.viscous_friction_nms_per_rad
         self.coulomb = sim.coulomb_friction_nm
-        self.v_s = sim.friction_velocity_rad_s
+        self.unpowered_friction = sim.unpowered_friction_nm
         self.h_max = sim.hysteresis_nm
         self.h_sigma = sim.hysteresis_stiffness_nm_per_rad
         self.loops = sim.drive
@@ -64,11 +64,13 @@ class Plant:
         """Advance dt seconds under one drive command (motor-side units)."""
         n = self.n
         theta, theta_dot = self.theta, self.theta_dot
+        coulomb = self.coulomb
         if mode == DriveMode.CURRENT:
             self._vel_integral = 0.0
         elif mode == DriveMode.OFF:
             self._vel_integral = 0.0
             current_a = 0.0
+            coulomb = self.coulomb + self.unpowered_friction
         else:
             loops = self.loops
             if mode == DriveMode.POSITION:
@@ -85,8 +87,15 @@ class Plant:
 
         beta_old = theta - self.fixture.q_rad
         tau_s = self.spring_torque_nm
-        friction = self.damping * theta_dot + self.coulomb * math.tanh(theta_dot / self.v_s)
-        theta_dot += (self.torque_per_amp * current_a - tau_s - friction) / self.inertia * dt
+        # Friction implicitly: viscous by a backward step, Coulomb as stick-slip, so that
+        # neither chatters at zero velocity however large it is next to the inertia.
+        j_eff = self.inertia + self.damping * dt
+        v_free = (self.inertia * theta_dot + (self.torque_per_amp * current_a - tau_s) * dt) / j_eff
+        dv_coulomb = coulomb * dt / j_eff
+        if abs(v_free) <= dv_coulomb:
+            theta_dot = 0.0
+        else:
+            theta_dot = v_free - math.copysign(dv_coulomb, v_free)
         theta += theta_dot * dt
         self.theta, self.theta_dot = theta, theta_dot
         self.fixture.step(self.t_s, dt, tau_s)

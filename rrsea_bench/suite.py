@@ -1,0 +1,164 @@
+"""`run all`: every built-in protocol on every named configuration, and a summary that sets
+our figures beside the paper's, with the trends the paper reports checked on the data."""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rrsea_bench.paper import FIGURES, PEERS
+from rrsea_bench.params import load_params
+from rrsea_bench.protocol import builtin_protocols, load_protocol
+from rrsea_bench.runner import RunResult, run_protocol
+from rrsea_bench.summary_plots import summary_figures
+
+CONFIGS = ("high", "medium", "low")
+SuiteProgress = Callable[[str, int, int], None]
+
+
+@dataclass
+class SuiteResult:
+    out_dir: Path
+    metrics: dict[str, dict[str, dict[str, float]]]  # protocol → config → metrics
+    outcomes: dict[str, dict[str, str]]
+    comparison: list[dict[str, Any]] = field(default_factory=list)
+    trends: list[dict[str, Any]] = field(default_factory=list)
+    figures: list[Path] = field(default_factory=list)
+    sim_s: float = 0.0
+    wall_s: float = 0.0
+
+    @property
+    def all_passed(self) -> bool:
+        return all(o == "PASS" for by_config in self.outcomes.values() for o in by_config.values())
+
+
+def run_all(out_dir: Path, backend: str = "sim", seed: int = 0,
+            progress: SuiteProgress | None = None) -> SuiteResult:
+    """Run the suite into out_dir/<protocol>-<config>/ and write the summary into out_dir."""
+    protocols = builtin_protocols()
+    metrics: dict[str, dict[str, dict[str, float]]] = {}
+    outcomes: dict[str, dict[str, str]] = {}
+    runs: dict[tuple[str, str], RunResult] = {}
+    total, done = len(protocols) * len(CONFIGS), 0
+    for name in protocols:
+        for config in CONFIGS:
+            if progress:
+                progress(f"{name} · {config}", done, total)
+            result = run_protocol(load_protocol(name), load_params(config), backend,
+                                  out_dir / f"{name}-{config}", seed=seed)
+            runs[(name, config)] = result
+            metrics.setdefault(name, {})[config] = result.analysis.metrics
+            outcomes.setdefault(name, {})[config] = result.analysis.outcome
+            done += 1
+    suite = SuiteResult(out_dir, metrics, outcomes, sim_s=sum(r.sim_s for r in runs.values()),
+                        wall_s=sum(r.wall_s for r in runs.values()))
+    suite.comparison = compare_with_paper(metrics)
+    suite.trends = paper_trends(metrics)
+    suite.figures = summary_figures(runs, out_dir)
+    write_summary(suite)
+    return suite
+
+
+def ours(metrics: dict[str, dict[str, dict[str, float]]], protocol: str, metric: str,
+         config: str) -> float:
+    """Our figure for one paper row; "min" is the smallest over the configurations."""
+    by_config = metrics.get(protocol, {})
+    if config == "min":
+        values = [m[metric] for m in by_config.values() if math.isfinite(m.get(metric, math.nan))]
+        return min(values) if values else math.nan
+    return by_config.get(config, {}).get(metric, math.nan)
+
+
+def compare_with_paper(metrics: dict[str, dict[str, dict[str, float]]]) -> list[dict[str, Any]]:
+    rows = []
+    for fig in FIGURES:
+        value = ours(metrics, fig.protocol, fig.metric, fig.config)
+        ratio = value / fig.value if math.isfinite(value) and fig.value else math.nan
+        rows.append({"protocol": fig.protocol, "metric": fig.metric, "config": fig.config,
+                     "what": fig.what, "unit": fig.unit, "paper": fig.value, "ours": value,
+                     "ratio": ratio, "beyond_factor_2": not (0.5 <= ratio <= 2.0)})
+    return rows
+
+
+def paper_trends(metrics: dict[str, dict[str, dict[str, float]]]) -> list[dict[str, Any]]:
+    """The paper's qualitative findings, each checked against our measured figures."""
+    def m(protocol: str, config: str, metric: str) -> float:
+        return ours(metrics, protocol, metric, config)
+
+    checks = []
+
+    def check(claim: str, holds: bool, evidence: str) -> None:
+        checks.append({"claim": claim, "holds": bool(holds), "evidence": evidence})
+
+    points = [(m("chirp_open_loop", c, f"stiffness_{level}_nm_per_deg"),
+               m("chirp_open_loop", c, f"bandwidth_{level}_hz"), f"{c}/{level}")
+              for c in CONFIGS for level in ("low", "high")]
+    finite = [(k, bw, label) for k, bw, label in points if math.isfinite(k) and math.isfinite(bw)]
+    r = (float(np.corrcoef([math.sqrt(k) for k, _, _ in finite], [bw for _, bw, _ in finite])[0, 1])
+         if len(finite) >= 3 else math.nan)
+    check("open-loop bandwidth grows with √K_eq at the operating point (correlation ≥ 0.9)",
+          r >= 0.9, f"r = {r:.3f} over " + ", ".join(
+              f"{label} {k:.2f} N·m/° → {bw:.1f} Hz" for k, bw, label in points))
+    ol = {c: (m("chirp_open_loop", c, "bandwidth_low_hz"), m("chirp_open_loop", c, "bandwidth_high_hz"))
+          for c in CONFIGS}
+    check("open-loop bandwidth rises with torque in every configuration (paper Fig. 7a/c)",
+          all(ol[c][1] > ol[c][0] for c in CONFIGS),
+          "; ".join(f"{c}: {lo:.1f} → {hi:.1f} Hz" for c, (lo, hi) in ol.items()))
+    low_level = [ol[c][0] for c in CONFIGS]
+    check("open-loop bandwidth at low torque rises from high to low nonlinearity (stiffer at rest)",
+          low_level[0] < low_level[1] < low_level[2],
+          ", ".join(f"{c} {v:.1f} Hz" for c, v in zip(CONFIGS, low_level, strict=True)))
+    for mode in ("phri_passive", "phri_transparent"):
+        t_hi, t_lo = m(mode, "high", "rms_torque_error_nm"), m(mode, "low", "rms_torque_error_nm")
+        d_hi, d_lo = m(mode, "high", "rms_deflection_error_deg"), m(mode, "low", "rms_deflection_error_deg")
+        label = mode.removeprefix("phri_")
+        check(f"{label}: high nonlinearity gives the lower interaction torque", t_hi < t_lo,
+              f"high {t_hi:.3f} vs low {t_lo:.3f} N·m RMS")
+        check(f"{label}: high nonlinearity gives the larger deflection", d_hi > d_lo,
+              f"high {d_hi:.3f} vs low {d_lo:.3f}° RMS")
+    rms = {c: m("sine_tracking", c, "rms_error_nm") for c in CONFIGS}
+    check("sine tracking RMS within the paper's range (0.095-0.143 N·m, within a factor 2)",
+          all(0.095 / 2 <= v <= 0.143 * 2 for v in rms.values()),
+          ", ".join(f"{c} {v:.3f} N·m" for c, v in rms.items()))
+    return checks
+
+
+def write_summary(suite: SuiteResult) -> None:
+    payload = {"metrics": suite.metrics, "outcomes": suite.outcomes,
+               "comparison": suite.comparison, "trends": suite.trends,
+               "figures": [p.name for p in suite.figures],
+               "sim_s": suite.sim_s, "wall_s": suite.wall_s}
+    (suite.out_dir / "summary.json").write_text(json.dumps(payload, indent=2, default=float) + "\n")
+    (suite.out_dir / "summary.md").write_text(summary_markdown(suite))
+
+
+def summary_markdown(suite: SuiteResult) -> str:
+    lines = ["# rrsea-bench suite: our figures beside the paper's", "",
+             f"{len(suite.outcomes)} protocols × {len(CONFIGS)} configurations, "
+             f"{suite.sim_s:.0f} s simulated in {suite.wall_s:.0f} s of runs.", "",
+             "## The paper's figures (SPEC.md §2)", "",
+             "| protocol | figure | config | paper | ours | ours / paper |",
+             "|---|---|---|---|---|---|"]
+    for row in suite.comparison:
+        flag = " **beyond 2×**" if row["beyond_factor_2"] else ""
+        lines.append(f"| {row['protocol']} | {row['what']} | {row['config']} | "
+                     f"{row['paper']:g} {row['unit']} | {row['ours']:.3g} {row['unit']} | "
+                     f"{row['ratio']:.2f}{flag} |")
+    lines += ["", "## The paper's trends, checked on our data", ""]
+    for t in suite.trends:
+        lines.append(f"- {'holds' if t['holds'] else '**does not hold**'}: {t['claim']} ({t['evidence']})")
+    lines += ["", "## Every run", "", "| protocol | " + " | ".join(CONFIGS) + " |",
+              "|---|" + "---|" * len(CONFIGS)]
+    for protocol, by_config in suite.outcomes.items():
+        lines.append(f"| {protocol} | " + " | ".join(
+            f"[{by_config[c]}]({protocol}-{c}/metrics.json)" for c in CONFIGS) + " |")
+    lines += ["", "## Peers the paper compares with", ""]
+    lines += [f"- {who}: {what}" for who, what in PEERS]
+    lines += ["", "## Figures", ""] + [f"![{p.stem}]({p.name})" for p in suite.figures]
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,152 @@
+"""Figures of the whole suite, as a reader of the paper would recognise them."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+from rrsea_bench.analysis import analyze, chirp_responses, params_from_log
+from rrsea_bench.metrics import DEG
+from rrsea_bench.model import SpringModel
+from rrsea_bench.paper import FIGURES
+from rrsea_bench.runlog import RunLog, load_run
+from rrsea_bench.runner import RunResult
+
+CONFIGS = ("high", "medium", "low")
+COLOURS = {"high": "tab:red", "medium": "tab:green", "low": "tab:blue"}
+Runs = dict[tuple[str, str], RunResult]
+
+
+def summary_figures(runs: Runs, out_dir: Path) -> list[Path]:
+    logs = {key: load_run(r.mcap_path) for key, r in runs.items()}
+    makers = (torque_deflection, bode, steps, collision, phri_bars)
+    return [path for make in makers if (path := make(logs, out_dir)) is not None]
+
+
+def _save(fig: plt.Figure, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def torque_deflection(logs: dict[tuple[str, str], RunLog], out_dir: Path) -> Path | None:
+    fig, ax = plt.subplots(figsize=(7, 5))
+    for config in CONFIGS:
+        log = logs.get(("quasi_static", config))
+        if log is None:
+            continue
+        s = log.samples[log.samples.phase >= 1]
+        beta, tau = s.deflection_rad.to_numpy(), s.tau_sensor_nm.to_numpy()
+        model = SpringModel.from_params(params_from_log(log).spring)
+        grid = np.linspace(beta.min(), beta.max(), 300)
+        ax.plot(beta[::20] / DEG, tau[::20], ".", ms=1.5, alpha=0.4, color=COLOURS[config])
+        ax.plot(grid / DEG, model.torque_nm(grid), color=COLOURS[config], lw=1.5,
+                label=f"{config}: model (line), torque sensor (dots)")
+    ax.set_xlabel("deflection β (°)")
+    ax.set_ylabel("torque (N·m)")
+    ax.set_title("Quasi-static torque–deflection (paper Fig. 3b)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return _save(fig, out_dir / "torque_deflection.png")
+
+
+def bode(logs: dict[tuple[str, str], RunLog], out_dir: Path) -> Path | None:
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
+    for col, (protocol, title) in enumerate((("chirp_open_loop", "open loop: current → torque"),
+                                             ("chirp_closed_loop", "closed loop: τ_d → torque"))):
+        for config in CONFIGS:
+            log = logs.get((protocol, config))
+            if log is None:
+                continue
+            exc = log.config["excitation"]
+            for name, f, h, coh in chirp_responses(log, params_from_log(log)):
+                keep = (coh >= 0.9) & (f >= exc["exact_f0_hz"]) & (f <= exc["exact_f1_hz"])
+                g0 = np.mean(np.abs(h[keep][:3]))
+                style = "-" if name == "low" else "--"
+                axes[0, col].semilogx(f[keep], 20 * np.log10(np.abs(h[keep]) / g0), style,
+                                      color=COLOURS[config], lw=1, label=f"{config}, {name} torque")
+                axes[1, col].semilogx(f[keep], np.degrees(np.unwrap(np.angle(h[keep]))), style,
+                                      color=COLOURS[config], lw=1)
+        axes[0, col].set_title(title)
+        axes[0, col].axhline(-3, color="k", lw=0.7, ls=":")
+        axes[0, col].set_ylabel("|H| / G0 (dB)")
+        axes[1, col].set_ylabel("phase (°)")
+        axes[1, col].set_xlabel("frequency (Hz)")
+        for ax in axes[:, col]:
+            ax.grid(alpha=0.3, which="both")
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle("Frequency responses per configuration (paper Fig. 7)")
+    return _save(fig, out_dir / "bode.png")
+
+
+def steps(logs: dict[tuple[str, str], RunLog], out_dir: Path) -> Path | None:
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=False)
+    for config in CONFIGS:
+        log = logs.get(("step", config))
+        if log is None:
+            continue
+        exc = log.config["excitation"]
+        for i, level in enumerate(exc["levels"][:2]):
+            s = log.samples[log.samples.phase == i + 1]
+            t = s.t_s.to_numpy() - s.t_s.iloc[0]
+            keep = t < min(0.6, exc["hold_s"])
+            axes[i].plot(t[keep], s.tau_model_nm.to_numpy()[keep], color=COLOURS[config], label=config)
+            axes[i].axhline(level, color="k", lw=0.7, ls="--")
+            axes[i].set_title(f"{level:g} N·m step (spring estimate)")
+    for ax in axes:
+        ax.set_xlabel("time from the step (s)")
+        ax.set_ylabel("torque (N·m)")
+        ax.grid(alpha=0.3)
+    axes[0].legend()
+    return _save(fig, out_dir / "steps.png")
+
+
+def collision(logs: dict[tuple[str, str], RunLog], out_dir: Path) -> Path | None:
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for config in CONFIGS:
+        log = logs.get(("collision", config))
+        if log is None:
+            continue
+        release = float(log.config["protocol"]["fixture_options"]["release_s"])
+        s = log.samples
+        t = s.t_s.to_numpy() - release
+        keep = (t > -0.2) & (t < 0.8)
+        ax.plot(t[keep], s.tau_model_nm.to_numpy()[keep], color=COLOURS[config], label=config)
+    ax.axhline(5.0, color="k", lw=0.7, ls="--")
+    ax.set_xlabel("time from the release (s)")
+    ax.set_ylabel("torque, spring estimate (N·m)")
+    ax.set_title("Collision: handle released into a hard stop (paper Fig. 8g/h)")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    return _save(fig, out_dir / "collision.png")
+
+
+def phri_bars(logs: dict[tuple[str, str], RunLog], out_dir: Path) -> Path | None:
+    modes = ("phri_passive", "phri_transparent", "phri_assistive")
+    metrics = {(m, c): analyze(logs[(m, c)]).metrics for m in modes for c in CONFIGS
+               if (m, c) in logs}
+    if not metrics:
+        return None
+    paper = {(f.protocol, f.config, f.metric): f.value for f in FIGURES}
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    width = 0.25
+    for ax, metric, unit in ((axes[0], "rms_torque_error_nm", "N·m"),
+                             (axes[1], "rms_deflection_error_deg", "°")):
+        for j, config in enumerate(CONFIGS):
+            x = np.arange(len(modes)) + (j - 1) * width
+            values = [metrics.get((m, config), {}).get(metric, np.nan) for m in modes]
+            ax.bar(x, values, width, color=COLOURS[config], label=f"{config} (ours)")
+            refs = [paper.get((m, config, metric), np.nan) for m in modes]
+            ax.plot(x, refs, "k_", ms=18, mew=2, label="paper" if j == 0 else None)
+        ax.set_xticks(np.arange(len(modes)), [m.removeprefix("phri_") for m in modes])
+        ax.set_ylabel(f"RMS {metric.split('_')[1]} error ({unit})")
+        ax.grid(alpha=0.3, axis="y")
+    axes[0].legend(fontsize=8)
+    fig.suptitle("pHRI modes: RMS torque and deflection errors (paper Fig. 9d/e)")
+    return _save(fig, out_dir / "phri.png")

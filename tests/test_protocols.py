@@ -1,0 +1,88 @@
+"""Protocol files: the shipped ones, bad ones, outcomes, and re-analysis from the log alone."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rrsea_bench.control import SetpointMode
+from rrsea_bench.errors import ConfigError
+from rrsea_bench.params import load_params
+from rrsea_bench.protocol import builtin_protocols, load_protocol
+from rrsea_bench.runner import RunResult, reference_signal
+
+CLI = str(Path(sys.executable).with_name("rrsea-bench"))
+PAPER_SUITE = {"quasi_static", "chirp_open_loop", "chirp_closed_loop", "sine_tracking", "step",
+               "collision", "phri_passive", "phri_transparent", "phri_assistive"}
+
+
+def test_every_experiment_of_the_paper_is_a_protocol() -> None:
+    assert set(builtin_protocols()) >= PAPER_SUITE
+    for name in builtin_protocols():
+        p = load_protocol(name)
+        assert p.duration_s() > 1.0 and p.spec.description
+
+
+def test_reference_signals_are_what_the_files_say() -> None:
+    params = load_params("high")
+    sine = reference_signal(load_protocol("sine_tracking"), params)
+    assert sine.value.max() == pytest.approx(10.0, abs=1e-3)
+    steps = reference_signal(load_protocol("step"), params)
+    assert set(np.unique(steps.value)) == {0.0, 2.0, 6.0}
+    assert steps.phase_names == ("settle", "step 2", "step 6")
+    qs = load_protocol("quasi_static")
+    assert qs.mode == SetpointMode.DEFLECTION
+    deflection = reference_signal(qs, params).value  # torques turned into β by the model
+    assert np.degrees(deflection.max()) == pytest.approx(19.5, abs=0.5)
+
+
+@pytest.mark.parametrize(("text", "message"), [
+    ('name = "x"\nanalysis = "tracking"\n[excitation]\nkind = "sine"\namplitude = 1.0\nfrequency_hz = 1.0',
+     "missing field 'mode'"),
+    ('name = "x"\nmode = "torque"\nanalysis = "tracking"\n[excitation]\nkind = "sine"\namplitude = 1.0',
+     "missing field 'excitation.frequency_hz'"),
+    ('name = "x"\nmode = "torq"\nanalysis = "tracking"\n[excitation]\nkind = "sine"',
+     "'mode' = 'torq' is not one of"),
+    ('name = "x"\nmode = "torque"\nanalysis = "tracking"\n[excitation]\nkind = "square"',
+     "'excitation.kind' = 'square' is not one of"),
+    ('name = "x"\nmode = "torque"\nanalysis = "tracking"\nsettle_s = "soon"\n[excitation]\nkind = "sine"',
+     "'settle_s' must be a number"),
+    ('name = "x"\nmode = "torque"\nanalysis = "tracking"\n[limits]\nrms = { maximum = 1 }\n'
+     '[excitation]\nkind = "sine"\namplitude = 1.0\nfrequency_hz = 1.0',
+     "unknown key 'limits.rms.maximum'"),
+])
+def test_a_wrong_or_missing_field_is_one_line_naming_file_and_field(tmp_path: Path, text: str,
+                                                                    message: str) -> None:
+    path = tmp_path / "p.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as e:
+        load_protocol(path)
+    assert str(e.value).startswith(str(path)) and message in str(e.value)
+    assert "\n" not in str(e.value)
+
+
+def test_outcome_and_exit_code_follow_the_limits(tmp_path: Path, short_protocol: Path) -> None:
+    strict = tmp_path / "strict.toml"
+    strict.write_text(short_protocol.read_text().replace("max = 5.0", "max = 0.01"))
+    result = subprocess.run([CLI, "run", str(strict), "--out", str(tmp_path / "r"), "-q"],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 1
+    assert "FAIL" in result.stdout
+    metrics = json.loads((tmp_path / "r" / "metrics.json").read_text())
+    assert metrics["outcome"] == "FAIL" and not metrics["checks"]["rms_error_pct_peak"]["pass"]
+
+
+def test_analyze_recomputes_the_same_numbers_from_the_log_alone(quasi_static_run: RunResult,
+                                                                tmp_path: Path) -> None:
+    result = subprocess.run([CLI, "analyze", str(quasi_static_run.mcap_path), "--out", str(tmp_path)],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    again = json.loads((tmp_path / "metrics.json").read_text())
+    written = json.loads((quasi_static_run.out_dir / "metrics.json").read_text())
+    assert again == written
+    assert (tmp_path / "torque_deflection.png").exists()

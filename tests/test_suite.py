@@ -1,0 +1,56 @@
+"""`run all`: the paper's whole suite on the simulator, and its summary beside the paper."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from test_protocols import PAPER_SUITE
+
+from rrsea_bench.paper import FIGURES
+from rrsea_bench.suite import SuiteResult, run_all
+
+
+@pytest.fixture(scope="module")
+def suite(tmp_path_factory: pytest.TempPathFactory) -> SuiteResult:
+    return run_all(tmp_path_factory.mktemp("suite"))
+
+
+def test_every_protocol_runs_on_every_configuration(suite: SuiteResult) -> None:
+    assert set(suite.outcomes) >= PAPER_SUITE
+    for protocol, by_config in suite.outcomes.items():
+        assert set(by_config) == {"high", "medium", "low"}
+        for config in by_config:
+            folder = suite.out_dir / f"{protocol}-{config}"
+            assert (folder / "run.mcap").exists() and (folder / "metrics.json").exists()
+            assert list(folder.glob("*.png"))
+
+
+def test_summary_sets_every_paper_figure_beside_ours(suite: SuiteResult) -> None:
+    summary = json.loads((suite.out_dir / "summary.json").read_text())
+    assert len(summary["comparison"]) == len(FIGURES)
+    for row in summary["comparison"]:
+        expected = suite.metrics[row["protocol"]]
+        assert row["ours"] == pytest.approx(
+            min(m[row["metric"]] for m in expected.values()) if row["config"] == "min"
+            else expected[row["config"]][row["metric"]], nan_ok=True)
+        assert row["beyond_factor_2"] == (not 0.5 <= row["ratio"] <= 2.0)
+    markdown = (suite.out_dir / "summary.md").read_text()
+    assert "beyond 2×" in markdown and "## The paper's trends" in markdown
+    for name in summary["figures"]:
+        assert (suite.out_dir / name).read_bytes()[:4] == b"\x89PNG"
+    assert {"torque_deflection.png", "bode.png", "steps.png", "collision.png",
+            "phri.png"} <= set(summary["figures"])
+
+
+def test_the_simulated_bench_shows_the_papers_physical_trends(suite: SuiteResult) -> None:
+    trends = {t["claim"]: t["holds"] for t in suite.trends}
+    assert trends["open-loop bandwidth grows with √K_eq at the operating point (correlation ≥ 0.9)"]
+    assert trends["passive: high nonlinearity gives the lower interaction torque"]
+    assert trends["passive: high nonlinearity gives the larger deflection"]
+    assert trends["transparent: high nonlinearity gives the larger deflection"]
+
+
+def test_summary_files_are_in_the_out_dir(suite: SuiteResult) -> None:
+    assert {p.name for p in Path(suite.out_dir).glob("summary.*")} == {"summary.json", "summary.md"}
