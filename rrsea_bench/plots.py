@@ -59,6 +59,11 @@ def quasi_static(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path]:
 
 
 
+def phase_deg(h: np.ndarray) -> np.ndarray:
+    """Phase in (−270°, 90°]: unwrapping a noisy estimate past a resonance runs away."""
+    return 90.0 - np.mod(90.0 - np.degrees(np.angle(h)), 360.0)
+
+
 def _save(fig: Any, path: Path) -> list[Path]:
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -76,7 +81,7 @@ def bode(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path]:
         bw = analysis.metrics.get(f"bandwidth_{name}_hz", float("nan"))
         line, = ax_m.semilogx(f[keep], 20 * np.log10(np.abs(h[keep]) / g0),
                               label=f"{name} torque: −3 dB at {bw:.1f} Hz")
-        ax_p.semilogx(f[keep], np.degrees(np.unwrap(np.angle(h[keep]))), color=line.get_color())
+        ax_p.semilogx(f[keep], phase_deg(h[keep]), color=line.get_color())
         if np.isfinite(bw):
             ax_m.axvline(bw, color=line.get_color(), ls=":", lw=1)
     ax_m.axhline(-3.0, color="k", lw=0.8, ls="--")

@@ -14,6 +14,7 @@ from rrsea_bench.analysis import analyze, chirp_responses, params_from_log
 from rrsea_bench.metrics import DEG
 from rrsea_bench.model import SpringModel
 from rrsea_bench.paper import FIGURES
+from rrsea_bench.plots import phase_deg
 from rrsea_bench.runlog import RunLog, load_run
 from rrsea_bench.runner import RunResult
 
@@ -71,7 +72,7 @@ def bode(logs: dict[tuple[str, str], RunLog], out_dir: Path) -> Path | None:
                 style = "-" if name == "low" else "--"
                 axes[0, col].semilogx(f[keep], 20 * np.log10(np.abs(h[keep]) / g0), style,
                                       color=COLOURS[config], lw=1, label=f"{config}, {name} torque")
-                axes[1, col].semilogx(f[keep], np.degrees(np.unwrap(np.angle(h[keep]))), style,
+                axes[1, col].semilogx(f[keep], phase_deg(h[keep]), style,
                                       color=COLOURS[config], lw=1)
         axes[0, col].set_title(title)
         axes[0, col].axhline(-3, color="k", lw=0.7, ls=":")
