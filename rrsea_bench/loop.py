@@ -64,7 +64,7 @@ class ControlLoop:
                 setpoint if torque_mode else nan,
                 controller.tau_model_nm,
                 state.sensor_torque_nm,
-                state.inner_angle_rad - state.outer_angle_rad,
+                state.deflection_rad,
                 state.inner_angle_rad,
                 state.outer_angle_rad,
                 state.motor_angle_rad,

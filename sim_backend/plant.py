@@ -55,10 +55,6 @@ class Plant:
         self._vel_integral = 0.0
         self.spring_torque_nm = self.spring.torque_at(0.0)  # τ_s at the present state, kept current
 
-    @property
-    def deflection_rad(self) -> float:
-        return self.theta - self.fixture.q_rad
-
     def step(self, dt: float, mode: DriveMode, current_a: float, velocity_rad_s: float,
              position_rad: float) -> None:
         """Advance dt seconds under one drive command (motor-side units)."""

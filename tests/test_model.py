@@ -39,6 +39,12 @@ def test_working_space_ends_where_the_spring_reaches_its_extension_limit() -> No
     assert extension.max() == pytest.approx(0.0065, rel=1e-9)
 
 
+def test_in_working_space_marks_the_deflections_inside_the_limits() -> None:
+    m = model()
+    inside = m.in_working_space(np.radians([-31.5, -31.3, 0.0, 31.3, 31.5]))
+    assert inside.tolist() == [False, True, True, True, False]
+
+
 def test_offset_shrinks_the_working_space_by_the_offset() -> None:
     hi0 = model().deflection_limits_rad()[1]
     hi10 = model(configuration=2, offset_deg=10.0).deflection_limits_rad()[1]
