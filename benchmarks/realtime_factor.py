@@ -1,6 +1,6 @@
 """Real-time factor of simulated runs: simulated seconds per wall second.
 
-    python benchmarks/realtime_factor.py [--repeat 3] [--protocols quasi_static]
+    python benchmarks/realtime_factor.py [--repeat 3] [--protocols quasi_static ...] [--configs high ...]
 
 `run` is the control loop with the MCAP log written and finished (what a run costs);
 `end-to-end` adds reading the log back, the metrics and the plots. Medians of --repeat.
@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 
 from rrsea_bench.params import load_params
-from rrsea_bench.protocol import load_protocol
+from rrsea_bench.protocol import builtin_protocols, load_protocol
 from rrsea_bench.runner import run_protocol
 
 
@@ -35,7 +35,8 @@ def measure(protocol: str, config: str, repeat: int) -> tuple[float, float, floa
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=3)
-    parser.add_argument("--protocols", nargs="+", default=["quasi_static"])
+    parser.add_argument("--protocols", nargs="+", default=builtin_protocols(),
+                        help="default: every built-in protocol")
     parser.add_argument("--configs", nargs="+", default=["high", "medium", "low"])
     args = parser.parse_args()
     print(f"{'protocol':<20} {'config':<8} {'sim s':>7} {'run RTF':>9} {'end-to-end RTF':>15}")
