@@ -116,15 +116,18 @@ def _collision(log: RunLog, params: ActuatorParams) -> dict[str, float]:
 
 
 def _interaction(log: RunLog, params: ActuatorParams) -> dict[str, float]:
+    """pHRI: torque from the spring estimate at the measured deflection, as the paper measures
+    it (the SEA principle); the torque sensor at the hand beside it as sensor_*."""
     options = log.config["protocol"]["fixture_options"]
     frequency = float(options["motion_frequency_hz"])
     s = log.samples[log.samples.phase >= 1]
-    t = s.t_s.to_numpy()
-    keep = whole_periods(t, frequency)
-    s = s[keep]
+    s = s[whole_periods(s.t_s.to_numpy(), frequency)]
     desired = float(np.nan_to_num(s.tau_desired_nm.to_numpy(), nan=0.0).mean())
     beta_d = float(SpringModel.from_params(params.spring).deflection_rad(desired))
-    metrics = interaction(s.tau_sensor_nm.to_numpy(), s.deflection_rad.to_numpy(), desired, beta_d)
+    beta = s.deflection_rad.to_numpy()
+    metrics = interaction(s.tau_model_nm.to_numpy(), beta, desired, beta_d)
+    sensor = interaction(s.tau_sensor_nm.to_numpy(), beta, desired, beta_d)
+    metrics.update({f"sensor_{k}": v for k, v in sensor.items() if "torque" in k})
     phasor = sine_fit(s.t_s.to_numpy(), s.outer_angle_rad.to_numpy(), frequency)
     metrics["motion_amplitude_deg"] = abs(phasor) / DEG
     metrics["motion_frequency_hz"] = frequency

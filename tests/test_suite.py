@@ -49,6 +49,7 @@ def test_the_simulated_bench_shows_the_papers_physical_trends(suite: SuiteResult
     assert trends["open-loop bandwidth grows with √K_eq at the operating point (correlation ≥ 0.9)"]
     assert trends["passive: high nonlinearity gives the lower interaction torque"]
     assert trends["passive: high nonlinearity gives the larger deflection"]
+    assert trends["transparent: high nonlinearity gives the lower interaction torque"]
     assert trends["transparent: high nonlinearity gives the larger deflection"]
 
 
