@@ -20,6 +20,8 @@ except ImportError:  # pragma: no cover - older typer on click
 
 from rrsea_bench import __version__
 from rrsea_bench.analysis import analyze as analyze_log
+from rrsea_bench.analysis import params_from_log
+from rrsea_bench.calibration import data_from_csv, data_from_log, fit, write_calibration
 from rrsea_bench.errors import BenchError, RunAborted
 from rrsea_bench.hal import available_backends, create_backend
 from rrsea_bench.params import builtin_configurations, load_params
@@ -196,6 +198,52 @@ def _print_metrics(result: dict[str, object]) -> None:
         shown = f"{value:.4g}" if isinstance(value, float) and math.isfinite(value) else str(value)
         table.add_row(name, shown, limit, verdict)
     console.print(table)
+
+
+calib_app = typer.Typer(no_args_is_help=True, help="Fit the actuator model to measured data.")
+app.add_typer(calib_app, name="calib")
+
+
+@calib_app.command("fit")
+def calib_fit(
+    data: Annotated[Path, typer.Argument(help="a quasi-static run.mcap, or a CSV file with --format csv")],
+    output: Annotated[Path, typer.Option("-o", "--output", help="parameter file to write")],
+    fmt: Annotated[str, typer.Option("--format", help="mcap | csv")] = "mcap",
+    config: Annotated[str, typer.Option(help="CSV: nominal parameters, high | medium | low | FILE")] = "high",
+    time_column: Annotated[str, typer.Option(help="CSV: time column (s)")] = "t_s",
+    inner_column: Annotated[str, typer.Option(help="CSV: inner plate angle column")] = "inner",
+    outer_column: Annotated[str, typer.Option(help="CSV: outer plate angle column")] = "outer",
+    torque_column: Annotated[str, typer.Option(help="CSV: torque column (N·m)")] = "torque_nm",
+    counts_per_rev: Annotated[int | None, typer.Option(min=2, help="CSV: angles are encoder counts")] = None,
+) -> None:
+    """Fit the spring model (stiffness, pre-tension, offset, encoder zero, sensor bias, hysteresis)."""
+    try:
+        if fmt == "mcap":
+            log = load_run(data)
+            measured = data_from_log(log)
+            base = params_from_log(log)
+        elif fmt == "csv":
+            base = load_params(config)
+            measured = data_from_csv(data, time=time_column, inner=inner_column, outer=outer_column,
+                                     torque=torque_column, counts_per_rev=counts_per_rev)
+        else:
+            raise _fail(f"--format: '{fmt}' is not one of: mcap, csv")
+        result = fit(measured, base.spring)
+        written = write_calibration(result, base, measured, output)
+    except BenchError as e:
+        raise _fail(str(e)) from None
+    table = Table("parameter", "nominal", "fitted", "± 95 %", "", box=None)
+    for name, value in result.values.items():
+        held = "held" if name in result.held else ""
+        table.add_row(name, f"{result.nominal[name]:.6g}", f"{value:.6g}", f"{result.ci95[name]:.3g}", held)
+    console.print(table)
+    for warning in result.warnings:
+        err_console.print(f"[yellow]warning:[/] {warning}", highlight=False)
+    report = result.report()
+    console.print(f"RMS error {result.rms_before_nm:.3f} → {result.rms_after_nm:.3f} N·m "
+                  f"({report['rms_before_pct_peak']:.2f} → {report['rms_after_pct_peak']:.2f} % of peak), "
+                  f"condition number {result.condition_number:.3g}; wrote "
+                  + ", ".join(str(p) for p in written), highlight=False)
 
 
 @app.command()

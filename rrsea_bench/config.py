@@ -125,3 +125,35 @@ def _check_limits(value: Any, source: str, key: str, meta: Any) -> None:
     if "choices" in meta and value not in meta["choices"]:
         options = ", ".join(map(str, meta["choices"]))
         raise ConfigError(f"{source}: '{key}' = {value!r} is not one of: {options}")
+
+
+def to_toml(table: dict[str, Any]) -> str:
+    """Write nested dicts of numbers, strings, booleans and lists as TOML (what tomllib reads)."""
+    lines: list[str] = []
+    _emit(table, [], lines)
+    return "\n".join(lines).lstrip("\n") + "\n"
+
+
+def _emit(table: dict[str, Any], path: list[str], lines: list[str]) -> None:
+    scalars = {k: v for k, v in table.items() if not isinstance(v, dict) and v is not None}
+    tables = {k: v for k, v in table.items() if isinstance(v, dict)}
+    if path and (scalars or not tables):
+        lines += ["", f"[{'.'.join(path)}]"]
+    lines += [f"{_key(k)} = {_value(v)}" for k, v in scalars.items()]
+    for k, v in tables.items():
+        _emit(v, [*path, _key(k)], lines)
+
+
+def _key(k: str) -> str:
+    return k if k.replace("_", "").replace("-", "").isalnum() else f'"{k}"'
+
+
+def _value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int | float):
+        return repr(float(v)) if isinstance(v, float) else str(v)
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_value(x) for x in v) + "]"
+    escaped = str(v).replace("\\", "\\\\").replace('"', '\\"')
+    return f'"{escaped}"'

@@ -31,11 +31,12 @@ class SpringModel:
     outer_radius_m: float
     offsets_rad: tuple[float, ...]
     max_extension_m: float
+    zero_offset_rad: float = 0.0  # measured β at which the element is relaxed
 
     @classmethod
     def from_params(cls, p: SpringParams) -> SpringModel:
         return cls(p.stiffness_n_per_m, p.rest_length_m, p.inner_radius_m, p.outer_radius_m,
-                   p.offsets_rad, p.max_extension_m)
+                   p.offsets_rad, p.max_extension_m, math.radians(p.zero_offset_deg))
 
     def __post_init__(self) -> None:
         if self.outer_radius_m - self.inner_radius_m <= self.rest_length_m:
@@ -45,9 +46,14 @@ class SpringModel:
 
     # -- vectorised over β ---------------------------------------------------------------
 
+    def _angles(self, beta_rad: ArrayLike) -> NDArray[np.float64]:
+        """β - zero + φ_j for every spring, shape (..., n_springs)."""
+        return (np.asarray(beta_rad, dtype=float)[..., None] - self.zero_offset_rad
+                + np.asarray(self.offsets_rad))
+
     def spring_lengths_m(self, beta_rad: ArrayLike) -> NDArray[np.float64]:
         """Length of every spring, shape (..., n_springs)."""
-        a = np.asarray(beta_rad, dtype=float)[..., None] + np.asarray(self.offsets_rad)
+        a = self._angles(beta_rad)
         r1, r2 = self.inner_radius_m, self.outer_radius_m
         return np.sqrt(r1 * r1 + r2 * r2 - 2.0 * r1 * r2 * np.cos(a))
 
@@ -57,14 +63,14 @@ class SpringModel:
 
     def torque_nm(self, beta_rad: ArrayLike) -> NDArray[np.float64]:
         """τ_e(β), paper eq. 4."""
-        a = np.asarray(beta_rad, dtype=float)[..., None] + np.asarray(self.offsets_rad)
+        a = self._angles(beta_rad)
         lengths = self.spring_lengths_m(beta_rad)
         k = self.stiffness_n_per_m * self.inner_radius_m * self.outer_radius_m
         return np.sum(k * (1.0 - self.rest_length_m / lengths) * np.sin(a), axis=-1)
 
     def stiffness_nm_per_rad(self, beta_rad: ArrayLike) -> NDArray[np.float64]:
         """K_eq(β) = dτ_e/dβ, analytic (paper eq. 5-6)."""
-        a = np.asarray(beta_rad, dtype=float)[..., None] + np.asarray(self.offsets_rad)
+        a = self._angles(beta_rad)
         r1, r2, l0 = self.inner_radius_m, self.outer_radius_m, self.rest_length_m
         lengths = self.spring_lengths_m(beta_rad)
         s = np.sin(a)
@@ -79,6 +85,7 @@ class SpringModel:
         c = r1 * r1 + r2 * r2
         d = 2.0 * r1 * r2
         total = 0.0
+        beta_rad -= self.zero_offset_rad
         for phi, count in self._groups:  # type: ignore[attr-defined]
             a = beta_rad + phi
             total += count * (1.0 - l0 / math.sqrt(c - d * math.cos(a))) * math.sin(a)
@@ -103,13 +110,14 @@ class SpringModel:
         hi = min(a_max - p for p in self.offsets_rad)
         if lo >= 0.0 or hi <= 0.0:
             raise ConfigError("spring: at rest a spring is already beyond its extension limit")
-        if self.stiffness_nm_per_rad(0.0) <= 0.0:
+        zero = self.zero_offset_rad
+        if self.stiffness_nm_per_rad(zero) <= 0.0:
             raise ConfigError("spring: K_eq <= 0 at rest; the element is unstable")
-        return self._stiff_until(lo), self._stiff_until(hi)
+        return self._stiff_until(lo + zero), self._stiff_until(hi + zero)
 
     def _stiff_until(self, end: float) -> float:
         """The deflection short of `end` where K_eq first stops being positive."""
-        beta = np.linspace(0.0, end, _INVERSE_TABLE_POINTS)
+        beta = np.linspace(self.zero_offset_rad, end, _INVERSE_TABLE_POINTS)
         soft = np.flatnonzero(self.stiffness_nm_per_rad(beta) <= 0.0)
         return float(beta[soft[0] - 1]) if soft.size else end
 

@@ -30,6 +30,8 @@ class SpringParams:
     pretension_m: float = field(range=(1e-5, 0.05), doc="Δl; r2 = r1 + l0 + Δl")
     offset_deg: float = field(0.0, range=(0.0, 60.0), doc="φ of configurations 2 and 3")
     max_extension_m: float = field(range=(1e-4, 0.1), doc="largest spring extension l - l0")
+    zero_offset_deg: float = field(0.0, range=(-10.0, 10.0),
+                                   doc="measured β at which the element is relaxed (encoder zeros)")
 
     @property
     def outer_radius_m(self) -> float:
@@ -156,11 +158,39 @@ class ActuatorParams:
     controller: ControllerParams = field()
     sim: SimParams = field()
     configurations: dict[str, ConfigurationOverride] = field({})
+    calibration: dict[str, Any] = field({}, doc="how a fitted file was fitted (written by calib fit)")
     source: str = field("", doc="the file these came from, set by the loader")
     configuration_name: str = field("", doc="the named configuration applied, if any")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
+
+
+def simulated_spring(params: ActuatorParams) -> SpringParams:
+    """The simulated unit's own spring: the file's, moved by [sim.plant] as a real unit is."""
+    dev = params.sim.plant
+    s = params.spring
+    return dataclasses.replace(
+        s,
+        stiffness_n_per_m=s.stiffness_n_per_m * dev.stiffness_scale,
+        pretension_m=s.pretension_m + dev.pretension_error_m,
+        offset_deg=s.offset_deg + dev.offset_error_deg,
+        zero_offset_deg=0.0,  # the spring itself has none: the encoders' zeros do
+    )
+
+
+def same_unit(params: ActuatorParams, believed: SpringParams) -> ActuatorParams:
+    """`params` with `believed` as its spring and [sim.plant] re-expressed against it, so that
+    the simulated unit stays the one `params` describes."""
+    truth = simulated_spring(params)
+    plant = dataclasses.replace(
+        params.sim.plant,
+        stiffness_scale=truth.stiffness_n_per_m / believed.stiffness_n_per_m,
+        pretension_error_m=truth.pretension_m - believed.pretension_m,
+        offset_error_deg=truth.offset_deg - believed.offset_deg,
+    )
+    return dataclasses.replace(params, spring=believed,
+                               sim=dataclasses.replace(params.sim, plant=plant))
 
 
 def builtin_calib_dir() -> Path:

@@ -8,25 +8,17 @@ Integration is semi-implicit Euler, fixed step.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 from rrsea_bench.hal import DriveMode
 from rrsea_bench.model import SpringModel
-from rrsea_bench.params import ActuatorParams, SpringParams
+from rrsea_bench.params import ActuatorParams, SpringParams, simulated_spring
 from sim_backend.fixtures import Fixture
 
 
 def true_spring(params: ActuatorParams) -> SpringParams:
     """The plant's spring: the drawing's, moved by the unit's deviation."""
-    dev = params.sim.plant
-    s = params.spring
-    return dataclasses.replace(
-        s,
-        stiffness_n_per_m=s.stiffness_n_per_m * dev.stiffness_scale,
-        pretension_m=s.pretension_m + dev.pretension_error_m,
-        offset_deg=s.offset_deg + dev.offset_error_deg,
-    )
+    return simulated_spring(params)
 
 
 class Plant:

@@ -1,0 +1,368 @@
+"""Calibration: fit the spring model's uncertain parameters to encoder and torque-sensor data.
+
+Model fitted:  τ_sensor = τ_e(β - z; k_s, Δl, φ) + b + h·d,  d = +1 loading, -1 unloading.
+Samples are binned by deflection and direction (correlated samples must not shrink the
+intervals), fitted robustly (soft_l1), then refitted plainly on the inliers for 95 %
+confidence intervals. A parameter the data cannot identify is held at its nominal value
+and named in a warning.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as dt
+import hashlib
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import optimize, stats
+
+from rrsea_bench.config import to_toml
+from rrsea_bench.errors import DataError
+from rrsea_bench.metrics import DEG, rms
+from rrsea_bench.model import SpringModel
+from rrsea_bench.params import ActuatorParams, SpringParams, same_unit
+from rrsea_bench.runlog import RunLog
+
+# name: (SpringParams field or None for a nuisance parameter, scale that normalises the fit,
+# tolerance: a 95 % interval wider than this means the data cannot identify the parameter)
+PARAMETERS: dict[str, tuple[str | None, float, float]] = {
+    "stiffness_n_per_m": ("stiffness_n_per_m", 1000.0, 2000.0),
+    "pretension_m": ("pretension_m", 1e-4, 1e-3),
+    "offset_deg": ("offset_deg", 1.0, 5.0),
+    "zero_offset_deg": ("zero_offset_deg", 0.1, 1.0),
+    "sensor_bias_nm": (None, 0.05, 0.5),
+    "hysteresis_nm": (None, 0.05, 0.5),
+}
+MIN_SAMPLES = 200
+MIN_RANGE_DEG = 2.0
+BIN_DEG = 0.25
+TRANSITION_DEG = 0.6     # after a reversal the hysteresis is still changing sides: left out
+MAX_CONDITION = 1e9
+
+
+@dataclass
+class CalibrationData:
+    """Deflection and sensor torque, in time order, with where they came from."""
+
+    deflection_rad: NDArray[np.float64]
+    torque_nm: NDArray[np.float64]
+    source: str
+    sha256: str
+
+
+@dataclass
+class FitResult:
+    values: dict[str, float]
+    ci95: dict[str, float]
+    nominal: dict[str, float]
+    held: dict[str, str] = field(default_factory=dict)  # parameter → why it was not fitted
+    warnings: list[str] = field(default_factory=list)
+    condition_number: float = math.nan
+    correlation: dict[str, dict[str, float]] = field(default_factory=dict)
+    rms_before_nm: float = math.nan
+    rms_after_nm: float = math.nan
+    peak_nm: float = math.nan
+    bins: int = 0
+    inlier_bins: int = 0
+    samples: int = 0
+
+    def spring(self, nominal: SpringParams) -> SpringParams:
+        """The nominal spring with the fitted values in place."""
+        changes = {PARAMETERS[k][0]: v for k, v in self.values.items() if PARAMETERS[k][0]}
+        return dataclasses.replace(nominal, **changes)  # type: ignore[arg-type]
+
+    def report(self) -> dict[str, Any]:
+        return {
+            "parameters": self.values, "ci95": self.ci95, "nominal": self.nominal,
+            "held": self.held, "warnings": self.warnings,
+            "condition_number": self.condition_number, "correlation": self.correlation,
+            "rms_before_nm": self.rms_before_nm, "rms_after_nm": self.rms_after_nm,
+            "rms_before_pct_peak": 100 * self.rms_before_nm / self.peak_nm,
+            "rms_after_pct_peak": 100 * self.rms_after_nm / self.peak_nm,
+            "peak_nm": self.peak_nm, "bins": self.bins, "inlier_bins": self.inlier_bins,
+            "samples": self.samples,
+        }
+
+
+def check_data(t_s: NDArray[np.float64], beta: NDArray[np.float64], tau: NDArray[np.float64],
+               source: str) -> CalibrationData:
+    """One-line errors for data a fit cannot use: NaNs, time backwards, too few, too narrow."""
+    for name, x in (("time", t_s), ("deflection", beta), ("torque", tau)):
+        bad = np.flatnonzero(~np.isfinite(x))
+        if bad.size:
+            raise DataError(f"{source}: {name} is not a number at row {bad[0]} ({bad.size} rows)")
+    back = np.flatnonzero(np.diff(t_s) <= 0)
+    if back.size:
+        raise DataError(f"{source}: time does not increase at row {back[0] + 1} "
+                        f"({t_s[back[0]]:.6g} → {t_s[back[0] + 1]:.6g} s)")
+    if beta.size < MIN_SAMPLES:
+        raise DataError(f"{source}: {beta.size} samples, a fit needs at least {MIN_SAMPLES}")
+    span = (beta.max() - beta.min()) / DEG
+    if span < MIN_RANGE_DEG:
+        raise DataError(f"{source}: deflection spans {span:.2f}°, a fit needs at least {MIN_RANGE_DEG}°")
+    digest = hashlib.sha256(np.ascontiguousarray(np.stack([t_s, beta, tau])).tobytes()).hexdigest()
+    return CalibrationData(beta, tau, source, digest)
+
+
+def directions(beta: NDArray[np.float64]) -> NDArray[np.int8]:
+    """+1 loading, -1 unloading, 0 where the hysteresis is still crossing over after a reversal."""
+    step = np.radians(0.02)  # a direction needs this much motion: encoder counts are not motion
+    d = np.zeros(beta.size, dtype=np.int8)
+    anchor, sign, since = beta[0], 0, beta[0]
+    for i, b in enumerate(beta):
+        if b - anchor > step or anchor - b > step:
+            new = 1 if b > anchor else -1
+            if new != sign:
+                sign, since = new, anchor
+            anchor = b
+        if sign and abs(b - since) >= math.radians(TRANSITION_DEG):
+            d[i] = sign
+    return d
+
+
+def fit(data: CalibrationData, nominal: SpringParams,
+        sensor_resolution_nm: float = 1.0 / 160.0) -> FitResult:
+    """Fit the uncertain spring parameters; hold, and name, those the data cannot identify.
+
+    The residual scale behind the intervals is at least the torque sensor's resolution:
+    averaging a quantised sensor in bins buys no accuracy below one count.
+    """
+    beta_bins, tau_bins, dir_bins = _bins(data)
+    names = list(PARAMETERS)
+    p0 = np.array([_nominal_value(nominal, n) for n in names])
+    scale = np.array([PARAMETERS[n][1] for n in names])
+    tolerance = np.array([PARAMETERS[n][2] for n in names])
+    result = FitResult(values={}, ci95={}, nominal=dict(zip(names, p0.tolist(), strict=True)),
+                       samples=int(data.deflection_rad.size), bins=int(beta_bins.size))
+
+    def predict(p: NDArray[np.float64], beta: NDArray[np.float64],
+                d: NDArray[np.float64]) -> NDArray[np.float64]:
+        return _torque(nominal, dict(zip(names, p, strict=True)), beta, d)
+
+    def solve(free: NDArray[np.bool_], mask: NDArray[np.bool_], start: NDArray[np.float64],
+              loss: str) -> NDArray[np.float64]:
+        def residual(x: NDArray[np.float64]) -> NDArray[np.float64]:
+            p = start.copy()
+            p[free] = start[free] + x * scale[free]
+            return predict(p, beta_bins[mask], dir_bins[mask]) - tau_bins[mask]
+        sol = optimize.least_squares(residual, np.zeros(free.sum()), loss=loss, f_scale=0.05)
+        p = start.copy()
+        p[free] = start[free] + sol.x * scale[free]
+        return p
+
+    free = np.ones(len(names), dtype=bool)
+    while True:
+        robust = solve(free, np.ones(beta_bins.size, dtype=bool), p0, "soft_l1")
+        residuals = predict(robust, beta_bins, dir_bins) - tau_bins
+        mad = 1.4826 * np.median(np.abs(residuals - np.median(residuals)))
+        inliers = np.abs(residuals) <= max(3.0 * mad, 1e-6)
+        fitted = solve(free, inliers, robust, "linear")
+        jac = _jacobian(lambda p, m=inliers: predict(p, beta_bins[m], dir_bins[m]), fitted, scale, free)
+        n, k = int(inliers.sum()), int(free.sum())
+        if n <= k + 2:
+            raise DataError(f"{data.source}: only {n} usable deflection bins for {k} parameters")
+        error = predict(fitted, beta_bins[inliers], dir_bins[inliers]) - tau_bins[inliers]
+        rss = float(np.sum(error**2))
+        # Neighbouring bins share model error: count them as n·(1-ρ)/(1+ρ) independent ones.
+        inflation = _autocorrelation_inflation(error, beta_bins[inliers], dir_bins[inliers])
+        scale2 = max(rss / (n - k), sensor_resolution_nm**2)
+        cov = inflation * scale2 * np.linalg.pinv(jac.T @ jac)
+        sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
+        half = stats.t.ppf(0.975, n - k) * sd * scale[free]
+        singular = np.linalg.matrix_rank(jac) < k
+        ratio = np.where(sd > 0, half / tolerance[free], np.inf) if singular else half / tolerance[free]
+        if ratio.max() <= 1.0 or k <= 1:
+            break
+        worst_local = int(np.argmax(ratio))
+        worst = int(np.flatnonzero(free)[worst_local])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            corr = cov / np.outer(sd, sd)
+        row = np.abs(np.nan_to_num(corr[worst_local]))
+        row[worst_local] = 0.0
+        partner = (f" (collinear with {names[int(np.flatnonzero(free)[int(np.argmax(row))])]})"
+                   if row.max() > 0.9 else "")
+        reason = (f"±{half[worst_local]:.3g} at 95 %: not identifiable from this data{partner}; "
+                  "held at its nominal value")
+        result.held[names[worst]] = reason
+        result.warnings.append(f"{names[worst]}: {reason}")
+        free[worst] = False
+    free_names = [nm for nm, f in zip(names, free, strict=True) if f]
+    corr = cov / np.outer(sd, sd)
+    result.values = dict(zip(names, fitted.tolist(), strict=True))
+    result.ci95 = {nm: (float(half[free_names.index(nm)]) if nm in free_names else 0.0) for nm in names}
+    _, sv, _ = np.linalg.svd(jac, full_matrices=False)
+    result.condition_number = float(sv[0] / sv[-1]) if sv[-1] > 0 else math.inf
+    result.correlation = {a: {b: float(corr[i, j]) for j, b in enumerate(free_names)}
+                          for i, a in enumerate(free_names)}
+    for i, a in enumerate(free_names):
+        for j, b in enumerate(free_names[:i]):
+            if abs(corr[i, j]) > 0.95:
+                result.warnings.append(f"{a} and {b} are strongly correlated ({corr[i, j]:+.2f}): "
+                                       "the data pins their combination better than each alone")
+    result.inlier_bins = int(inliers.sum())
+    d_all = directions(data.deflection_rad).astype(float)
+    nominal_torque = SpringModel.from_params(nominal).torque_nm(data.deflection_rad)
+    result.rms_before_nm = rms(nominal_torque - data.torque_nm)
+    result.rms_after_nm = rms(predict(fitted, data.deflection_rad, d_all) - data.torque_nm)
+    result.peak_nm = float(np.max(np.abs(data.torque_nm)))
+    return result
+
+
+def _torque(nominal: SpringParams, values: dict[str, float], beta: NDArray[np.float64],
+            d: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The calibration model: τ_e(β - z) + bias + h·direction."""
+    spring = dataclasses.replace(nominal, stiffness_n_per_m=values["stiffness_n_per_m"],
+                                 pretension_m=values["pretension_m"], offset_deg=values["offset_deg"],
+                                 zero_offset_deg=values["zero_offset_deg"])
+    model = SpringModel.from_params(spring)
+    return model.torque_nm(beta) + values["sensor_bias_nm"] + values["hysteresis_nm"] * d
+
+
+def _autocorrelation_inflation(error: NDArray[np.float64], beta: NDArray[np.float64],
+                               direction: NDArray[np.float64]) -> float:
+    """n / n_eff from the lag-1 autocorrelation of residuals ordered along each branch."""
+    order = np.lexsort((beta, direction))
+    e = error[order]
+    same_branch = direction[order][1:] == direction[order][:-1]
+    a, b = e[:-1][same_branch], e[1:][same_branch]
+    if a.size < 3 or np.std(a) == 0 or np.std(b) == 0:
+        return 1.0
+    rho = float(np.clip(np.corrcoef(a, b)[0, 1], 0.0, 0.95))
+    return (1.0 + rho) / (1.0 - rho)
+
+
+def _jacobian(f: Any, p: NDArray[np.float64], scale: NDArray[np.float64],
+              free: NDArray[np.bool_]) -> NDArray[np.float64]:
+    """d f / d (normalised free parameters), central differences."""
+    columns = []
+    for i in np.flatnonzero(free):
+        h = 1e-3 * scale[i]
+        up, down = p.copy(), p.copy()
+        up[i] += h
+        down[i] -= h
+        columns.append((f(up) - f(down)) / (2e-3))
+    return np.column_stack(columns)
+
+
+def _bins(data: CalibrationData) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Mean deflection and torque per (deflection bin, direction); transitions left out."""
+    beta, tau = data.deflection_rad, data.torque_nm
+    d = directions(beta)
+    keep = d != 0
+    index = np.floor(beta[keep] / math.radians(BIN_DEG)).astype(np.int64) * 2 + (d[keep] > 0)
+    keys, inverse, counts = np.unique(index, return_inverse=True, return_counts=True)
+    mean_beta = np.bincount(inverse, weights=beta[keep]) / counts
+    mean_tau = np.bincount(inverse, weights=tau[keep]) / counts
+    direction = np.where(keys % 2 == 1, 1.0, -1.0)
+    enough = counts >= 5
+    if enough.sum() < 12:
+        raise DataError(f"{data.source}: only {int(enough.sum())} deflection bins with data in a "
+                        "known direction; sweep slowly back and forth over the range")
+    return mean_beta[enough], mean_tau[enough], direction[enough]
+
+
+def _nominal_value(spring: SpringParams, name: str) -> float:
+    attr = PARAMETERS[name][0]
+    return float(getattr(spring, attr)) if attr else 0.0
+
+
+def data_from_csv(path: Path, *, time: str, inner: str, outer: str, torque: str,
+                  counts_per_rev: int | None = None) -> CalibrationData:
+    """Columns by name; angles in rad, or encoder counts with counts_per_rev."""
+    import pandas as pd
+
+    try:
+        frame = pd.read_csv(path)
+    except FileNotFoundError:
+        raise DataError(f"{path}: no such file") from None
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as e:
+        raise DataError(f"{path}: not a readable CSV file ({e})") from None
+    missing = [c for c in (time, inner, outer, torque) if c not in frame.columns]
+    if missing:
+        raise DataError(f"{path}: no column {missing[0]!r} (columns: {', '.join(map(str, frame.columns))})")
+    numeric = frame[[time, inner, outer, torque]].apply(pd.to_numeric, errors="coerce")
+    to_rad = 2 * math.pi / counts_per_rev if counts_per_rev else 1.0
+    beta = (numeric[inner].to_numpy(float) - numeric[outer].to_numpy(float)) * to_rad
+    return check_data(numeric[time].to_numpy(float), beta, numeric[torque].to_numpy(float), str(path))
+
+
+def data_from_log(log: RunLog) -> CalibrationData:
+    """The swept samples of a quasi-static run."""
+    analysis = log.config.get("protocol", {}).get("analysis")
+    if analysis != "quasi_static":
+        name = log.config.get("protocol", {}).get("name", "?")
+        raise DataError(f"{log.path}: a '{name}' run; a spring fit needs a quasi-static sweep "
+                        "(analysis = quasi_static)")
+    s = log.samples[log.samples.phase >= 1]
+    return check_data(s.t_s.to_numpy(), s.deflection_rad.to_numpy(), s.tau_sensor_nm.to_numpy(),
+                      str(log.path))
+
+
+def calibrated_params(result: FitResult, base: ActuatorParams, data: CalibrationData,
+                      name: str) -> dict[str, Any]:
+    """A full parameter file: the fitted spring, the fit's report, the same simulated unit."""
+    params = same_unit(base, result.spring(base.spring))
+    table = params.to_dict()
+    for key in ("source", "configuration_name", "configurations"):
+        table.pop(key)
+    table["name"] = name
+    table["description"] = f"fitted from {data.source}"
+    table["calibration"] = {
+        "source": data.source, "data_sha256": data.sha256,
+        "fitted_utc": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+        "base": base.source, "base_configuration": base.configuration_name, **result.report(),
+    }
+    return table
+
+
+def write_calibration(result: FitResult, base: ActuatorParams, data: CalibrationData,
+                      out: Path) -> list[Path]:
+    """Write the parameter file and, beside it, the fit's torque–deflection and residual plot."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text("# Written by `rrsea-bench calib fit`; [calibration] says how.\n"
+                   + to_toml(calibrated_params(result, base, data, out.stem)))
+    return [out, plot_fit(result, base.spring, data, out.with_name(f"{out.stem}_fit.png"))]
+
+
+def plot_fit(result: FitResult, nominal: SpringParams, data: CalibrationData, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    beta, tau = data.deflection_rad, data.torque_nm
+    d = directions(beta).astype(float)
+    fitted = _torque(nominal, result.values, beta, d)
+    nominal_tau = SpringModel.from_params(nominal).torque_nm(beta)
+    step = max(1, beta.size // 5000)
+    fig, (ax, ax_r) = plt.subplots(2, 1, figsize=(7.5, 7), sharex=True,
+                                   gridspec_kw={"height_ratios": [3, 1.5]})
+    order = np.argsort(beta)
+    ax.plot(beta[::step] / DEG, tau[::step], ".", ms=2, alpha=0.4, label="torque sensor")
+    ax.plot(beta[order] / DEG, nominal_tau[order], "k--", lw=1.2, label="nominal model")
+    for sign, style in ((1.0, "-"), (-1.0, ":")):
+        curve = _torque(nominal, result.values, beta[order], np.full(beta.size, sign))
+        ax.plot(beta[order] / DEG, curve, "tab:red", ls=style, lw=1.2,
+                label="fitted, loading" if sign > 0 else "fitted, unloading")
+    ax.set_ylabel("torque (N·m)")
+    ax.set_title(f"spring fit: RMS {result.rms_before_nm:.3f} → {result.rms_after_nm:.3f} N·m")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    ax_r.plot(beta[::step] / DEG, (tau - nominal_tau)[::step], ".", ms=2, alpha=0.4, color="0.5",
+              label="sensor − nominal")
+    ax_r.plot(beta[::step] / DEG, (tau - fitted)[::step], ".", ms=2, color="tab:red",
+              label="sensor − fitted")
+    ax_r.axhline(0, color="k", lw=0.7)
+    ax_r.set_xlabel("deflection β (°)")
+    ax_r.set_ylabel("residual (N·m)")
+    ax_r.legend(fontsize=8)
+    ax_r.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

@@ -1,0 +1,148 @@
+"""Calibration: the fit recovers the simulated unit, and the fitted file improves control."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from rrsea_bench.calibration import FitResult, check_data, data_from_csv, data_from_log, fit
+from rrsea_bench.errors import DataError
+from rrsea_bench.params import ActuatorParams, load_params, simulated_spring
+from rrsea_bench.protocol import load_protocol
+from rrsea_bench.runlog import load_run
+from rrsea_bench.runner import RunResult, run_protocol
+
+CLI = str(Path(sys.executable).with_name("rrsea-bench"))
+
+
+def truth(params: ActuatorParams) -> dict[str, float]:
+    """The simulated unit's true values of the fitted parameters."""
+    spring = simulated_spring(params)
+    return {"stiffness_n_per_m": spring.stiffness_n_per_m, "pretension_m": spring.pretension_m,
+            "offset_deg": spring.offset_deg, "zero_offset_deg": params.sim.plant.encoder_zero_offset_deg,
+            "sensor_bias_nm": params.sim.plant.torque_sensor_bias_nm,
+            "hysteresis_nm": params.sim.hysteresis_nm}
+
+
+@pytest.fixture(scope="module")
+def runs(quasi_static_run: RunResult, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    out = {"high": quasi_static_run.mcap_path}
+    for config in ("medium", "low"):
+        folder = tmp_path_factory.mktemp(f"qs-{config}")
+        out[config] = run_protocol(load_protocol("quasi_static"), load_params(config), "sim", folder,
+                                   seed=2).mcap_path
+    return out
+
+
+def fitted(path: Path) -> tuple[FitResult, ActuatorParams]:
+    log = load_run(path)
+    params = load_params(log.config["params"]["configuration_name"])
+    return fit(data_from_log(log), params.spring), params
+
+
+@pytest.mark.parametrize("config", ["high", "medium"])
+def test_fit_recovers_the_true_parameters_inside_their_intervals(runs: dict[str, Path], config: str) -> None:
+    result, params = fitted(runs[config])
+    # At φ = 0 (high) the element is symmetric: the data tells |φ| only, to second order.
+    assert set(result.held) <= ({"offset_deg"} if config == "high" else set())
+    for name in result.held:
+        assert any(w.startswith(f"{name}:") for w in result.warnings)
+    for name, true in truth(params).items():
+        if name in result.held:
+            continue
+        value = abs(result.values[name]) if name == "offset_deg" else result.values[name]
+        assert abs(value - true) <= result.ci95[name], (name, value, true, result.ci95[name])
+    assert result.rms_after_nm < result.rms_before_nm
+    assert result.rms_after_nm <= 0.02 * result.peak_nm
+    assert math.isfinite(result.condition_number) and result.condition_number > 1
+    assert set(result.correlation) == set(result.values)
+
+
+def test_what_the_data_cannot_identify_is_named_and_held(runs: dict[str, Path]) -> None:
+    # φ = 20°: nearly linear, so stiffness and pre-tension cannot both be told apart.
+    result, _ = fitted(runs["low"])
+    pair = {"stiffness_n_per_m", "pretension_m"}
+    (held,) = pair & set(result.held)
+    (other,) = pair - {held}
+    assert result.values[held] == result.nominal[held]
+    assert any(w.startswith(f"{held}:") and f"collinear with {other}" in w for w in result.warnings)
+    assert result.rms_after_nm < 0.1 * result.rms_before_nm
+
+
+def test_csv_in_radians_or_counts_gives_the_same_fit(runs: dict[str, Path], tmp_path: Path) -> None:
+    s = load_run(runs["medium"]).samples
+    s = s[s.phase >= 1]
+    counts = 2**17
+    pd.DataFrame({"time": s.t_s, "theta": s.inner_angle_rad, "q": s.outer_angle_rad,
+                  "tau": s.tau_sensor_nm}).to_csv(tmp_path / "rad.csv", index=False)
+    pd.DataFrame({"time": s.t_s, "theta": np.round(s.inner_angle_rad * counts / (2 * np.pi)),
+                  "q": np.round(s.outer_angle_rad * counts / (2 * np.pi)),
+                  "tau": s.tau_sensor_nm}).to_csv(tmp_path / "counts.csv", index=False)
+    spring = load_params("medium").spring
+    names = {"time": "time", "inner": "theta", "outer": "q", "torque": "tau"}
+    a = fit(data_from_csv(tmp_path / "rad.csv", **names), spring)
+    b = fit(data_from_csv(tmp_path / "counts.csv", **names, counts_per_rev=counts), spring)
+    c, _ = fitted(runs["medium"])
+    for name in a.values:
+        assert a.values[name] == pytest.approx(c.values[name], rel=1e-6, abs=1e-9)
+        assert b.values[name] == pytest.approx(c.values[name], rel=1e-3, abs=1e-6)
+
+
+@pytest.mark.parametrize(("mutate", "message"), [
+    (lambda t, b, q: (t, np.where(np.arange(b.size) == 70, np.nan, b), q),
+     "deflection is not a number at row 70"),
+    (lambda t, b, q: (np.where(np.arange(t.size) == 300, 0.0, t), b, q), "time does not increase at row 300"),
+    (lambda t, b, q: (t[:50], b[:50], q[:50]), "50 samples, a fit needs at least"),
+    (lambda t, b, q: (t, b * 0.01, q), "a fit needs at least 2.0°"),
+])
+def test_bad_data_is_one_line_saying_what_and_where(runs: dict[str, Path], mutate: object,
+                                                    message: str) -> None:
+    s = load_run(runs["high"]).samples
+    t, b, q = mutate(s.t_s.to_numpy(), s.deflection_rad.to_numpy(), s.tau_sensor_nm.to_numpy())  # type: ignore[operator]
+    with pytest.raises(DataError, match=message):
+        check_data(t, b, q, "bench.csv")
+
+
+def test_a_run_of_the_wrong_protocol_is_refused(tmp_path: Path) -> None:
+    step = run_protocol(load_protocol("step"), load_params("high"), "sim", tmp_path)
+    with pytest.raises(DataError, match="a 'step' run; a spring fit needs a quasi-static sweep"):
+        data_from_log(load_run(step.mcap_path))
+
+
+def test_fit_then_run_lowers_the_sensor_error_of_sine_tracking(runs: dict[str, Path], tmp_path: Path) -> None:
+    out = tmp_path / "calib" / "unit_medium.toml"
+    result = subprocess.run([CLI, "calib", "fit", str(runs["medium"]), "-o", str(out)],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert (tmp_path / "calib" / "unit_medium_fit.png").exists()
+    calibrated = load_params(out)
+    assert calibrated.calibration["rms_after_nm"] < calibrated.calibration["rms_before_nm"]
+    assert len(calibrated.calibration["data_sha256"]) == 64
+    # The simulated unit is the same one: only what the controller believes has changed.
+    nominal = load_params("medium")
+    for field in ("stiffness_n_per_m", "pretension_m", "offset_deg"):
+        assert getattr(simulated_spring(calibrated), field) == pytest.approx(
+            getattr(simulated_spring(nominal), field), rel=1e-12)
+    errors = {}
+    for name, params in (("nominal", nominal), ("fitted", calibrated)):
+        run = run_protocol(load_protocol("sine_tracking"), params, "sim", tmp_path / name)
+        errors[name] = run.analysis.metrics["sensor_rms_error_nm"]
+    assert errors["fitted"] < 0.5 * errors["nominal"]
+
+
+def test_calibrated_file_round_trips_through_the_loader(runs: dict[str, Path], tmp_path: Path) -> None:
+    from rrsea_bench.calibration import write_calibration
+
+    result, params = fitted(runs["high"])
+    data = data_from_log(load_run(runs["high"]))
+    path, _ = write_calibration(result, params, data, tmp_path / "unit.toml")
+    loaded = load_params(path)
+    assert loaded.spring == dataclasses.replace(result.spring(params.spring))
+    assert loaded.calibration["ci95"]["stiffness_n_per_m"] == pytest.approx(result.ci95["stiffness_n_per_m"])
