@@ -48,10 +48,10 @@ def chirp_responses(log: RunLog, params: ActuatorParams
     """Per bias level: (name, f, H1, γ²) from the commanded setpoint to the torque sensor,
     over whole chirp periods after the lead-in and the first period."""
     return [(name, *frequency_response(u, y, fs, period))
-            for name, u, y, _, fs, period in _chirp_levels(log, params)]
+            for name, u, y, _, fs, period in chirp_levels(log, params)]
 
 
-def _chirp_levels(log: RunLog, params: ActuatorParams
+def chirp_levels(log: RunLog, params: ActuatorParams
                   ) -> list[tuple[str, NDArray[np.float64], NDArray[np.float64], float, float, int]]:
     """Per bias level: name, input, output, mean deflection, sample rate, period in samples."""
     exc = _excitation(log)
@@ -75,7 +75,7 @@ def _frequency_response(log: RunLog, params: ActuatorParams) -> dict[str, float]
     metrics: dict[str, float] = {}
     exc = _excitation(log)
     model = SpringModel.from_params(params.spring)
-    for name, u, y, beta, fs, period in _chirp_levels(log, params):
+    for name, u, y, beta, fs, period in chirp_levels(log, params):
         f, h, coh = frequency_response(u, y, fs, period)
         for key, value in bandwidth_hz(f, h, coh, exc["exact_f0_hz"], exc["exact_f1_hz"]).items():
             metrics[f"{key}_{name}" if key != "bandwidth_hz" else f"bandwidth_{name}_hz"] = value

@@ -21,7 +21,14 @@ except ImportError:  # pragma: no cover - older typer on click
 from rrsea_bench import __version__
 from rrsea_bench.analysis import analyze as analyze_log
 from rrsea_bench.analysis import params_from_log
-from rrsea_bench.calibration import data_from_csv, data_from_log, fit, write_calibration
+from rrsea_bench.calibration import (
+    data_from_csv,
+    data_from_log,
+    fit,
+    fit_dynamics,
+    write_calibration,
+    write_dynamics,
+)
 from rrsea_bench.errors import BenchError, RunAborted
 from rrsea_bench.hal import available_backends, create_backend
 from rrsea_bench.params import builtin_configurations, load_params
@@ -244,6 +251,29 @@ def calib_fit(
                   f"({report['rms_before_pct_peak']:.2f} → {report['rms_after_pct_peak']:.2f} % of peak), "
                   f"condition number {result.condition_number:.3g}; wrote "
                   + ", ".join(str(p) for p in written), highlight=False)
+
+
+@calib_app.command("fit-dynamics")
+def calib_fit_dynamics(
+    log: Annotated[Path, typer.Argument(help="an open-loop chirp run.mcap (chirp_open_loop)")],
+    output: Annotated[Path, typer.Option("-o", "--output", help="parameter file to write")],
+    config: Annotated[str | None, typer.Option(help="parameters whose spring to use (default: the log's); "
+                                                    "a calib fit file is best")] = None,
+) -> None:
+    """Fit inertia, viscous and Coulomb friction, torque constant and delay to an open-loop chirp."""
+    try:
+        run_log = load_run(log)
+        base = load_params(config) if config else params_from_log(run_log)
+        result = fit_dynamics(run_log, base)
+        written = write_dynamics(result, base, str(log), output)
+    except BenchError as e:
+        raise _fail(str(e)) from None
+    table = Table("parameter", "nominal", "fitted", "± 95 %", box=None)
+    for name, value in result.values.items():
+        table.add_row(name, f"{result.nominal[name]:.5g}", f"{value:.5g}", f"{result.ci95[name]:.2g}")
+    console.print(table)
+    console.print(f"RMS log error {result.rms_log_error:.3f} over {result.points} points; wrote {written}",
+                  highlight=False)
 
 
 @app.command()

@@ -146,3 +146,34 @@ def test_calibrated_file_round_trips_through_the_loader(runs: dict[str, Path], t
     loaded = load_params(path)
     assert loaded.spring == dataclasses.replace(result.spring(params.spring))
     assert loaded.calibration["ci95"]["stiffness_n_per_m"] == pytest.approx(result.ci95["stiffness_n_per_m"])
+
+
+def test_dynamics_fit_recovers_inertia_and_torque_constant(runs: dict[str, Path], tmp_path: Path) -> None:
+    from rrsea_bench.calibration import fit_dynamics, write_calibration, write_dynamics
+
+    nominal = load_params("low")
+    result, _ = fitted(runs["low"])
+    spring_file, _ = write_calibration(result, nominal, data_from_log(load_run(runs["low"])),
+                                       tmp_path / "unit.toml")
+    calibrated = load_params(spring_file)
+    chirp = run_protocol(load_protocol("chirp_open_loop"), calibrated, "sim", tmp_path / "chirp")
+    dynamics = fit_dynamics(load_run(chirp.mcap_path), calibrated)
+    drive = nominal.drive
+    assert dynamics.values["inertia_kg_m2"] == pytest.approx(drive.reflected_inertia_kg_m2, rel=0.05)
+    # The spring's hysteresis and the stick-slip read partly as damping: k_m comes out a few % high.
+    k_m = dynamics.values["torque_constant_nm_per_a"]
+    assert k_m == pytest.approx(drive.torque_constant_nm_per_a, rel=0.12)
+    assert 0.0 < dynamics.values["coulomb_nm"] < 0.5
+    out = write_dynamics(dynamics, calibrated, str(chirp.mcap_path), tmp_path / "unit_dyn.toml")
+    written = load_params(out)
+    assert written.drive.torque_constant_nm_per_a == pytest.approx(k_m)
+    assert written.spring == calibrated.spring  # the spring fit is kept
+    assert "dynamics" in written.calibration and "rms_after_nm" in written.calibration
+
+
+def test_dynamics_fit_refuses_a_closed_loop_run(tmp_path: Path) -> None:
+    from rrsea_bench.calibration import fit_dynamics
+
+    step = run_protocol(load_protocol("step"), load_params("high"), "sim", tmp_path)
+    with pytest.raises(DataError, match="needs an open-loop current chirp"):
+        fit_dynamics(load_run(step.mcap_path), load_params("high"))
