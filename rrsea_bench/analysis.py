@@ -43,17 +43,29 @@ def level_names(count: int) -> list[str]:
     return ["low", "high"] if count == 2 else [f"level_{i + 1}" for i in range(count)]
 
 
+@dataclass
+class ChirpLevel:
+    """One bias level of a chirp run: whole periods after the lead-in and the first period."""
+
+    name: str
+    command: NDArray[np.float64]     # the commanded setpoint (A or N·m)
+    torque_nm: NDArray[np.float64]   # the torque sensor
+    deflection_rad: float            # mean deflection over the level
+    fs_hz: float
+    period: int                      # samples per chirp period
+
+    def response(self) -> tuple[NDArray[np.float64], NDArray[np.complex128], NDArray[np.float64]]:
+        """f, H1, γ² from the command to the torque sensor."""
+        return frequency_response(self.command, self.torque_nm, self.fs_hz, self.period)
+
+
 def chirp_responses(log: RunLog, params: ActuatorParams
                     ) -> list[tuple[str, NDArray[np.float64], NDArray[np.complex128], NDArray[np.float64]]]:
-    """Per bias level: (name, f, H1, γ²) from the commanded setpoint to the torque sensor,
-    over whole chirp periods after the lead-in and the first period."""
-    return [(name, *frequency_response(u, y, fs, period))
-            for name, u, y, _, fs, period in chirp_levels(log, params)]
+    """Per bias level: (name, f, H1, γ²)."""
+    return [(level.name, *level.response()) for level in chirp_levels(log, params)]
 
 
-def chirp_levels(log: RunLog, params: ActuatorParams
-                  ) -> list[tuple[str, NDArray[np.float64], NDArray[np.float64], float, float, int]]:
-    """Per bias level: name, input, output, mean deflection, sample rate, period in samples."""
+def chirp_levels(log: RunLog, params: ActuatorParams) -> list[ChirpLevel]:
     exc = _excitation(log)
     fs = params.controller.loop_rate_hz
     period = round(exc["period_s"] * fs)
@@ -64,10 +76,9 @@ def chirp_levels(log: RunLog, params: ActuatorParams
         usable = (len(s) - first) // period * period
         if usable < 2 * period:
             raise DataError(f"{log.path}: level '{name}' holds fewer than two whole chirp periods")
-        u = s.setpoint.to_numpy()[first:first + usable]
-        y = s.tau_sensor_nm.to_numpy()[first:first + usable]
-        beta = float(s.deflection_rad.to_numpy()[first:first + usable].mean())
-        out.append((name, u, y, beta, fs, period))
+        window = slice(first, first + usable)
+        out.append(ChirpLevel(name, s.setpoint.to_numpy()[window], s.tau_sensor_nm.to_numpy()[window],
+                              float(s.deflection_rad.to_numpy()[window].mean()), fs, period))
     return out
 
 
@@ -75,11 +86,13 @@ def _frequency_response(log: RunLog, params: ActuatorParams) -> dict[str, float]
     metrics: dict[str, float] = {}
     exc = _excitation(log)
     model = SpringModel.from_params(params.spring)
-    for name, u, y, beta, fs, period in chirp_levels(log, params):
-        f, h, coh = frequency_response(u, y, fs, period)
+    for level in chirp_levels(log, params):
+        f, h, coh = level.response()
+        name = level.name
         for key, value in bandwidth_hz(f, h, coh, exc["exact_f0_hz"], exc["exact_f1_hz"]).items():
             metrics[f"{key}_{name}" if key != "bandwidth_hz" else f"bandwidth_{name}_hz"] = value
-        metrics[f"stiffness_{name}_nm_per_deg"] = float(model.stiffness_nm_per_rad(beta)) * DEG
+        stiffness = float(model.stiffness_nm_per_rad(level.deflection_rad))
+        metrics[f"stiffness_{name}_nm_per_deg"] = stiffness * DEG
     return metrics
 
 

@@ -24,7 +24,7 @@ from scipy import optimize, stats
 from rrsea_bench.analysis import chirp_levels
 from rrsea_bench.config import to_toml
 from rrsea_bench.errors import DataError
-from rrsea_bench.metrics import DEG, frequency_response, rms
+from rrsea_bench.metrics import DEG, rms
 from rrsea_bench.model import SpringModel
 from rrsea_bench.params import ActuatorParams, SpringParams, same_unit
 from rrsea_bench.runlog import RunLog
@@ -412,16 +412,17 @@ def fit_dynamics(log: RunLog, params: ActuatorParams) -> DynamicsFit:
     model = SpringModel.from_params(params.spring)
     d, sim = params.drive, params.sim
     levels, skipped = [], []
-    for name, u, y, beta, fs, period in chirp_levels(log, params):
+    for level in chirp_levels(log, params):
         # A linear model holds only where K_eq barely changes over the level's quasi-static
         # excursion (the chirp's amplitude in torque either side of the bias).
+        beta = level.deflection_rad
         k = float(model.stiffness_nm_per_rad(beta))
         swing = exc["amplitude"] * d.plate_torque_per_amp / k
         span = model.stiffness_nm_per_rad(np.array([beta - swing, beta + swing]))
         if span.max() / span.min() > 1.3:
-            skipped.append(name)
+            skipped.append(level.name)
             continue
-        f, h, coh = frequency_response(u, y, fs, period)
+        f, h, coh = level.response()
         resonance_hz = math.sqrt(k / d.reflected_inertia_kg_m2) / (2 * math.pi)
         keep = ((coh >= 0.9) & (f >= exc["exact_f0_hz"]) & (f <= min(exc["exact_f1_hz"], 2 * resonance_hz))
                 & np.isfinite(h))
