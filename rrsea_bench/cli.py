@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 from typing import Annotated
 
+import rerun as rr
 import typer
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
@@ -29,13 +30,22 @@ from rrsea_bench.calibration import (
     write_calibration,
     write_dynamics,
 )
-from rrsea_bench.errors import BenchError, RunAborted
+from rrsea_bench.dashboard import Dashboard, Viewer, open_viewer
+from rrsea_bench.errors import BackendError, BenchError, RunAborted
 from rrsea_bench.hal import available_backends, create_backend
+from rrsea_bench.model import SpringModel
 from rrsea_bench.params import builtin_configurations, load_params
 from rrsea_bench.plots import plot_run
 from rrsea_bench.protocol import builtin_protocols, load_protocol
+from rrsea_bench.recording import STATE_FIELD_NAMES, Recorder
 from rrsea_bench.runlog import load_run, summarize
-from rrsea_bench.runner import Terminated, backend_options, default_out_dir, run_protocol
+from rrsea_bench.runner import (
+    Terminated,
+    backend_options,
+    default_out_dir,
+    finish_dashboard,
+    run_protocol,
+)
 from rrsea_bench.suite import run_all
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
@@ -62,22 +72,31 @@ def run(
     seed: Annotated[int, typer.Option(min=0, help="simulator seed")] = 0,
     bench: Annotated[Path | None, typer.Option(help="bench file (hardware backends)")] = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="no progress bar")] = False,
+    rerun: Annotated[str | None, typer.Option(help="live dashboard: spawn | serve | save")] = None,
+    rerun_file: Annotated[Path | None, typer.Option(help="with --rerun save (default RUN/run.rrd)")] = None,
+    serve_seconds: Annotated[float | None, typer.Option(help="with --rerun serve: keep serving this "
+                                                        "long after the run (default: until Ctrl-C)")] = None,
 ) -> None:
     """Run one protocol (or `all`) and write run.mcap, metrics.json and plots to the run folder."""
     if protocol == "all":
         _run_all(backend, out, seed, quiet)
         return
+    viewer = None
     try:
         proto = load_protocol(protocol)
         params = load_params(config)
         drive = create_backend(backend, backend_options(proto, params, seed, bench))
         out_dir = out or default_out_dir(proto.name)
+        dashboard = None
+        if rerun is not None:
+            dashboard, viewer = _dashboard(rerun, rerun_file or out_dir / "run.rrd", proto.spec.analysis,
+                                           SpringModel.from_params(params.spring))
         with Progress(TextColumn("[bold]{task.description}"), BarColumn(),
                       TextColumn("{task.percentage:>3.0f}%"), TimeRemainingColumn(),
                       console=err_console, disable=quiet, transient=True) as bar:
             task = bar.add_task(f"{proto.name} · {params.configuration_name or params.name} · {backend}",
                                 total=1.0)
-            result = run_protocol(proto, params, drive, out_dir,
+            result = run_protocol(proto, params, drive, out_dir, dashboard=dashboard,
                                   progress=lambda k, n: bar.update(task, completed=k / n))
     except (KeyboardInterrupt, Terminated):
         raise _fail(f"interrupted; the drive was set to zero current and the log closed in "
@@ -85,13 +104,75 @@ def run(
     except RunAborted as e:
         raise _fail(f"run aborted: {e}; log in {out_dir}/run.mcap", EXIT_ABORTED) from None
     except BenchError as e:
+        if viewer:
+            viewer.close()
         raise _fail(str(e)) from None
     _print_metrics(result.analysis.to_dict())
     console.print(f"[bold]{result.analysis.outcome}[/]  {result.out_dir}  "
                   f"({result.sim_s:.1f} s simulated in {result.wall_s:.1f} s, "
                   f"{result.real_time_factor:.0f}x)", highlight=False)
+    if viewer:
+        _keep_serving(viewer, serve_seconds)
     if result.analysis.outcome != "PASS":
         raise typer.Exit(EXIT_FAIL)
+
+
+def _dashboard(mode: str, rrd: Path, analysis: str,
+               model: SpringModel) -> tuple[Dashboard | None, Viewer | None]:
+    """The dashboard for --rerun MODE; without a display, spawn says so and the run goes on."""
+    rec = rr.RecordingStream("rrsea_bench")
+    try:
+        viewer = open_viewer(rec, mode, rrd)
+    except BackendError as e:
+        if mode != "spawn":
+            raise
+        err_console.print(f"[yellow]warning:[/] {e}; running without a dashboard", highlight=False,
+                          soft_wrap=True)
+        return None, None
+    if mode == "serve":
+        err_console.print(f"dashboard: {viewer.address}", highlight=False, soft_wrap=True)
+    return Dashboard(rec, analysis, model), viewer
+
+
+def _keep_serving(viewer: Viewer, seconds: float | None) -> None:
+    if viewer.mode == "save":
+        console.print(f"dashboard saved: {viewer.address}", highlight=False)
+        return
+    if viewer.mode == "serve":
+        how = f"for {seconds:g} s" if seconds is not None else "until Ctrl-C"
+        err_console.print(f"serving the dashboard at {viewer.address} {how}", highlight=False,
+                          soft_wrap=True)
+        viewer.wait(seconds)
+        viewer.close()
+
+
+@app.command()
+def view(
+    log: Annotated[Path, typer.Argument(help="a run.mcap file")],
+    serve: Annotated[bool, typer.Option("--serve", help="serve a web viewer on 127.0.0.1")] = False,
+    save: Annotated[Path | None, typer.Option(help="write the dashboard to this .rrd file")] = None,
+    serve_seconds: Annotated[float | None, typer.Option(help="with --serve: how long (default: "
+                                                        "until Ctrl-C)")] = None,
+) -> None:
+    """The run's dashboard from its log; the layout follows the protocol it recorded."""
+    mode = "serve" if serve else "save" if save else "spawn"
+    try:
+        run_log = load_run(log)
+        analysis = analyze_log(run_log)
+        params = params_from_log(run_log)
+        rec = rr.RecordingStream("rrsea_bench")
+        viewer = open_viewer(rec, mode, save)
+        if mode == "serve":
+            err_console.print(f"dashboard: {viewer.address}", highlight=False, soft_wrap=True)
+        dashboard = Dashboard(rec, analysis.analysis, SpringModel.from_params(params.spring))
+        columns = [run_log.samples[name].to_numpy() for name in STATE_FIELD_NAMES]
+        rows = list(zip(*columns, strict=True))
+        for start in range(0, len(rows), Recorder.BATCH):
+            dashboard.add(rows[start:start + Recorder.BATCH])
+        finish_dashboard(dashboard, run_log, analysis)
+    except BenchError as e:
+        raise _fail(str(e)) from None
+    _keep_serving(viewer, serve_seconds)
 
 
 def _run_all(backend: str, out: Path | None, seed: int, quiet: bool) -> None:

@@ -15,6 +15,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import IO, Any
 
@@ -165,8 +166,11 @@ class Recorder:
 
     def __init__(self, path: Path, *, metadata: dict[str, dict[str, str]],
                  attachments: dict[str, tuple[str, bytes]], config: dict[str, Any],
-                 queue_batches: int = 200, drop_when_full: bool = True) -> None:
+                 queue_batches: int = 200, drop_when_full: bool = True,
+                 tap: Callable[[list[tuple[Any, ...]]], None] | None = None) -> None:
+        """`tap`, if given, also gets every batch of samples, on the feeder thread (a dashboard)."""
         self.path = path
+        self.tap = tap
         self.drop_when_full = drop_when_full
         self.start_ns = time.time_ns()
         # A session of its own: Ctrl-C at the terminal reaches the run, which then closes
@@ -230,11 +234,22 @@ class Recorder:
                 pipe.write(pickle.dumps(item, protocol=pickle.HIGHEST_PROTOCOL))
                 if self._queue.empty():
                     pipe.flush()
+                if self.tap is not None and item[0] == "rows":
+                    self._to_tap(item[1])
         except (BrokenPipeError, OSError) as e:
             self._feed_error = e
         finally:
             with contextlib.suppress(OSError):
                 pipe.close()
+
+    def _to_tap(self, rows: list[tuple[Any, ...]]) -> None:
+        # A failing dashboard must never end the run or lose the log: it is switched off.
+        try:
+            self.tap(rows)  # type: ignore[misc]
+        except Exception as e:
+            print(f"warning: dashboard stopped ({type(e).__name__}: {e}); the log goes on",
+                  file=sys.stderr)
+            self.tap = None
 
     def _send_batch(self, block: bool = False) -> None:
         if not self._batch:

@@ -19,8 +19,9 @@ from typing import Any
 import numpy as np
 
 from rrsea_bench import __version__
-from rrsea_bench.analysis import ANALYSES, Analysis, analyze
+from rrsea_bench.analysis import ANALYSES, Analysis, analyze, chirp_responses, params_from_log
 from rrsea_bench.control import CascadePI, Commander, SetpointMode
+from rrsea_bench.dashboard import Dashboard
 from rrsea_bench.errors import ConfigError
 from rrsea_bench.hal import Backend, BackendOptions, create_backend
 from rrsea_bench.loop import ControlLoop, ProgressCallback
@@ -29,7 +30,7 @@ from rrsea_bench.params import ActuatorParams
 from rrsea_bench.plots import plot_run
 from rrsea_bench.protocol import Protocol, Signal
 from rrsea_bench.recording import Recorder
-from rrsea_bench.runlog import load_run
+from rrsea_bench.runlog import RunLog, load_run
 
 
 class Terminated(Exception):
@@ -69,7 +70,8 @@ def reference_signal(protocol: Protocol, params: ActuatorParams) -> Signal:
 
 def run_protocol(protocol: Protocol, params: ActuatorParams, backend: str | Backend, out_dir: Path,
                  *, seed: int = 0, bench_path: Path | None = None,
-                 progress: ProgressCallback | None = None) -> RunResult:
+                 progress: ProgressCallback | None = None,
+                 dashboard: Dashboard | None = None) -> RunResult:
     """Run `protocol` on a backend (a registered name, or an instance made with
     `backend_options`); write run.mcap, metrics.json and plots into out_dir.
 
@@ -94,6 +96,7 @@ def run_protocol(protocol: Protocol, params: ActuatorParams, backend: str | Back
                 "params": params.to_dict(),
                 "backend": backend_name, "seed": seed, "version": __version__},
         drop_when_full=backend.realtime,
+        tap=dashboard.add if dashboard else None,
     )
     dt_s = 1.0 / params.controller.loop_rate_hz
     controller = CascadePI(params.controller, params.drive, SpringModel.from_params(params.spring))
@@ -120,7 +123,20 @@ def run_protocol(protocol: Protocol, params: ActuatorParams, backend: str | Back
     analysis = analyze(log)
     (out_dir / "metrics.json").write_text(json.dumps(analysis.to_dict(), indent=2) + "\n")
     plots = plot_run(log, analysis, out_dir)
+    if dashboard is not None:
+        finish_dashboard(dashboard, log, analysis)
     return RunResult(out_dir, mcap_path, analysis, plots, wall_s, loop.tick * dt_s)
+
+
+def finish_dashboard(dashboard: Dashboard, log: RunLog, analysis: Analysis) -> None:
+    """The analysis on the dashboard: metrics, and for a chirp its frequency responses."""
+    responses = []
+    if analysis.analysis == "frequency_response":
+        exc = log.config["excitation"]
+        for name, f, h, coh in chirp_responses(log, params_from_log(log)):
+            keep = (coh >= 0.9) & (f >= exc["exact_f0_hz"]) & (f <= exc["exact_f1_hz"])
+            responses.append((name, f[keep], h[keep]))
+    dashboard.finish(analysis.metrics, analysis.outcome, responses)
 
 
 def backend_options(protocol: Protocol, params: ActuatorParams, seed: int = 0,
