@@ -34,7 +34,7 @@ from rrsea_bench.dashboard import Dashboard, Viewer, open_viewer
 from rrsea_bench.errors import BackendError, BenchError, RunAborted
 from rrsea_bench.hal import available_backends, create_backend
 from rrsea_bench.model import SpringModel
-from rrsea_bench.params import builtin_configurations, load_params
+from rrsea_bench.params import builtin_configurations, load_params, with_controller
 from rrsea_bench.plots import plot_run
 from rrsea_bench.protocol import builtin_protocols, load_protocol
 from rrsea_bench.recording import STATE_FIELD_NAMES, Recorder
@@ -72,6 +72,7 @@ def run(
     seed: Annotated[int, typer.Option(min=0, help="simulator seed")] = 0,
     bench: Annotated[Path | None, typer.Option(help="bench file (hardware backends)")] = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="no progress bar")] = False,
+    controller: Annotated[str | None, typer.Option(help="pi | scheduled (default: the file's)")] = None,
     rerun: Annotated[str | None, typer.Option(help="live dashboard: spawn | serve | save")] = None,
     rerun_file: Annotated[Path | None, typer.Option(help="with --rerun save (default RUN/run.rrd)")] = None,
     serve_seconds: Annotated[float | None, typer.Option(help="with --rerun serve: keep serving this "
@@ -84,7 +85,7 @@ def run(
     viewer = None
     try:
         proto = load_protocol(protocol)
-        params = load_params(config)
+        params = with_controller(load_params(config), controller)
         drive = create_backend(backend, backend_options(proto, params, seed, bench))
         out_dir = out or default_out_dir(proto.name)
         dashboard = None

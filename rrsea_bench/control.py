@@ -10,6 +10,8 @@ from __future__ import annotations
 import enum
 import math
 
+import numpy as np
+
 from rrsea_bench.hal import Command, DriveMode, State
 from rrsea_bench.model import SpringModel
 from rrsea_bench.params import ControllerParams, DriveParams
@@ -43,7 +45,11 @@ class Differentiator:
 
 
 class CascadePI:
-    """The paper's cascade PI torque controller with current limit and anti-windup."""
+    """The paper's cascade PI torque controller with current limit and anti-windup.
+
+    `gain_scale` multiplies the outer loop's error before both its P and I terms, so a
+    scheduled scale changes the gains without a bump (the integrator state is not rescaled).
+    """
 
     def __init__(self, gains: ControllerParams, drive: DriveParams, model: SpringModel) -> None:
         self.gains = gains
@@ -56,13 +62,19 @@ class CascadePI:
         self.velocity_integral = 0.0  # N·m at the inner plate
         self.tau_model_nm = 0.0
         self.saturated = False
+        self.gain_scale = 1.0
+
+    def schedule(self, tau_desired_nm: float) -> float:
+        """The outer-loop gain scale for this demand: 1 for constant gains."""
+        return 1.0
 
     def update(self, tau_desired_nm: float, state: State) -> float:
         """One tick: the motor current command in A."""
         g = self.gains
         self.tau_model_nm = self.model.torque_at(state.deflection_rad)
         theta_dot = self.velocity.update(state.inner_angle_rad)
-        e_tau = tau_desired_nm - self.tau_model_nm
+        self.gain_scale = self.schedule(tau_desired_nm)
+        e_tau = self.gain_scale * (tau_desired_nm - self.tau_model_nm)
         theta_dot_d = g.kpt * e_tau + self.torque_integral
         e_vel = theta_dot_d - theta_dot
         plate_torque = g.kpv * e_vel + self.velocity_integral
@@ -77,6 +89,41 @@ class CascadePI:
         if not self.saturated or (e_tau * current) < 0.0:
             self.torque_integral += g.kit * e_tau * self.dt_s
         return current
+
+
+class ScheduledCascadePI(CascadePI):
+    """Outer-loop gains scaled by K_ref / K_eq(g⁻¹(τ_d)), so its crossover (∝ K_eq·K_pt) stays
+    put across the element's 24-fold stiffness range; clamped and rate-limited."""
+
+    _TABLE_POINTS = 2001
+
+    def __init__(self, gains: ControllerParams, drive: DriveParams, model: SpringModel) -> None:
+        super().__init__(gains, drive, model)
+        lo, hi = model.torque_limits_nm()
+        self._tau = np.linspace(lo, hi, self._TABLE_POINTS)
+        k_ref = gains.reference_stiffness_nm_per_deg * 180.0 / math.pi
+        k = model.stiffness_nm_per_rad(model.deflection_rad(self._tau))
+        scale = np.clip(k_ref / k, gains.min_gain_scale, gains.max_gain_scale)
+        self._scale = scale.tolist()
+        self._tau_lo, self._step = float(lo), float((hi - lo) / (self._TABLE_POINTS - 1))
+        self._max_change = gains.gain_scale_rate_per_s * self.dt_s
+        self.gain_scale = float(np.interp(0.0, self._tau, scale))
+
+    def schedule(self, tau_desired_nm: float) -> float:
+        x = (tau_desired_nm - self._tau_lo) / self._step
+        i = min(max(int(x), 0), self._TABLE_POINTS - 2)
+        frac = min(max(x - i, 0.0), 1.0)
+        target = self._scale[i] + frac * (self._scale[i + 1] - self._scale[i])
+        change = target - self.gain_scale
+        limit = self._max_change
+        return self.gain_scale + (limit if change > limit else -limit if change < -limit else change)
+
+
+CONTROLLERS: dict[str, type[CascadePI]] = {"pi": CascadePI, "scheduled": ScheduledCascadePI}
+
+
+def make_controller(gains: ControllerParams, drive: DriveParams, model: SpringModel) -> CascadePI:
+    return CONTROLLERS[gains.kind](gains, drive, model)
 
 
 class Commander:

@@ -81,6 +81,12 @@ class ControllerParams:
     kiv: float = field(range=(0.0, 1e5), doc="inner I: N·m per rad")
     velocity_filter_hz: float = field(range=(1.0, 5000.0), doc="ω_c of the differentiator")
     loop_rate_hz: float = field(range=(10.0, 20000.0), doc="control tick rate")
+    kind: str = field("pi", choices=("pi", "scheduled"), doc="constant gains, or scheduled on K_eq")
+    reference_stiffness_nm_per_deg: float = field(1.3, range=(1e-3, 100.0),
+                                                  doc="scheduled: the K_eq the gains are tuned for")
+    min_gain_scale: float = field(0.5, range=(0.01, 1.0))
+    max_gain_scale: float = field(4.0, range=(1.0, 100.0))
+    gain_scale_rate_per_s: float = field(20.0, range=(0.01, 1e4), doc="scheduled: how fast the scale moves")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -191,6 +197,15 @@ def same_unit(params: ActuatorParams, believed: SpringParams) -> ActuatorParams:
     )
     return dataclasses.replace(params, spring=believed,
                                sim=dataclasses.replace(params.sim, plant=plant))
+
+
+def with_controller(params: ActuatorParams, kind: str | None) -> ActuatorParams:
+    """`params` with the torque controller `kind` (pi | scheduled); None keeps the file's."""
+    if kind is None:
+        return params
+    if kind not in ("pi", "scheduled"):
+        raise ConfigError(f"--controller: '{kind}' is not one of: pi, scheduled")
+    return dataclasses.replace(params, controller=dataclasses.replace(params.controller, kind=kind))
 
 
 def builtin_calib_dir() -> Path:

@@ -20,7 +20,7 @@ import numpy as np
 
 from rrsea_bench import __version__
 from rrsea_bench.analysis import ANALYSES, Analysis, analyze, chirp_responses, params_from_log
-from rrsea_bench.control import CascadePI, Commander, SetpointMode
+from rrsea_bench.control import Commander, SetpointMode, make_controller
 from rrsea_bench.dashboard import Dashboard
 from rrsea_bench.errors import ConfigError
 from rrsea_bench.hal import Backend, BackendOptions, create_backend
@@ -99,7 +99,7 @@ def run_protocol(protocol: Protocol, params: ActuatorParams, backend: str | Back
         tap=dashboard.add if dashboard else None,
     )
     dt_s = 1.0 / params.controller.loop_rate_hz
-    controller = CascadePI(params.controller, params.drive, SpringModel.from_params(params.spring))
+    controller = make_controller(params.controller, params.drive, SpringModel.from_params(params.spring))
     reason = "completed"
     loop: ControlLoop | None = None
     wall0 = time.perf_counter()

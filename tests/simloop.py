@@ -6,7 +6,7 @@ import dataclasses
 
 import numpy as np
 
-from rrsea_bench.control import CascadePI, Commander, SetpointMode
+from rrsea_bench.control import Commander, SetpointMode, make_controller
 from rrsea_bench.hal import BackendOptions, Command, State, create_backend
 from rrsea_bench.model import SpringModel
 from rrsea_bench.params import ActuatorParams
@@ -31,10 +31,10 @@ def drive(params: ActuatorParams, commands: list[Command], seed: int = 0) -> lis
 
 
 def torque_loop(params: ActuatorParams, reference: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Cascade PI on the sim: (torque sensor, spring estimate) per tick."""
+    """The configured torque controller on the sim: (torque sensor, spring estimate) per tick."""
     b = create_backend("sim", BackendOptions(params=params))
-    commander = Commander(CascadePI(params.controller, params.drive,
-                                    SpringModel.from_params(params.spring)), params.drive.belt_ratio)
+    commander = Commander(make_controller(params.controller, params.drive,
+                                          SpringModel.from_params(params.spring)), params.drive.belt_ratio)
     clock = b.clock()
     sensor, model = np.empty(reference.size), np.empty(reference.size)
     with b:

@@ -65,6 +65,8 @@ periode_s = 10.0
     (["inspect", "{tmp}/bad.toml"], "bad.toml: not a readable MCAP run log"),
     (["inspect", "{tmp}/none.mcap"], "none.mcap: no such file"),
     (["frobnicate"], "No such command 'frobnicate'"),
+    (["run", "step", "--controller", "fuzzy"], "--controller: 'fuzzy' is not one of: pi, scheduled"),
+    (["run", "step", "--rerun", "telepathy"], "--rerun: 'telepathy' is not one of: save, serve, spawn"),
 ])
 def test_bad_input_is_one_line_and_exit_code_2(tmp_path: Path, args: list[str], message: str) -> None:
     (tmp_path / "bad.toml").write_text("[spring\n")

@@ -58,3 +58,37 @@ def test_sine_tracking_error_against_the_spring_estimate_is_in_the_papers_range(
     after_first_period = slice(int(1000 / 0.3), None)
     rms = np.sqrt(np.mean((model - ref)[after_first_period] ** 2))
     assert rms < 0.2  # paper: 0.095-0.143 N·m
+
+
+def test_scheduled_gain_scale_follows_the_stiffness_and_moves_without_jumps() -> None:
+    from rrsea_bench.control import ScheduledCascadePI
+
+    p = load_params("high")
+    model = SpringModel.from_params(p.spring)
+    c = ScheduledCascadePI(p.controller, p.drive, model)
+    assert c.gain_scale == pytest.approx(p.controller.max_gain_scale)  # softest at rest: clamped
+    state = at_rest(float(model.deflection_rad(8.0)))
+    scales = []
+    for _ in range(500):
+        c.update(8.0, state)
+        scales.append(c.gain_scale)
+    k8 = model.stiffness_nm_per_rad(model.deflection_rad(8.0)) * np.pi / 180
+    assert scales[-1] == pytest.approx(p.controller.reference_stiffness_nm_per_deg / k8, rel=1e-3)
+    steps = np.abs(np.diff(scales))
+    assert steps.max() <= p.controller.gain_scale_rate_per_s / p.controller.loop_rate_hz + 1e-12
+
+
+@pytest.mark.parametrize("config", ["high", "medium", "low"])
+def test_scheduled_controller_tracks_a_sine_no_worse_than_the_paper_gains(config: str) -> None:
+    import dataclasses
+
+    t = np.arange(int(4 / 0.3 * 1000)) * 1e-3
+    ref = 10.0 * np.sin(2 * np.pi * 0.3 * t)
+    after_first_period = slice(int(1000 / 0.3), None)
+    rms = {}
+    for kind in ("pi", "scheduled"):
+        p = load_params(config)
+        p = dataclasses.replace(p, controller=dataclasses.replace(p.controller, kind=kind))
+        _, model = torque_loop(p, ref)
+        rms[kind] = np.sqrt(np.mean((model - ref)[after_first_period] ** 2))
+    assert rms["scheduled"] <= rms["pi"] * 1.05
