@@ -1,0 +1,1 @@
+"""Device protocols: frame codecs shared by the hardware backend and the device twins."""

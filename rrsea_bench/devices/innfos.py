@@ -1,0 +1,144 @@
+"""The INNFOS SCA CAN protocol (QDD-NU80-6, the paper's motor), SPEC.md §5.
+
+CAN 2.0A at 1 Mbit/s; the 11-bit id is the actuator id (1-255) and replies come back on it.
+Byte 0 is the command, parameters are big-endian. Values are fixed point: IQ24 for the
+current/velocity/position reads and writes (normalised: current by Current_Max, velocity
+by 6000 rpm, position in revolutions), IQ8 for Current_Max and temperatures.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import struct
+from dataclasses import dataclass
+
+FULL_SCALE_RPM = 6000.0
+
+
+class Cmd(enum.IntEnum):
+    HEARTBEAT = 0x00
+    READ_CURRENT = 0x04
+    READ_VELOCITY = 0x05
+    READ_POSITION = 0x06
+    SET_MODE = 0x07
+    SET_CURRENT = 0x08
+    SET_VELOCITY = 0x09
+    SET_POSITION = 0x0A
+    SET_POWER = 0x2A
+    READ_POWER = 0x2B
+    READ_CURRENT_MAX = 0x53
+    READ_MODE = 0x55
+    READ_MOTOR_TEMPERATURE = 0x5F
+    READ_INVERTER_TEMPERATURE = 0x60
+    READ_CVP = 0x94
+    CLEAR_ERROR = 0xFE
+    READ_ERROR = 0xFF
+
+
+class Mode(enum.IntEnum):
+    CURRENT = 0x01
+    VELOCITY = 0x02
+    POSITION = 0x03
+
+
+class ErrorBit(enum.IntFlag):
+    OVER_VOLTAGE = 0x0001
+    UNDER_VOLTAGE = 0x0002
+    LOCKED_ROTOR = 0x0004
+    OVER_TEMPERATURE = 0x0008
+    CAN = 0x0080
+    DRIVER_PROTECTION = 0x0400
+
+
+def to_iq(x: float, q: int, bits: int = 32) -> int:
+    """Fixed point with q fractional bits, saturated to a signed `bits`-bit integer."""
+    top = (1 << (bits - 1)) - 1
+    return max(-top - 1, min(top, round(x * (1 << q))))
+
+
+def from_iq(n: int, q: int) -> float:
+    return n / (1 << q)
+
+
+def read(command: Cmd) -> bytes:
+    """A one-byte read request."""
+    return bytes([command])
+
+
+def set_power(on: bool) -> bytes:
+    return bytes([Cmd.SET_POWER, 1 if on else 0])
+
+
+def set_mode(mode: Mode) -> bytes:
+    return bytes([Cmd.SET_MODE, mode])
+
+
+def set_current(current_a: float, current_max_a: float) -> bytes:
+    """IQ24 of the current normalised by Current_Max (no reply)."""
+    return bytes([Cmd.SET_CURRENT]) + struct.pack(">i", to_iq(current_a / current_max_a, 24))
+
+
+def set_velocity(velocity_rad_s: float) -> bytes:
+    rpm = velocity_rad_s * 60.0 / (2.0 * math.pi)
+    return bytes([Cmd.SET_VELOCITY]) + struct.pack(">i", to_iq(rpm / FULL_SCALE_RPM, 24))
+
+
+def set_position(position_rad: float) -> bytes:
+    return bytes([Cmd.SET_POSITION]) + struct.pack(">i", to_iq(position_rad / (2.0 * math.pi), 24))
+
+
+def clear_error() -> bytes:
+    return bytes([Cmd.CLEAR_ERROR])
+
+
+@dataclass(frozen=True)
+class Cvp:
+    """The combined current-velocity-position reply (command 0x94)."""
+
+    position_rad: float
+    velocity_rad_s: float
+    current_a: float
+
+
+def decode_cvp(data: bytes, current_max_a: float) -> Cvp:
+    """8 bytes: 0x94, position 24-bit IQ16 revolutions, velocity IQ14 of 6000 rpm, current IQ14
+    of Current_Max (all signed, big-endian)."""
+    if len(data) != 8 or data[0] != Cmd.READ_CVP:
+        raise ValueError(f"INNFOS CVP reply: expected 8 bytes starting 0x94, got {data.hex()}")
+    position = int.from_bytes(data[1:4], "big", signed=True)
+    velocity = int.from_bytes(data[4:6], "big", signed=True)
+    current = int.from_bytes(data[6:8], "big", signed=True)
+    return Cvp(position_rad=from_iq(position, 16) * 2.0 * math.pi,
+               velocity_rad_s=from_iq(velocity, 14) * FULL_SCALE_RPM * 2.0 * math.pi / 60.0,
+               current_a=from_iq(current, 14) * current_max_a)
+
+
+def encode_cvp(position_rad: float, velocity_rad_s: float, current_a: float, current_max_a: float) -> bytes:
+    """What a drive (or its twin) answers to 0x94."""
+    rpm = velocity_rad_s * 60.0 / (2.0 * math.pi)
+    return (bytes([Cmd.READ_CVP])
+            + to_iq(position_rad / (2.0 * math.pi), 16, 24).to_bytes(3, "big", signed=True)
+            + to_iq(rpm / FULL_SCALE_RPM, 14, 16).to_bytes(2, "big", signed=True)
+            + to_iq(current_a / current_max_a, 14, 16).to_bytes(2, "big", signed=True))
+
+
+def decode_setpoint(data: bytes) -> tuple[Cmd, float]:
+    """(command, normalised value) of a current/velocity/position write."""
+    if len(data) != 5 or data[0] not in (Cmd.SET_CURRENT, Cmd.SET_VELOCITY, Cmd.SET_POSITION):
+        raise ValueError(f"INNFOS setpoint: expected 5 bytes starting 0x08/0x09/0x0A, got {data.hex()}")
+    return Cmd(data[0]), from_iq(struct.unpack(">i", data[1:5])[0], 24)
+
+
+def decode_error(data: bytes) -> ErrorBit:
+    """The error word reply: 0xFF then an int16."""
+    if len(data) != 3 or data[0] != Cmd.READ_ERROR:
+        raise ValueError(f"INNFOS error reply: expected 3 bytes starting 0xFF, got {data.hex()}")
+    return ErrorBit(int.from_bytes(data[1:3], "big", signed=True) & 0xFFFF)
+
+
+def decode_current_max(data: bytes) -> float:
+    """Current_Max reply: 0x53 then IQ8 amperes (int32 here: the wiki's 'IQ8' register)."""
+    if len(data) < 3 or data[0] != Cmd.READ_CURRENT_MAX:
+        raise ValueError(f"INNFOS Current_Max reply: got {data.hex()}")
+    return from_iq(int.from_bytes(data[1:], "big", signed=True), 8)

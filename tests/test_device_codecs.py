@@ -1,0 +1,94 @@
+"""Motor-driver frame codecs on their documented layouts: known frames, round trips, clamping."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from rrsea_bench.devices import innfos, mit
+
+LIMITS = mit.MitLimits()
+
+
+def test_mit_zero_torque_command_is_the_well_known_frame() -> None:
+    # p = v = t = 0 sit mid-range, kp = kd = 0: 7F FF 7F F0 00 00 07 FF.
+    assert mit.torque_command(0.0) == bytes.fromhex("7fff7ff0000007ff")
+
+
+def test_mit_fields_sit_where_the_layout_says() -> None:
+    frame = mit.encode_command(12.5, -50.0, 500.0, 0.0, 18.0)
+    assert frame[0:2] == b"\xff\xff"                 # p: 16 bits, top of range
+    assert frame[2] == 0x00 and frame[3] >> 4 == 0x0  # v: 12 bits, bottom of range
+    assert ((frame[3] & 0xF) << 8 | frame[4]) == 0xFFF  # kp: 12 bits, top
+    assert (frame[5] << 4 | frame[6] >> 4) == 0x000     # kd: 12 bits, bottom
+    assert ((frame[6] & 0xF) << 8 | frame[7]) == 0xFFF  # t: 12 bits, top
+
+
+def test_mit_clamps_at_the_range_ends() -> None:
+    assert mit.torque_command(1e3) == mit.torque_command(LIMITS.t_max_nm)
+    assert mit.torque_command(-1e3) == mit.torque_command(-LIMITS.t_max_nm)
+    assert mit.decode_command(mit.torque_command(-1e3))[4] == pytest.approx(-LIMITS.t_max_nm)
+
+
+@given(st.floats(-12.5, 12.5), st.floats(-50, 50), st.floats(0, 500), st.floats(0, 5), st.floats(-18, 18))
+def test_mit_command_round_trips_within_one_count(p: float, v: float, kp: float, kd: float, t: float) -> None:
+    decoded = mit.decode_command(mit.encode_command(p, v, kp, kd, t))
+    counts = (25 / 65535, 100 / 4095, 500 / 4095, 5 / 4095, 36 / 4095)
+    for got, want, count in zip(decoded, (p, v, kp, kd, t), counts, strict=True):
+        assert want - count - 1e-9 <= got <= want + 1e-9  # the firmware truncates
+
+
+def test_mit_reply_of_6_and_8_bytes() -> None:
+    frame = mit.encode_reply(7, 1.0, -2.0, 3.0, temperature_c=41, error=2)
+    r = mit.decode_reply(frame)
+    assert (r.motor_id, r.temperature_c, r.error) == (7, 41, 2)
+    assert r.position_rad == pytest.approx(1.0, abs=25 / 65535)
+    assert r.velocity_rad_s == pytest.approx(-2.0, abs=100 / 4095)
+    assert r.torque_nm == pytest.approx(3.0, abs=36 / 4095)
+    short = mit.decode_reply(frame[:6])
+    assert short.temperature_c is None and short.position_rad == r.position_rad
+    with pytest.raises(ValueError, match="expected 6 or 8"):
+        mit.decode_reply(frame[:5])
+
+
+def test_mit_special_frames() -> None:
+    assert mit.ENTER_MOTOR_MODE.hex() == "fffffffffffffffc"
+    assert mit.EXIT_MOTOR_MODE.hex() == "fffffffffffffffd"
+    assert mit.SET_ZERO.hex() == "fffffffffffffffe"
+
+
+def test_innfos_writes_are_command_byte_then_big_endian_iq24() -> None:
+    assert innfos.set_power(True).hex() == "2a01"
+    assert innfos.set_power(False).hex() == "2a00"
+    assert innfos.set_mode(innfos.Mode.CURRENT).hex() == "0701"
+    assert innfos.set_current(5.0, current_max_a=10.0).hex() == "0800800000"   # 0.5 in IQ24
+    assert innfos.set_current(-5.0, current_max_a=10.0).hex() == "08ff800000"
+    assert innfos.set_position(2 * math.pi).hex() == "0a01000000"              # 1 revolution
+    assert innfos.set_velocity(6000 * 2 * math.pi / 60).hex() == "0901000000"  # full scale
+    assert innfos.read(innfos.Cmd.READ_CVP).hex() == "94"
+    assert innfos.decode_setpoint(innfos.set_current(2.5, 10.0)) == (innfos.Cmd.SET_CURRENT, 0.25)
+
+
+@given(st.floats(-100, 100), st.floats(-300, 300), st.floats(-30, 30))
+def test_innfos_cvp_round_trips(position: float, velocity: float, current: float) -> None:
+    cvp = innfos.decode_cvp(innfos.encode_cvp(position, velocity, current, 33.0), 33.0)
+    assert cvp.position_rad == pytest.approx(position, abs=2 * math.pi / 65536)
+    assert cvp.velocity_rad_s == pytest.approx(velocity, abs=6000 * 2 * math.pi / 60 / 16384)
+    assert cvp.current_a == pytest.approx(current, abs=33.0 / 16384)
+
+
+def test_innfos_saturates_instead_of_wrapping() -> None:
+    huge = innfos.decode_cvp(innfos.encode_cvp(1e9, 0.0, 0.0, 33.0), 33.0)
+    assert huge.position_rad == pytest.approx((2**23 - 1) / 65536 * 2 * math.pi)
+    assert innfos.to_iq(1e9, 24) == 2**31 - 1 and innfos.to_iq(-1e9, 24) == -(2**31)
+
+
+def test_innfos_error_word_and_bad_frames() -> None:
+    bits = innfos.decode_error(bytes([0xFF, 0x04, 0x04]))
+    assert bits == innfos.ErrorBit.DRIVER_PROTECTION | innfos.ErrorBit.LOCKED_ROTOR
+    with pytest.raises(ValueError, match="CVP"):
+        innfos.decode_cvp(bytes(8), 33.0)
+    assert innfos.decode_current_max(bytes([0x53, 0x00, 0x00, 0x21, 0x00])) == pytest.approx(33.0)
