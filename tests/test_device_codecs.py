@@ -67,6 +67,9 @@ def test_innfos_writes_are_command_byte_then_big_endian_iq24() -> None:
     assert innfos.set_current(5.0, current_max_a=10.0).hex() == "0800800000"   # 0.5 in IQ24
     assert innfos.set_current(-5.0, current_max_a=10.0).hex() == "08ff800000"
     assert innfos.set_position(2 * math.pi).hex() == "0a01000000"              # 1 revolution
+    # The maker's own examples (INNFOS wiki, CAN protocol): 5 R and, in Appendix D, 60 R.
+    assert innfos.set_position(5 * 2 * math.pi).hex() == "0a05000000"
+    assert innfos.set_position(60 * 2 * math.pi).hex() == "0a3c000000"
     assert innfos.set_velocity(6000 * 2 * math.pi / 60).hex() == "0901000000"  # full scale
     assert innfos.read(innfos.Cmd.READ_CVP).hex() == "94"
     assert innfos.decode_setpoint(innfos.set_current(2.5, 10.0)) == (innfos.Cmd.SET_CURRENT, 0.25)
@@ -91,4 +94,7 @@ def test_innfos_error_word_and_bad_frames() -> None:
     assert bits == innfos.ErrorBit.DRIVER_PROTECTION | innfos.ErrorBit.LOCKED_ROTOR
     with pytest.raises(ValueError, match="CVP"):
         innfos.decode_cvp(bytes(8), 33.0)
-    assert innfos.decode_current_max(bytes([0x53, 0x00, 0x00, 0x21, 0x00])) == pytest.approx(33.0)
+    assert innfos.decode_current_max(bytes([0x53, 0x21, 0x00])) == pytest.approx(33.0)  # IQ8
+    # "If the return data is 0x05, the error is 0x01 overvoltage and 0x04 blocked" (Appendix C).
+    assert innfos.decode_error(bytes([0xFF, 0x00, 0x05])) == (innfos.ErrorBit.OVER_VOLTAGE
+                                                             | innfos.ErrorBit.LOCKED_ROTOR)

@@ -43,11 +43,18 @@ class Mode(enum.IntEnum):
 
 
 class ErrorBit(enum.IntFlag):
+    """The alarm word (INNFOS wiki, CAN protocol, Appendix C)."""
+
     OVER_VOLTAGE = 0x0001
     UNDER_VOLTAGE = 0x0002
     LOCKED_ROTOR = 0x0004
     OVER_TEMPERATURE = 0x0008
+    PARAMETER_READ_WRITE = 0x0010
+    MULTI_TURN_COUNT = 0x0020
+    INVERTER_TEMPERATURE_SENSOR = 0x0040
     CAN = 0x0080
+    COMMUNICATION = 0x0100
+    POSITION_STEP_OVER_ONE_TURN = 0x0200  # position mode ignores a step of more than 1 revolution
     DRIVER_PROTECTION = 0x0400
 
 
@@ -138,7 +145,7 @@ def decode_error(data: bytes) -> ErrorBit:
 
 
 def decode_current_max(data: bytes) -> float:
-    """Current_Max reply: 0x53 then IQ8 amperes (int32 here: the wiki's 'IQ8' register)."""
+    """Current_Max reply: 0x53 then IQ8 amperes (an int16 in the wiki's 3-byte read replies)."""
     if len(data) < 3 or data[0] != Cmd.READ_CURRENT_MAX:
         raise ValueError(f"INNFOS Current_Max reply: got {data.hex()}")
     return from_iq(int.from_bytes(data[1:], "big", signed=True), 8)
