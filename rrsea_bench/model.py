@@ -127,18 +127,20 @@ class SpringModel:
         return (b >= lo) & (b <= hi)
 
     def torque_limits_nm(self) -> tuple[float, float]:
-        lo, hi = self.deflection_limits_rad()
-        t = self.torque_nm([lo, hi])
-        return float(t[0]), float(t[1])
+        """The torque range of the working space: the inverse table's ends, so exactly what
+        `deflection_rad` accepts."""
+        _, taus = self._inverse_table()
+        return float(taus[0]), float(taus[-1])
 
     def deflection_rad(self, torque_nm: ArrayLike) -> NDArray[np.float64]:
         """β(τ), the inverse of τ_e on the working space (where it is monotonic)."""
         tau = np.asarray(torque_nm, dtype=float)
         betas, taus = self._inverse_table()
-        if np.any(tau < taus[0]) or np.any(tau > taus[-1]):
+        slack = 1e-9 * (taus[-1] - taus[0])  # rounding at the ends is not out of range
+        if np.any(tau < taus[0] - slack) or np.any(tau > taus[-1] + slack):
             raise ValueError(f"torque outside the element's range "
                              f"[{taus[0]:.3f}, {taus[-1]:.3f}] N·m")
-        beta = np.interp(tau, taus, betas)
+        beta = np.interp(np.clip(tau, taus[0], taus[-1]), taus, betas)
         for _ in range(2):  # Newton polish of the table's linear interpolation
             beta = beta - (self.torque_nm(beta) - tau) / self.stiffness_nm_per_rad(beta)
         return beta
