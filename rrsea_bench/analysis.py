@@ -23,6 +23,7 @@ from rrsea_bench.metrics import (
     sine_fit,
     step_response,
     tracking,
+    trusted,
     whole_periods,
 )
 from rrsea_bench.model import SpringModel
@@ -57,6 +58,17 @@ class ChirpLevel:
     def response(self) -> tuple[NDArray[np.float64], NDArray[np.complex128], NDArray[np.float64]]:
         """f, H1, γ² from the command to the torque sensor."""
         return frequency_response(self.command, self.torque_nm, self.fs_hz, self.period)
+
+
+def trusted_responses(log: RunLog, params: ActuatorParams
+                      ) -> list[tuple[str, NDArray[np.float64], NDArray[np.complex128]]]:
+    """Per bias level: (name, f, H1) on the excited, coherent frequencies only."""
+    exc = _excitation(log)
+    out = []
+    for name, f, h, coh in chirp_responses(log, params):
+        keep = trusted(f, h, coh, exc["exact_f0_hz"], exc["exact_f1_hz"])
+        out.append((name, f[keep], h[keep]))
+    return out
 
 
 def chirp_responses(log: RunLog, params: ActuatorParams

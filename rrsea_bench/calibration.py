@@ -24,7 +24,7 @@ from scipy import optimize, stats
 from rrsea_bench.analysis import chirp_levels
 from rrsea_bench.config import to_toml
 from rrsea_bench.errors import DataError
-from rrsea_bench.metrics import DEG, rms
+from rrsea_bench.metrics import DEG, rms, trusted
 from rrsea_bench.model import SpringModel
 from rrsea_bench.params import ActuatorParams, SpringParams, same_unit
 from rrsea_bench.runlog import RunLog
@@ -74,8 +74,7 @@ class FitResult:
 
     def spring(self, nominal: SpringParams) -> SpringParams:
         """The nominal spring with the fitted values in place."""
-        changes = {PARAMETERS[k][0]: v for k, v in self.values.items() if PARAMETERS[k][0]}
-        return dataclasses.replace(nominal, **changes)  # type: ignore[arg-type]
+        return _fitted_spring(nominal, self.values)
 
     def report(self) -> dict[str, Any]:
         return {
@@ -217,10 +216,7 @@ def fit(data: CalibrationData, nominal: SpringParams,
 def _torque(nominal: SpringParams, values: dict[str, float], beta: NDArray[np.float64],
             d: NDArray[np.float64]) -> NDArray[np.float64]:
     """The calibration model: τ_e(β - z) + bias + h·direction."""
-    spring = dataclasses.replace(nominal, stiffness_n_per_m=values["stiffness_n_per_m"],
-                                 pretension_m=values["pretension_m"], offset_deg=values["offset_deg"],
-                                 zero_offset_deg=values["zero_offset_deg"])
-    model = SpringModel.from_params(spring)
+    model = SpringModel.from_params(_fitted_spring(nominal, values))
     return model.torque_nm(beta) + values["sensor_bias_nm"] + values["hysteresis_nm"] * d
 
 
@@ -235,6 +231,12 @@ def _autocorrelation_inflation(error: NDArray[np.float64], beta: NDArray[np.floa
         return 1.0
     rho = float(np.clip(np.corrcoef(a, b)[0, 1], 0.0, 0.95))
     return (1.0 + rho) / (1.0 - rho)
+
+
+def _fitted_spring(nominal: SpringParams, values: dict[str, float]) -> SpringParams:
+    """`nominal` with the spring's fitted parameters (the nuisance ones are not the spring's)."""
+    changes = {PARAMETERS[k][0]: v for k, v in values.items() if PARAMETERS[k][0]}
+    return dataclasses.replace(nominal, **changes)  # type: ignore[arg-type]
 
 
 def _jacobian(f: Any, p: NDArray[np.float64], scale: NDArray[np.float64],
@@ -424,8 +426,7 @@ def fit_dynamics(log: RunLog, params: ActuatorParams) -> DynamicsFit:
             continue
         f, h, coh = level.response()
         resonance_hz = math.sqrt(k / d.reflected_inertia_kg_m2) / (2 * math.pi)
-        keep = ((coh >= 0.9) & (f >= exc["exact_f0_hz"]) & (f <= min(exc["exact_f1_hz"], 2 * resonance_hz))
-                & np.isfinite(h))
+        keep = trusted(f, h, coh, exc["exact_f0_hz"], min(exc["exact_f1_hz"], 2 * resonance_hz))
         levels.append((f[keep], h[keep], k))
     if not levels:
         raise DataError(f"{log.path}: K_eq changes by more than 30 % over every level's excursion "

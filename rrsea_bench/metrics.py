@@ -183,15 +183,24 @@ def frequency_response(u: ArrayLike, y: ArrayLike, fs_hz: float, segment: int
     return f, h, coh
 
 
+MIN_COHERENCE = 0.9
+
+
+def trusted(f: NDArray[np.float64], h: NDArray[np.complex128], coherence: NDArray[np.float64],
+            f_min_hz: float, f_max_hz: float, min_coherence: float = MIN_COHERENCE) -> NDArray[np.bool_]:
+    """Frequencies of an H1 estimate to believe: excited (in [f_min, f_max]) and coherent."""
+    return (coherence >= min_coherence) & (f >= f_min_hz) & (f <= f_max_hz) & np.isfinite(h)
+
+
 def bandwidth_hz(f: NDArray[np.float64], h: NDArray[np.complex128], coherence: NDArray[np.float64],
-                 f_min_hz: float, f_max_hz: float, min_coherence: float = 0.9) -> dict[str, float]:
+                 f_min_hz: float, f_max_hz: float, min_coherence: float = MIN_COHERENCE) -> dict[str, float]:
     """−3 dB bandwidth against the low-frequency gain G0, on the excited band [f_min, f_max]
     where γ² ≥ min_coherence (harmonics of a periodic signal are coherent but not excited).
 
     G0 is the mean |H| over the first three masked frequencies. Also the first frequency
     where the phase crosses −90° and the resonant peak.
     """
-    mask = (coherence >= min_coherence) & (f >= f_min_hz) & (f <= f_max_hz) & np.isfinite(h)
+    mask = trusted(f, h, coherence, f_min_hz, f_max_hz, min_coherence)
     fm, hm = f[mask], h[mask]
     if fm.size < 5:
         raise DataError(f"frequency response: only {fm.size} frequencies with coherence ≥ {min_coherence}")

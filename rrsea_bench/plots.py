@@ -12,7 +12,7 @@ matplotlib.use("Agg")  # files only; never needs a display
 import matplotlib.pyplot as plt
 import numpy as np
 
-from rrsea_bench.analysis import Analysis, chirp_responses, params_from_log
+from rrsea_bench.analysis import Analysis, params_from_log, trusted_responses
 from rrsea_bench.metrics import DEG
 from rrsea_bench.model import SpringModel
 from rrsea_bench.runlog import RunLog
@@ -54,7 +54,7 @@ def quasi_static(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path]:
     ax_err.set_xlabel("deflection β (°)")
     ax_err.set_ylabel("sensor − model (N·m)")
     ax_err.grid(alpha=0.3)
-    return _save(fig, out_dir / "torque_deflection.png")
+    return [save_figure(fig, out_dir / "torque_deflection.png")]
 
 
 
@@ -64,24 +64,22 @@ def phase_deg(h: np.ndarray) -> np.ndarray:
     return 90.0 - np.mod(90.0 - np.degrees(np.angle(h)), 360.0)
 
 
-def _save(fig: Any, path: Path) -> list[Path]:
+def save_figure(fig: Any, path: Path, dpi: int = 120) -> Path:
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=dpi)
     plt.close(fig)
-    return [path]
+    return path
 
 
 def bode(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path]:
     """Magnitude and phase per torque level, coherent and excited frequencies only."""
-    exc = log.config["excitation"]
     fig, (ax_m, ax_p) = plt.subplots(2, 1, figsize=(7.5, 7), sharex=True)
-    for name, f, h, coh in chirp_responses(log, params_from_log(log)):
-        keep = (coh >= 0.9) & (f >= exc["exact_f0_hz"]) & (f <= exc["exact_f1_hz"])
+    for name, f, h in trusted_responses(log, params_from_log(log)):
         g0 = analysis.metrics.get(f"low_frequency_gain_{name}", 1.0)
         bw = analysis.metrics.get(f"bandwidth_{name}_hz", float("nan"))
-        line, = ax_m.semilogx(f[keep], 20 * np.log10(np.abs(h[keep]) / g0),
+        line, = ax_m.semilogx(f, 20 * np.log10(np.abs(h) / g0),
                               label=f"{name} torque: −3 dB at {bw:.1f} Hz")
-        ax_p.semilogx(f[keep], phase_deg(h[keep]), color=line.get_color())
+        ax_p.semilogx(f, phase_deg(h), color=line.get_color())
         if np.isfinite(bw):
             ax_m.axvline(bw, color=line.get_color(), ls=":", lw=1)
     ax_m.axhline(-3.0, color="k", lw=0.8, ls="--")
@@ -92,7 +90,7 @@ def bode(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path]:
     ax_p.set_ylabel("phase (°)")
     ax_p.set_xlabel("frequency (Hz)")
     ax_p.grid(alpha=0.3, which="both")
-    return _save(fig, out_dir / "bode.png")
+    return [save_figure(fig, out_dir / "bode.png")]
 
 
 def time_traces(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path]:
@@ -123,7 +121,7 @@ def time_traces(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path]:
     ax_a.legend(loc="upper right", fontsize=8)
     ax_a.grid(alpha=0.3)
     _annotate(ax, analysis)
-    return _save(fig, out_dir / "traces.png")
+    return [save_figure(fig, out_dir / "traces.png")]
 
 
 def _annotate(ax: Any, analysis: Analysis) -> None:

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from rrsea_bench import __version__
-from rrsea_bench.analysis import ANALYSES, Analysis, analyze, chirp_responses, params_from_log
+from rrsea_bench.analysis import ANALYSES, Analysis, analyze, params_from_log, trusted_responses
 from rrsea_bench.control import Commander, SetpointMode, make_controller
 from rrsea_bench.dashboard import Dashboard
 from rrsea_bench.errors import ConfigError
@@ -132,10 +132,7 @@ def finish_dashboard(dashboard: Dashboard, log: RunLog, analysis: Analysis) -> N
     """The analysis on the dashboard: metrics, and for a chirp its frequency responses."""
     responses = []
     if analysis.analysis == "frequency_response":
-        exc = log.config["excitation"]
-        for name, f, h, coh in chirp_responses(log, params_from_log(log)):
-            keep = (coh >= 0.9) & (f >= exc["exact_f0_hz"]) & (f <= exc["exact_f1_hz"])
-            responses.append((name, f[keep], h[keep]))
+        responses = trusted_responses(log, params_from_log(log))
     dashboard.finish(analysis.metrics, analysis.outcome, responses)
 
 

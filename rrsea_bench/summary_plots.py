@@ -10,11 +10,11 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from rrsea_bench.analysis import analyze, chirp_responses, params_from_log
+from rrsea_bench.analysis import analyze, params_from_log, trusted_responses
 from rrsea_bench.metrics import DEG
 from rrsea_bench.model import SpringModel
 from rrsea_bench.paper import FIGURES
-from rrsea_bench.plots import phase_deg
+from rrsea_bench.plots import phase_deg, save_figure
 from rrsea_bench.runlog import RunLog, load_run
 from rrsea_bench.runner import RunResult
 
@@ -30,18 +30,17 @@ def summary_figures(runs: Runs, out_dir: Path) -> list[Path]:
 
 
 def _save(fig: plt.Figure, path: Path) -> Path:
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=110)
+
+
+def _each_config(logs: dict[tuple[str, str], RunLog], protocol: str) -> list[tuple[str, RunLog]]:
+    """(configuration, log) of `protocol` for every configuration that ran it."""
+    return [(config, logs[(protocol, config)]) for config in CONFIGS if (protocol, config) in logs]
 
 
 def torque_deflection(logs: dict[tuple[str, str], RunLog], out_dir: Path) -> Path | None:
     fig, ax = plt.subplots(figsize=(7, 5))
-    for config in CONFIGS:
-        log = logs.get(("quasi_static", config))
-        if log is None:
-            continue
+    for config, log in _each_config(logs, "quasi_static"):
         s = log.samples[log.samples.phase >= 1]
         beta, tau = s.deflection_rad.to_numpy(), s.tau_sensor_nm.to_numpy()
         model = SpringModel.from_params(params_from_log(log).spring)
@@ -61,19 +60,13 @@ def bode(logs: dict[tuple[str, str], RunLog], out_dir: Path) -> Path | None:
     fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
     for col, (protocol, title) in enumerate((("chirp_open_loop", "open loop: current → torque"),
                                              ("chirp_closed_loop", "closed loop: τ_d → torque"))):
-        for config in CONFIGS:
-            log = logs.get((protocol, config))
-            if log is None:
-                continue
-            exc = log.config["excitation"]
-            for name, f, h, coh in chirp_responses(log, params_from_log(log)):
-                keep = (coh >= 0.9) & (f >= exc["exact_f0_hz"]) & (f <= exc["exact_f1_hz"])
-                g0 = np.mean(np.abs(h[keep][:3]))
+        for config, log in _each_config(logs, protocol):
+            for name, f, h in trusted_responses(log, params_from_log(log)):
+                g0 = np.mean(np.abs(h[:3]))
                 style = "-" if name == "low" else "--"
-                axes[0, col].semilogx(f[keep], 20 * np.log10(np.abs(h[keep]) / g0), style,
+                axes[0, col].semilogx(f, 20 * np.log10(np.abs(h) / g0), style,
                                       color=COLOURS[config], lw=1, label=f"{config}, {name} torque")
-                axes[1, col].semilogx(f[keep], phase_deg(h[keep]), style,
-                                      color=COLOURS[config], lw=1)
+                axes[1, col].semilogx(f, phase_deg(h), style, color=COLOURS[config], lw=1)
         axes[0, col].set_title(title)
         axes[0, col].axhline(-3, color="k", lw=0.7, ls=":")
         axes[0, col].set_ylabel("|H| / G0 (dB)")
@@ -88,10 +81,7 @@ def bode(logs: dict[tuple[str, str], RunLog], out_dir: Path) -> Path | None:
 
 def steps(logs: dict[tuple[str, str], RunLog], out_dir: Path) -> Path | None:
     fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=False)
-    for config in CONFIGS:
-        log = logs.get(("step", config))
-        if log is None:
-            continue
+    for config, log in _each_config(logs, "step"):
         exc = log.config["excitation"]
         for i, level in enumerate(exc["levels"][:2]):
             s = log.samples[log.samples.phase == i + 1]
@@ -110,10 +100,7 @@ def steps(logs: dict[tuple[str, str], RunLog], out_dir: Path) -> Path | None:
 
 def collision(logs: dict[tuple[str, str], RunLog], out_dir: Path) -> Path | None:
     fig, ax = plt.subplots(figsize=(7, 4))
-    for config in CONFIGS:
-        log = logs.get(("collision", config))
-        if log is None:
-            continue
+    for config, log in _each_config(logs, "collision"):
         release = float(log.config["protocol"]["fixture_options"]["release_s"])
         s = log.samples
         t = s.t_s.to_numpy() - release
