@@ -19,6 +19,7 @@ from rrsea_bench.metrics import (
     collision_recovery,
     frequency_response,
     interaction,
+    loop_timing,
     quasi_static,
     sine_fit,
     step_response,
@@ -184,6 +185,7 @@ class Analysis:
     metrics: dict[str, float]
     checks: dict[str, dict[str, Any]] = field(default_factory=dict)
     end_reason: str | None = None
+    timing: dict[str, float] = field(default_factory=dict)  # real-time runs: how the loop kept time
 
     @property
     def outcome(self) -> str:
@@ -193,7 +195,8 @@ class Analysis:
 
     def to_dict(self) -> dict[str, Any]:
         return {"protocol": self.protocol, "analysis": self.analysis, "outcome": self.outcome,
-                "end_reason": self.end_reason, "metrics": self.metrics, "checks": self.checks}
+                "end_reason": self.end_reason, "metrics": self.metrics, "checks": self.checks,
+                **({"timing": self.timing} if self.timing else {})}
 
 
 def params_from_log(log: RunLog) -> ActuatorParams:
@@ -216,4 +219,10 @@ def analyze(log: RunLog) -> Analysis:
         value = metrics.get(metric, math.nan)
         checks[metric] = {"value": value, "min": limit.min, "max": limit.max,
                           "pass": limit.passes(value)}
-    return Analysis(protocol.get("name", "?"), name, metrics, checks, log.end_reason)
+    timing: dict[str, float] = {}
+    if log.config.get("realtime") and len(log.samples):
+        s = log.samples
+        timing = loop_timing(s["lateness_s"], s["busy_s"], 1.0 / params.controller.loop_rate_hz)
+        end = [e for e in log.events if e.get("kind") == "end"]
+        timing["dropped_samples"] = end[-1].get("dropped_samples", 0) if end else 0
+    return Analysis(protocol.get("name", "?"), name, metrics, checks, log.end_reason, timing)

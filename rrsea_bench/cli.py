@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import importlib
 import json
 import math
 import sys
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import rerun as rr
 import typer
@@ -109,9 +110,17 @@ def run(
             viewer.close()
         raise _fail(str(e)) from None
     _print_metrics(result.analysis.to_dict())
-    console.print(f"[bold]{result.analysis.outcome}[/]  {result.out_dir}  "
-                  f"({result.sim_s:.1f} s simulated in {result.wall_s:.1f} s, "
-                  f"{result.real_time_factor:.0f}x)", highlight=False)
+    timing = result.analysis.timing
+    if timing:
+        console.print(f"loop: lateness median {timing['lateness_median_us']:.0f} µs, p99 "
+                      f"{timing['lateness_p99_us']:.0f} µs, max {timing['lateness_max_us']:.0f} µs; "
+                      f"{timing['overruns']} overruns; {timing['dropped_samples']} samples dropped",
+                      highlight=False)
+        took = f"{result.sim_s:.1f} s on the bench"
+    else:
+        took = (f"{result.sim_s:.1f} s simulated in {result.wall_s:.1f} s, "
+                f"{result.real_time_factor:.0f}x")
+    console.print(f"[bold]{result.analysis.outcome}[/]  {result.out_dir}  ({took})", highlight=False)
     if viewer:
         _keep_serving(viewer, serve_seconds)
     if result.analysis.outcome != "PASS":
@@ -356,6 +365,47 @@ def calib_fit_dynamics(
     console.print(table)
     console.print(f"RMS log error {result.rms_log_error:.3f} over {result.points} points; wrote {written}",
                   highlight=False)
+
+
+@app.command()
+def twin(
+    write_bench: Annotated[Path, typer.Option(help="write the bench file that reaches the twins here")],
+    motor: Annotated[str, typer.Option(help="innfos | mit")] = "innfos",
+    config: Annotated[str, typer.Option(help="high | medium | low | a parameter .toml file")] = "high",
+    protocol: Annotated[str | None, typer.Option(help="take the fixture from this protocol "
+                                                      "(default: locked output)")] = None,
+    seed: Annotated[int, typer.Option(min=0, help="simulator seed")] = 0,
+    fault: Annotated[str, typer.Option(help="inject a fault (can-drop, can-late, drive-fault, motor-silent, "
+                                            "encoder-error, serial-garbage, udp-loss, ...)")] = "none",
+    fault_after: Annotated[float, typer.Option(help="seconds after the drive is first enabled")] = 1.0,
+    torque_sensor: Annotated[bool, typer.Option(help="serve a Net F/T sensor")] = True,
+) -> None:
+    """Run the simulated actuator behind device twins (CAN over slcan on a pseudo-terminal,
+    AksIM-2 encoders on pseudo-terminals, Net F/T on 127.0.0.1) until Ctrl-C."""
+    try:
+        twins = importlib.import_module("sim_backend.twin")
+    except ImportError as e:
+        raise _fail(f"twin: the sim_backend package is not installed ({e})") from None
+    if motor not in ("innfos", "mit"):
+        raise _fail(f"--motor: unknown motor '{motor}' (innfos, mit)")
+    try:
+        params = load_params(config)
+        fixture, options = "locked", {}
+        if protocol is not None:
+            spec = load_protocol(protocol).spec
+            fixture, options = spec.fixture, dict(spec.fixture_options)
+
+        def ready(bench: Any) -> None:
+            m = bench.motor
+            console.print(f"twin up: {m.protocol} drive on {m.interface} {m.channel}, encoders "
+                          f"{bench.encoders.inner.port} {bench.encoders.outer.port}"
+                          + (f", Net F/T 127.0.0.1:{bench.torque_sensor.port}" if bench.torque_sensor else "")
+                          + f"; bench file {write_bench}. Ctrl-C stops it.", highlight=False, soft_wrap=True)
+
+        twins.serve(params, write_bench, motor=motor, fixture=fixture, fixture_options=options, seed=seed,
+                    faults=twins.faults_from(fault, fault_after), torque_sensor=torque_sensor, on_ready=ready)
+    except BenchError as e:
+        raise _fail(str(e)) from None
 
 
 @app.command()

@@ -103,6 +103,7 @@ class Backend(ABC):
         self.options = options
         self.lifecycle = Lifecycle.UNCONFIGURED
         self.last_command: Command | None = None
+        self.fault_detail = ""  # what the latest fault flags mean, named by device
 
     # -- lifecycle, enforced here; backends implement the _on_* hooks ---------------------
 
@@ -131,7 +132,7 @@ class Backend(ABC):
         """Zero current, drive disabled. Safe to call in any state."""
         if self.lifecycle is Lifecycle.ACTIVE:
             try:
-                self._write(ZERO_CURRENT)
+                self._safe_stop()
                 self.last_command = ZERO_CURRENT
             finally:
                 self._on_deactivate()
@@ -175,6 +176,10 @@ class Backend(ABC):
 
     @abstractmethod
     def _write(self, command: Command) -> None: ...
+
+    def _safe_stop(self) -> None:
+        """Bring the current to zero; a real drive may ramp, but must end on zero current."""
+        self._write(ZERO_CURRENT)
 
     def _on_deactivate(self) -> None:  # noqa: B027 - optional hook
         pass

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import math
 from collections.abc import Callable
 
@@ -34,6 +35,18 @@ class ControlLoop:
 
     def run(self) -> None:
         """Every tick of the signal, in order. Raises RunAborted on a device fault."""
+        # A full garbage collection can take milliseconds; the loop makes no reference
+        # cycles, so on a real-time backend the collector waits until the run is over.
+        pause_gc = self.backend.realtime and gc.isenabled()
+        if pause_gc:
+            gc.disable()
+        try:
+            self._run()
+        finally:
+            if pause_gc:
+                gc.enable()
+
+    def _run(self) -> None:
         backend, clock, commander, recorder = self.backend, self.clock, self.commander, self.recorder
         controller = commander.controller
         values, phases, names = self.signal.value, self.signal.phase, self.signal.phase_names
@@ -54,10 +67,12 @@ class ControlLoop:
                 phase = int(phases[k])
                 recorder.event(t, "phase", index=phase, name=names[phase])
             if state.faults:
-                raise RunAborted(f"device fault at t = {t:.3f} s: {Fault(state.faults)!r}")
+                detail = f": {backend.fault_detail}" if backend.fault_detail else ""
+                raise RunAborted(f"device fault at t = {t:.3f} s: {Fault(state.faults)!r}{detail}")
             setpoint = float(values[k])
             command = commander.command(mode, setpoint, state)
             backend.write(command)
+            busy = clock.now() - t0 - t
             # In STATE_FIELD_NAMES order: one tuple a tick is all the loop pays for the log.
             recorder.state((
                 k, t, phase, mode, setpoint,
@@ -76,6 +91,7 @@ class ControlLoop:
                 command.position_rad,
                 state.faults,
                 t - k * self.dt_s,
+                busy,
             ))
             if self.progress is not None and k % report_every == 0:
                 self.progress(k, n)

@@ -272,3 +272,20 @@ def interaction(torque_nm: ArrayLike, deflection_rad: ArrayLike, desired_torque_
         "rms_deflection_error_deg": rms(beta) / DEG,
         "max_abs_deflection_error_deg": float(np.max(np.abs(beta)) / DEG),
     }
+
+
+def loop_timing(lateness_s: ArrayLike, busy_s: ArrayLike, dt_s: float) -> dict[str, float]:
+    """How well a real-time loop held its rate: tick lateness and work time (µs), and
+    overruns, ticks whose work ran past the next tick's deadline."""
+    late = np.asarray(lateness_s, dtype=float) * 1e6
+    busy = np.asarray(busy_s, dtype=float) * 1e6
+    if late.size == 0:
+        return {}
+    return {
+        "lateness_median_us": float(np.median(late)),
+        "lateness_p99_us": float(np.percentile(late, 99)),
+        "lateness_max_us": float(late.max()),
+        "busy_median_us": float(np.median(busy)),
+        "busy_p99_us": float(np.percentile(busy, 99)),
+        "overruns": int(np.count_nonzero(late + busy > dt_s * 1e6)),
+    }

@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import pickle
 import queue
+import select
 import subprocess
 import sys
 import threading
@@ -53,6 +55,7 @@ STATE_FIELDS: tuple[tuple[str, int, str], ...] = (
     ("position_command_rad", _F.TYPE_DOUBLE, "motor position sent, in position mode"),
     ("faults", _F.TYPE_UINT32, "Fault flags"),
     ("lateness_s", _F.TYPE_DOUBLE, "how late the tick started against its deadline"),
+    ("busy_s", _F.TYPE_DOUBLE, "from the tick's start to its command written (0 on simulated time)"),
 )
 STATE_FIELD_NAMES = tuple(name for name, _, _ in STATE_FIELDS)
 
@@ -131,9 +134,14 @@ def writer_main() -> None:
     The first item holds the sink's arguments. EOF without a "close" item means the run's
     process died: the file is still finished, with that as its end.
     """
+    # Below the control loop: where the two share a core, the loop should get it first.
+    with contextlib.suppress(OSError):
+        os.nice(10)
     stream = sys.stdin.buffer
     path, sink_args = pickle.load(stream)
     sink = McapSink(path, **sink_args)
+    sys.stdout.buffer.write(b"ready\n")
+    sys.stdout.buffer.flush()
     try:
         while True:
             try:
@@ -177,7 +185,7 @@ class Recorder:
         # the log; the writer must not die of the same signal first.
         self._process = subprocess.Popen(
             [sys.executable, "-c", "from rrsea_bench.recording import writer_main; writer_main()"],
-            stdin=subprocess.PIPE, start_new_session=True)
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, start_new_session=True)
         self._pipe = self._process.stdin
         sink_args = {"metadata": metadata, "attachments": attachments, "config": config,
                      "start_ns": self.start_ns}
@@ -190,6 +198,15 @@ class Recorder:
         self.samples = 0
         self.dropped = 0
         self.closed = False
+
+    def wait_ready(self, timeout_s: float = 30.0) -> None:
+        """Block until the writer process has started and opened the file: a real-time loop
+        should not share the CPU with the writer's start-up."""
+        assert self._process.stdout is not None
+        ready, _, _ = select.select([self._process.stdout], [], [], timeout_s)
+        if not ready or self._process.stdout.readline() != b"ready\n":
+            raise DataError(f"{self.path}: the recorder process did not start "
+                            f"(exit code {self._process.poll()})")
 
     def state(self, row: tuple[Any, ...]) -> None:
         """One tick's sample: a tuple in STATE_FIELD_NAMES order."""

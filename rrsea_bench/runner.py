@@ -94,7 +94,8 @@ def run_protocol(protocol: Protocol, params: ActuatorParams, backend: str | Back
         attachments=_attachments(protocol, params),
         config={"protocol": dataclasses.asdict(spec), "excitation": protocol.excitation.describe(),
                 "params": params.to_dict(),
-                "backend": backend_name, "seed": seed, "version": __version__},
+                "backend": backend_name, "realtime": backend.realtime, "seed": seed,
+                "version": __version__},
         drop_when_full=backend.realtime,
         tap=dashboard.add if dashboard else None,
     )
@@ -104,6 +105,8 @@ def run_protocol(protocol: Protocol, params: ActuatorParams, backend: str | Back
     loop: ControlLoop | None = None
     wall0 = time.perf_counter()
     try:
+        if backend.realtime:
+            recorder.wait_ready()
         with _sigterm_raises(), backend:
             loop = ControlLoop(backend, backend.clock(), Commander(controller, params.drive.belt_ratio),
                                reference, protocol.mode, recorder, dt_s, progress)

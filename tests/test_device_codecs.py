@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from rrsea_bench.devices import innfos, mit
+from rrsea_bench.devices import aksim2, innfos, mit, netft
 
 LIMITS = mit.MitLimits()
 
@@ -98,3 +98,50 @@ def test_innfos_error_word_and_bad_frames() -> None:
     # "If the return data is 0x05, the error is 0x01 overvoltage and 0x04 blocked" (Appendix C).
     assert innfos.decode_error(bytes([0xFF, 0x00, 0x05])) == (innfos.ErrorBit.OVER_VOLTAGE
                                                              | innfos.ErrorBit.LOCKED_ROTOR)
+
+
+def test_aksim2_reply_layout() -> None:
+    # A quarter turn, nE and nW high (healthy): field = 0x100000 << 2 | 0b11.
+    frame = aksim2.encode_reply(math.pi / 2)
+    assert frame == b"d" + (0x100000 << 2 | 0b11).to_bytes(3, "big") + b"\x00\x00"
+    reading = aksim2.decode_reply(frame)
+    assert reading.counts == 0x100000 and not reading.error and not reading.warning
+    assert reading.angle_rad == pytest.approx(math.pi / 2)
+
+
+def test_aksim2_error_and_warning_bits_are_active_low() -> None:
+    field = int.from_bytes(aksim2.encode_reply(0.1, error=True)[1:4], "big")
+    assert field & 0b11 == 0b01
+    assert aksim2.decode_reply(aksim2.encode_reply(0.1, error=True)).error
+    reading = aksim2.decode_reply(aksim2.encode_reply(0.1, warning=True, status=0xBEEF))
+    assert reading.warning and not reading.error and reading.status == 0xBEEF
+
+
+@given(st.floats(min_value=-3.0, max_value=3.0), st.integers(min_value=12, max_value=22))
+def test_aksim2_round_trip_within_one_count(angle: float, bits: int) -> None:
+    decoded = aksim2.decode_reply(aksim2.encode_reply(angle, bits)).angle_rad
+    wrapped = (decoded - angle + math.pi) % (2 * math.pi) - math.pi
+    assert -1e-12 <= -wrapped < 2 * math.pi / 2**bits + 1e-12   # truncation: never above
+
+
+def test_aksim2_rejects_a_frame_without_the_echo() -> None:
+    with pytest.raises(ValueError, match="AksIM-2"):
+        aksim2.decode_reply(b"x\x00\x00\x03\x00\x00")
+    with pytest.raises(ValueError, match="AksIM-2"):
+        aksim2.decode_reply(b"d\x00\x00")
+
+
+def test_netft_request_is_the_documented_8_bytes() -> None:
+    assert netft.encode_request(netft.RdtCommand.STREAM) == bytes.fromhex("1234000200000000")
+    assert netft.encode_request(netft.RdtCommand.BIAS) == bytes.fromhex("1234004200000000")
+    assert netft.decode_request(bytes.fromhex("1234000000000005")) == (netft.RdtCommand.STOP, 5)
+    with pytest.raises(ValueError, match="header"):
+        netft.decode_request(bytes.fromhex("4321000200000000"))
+
+
+def test_netft_record_round_trip_with_negative_counts() -> None:
+    counts = (1, -2, 3, -4_000_000, 5, -2_147_483_648)
+    frame = netft.encode_record(7, 9, 0, counts)
+    assert len(frame) == 36 and frame[:4] == b"\x00\x00\x00\x07"
+    record = netft.decode_record(frame)
+    assert (record.rdt_sequence, record.ft_sequence, record.status, record.counts) == (7, 9, 0, counts)

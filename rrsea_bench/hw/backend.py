@@ -1,0 +1,234 @@
+"""The `hw` backend: a real bench, as its bench file describes it.
+
+Each tick: requests to the encoders, then every answer collected until the bench's reply
+wait runs out (the drive was asked right after the last command, so its answer is usually
+in); a device not heard from within its timeout is a watchdog fault.
+configure runs the start-up checks with the drive off; deactivate ramps the current to zero
+(at once after a fault), then the drive is disabled and powered off.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+from rrsea_bench.errors import BackendError
+from rrsea_bench.hal import ZERO_CURRENT, Backend, BackendOptions, Command, DriveMode, Fault, State
+from rrsea_bench.hw.bench import Bench, load_bench
+from rrsea_bench.hw.encoders import AksimEncoder
+from rrsea_bench.hw.motors import DRIVERS, MotorDriver
+from rrsea_bench.hw.netft import NetFtSensor
+from rrsea_bench.model import SpringModel
+from rrsea_bench.safety import SafetyLimits
+
+_AT_REST_RAD_S = 0.5   # start-up: the motor must be (nearly) still before the sensor is biased
+
+
+class HardwareBackend(Backend):
+    name = "hw"
+    realtime = True
+
+    def __init__(self, options: BackendOptions) -> None:
+        super().__init__(options)
+        if options.bench_path is None:
+            raise BackendError("--backend hw needs --bench FILE (`rrsea-bench twin --write-bench FILE` "
+                               "writes one that reaches the device twins)")
+        self.bench: Bench = load_bench(options.bench_path)
+        p = options.params
+        b = self.bench
+        self.dt_s = 1.0 / p.controller.loop_rate_hz
+        self.belt_ratio = p.drive.belt_ratio
+        self.model = SpringModel.from_params(p.spring)
+        self.limits = SafetyLimits.from_model(
+            self.model, current_a=min(b.limits.current_a, p.drive.current_limit_a),
+            torque_nm=b.limits.torque_nm, deflection_fraction=b.limits.deflection_fraction,
+            velocity_rad_s=b.limits.velocity_rad_s)
+        wait_s = b.reply_wait_ms * 1e-3
+        self.motor: MotorDriver = DRIVERS[b.motor.protocol](b.motor, p.drive.torque_constant_nm_per_a)
+        self.inner = AksimEncoder("inner", b.encoders.inner, wait_s)
+        self.outer = AksimEncoder("outer", b.encoders.outer, wait_s)
+        self.sensor = NetFtSensor(b.torque_sensor) if b.torque_sensor is not None else None
+        self.reply_wait_s = wait_s
+        self.stop_problem = ""   # what went wrong while stopping, if anything did
+        self.fault_at_s = math.nan  # perf_counter time the first fault was seen
+        self._faulted = False
+
+    # -- lifecycle -------------------------------------------------------------------------
+
+    def _on_configure(self) -> None:
+        try:
+            self.motor.open()
+            self.inner.open()
+            self.outer.open()
+            if self.sensor is not None:
+                self.sensor.open()
+            self._start_up_checks()
+        except BaseException:
+            self._on_close()
+            raise
+
+    def _on_activate(self) -> None:
+        self.motor.enable()
+        # Fresh replies from every device, so that the watchdogs start from now.
+        timeout = self.bench.start_timeout_s
+        if self.sensor is not None:
+            self.sensor.wait_for_records(1, timeout)
+        self.inner.wait_for_reading(timeout)
+        self.outer.wait_for_reading(timeout)
+        self.motor.wait_for_state(timeout)
+
+    def _read(self) -> State:
+        motor, inner, outer, sensor = self.motor, self.inner, self.outer, self.sensor
+        now = time.perf_counter()
+        motor.request()  # unless the one sent after the last command is still out
+        inner.request()
+        outer.request()
+        deadline = now + self.reply_wait_s
+        motor.collect(deadline)
+        inner.collect()
+        outer.collect()
+        if sensor is not None:
+            sensor.poll()
+        state = State(
+            t_s=now,
+            motor_angle_rad=motor.position_rad,
+            motor_velocity_rad_s=motor.velocity_rad_s,
+            motor_current_a=motor.current_a,
+            inner_angle_rad=inner.angle_rad,
+            outer_angle_rad=outer.angle_rad,
+            sensor_torque_nm=sensor.torque_nm if sensor is not None else math.nan,
+        )
+        state.faults = self._check(state, time.perf_counter())
+        return state
+
+    def _write(self, command: Command) -> None:
+        if command.mode == DriveMode.CURRENT:
+            clamped = self.limits.clamp_current(command.current_a)
+            if clamped != command.current_a:
+                command = Command(DriveMode.CURRENT, current_a=clamped)
+        self.motor.command(command)
+        self.motor.request()  # the answer travels while the loop sleeps
+
+    def _safe_stop(self) -> None:
+        """Ramp the current to zero over the bench's ramp time (at once after a fault); the
+        last current sent is always zero."""
+        try:
+            try:
+                if not self._faulted:
+                    self._ramp_down()
+            finally:
+                self.motor.command(ZERO_CURRENT)
+        except BackendError as e:
+            self.stop_problem = str(e)
+
+    def _on_deactivate(self) -> None:
+        try:
+            self.motor.disable()
+        except BackendError as e:
+            self.stop_problem = self.stop_problem or str(e)
+
+    def _on_close(self) -> None:
+        for close in (self.motor.close, self.inner.close, self.outer.close,
+                      self.sensor.close if self.sensor is not None else None):
+            if close is not None:
+                try:
+                    close()
+                except Exception as e:  # closing must go on through every device
+                    self.stop_problem = self.stop_problem or f"close: {e}"
+
+    # -- checks -----------------------------------------------------------------------------
+
+    def _start_up_checks(self) -> None:
+        """Every device answers, nothing is loaded, motor and inner plate agree, the torque
+        sensor reads zero after its bias. One line naming the device if not; the drive stays off."""
+        b = self.bench
+        motor, inner, outer, sensor = self.motor, self.inner, self.outer, self.sensor
+        motor.start(b.start_timeout_s)
+        if motor.error:
+            raise BackendError(f"{motor.label}: {motor.describe_error()} at start-up; the drive stays off")
+        inner.wait_for_reading(b.start_timeout_s)
+        outer.wait_for_reading(b.start_timeout_s)
+        beta = inner.angle_rad - outer.angle_rad
+        if abs(beta) > math.radians(b.limits.rest_deflection_deg):
+            raise BackendError(f"encoders: deflection {math.degrees(beta):.2f}° with the drive off "
+                               f"(limits.rest_deflection_deg = {b.limits.rest_deflection_deg:g}): "
+                               "something loads the actuator, or the encoder offsets are wrong")
+        if abs(motor.velocity_rad_s) > _AT_REST_RAD_S:
+            raise BackendError(f"{motor.label}: moving at {motor.velocity_rad_s:.2f} rad/s at start-up")
+        plate_from_motor = motor.position_rad / self.belt_ratio
+        mismatch = math.degrees(plate_from_motor - inner.angle_rad)
+        if abs(mismatch) > b.motor.angle_tolerance_deg:
+            raise BackendError(
+                f"{motor.label}: angle / belt ratio {math.degrees(plate_from_motor):.2f}° disagrees with "
+                f"{inner.label} {math.degrees(inner.angle_rad):.2f}° by {mismatch:.2f}° (tolerance "
+                f"motor.angle_tolerance_deg = {b.motor.angle_tolerance_deg:g}°; check the belt and "
+                "motor.angle_offset_rad)")
+        if sensor is not None:
+            ts = b.torque_sensor
+            assert ts is not None
+            sensor.start_streaming()
+            sensor.wait_for_records(5, b.start_timeout_s)
+            sensor.bias()
+            time.sleep(0.02)
+            sensor.poll()
+            sensor.wait_for_records(20, b.start_timeout_s)
+            if sensor.status:
+                raise BackendError(f"{sensor.label}: status {sensor.status:#010x} at start-up")
+            if not abs(sensor.torque_nm) <= ts.bias_tolerance_nm:
+                raise BackendError(f"{sensor.label}: reads {sensor.torque_nm:.3f} N·m after the bias at rest "
+                                   f"(torque_sensor.bias_tolerance_nm = {ts.bias_tolerance_nm:g})")
+
+    def _check(self, state: State, now_s: float) -> int:
+        """Fault flags for this tick; the first problem found goes into fault_detail."""
+        faults = 0
+        problems: list[str] = []
+        m = self.motor
+        if now_s - m.last_reply_s > m.settings.timeout_ms * 1e-3:
+            faults |= Fault.TIMEOUT
+            problems.append(f"{m.label}: no reply for {(now_s - m.last_reply_s) * 1e3:.1f} ms "
+                            f"({m.late_replies} late)")
+        if m.error:
+            faults |= Fault.DRIVE
+            problems.append(f"{m.label}: {m.describe_error()}")
+        for enc in (self.inner, self.outer):
+            if enc.error:
+                faults |= Fault.ENCODER
+                problems.append(f"{enc.label}: {enc.problem}")
+            elif now_s - enc.last_reply_s > enc.settings.timeout_ms * 1e-3:
+                faults |= Fault.ENCODER if enc.bad_replies else Fault.TIMEOUT
+                problems.append(f"{enc.label}: no valid reply for {(now_s - enc.last_reply_s) * 1e3:.1f} ms "
+                                f"(last: {enc.problem})")
+        s = self.sensor
+        if s is not None:
+            if s.status:
+                faults |= Fault.TORQUE_SENSOR
+                problems.append(f"{s.label}: status {s.status:#010x}")
+            elif now_s - s.last_record_s > s.settings.timeout_ms * 1e-3:
+                faults |= Fault.TIMEOUT
+                problems.append(f"{s.label}: no record for {(now_s - s.last_record_s) * 1e3:.1f} ms "
+                                f"({s.lost_records} lost)")
+        if not faults:
+            violation = self.limits.violation(state, self.model.torque_at(state.deflection_rad))
+            if violation:
+                faults |= Fault.LIMIT
+                problems.append(f"safety limit: {violation}")
+        if faults and not self._faulted:
+            self._faulted = True
+            self.fault_detail = problems[0]
+            self.fault_at_s = now_s
+        return faults
+
+    def _ramp_down(self) -> None:
+        last = self.last_command
+        if last is None:
+            return
+        start = last.current_a if last.mode == DriveMode.CURRENT else self.motor.current_a
+        if not math.isfinite(start) or start == 0.0:
+            return
+        steps = max(1, round(self.bench.motor.ramp_s / self.dt_s))
+        t = time.perf_counter()
+        for i in range(1, steps):
+            self.motor.command(Command(DriveMode.CURRENT, current_a=start * (1.0 - i / steps)))
+            self.motor.drain()
+            t += self.dt_s
+            time.sleep(max(0.0, t - time.perf_counter()))

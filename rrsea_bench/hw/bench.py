@@ -1,0 +1,113 @@
+"""The bench file: which devices the bench has, where they are, its limits and loop timing.
+
+TOML, validated like a parameter file: a wrong key, type or range is one line naming the
+file and the dotted key. `rrsea-bench twin --write-bench FILE` writes one for its twins.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from rrsea_bench.config import field, from_table, read_toml, to_toml
+from rrsea_bench.devices.mit import MitLimits
+
+
+@dataclass(frozen=True, kw_only=True)
+class MitSettings:
+    """The MIT drive's ranges (from its manual) and the gains its own PD uses in position mode."""
+
+    limits: MitLimits = field(MitLimits())
+    position_kp_nm_per_rad: float = field(20.0, range=(0.0, 500.0))
+    position_kd_nms_per_rad: float = field(0.5, range=(0.0, 5.0))
+    velocity_kd_nms_per_rad: float = field(0.5, range=(0.0, 5.0))
+
+
+@dataclass(frozen=True, kw_only=True)
+class MotorBench:
+    """The motor driver on CAN, opened with `can.Bus(interface=..., channel=..., **options)`."""
+
+    protocol: str = field(choices=("innfos", "mit"))
+    id: int = field(1, range=(1, 255), doc="the drive's CAN id")
+    interface: str = field(doc="any python-can interface: socketcan, pcan, slcan, gs_usb, virtual, ...")
+    channel: str = field(doc="the interface's channel: can0, PCAN_USBBUS1, /dev/ttyACM0, ...")
+    bitrate: int = field(1_000_000, range=(10_000, 8_000_000))
+    options: dict[str, Any] = field({}, doc="more keyword arguments for can.Bus")
+    timeout_ms: float = field(5.0, range=(0.5, 1000.0), doc="watchdog: no reply for this long → safe stop")
+    angle_offset_rad: float = field(0.0, doc="motor angle at the drive output when the inner encoder reads 0")
+    angle_tolerance_deg: float = field(2.0, range=(0.01, 90.0),
+                                       doc="start-up check: motor/belt ratio vs inner plate, at the plate")
+    ramp_s: float = field(0.1, range=(0.0, 5.0), doc="current ramp to zero on Ctrl-C or SIGTERM")
+    error_poll_ticks: int = field(5, range=(1, 10_000), doc="INNFOS: read the error word every N ticks")
+    mit: MitSettings = field(MitSettings())
+
+
+@dataclass(frozen=True, kw_only=True)
+class EncoderBench:
+    """An RLS AksIM-2 on asynchronous serial."""
+
+    port: str = field(doc="serial port, e.g. /dev/ttyUSB0")
+    baudrate: int = field(1_000_000, range=(9600, 12_000_000))
+    timeout_ms: float = field(5.0, range=(0.5, 1000.0), doc="watchdog: no valid reply this long → safe stop")
+    direction: int = field(1, choices=(1, -1))
+    offset_deg: float = field(0.0, range=(-360.0, 360.0), doc="subtracted after the direction")
+
+
+@dataclass(frozen=True, kw_only=True)
+class EncodersBench:
+    inner: EncoderBench
+    outer: EncoderBench
+
+
+@dataclass(frozen=True, kw_only=True)
+class TorqueSensorBench:
+    """An ATI Net F/T streaming RDT over UDP; the actuator's axis is one of its torques."""
+
+    address: str = field(doc="the sensor's IP address")
+    port: int = field(49152, range=(1, 65535))
+    axis: str = field("tz", choices=("tx", "ty", "tz"))
+    direction: int = field(1, choices=(1, -1))
+    counts_per_torque: float = field(1_000_000.0, range=(1.0, 1e9), doc="counts per N·m (its calibration)")
+    timeout_ms: float = field(10.0, range=(0.5, 1000.0), doc="watchdog: no record for this long → safe stop")
+    bias_tolerance_nm: float = field(0.05, range=(0.0, 10.0), doc="start-up: |torque| after the bias")
+
+
+@dataclass(frozen=True, kw_only=True)
+class LimitsBench:
+    """Safety limits; exceeding one is a safe stop. The current command is clamped to current_a."""
+
+    current_a: float = field(range=(0.01, 200.0), doc="motor current, commanded (clamped) and measured")
+    torque_nm: float = field(range=(0.01, 500.0), doc="spring torque at the measured deflection")
+    deflection_fraction: float = field(0.95, range=(0.1, 1.0), doc="of the spring's working space")
+    velocity_rad_s: float = field(range=(0.01, 1000.0), doc="motor side")
+    rest_deflection_deg: float = field(1.0, range=(0.0, 45.0), doc="start-up: |β| with the drive off")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Bench:
+    name: str = "bench"
+    reply_wait_ms: float = field(0.6, range=(0.05, 100.0),
+                                 doc="how long a tick waits for the devices' replies")
+    start_timeout_s: float = field(2.0, range=(0.01, 60.0), doc="start-up: how long devices have to answer")
+    motor: MotorBench
+    encoders: EncodersBench
+    torque_sensor: TorqueSensorBench | None = None
+    limits: LimitsBench
+    source: str = ""
+
+
+def load_bench(path: Path) -> Bench:
+    table = read_toml(path)
+    table.pop("source", None)
+    return dataclasses.replace(from_table(Bench, table, str(path)), source=str(path))
+
+
+def write_bench(bench: Bench, path: Path, header: str = "") -> None:
+    table = dataclasses.asdict(bench)
+    table.pop("source")
+    if table["torque_sensor"] is None:
+        table.pop("torque_sensor")
+    text = "".join(f"# {line}\n" for line in header.splitlines()) + to_toml(table)
+    path.write_text(text)

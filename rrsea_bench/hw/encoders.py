@@ -1,0 +1,92 @@
+"""RLS AksIM-2 encoders on asynchronous serial (pyserial): request 'd', read the 6-byte reply."""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+
+import serial
+
+from rrsea_bench.devices import aksim2
+from rrsea_bench.errors import BackendError
+from rrsea_bench.hw.bench import EncoderBench
+
+
+class AksimEncoder:
+    """One plate encoder; `angle_rad` in (-π, π], direction and offset from the bench file."""
+
+    def __init__(self, name: str, settings: EncoderBench, reply_wait_s: float) -> None:
+        self.name = name
+        self.settings = settings
+        self.reply_wait_s = reply_wait_s
+        self.port: serial.Serial | None = None
+        self.angle_rad = math.nan
+        self.last_reply_s = -math.inf
+        self.error = False        # the last reply had nE low: its position is not valid
+        self.warnings = 0         # replies with nW low (valid, near a limit): counted, not fatal
+        self.bad_replies = 0      # malformed replies: wrong echo or length (garbage on the line)
+        self.problem = ""
+
+    @property
+    def label(self) -> str:
+        return f"encoder '{self.name}' ({self.settings.port})"
+
+    def open(self) -> None:
+        try:
+            self.port = serial.Serial(self.settings.port, self.settings.baudrate, timeout=self.reply_wait_s)
+        except (serial.SerialException, OSError, ValueError) as e:
+            raise BackendError(f"{self.label}: cannot open: {e}") from None
+
+    def close(self) -> None:
+        if self.port is not None:
+            self.port.close()
+            self.port = None
+
+    def request(self) -> None:
+        assert self.port is not None
+        try:
+            if self.port.in_waiting:  # bytes left from a late or broken reply: start clean
+                self.port.reset_input_buffer()
+            # os.write on the port's descriptor: pyserial's write() costs ~10x more per byte sent.
+            os.write(self.port.fileno(), aksim2.REQUEST)
+        except (serial.SerialException, OSError) as e:
+            raise BackendError(f"{self.label}: write failed: {e}") from None
+
+    def collect(self) -> bool:
+        """Read this tick's reply (pyserial waits up to reply_wait); True if it was valid."""
+        assert self.port is not None
+        try:
+            data = self.port.read(aksim2.REPLY_BYTES)
+        except (serial.SerialException, OSError) as e:
+            raise BackendError(f"{self.label}: read failed: {e}") from None
+        if not data:
+            self.problem = "no reply"
+            return False
+        try:
+            reading = aksim2.decode_reply(data)
+        except ValueError:
+            self.bad_replies += 1
+            self.problem = f"malformed reply {data.hex()}"
+            return False
+        self.error = reading.error
+        if reading.error:
+            self.problem = f"error bit set (status {reading.status:#06x})"
+            return False
+        self.warnings += reading.warning
+        s = self.settings
+        angle = s.direction * reading.angle_rad - math.radians(s.offset_deg)
+        self.angle_rad = math.remainder(angle, 2.0 * math.pi)
+        self.last_reply_s = time.perf_counter()
+        return True
+
+    def wait_for_reading(self, timeout_s: float) -> None:
+        give_up = time.perf_counter() + timeout_s
+        while time.perf_counter() < give_up:
+            self.request()
+            if self.collect():
+                return
+            if self.error:
+                raise BackendError(f"{self.label}: {self.problem}")
+            time.sleep(0.005)
+        raise BackendError(f"{self.label}: {self.problem or 'no reply'} within {timeout_s:g} s")

@@ -1,0 +1,336 @@
+"""Motor drivers on python-can: the INNFOS SCA protocol and the MIT protocol.
+
+One state request is out at a time. The backend asks right after each command, so the
+answer travels while the loop sleeps and `collect(deadline)` takes it at the next tick. A
+request unanswered by its deadline is given up; an answer after that is late: counted, not
+used. Angles are at the drive's output, in the bench's frame (the bench file's offset removed).
+"""
+
+from __future__ import annotations
+
+import math
+import select
+import time
+from abc import ABC, abstractmethod
+
+import can
+
+from rrsea_bench.devices import innfos, mit
+from rrsea_bench.errors import BackendError
+from rrsea_bench.hal import Command, DriveMode
+from rrsea_bench.hw.bench import MotorBench
+
+
+class MotorDriver(ABC):
+    """The state of one drive and the frames that command it."""
+
+    def __init__(self, settings: MotorBench, torque_constant_nm_per_a: float) -> None:
+        self.settings = settings
+        self.k_m = torque_constant_nm_per_a
+        self.bus: can.BusABC | None = None
+        self._fd: int | None = None
+        self.position_rad = math.nan
+        self.velocity_rad_s = math.nan
+        self.current_a = math.nan
+        self.error = 0            # the drive's own error word or code, 0 = healthy
+        self.last_reply_s = -math.inf
+        self.late_replies = 0     # answers to requests already given up
+        self.pending = False      # a state request is out, unanswered
+        self.mode = DriveMode.OFF
+
+    @property
+    def label(self) -> str:
+        s = self.settings
+        return f"motor '{s.protocol}' id {s.id} ({s.interface} {s.channel})"
+
+    def open(self) -> None:
+        s = self.settings
+        try:
+            self.bus = can.Bus(interface=s.interface, channel=s.channel, bitrate=s.bitrate, **s.options)
+        except Exception as e:  # python-can raises many kinds, by interface
+            raise BackendError(f"{self.label}: cannot open the CAN bus: {e}") from None
+        try:
+            fd = self.bus.fileno()
+            self._fd = fd if isinstance(fd, int) and fd >= 0 else None
+        except (NotImplementedError, OSError, AttributeError):
+            self._fd = None
+
+    def close(self) -> None:
+        if self.bus is not None:
+            self.bus.shutdown()
+            self.bus = None
+
+    def send(self, data: bytes) -> None:
+        assert self.bus is not None
+        try:
+            self.bus.send(can.Message(arbitration_id=self.settings.id, data=data, is_extended_id=False))
+        except can.CanError as e:
+            raise BackendError(f"{self.label}: send failed: {e}") from None
+
+    def drain(self) -> None:
+        """Handle whatever has arrived, without waiting."""
+        while (msg := self._recv(0.0)) is not None:
+            self._handle(bytes(msg.data))
+
+    def collect(self, deadline_s: float) -> bool:
+        """Receive until the pending request is answered or the deadline passes; True if it
+        was. Unanswered by then, the request is given up."""
+        while self.pending:
+            msg = self._recv(max(deadline_s - time.perf_counter(), 0.0))
+            if msg is None:
+                self.pending = False
+                return False
+            if self._handle(bytes(msg.data)):
+                self.last_reply_s = time.perf_counter()
+                return True
+        return False
+
+    def wait_for_state(self, timeout_s: float) -> None:
+        """Start-up: ask until the drive answers with its state."""
+        give_up = time.perf_counter() + timeout_s
+        while time.perf_counter() < give_up:
+            if not self.pending:
+                self.request()
+            if self.collect(min(give_up, time.perf_counter() + 0.02)):
+                return
+        raise BackendError(f"{self.label}: no answer within {timeout_s:g} s")
+
+    def _recv(self, timeout_s: float) -> can.Message | None:
+        """The next frame from the drive, or None after timeout_s. Where the interface has a
+        file descriptor, wait on it with select: polling python-can's slcan costs far more."""
+        assert self.bus is not None
+        deadline = time.perf_counter() + timeout_s
+        fd = self._fd
+        try:
+            while True:
+                if fd is not None:
+                    # A partial line completes only with new bytes: the descriptor tells the truth.
+                    if not select.select([fd], [], [], max(0.0, deadline - time.perf_counter()))[0]:
+                        return None
+                    msg = self.bus.recv(0.0)
+                else:
+                    msg = self.bus.recv(max(0.0, deadline - time.perf_counter()))
+                    if msg is None:
+                        return None
+                if msg is not None and msg.arbitration_id == self.settings.id and not msg.is_error_frame:
+                    return msg
+        except can.CanError as e:
+            raise BackendError(f"{self.label}: receive failed: {e}") from None
+
+    @abstractmethod
+    def start(self, timeout_s: float) -> None:
+        """Find the drive and read its state and error word; the drive stays disabled."""
+
+    @abstractmethod
+    def enable(self) -> None: ...
+
+    @abstractmethod
+    def disable(self) -> None:
+        """Stop driving current; leave the motor free."""
+
+    @abstractmethod
+    def request(self) -> None:
+        """Ask for the drive's state (sets `pending`) unless a request is already out."""
+
+    @abstractmethod
+    def command(self, command: Command) -> None: ...
+
+    @abstractmethod
+    def _handle(self, data: bytes) -> bool:
+        """Take in one frame from the drive; True if it answered the pending state request."""
+
+    @abstractmethod
+    def describe_error(self) -> str: ...
+
+
+class InnfosDriver(MotorDriver):
+    """INNFOS SCA: state by the CVP read (0x94), the error word read every few requests."""
+
+    def __init__(self, settings: MotorBench, torque_constant_nm_per_a: float) -> None:
+        super().__init__(settings, torque_constant_nm_per_a)
+        self.current_max_a = math.nan
+        self.powered = False
+        self._requests = 0
+        self._acks: dict[int, int] = {}
+
+    def start(self, timeout_s: float) -> None:
+        give_up = time.perf_counter() + timeout_s
+        self._read_register(innfos.Cmd.READ_CURRENT_MAX, give_up)
+        self._read_register(innfos.Cmd.READ_ERROR, give_up)
+        self.wait_for_state(max(give_up - time.perf_counter(), 0.05))
+
+    def enable(self) -> None:
+        self._acks.pop(innfos.Cmd.SET_POWER, None)
+        self.send(innfos.set_power(True))
+        if not self._await(innfos.Cmd.SET_POWER, time.perf_counter() + 0.2):
+            raise BackendError(f"{self.label}: no answer to power on")
+        if self._acks[innfos.Cmd.SET_POWER] != 1:
+            raise BackendError(f"{self.label}: power on refused by the drive")
+        self.powered = True
+        self._set_mode(DriveMode.CURRENT)
+        self.send(innfos.set_current(0.0, self.current_max_a))
+
+    def disable(self) -> None:
+        if self.bus is not None:
+            self.send(innfos.set_power(False))  # the maker: power off before the supply is cut
+        self.powered = False
+        self.mode = DriveMode.OFF
+
+    def request(self) -> None:
+        if self.pending:
+            return
+        self.send(innfos.read(innfos.Cmd.READ_CVP))
+        self.pending = True
+        self._requests += 1
+        if self._requests % self.settings.error_poll_ticks == 0:
+            self.send(innfos.read(innfos.Cmd.READ_ERROR))
+
+    def command(self, command: Command) -> None:
+        if command.mode == DriveMode.OFF:
+            if self.powered:
+                self.disable()
+            return
+        if not self.powered:
+            self.enable()
+        if command.mode != self.mode:
+            self._set_mode(command.mode)
+        if command.mode == DriveMode.CURRENT:
+            self.send(innfos.set_current(command.current_a, self.current_max_a))
+        elif command.mode == DriveMode.VELOCITY:
+            self.send(innfos.set_velocity(command.velocity_rad_s))
+        else:
+            self.send(innfos.set_position(command.position_rad + self.settings.angle_offset_rad))
+
+    def describe_error(self) -> str:
+        return f"error word {self.error:#06x} ({innfos.ErrorBit(self.error)!r})"
+
+    def _set_mode(self, mode: DriveMode) -> None:
+        innfos_mode = {DriveMode.CURRENT: innfos.Mode.CURRENT, DriveMode.VELOCITY: innfos.Mode.VELOCITY,
+                       DriveMode.POSITION: innfos.Mode.POSITION}[mode]
+        self.send(innfos.set_mode(innfos_mode))
+        self.mode = mode
+
+    def _handle(self, data: bytes) -> bool:
+        if not data:
+            return False
+        cmd = data[0]
+        if cmd == innfos.Cmd.READ_CVP and len(data) == 8:
+            if not self.pending:
+                self.late_replies += 1
+                return False
+            self.pending = False
+            cvp = innfos.decode_cvp(data, self.current_max_a)
+            self.position_rad = cvp.position_rad - self.settings.angle_offset_rad
+            self.velocity_rad_s, self.current_a = cvp.velocity_rad_s, cvp.current_a
+            return True
+        if cmd == innfos.Cmd.READ_ERROR and len(data) == 3:
+            self.error = int(innfos.decode_error(data))
+            self._acks[cmd] = 1
+        elif cmd == innfos.Cmd.READ_CURRENT_MAX and len(data) >= 3:
+            self.current_max_a = innfos.decode_current_max(data)
+            self._acks[cmd] = 1
+        elif len(data) >= 2:
+            self._acks[cmd] = data[1]
+        return False
+
+    def _read_register(self, command: innfos.Cmd, give_up_s: float) -> None:
+        while time.perf_counter() < give_up_s:
+            self._acks.pop(command, None)
+            self.send(innfos.read(command))
+            if self._await(command, min(give_up_s, time.perf_counter() + 0.05)):
+                return
+        raise BackendError(f"{self.label}: no answer to {command.name} (0x{command:02X})")
+
+    def _await(self, command: int, deadline_s: float) -> bool:
+        while command not in self._acks:
+            msg = self._recv(max(deadline_s - time.perf_counter(), 0.0))
+            if msg is None:
+                return False
+            self._handle(bytes(msg.data))
+        return True
+
+
+class MitDriver(MotorDriver):
+    """MIT protocol: every frame is answered with the drive's state, so a command is its own
+    state request."""
+
+    def __init__(self, settings: MotorBench, torque_constant_nm_per_a: float) -> None:
+        super().__init__(settings, torque_constant_nm_per_a)
+        self.limits = settings.mit.limits
+        self._last_frame = mit.torque_command(0.0, self.limits)
+        self._turns = 0           # the position field wraps at ±p_max; count the wraps
+        self._last_raw = math.nan
+
+    def start(self, timeout_s: float) -> None:
+        self.wait_for_state(timeout_s)
+
+    def enable(self) -> None:
+        self._last_frame = mit.torque_command(0.0, self.limits)
+        self._send_frame(mit.ENTER_MOTOR_MODE)
+        self.mode = DriveMode.CURRENT
+
+    def disable(self) -> None:
+        if self.bus is not None:
+            self._send_frame(mit.EXIT_MOTOR_MODE)
+        self.mode = DriveMode.OFF
+
+    def request(self) -> None:
+        # With no frame out, repeat the last command (outside motor mode the drive answers a
+        # zero-torque frame without acting on it).
+        if not self.pending:
+            idle = mit.torque_command(0.0, self.limits)
+            self._send_frame(self._last_frame if self.mode != DriveMode.OFF else idle)
+
+    def command(self, command: Command) -> None:
+        s, lim = self.settings.mit, self.limits
+        if command.mode == DriveMode.OFF:
+            if self.mode != DriveMode.OFF:
+                self.disable()
+            return
+        if self.mode == DriveMode.OFF:
+            self.enable()
+        if command.mode == DriveMode.CURRENT:
+            frame = mit.torque_command(command.current_a * self.k_m, lim)
+        elif command.mode == DriveMode.VELOCITY:
+            frame = mit.encode_command(0.0, command.velocity_rad_s, 0.0, s.velocity_kd_nms_per_rad, 0.0, lim)
+        else:
+            target = command.position_rad + self.settings.angle_offset_rad - self._turns * self._span
+            frame = mit.encode_command(target, 0.0, s.position_kp_nm_per_rad, s.position_kd_nms_per_rad,
+                                       0.0, lim)
+        self.mode = command.mode
+        self._last_frame = frame
+        self._send_frame(frame)
+
+    def describe_error(self) -> str:
+        return f"error code {self.error}"
+
+    @property
+    def _span(self) -> float:
+        return 2.0 * self.limits.p_max_rad
+
+    def _send_frame(self, frame: bytes) -> None:
+        # An answer to an earlier frame still on its way would now be taken for this one's;
+        # it is at most a tick older, and a drive that stops answering still trips the watchdog.
+        self.send(frame)
+        self.pending = True
+
+    def _handle(self, data: bytes) -> bool:
+        if len(data) not in (6, 8) or data[0] != self.settings.id & 0xFF:
+            return False
+        if not self.pending:
+            self.late_replies += 1
+            return False
+        self.pending = False
+        reply = mit.decode_reply(data, self.limits)
+        raw = reply.position_rad
+        if self._last_raw == self._last_raw and abs(raw - self._last_raw) > self.limits.p_max_rad:
+            self._turns += 1 if raw < self._last_raw else -1
+        self._last_raw = raw
+        self.position_rad = raw + self._turns * self._span - self.settings.angle_offset_rad
+        self.velocity_rad_s = reply.velocity_rad_s
+        self.current_a = reply.torque_nm / self.k_m
+        self.error = reply.error or 0
+        return True
+
+
+DRIVERS: dict[str, type[MotorDriver]] = {"innfos": InnfosDriver, "mit": MitDriver}

@@ -1,0 +1,415 @@
+"""Device twins: the twin plant behind emulated devices speaking the real protocols.
+
+An INNFOS SCA or an MIT drive on a python-can bus, AksIM-2 encoders on pseudo-terminals, a
+Net F/T RDT server on UDP, and an slcan adapter on a pseudo-terminal so that a separate
+process reaches the CAN twin with python-can's own `slcan` interface. Each twin can be told
+to misbehave (`Faults`) from some time after the drive was first enabled.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import enum
+import heapq
+import math
+import os
+import select
+import socket
+import threading
+import time
+import tty
+from dataclasses import dataclass
+from typing import Any
+
+import can
+
+from rrsea_bench.devices import aksim2, innfos, mit, netft
+from rrsea_bench.hal import Command, DriveMode
+from sim_backend.twin_plant import PdCommand, TwinPlant
+
+
+class FaultKind(enum.Enum):
+    NONE = "none"
+    CAN_DROP = "can-drop"                 # the drive's replies stop reaching the bus
+    CAN_LATE = "can-late"                 # every reply arrives `late_s` after it was due
+    CAN_DROP_ONE = "can-drop-one"         # a single reply lost: must not stop the run
+    DRIVE_FAULT = "drive-fault"           # the drive reports an error (locked rotor)
+    MOTOR_SILENT = "motor-silent"         # the drive stops answering and acting
+    ENCODER_ERROR = "encoder-error"       # the outer encoder sets its error bit
+    SERIAL_GARBAGE = "serial-garbage"     # the outer encoder's line carries noise
+    UDP_LOSS = "udp-loss"                 # the F/T sensor's records stop arriving
+    SENSOR_STATUS = "sensor-status"       # the F/T sensor reports a bad status
+
+
+@dataclass
+class Faults:
+    """Which fault to inject, and when: seconds after the drive was first enabled (≤ 0: from
+    the start, before the drive is ever enabled)."""
+
+    kind: FaultKind = FaultKind.NONE
+    after_s: float = math.inf
+    late_s: float = 0.05
+    enabled_at_s: float = math.inf
+    hit_at_s: float = math.nan   # perf_counter time the fault first acted
+
+    def active(self, kind: FaultKind) -> bool:
+        if self.kind is not kind:
+            return False
+        if self.after_s > 0.0 and time.perf_counter() - self.enabled_at_s < self.after_s:
+            return False
+        if self.hit_at_s != self.hit_at_s:
+            self.hit_at_s = time.perf_counter()
+        return True
+
+    def drive_enabled(self) -> None:
+        if self.enabled_at_s == math.inf:
+            self.enabled_at_s = time.perf_counter()
+
+
+class _Worker:
+    """A daemon thread running `_serve_once` until stopped."""
+
+    def start(self) -> None:
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=type(self).__name__, daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            self._serve_once()
+
+    def _serve_once(self) -> None:
+        raise NotImplementedError
+
+
+# -- CAN: the drives --------------------------------------------------------------------------
+
+
+class _CanDrive(_Worker):
+    """A drive on a CAN bus; replies may be held back (late) by the fault injector."""
+
+    def __init__(self, bus: can.BusABC, plant: TwinPlant, motor_id: int, faults: Faults) -> None:
+        self.bus, self.plant, self.id, self.faults = bus, plant, motor_id, faults
+        self.received: list[bytes] = []   # every frame sent to the drive, for the tests
+        self._held: list[tuple[float, int, bytes]] = []
+        self._n = 0
+        self._dropped_one = False
+
+    def _serve_once(self) -> None:
+        msg = self.bus.recv(0.0005 if self._held else 0.05)
+        self._release_held()
+        if msg is None or msg.arbitration_id != self.id or msg.is_error_frame:
+            return
+        data = bytes(msg.data)
+        self.received.append(data)   # on the wire, whether or not the drive still listens
+        if self.faults.active(FaultKind.MOTOR_SILENT):
+            return
+        reply = self.handle(data)
+        if reply is not None:
+            self._reply(reply)
+
+    def handle(self, data: bytes) -> bytes | None:
+        raise NotImplementedError
+
+    def _reply(self, data: bytes) -> None:
+        f = self.faults
+        if f.active(FaultKind.CAN_DROP):
+            return
+        if f.active(FaultKind.CAN_DROP_ONE) and not self._dropped_one:
+            self._dropped_one = True
+            return
+        if f.active(FaultKind.CAN_LATE):
+            self._n += 1
+            heapq.heappush(self._held, (time.perf_counter() + f.late_s, self._n, data))
+            return
+        self._send(data)
+
+    def _release_held(self) -> None:
+        now = time.perf_counter()
+        while self._held and self._held[0][0] <= now:
+            self._send(heapq.heappop(self._held)[2])
+
+    def _send(self, data: bytes) -> None:
+        with contextlib.suppress(can.CanError):
+            self.bus.send(can.Message(arbitration_id=self.id, data=data, is_extended_id=False))
+
+
+class InnfosDrive(_CanDrive):
+    """An INNFOS SCA (QDD-NU80-6): current, velocity and position modes, power on/off."""
+
+    def __init__(self, bus: can.BusABC, plant: TwinPlant, motor_id: int, faults: Faults,
+                 current_max_a: float = 33.0) -> None:
+        super().__init__(bus, plant, motor_id, faults)
+        self.current_max_a = current_max_a
+        self.powered = False
+        self.mode = innfos.Mode.CURRENT
+
+    def handle(self, data: bytes) -> bytes | None:
+        C = innfos.Cmd
+        cmd = data[0]
+        if cmd == C.READ_CVP:
+            r = self.plant.read()
+            return innfos.encode_cvp(r.motor_position_rad, r.motor_velocity_rad_s, r.motor_current_a,
+                                     self.current_max_a)
+        if cmd in (C.SET_CURRENT, C.SET_VELOCITY, C.SET_POSITION):
+            self._setpoint(data)
+            return None
+        if cmd == C.READ_ERROR:
+            word = int(innfos.ErrorBit.LOCKED_ROTOR) if self.faults.active(FaultKind.DRIVE_FAULT) else 0
+            return bytes([C.READ_ERROR]) + word.to_bytes(2, "big")
+        if cmd == C.HEARTBEAT:
+            return bytes([C.HEARTBEAT, 1])
+        if cmd == C.READ_CURRENT_MAX:
+            return bytes([C.READ_CURRENT_MAX]) + innfos.to_iq(self.current_max_a, 8, 16).to_bytes(2, "big",
+                                                                                                 signed=True)
+        if cmd == C.SET_POWER and len(data) == 2:
+            self.powered = bool(data[1])
+            if self.powered:
+                self.faults.drive_enabled()
+            self.plant.set_command(Command(DriveMode.CURRENT) if self.powered else Command(DriveMode.OFF))
+            return bytes([C.SET_POWER, 1])
+        if cmd == C.READ_POWER:
+            return bytes([C.READ_POWER, int(self.powered)])
+        if cmd == C.SET_MODE and len(data) == 2:
+            self.mode = innfos.Mode(data[1])
+            return bytes([C.SET_MODE, 1])
+        if cmd == C.READ_MODE:
+            return bytes([C.READ_MODE, int(self.mode)])
+        if cmd == C.CLEAR_ERROR:
+            return bytes([C.CLEAR_ERROR, 1])
+        return None
+
+    def _setpoint(self, data: bytes) -> None:
+        if not self.powered:
+            return
+        cmd, value = innfos.decode_setpoint(data)
+        C = innfos.Cmd
+        expected = {C.SET_CURRENT: innfos.Mode.CURRENT, C.SET_VELOCITY: innfos.Mode.VELOCITY,
+                    C.SET_POSITION: innfos.Mode.POSITION}[cmd]
+        if expected != self.mode:
+            return  # the SCA ignores a setpoint for another mode
+        if cmd == innfos.Cmd.SET_CURRENT:
+            value = max(-1.0, min(1.0, value))
+            command = Command(DriveMode.CURRENT, current_a=value * self.current_max_a)
+        elif cmd == innfos.Cmd.SET_VELOCITY:
+            rad_s = value * innfos.FULL_SCALE_RPM * math.pi / 30.0
+            command = Command(DriveMode.VELOCITY, velocity_rad_s=rad_s)
+        else:
+            command = Command(DriveMode.POSITION, position_rad=value * 2.0 * math.pi)
+        self.plant.set_command(command)
+
+
+class MitDrive(_CanDrive):
+    """A drive speaking the MIT protocol; answers every frame, acts only in motor mode."""
+
+    def __init__(self, bus: can.BusABC, plant: TwinPlant, motor_id: int, faults: Faults,
+                 limits: mit.MitLimits | None = None) -> None:
+        super().__init__(bus, plant, motor_id, faults)
+        self.limits = limits or mit.MitLimits()
+        self.motor_mode = False
+
+    def handle(self, data: bytes) -> bytes | None:
+        if len(data) != 8:
+            return None
+        if data == mit.ENTER_MOTOR_MODE:
+            self.motor_mode = True
+            self.faults.drive_enabled()
+            self.plant.set_command(Command(DriveMode.CURRENT))
+        elif data == mit.EXIT_MOTOR_MODE:
+            self.motor_mode = False
+            self.plant.set_command(Command(DriveMode.OFF))
+        elif data != mit.SET_ZERO and self.motor_mode:
+            p, v, kp, kd, t = mit.decode_command(data, self.limits)
+            self.plant.set_command(PdCommand(p, v, kp, kd, t, self.limits.t_max_nm))
+        r = self.plant.read()
+        error = 1 if self.faults.active(FaultKind.DRIVE_FAULT) else 0
+        return mit.encode_reply(self.id, r.motor_position_rad, r.motor_velocity_rad_s,
+                                r.motor_current_a * self.plant.k_m, temperature_c=30, error=error,
+                                limits=self.limits)
+
+
+# -- slcan: a USB-CAN adapter on a pseudo-terminal ---------------------------------------------
+
+
+class SlcanAdapterBus(can.BusABC):
+    """The adapter's side of an slcan link: reads the host's ASCII commands from a pty master,
+    acknowledges them, and passes frames both ways."""
+
+    def __init__(self, master_fd: int, **kwargs: Any) -> None:
+        self.fd = master_fd
+        self._buffer = bytearray()
+        self._lines: list[bytes] = []
+        self._write_lock = threading.Lock()
+        self.is_open = False
+        super().__init__(channel=f"pty:{master_fd}", **kwargs)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        give_up = None if timeout is None else time.perf_counter() + timeout
+        while True:
+            while self._lines:
+                msg = self._command(self._lines.pop(0))
+                if msg is not None:
+                    return msg, False
+            wait = None if give_up is None else max(0.0, give_up - time.perf_counter())
+            ready, _, _ = select.select([self.fd], [], [], wait)
+            if not ready:
+                return None, False
+            try:
+                chunk = os.read(self.fd, 4096)
+            except OSError:  # the host closed its end: nothing to read until it reopens
+                time.sleep(0.01)
+                chunk = b""
+            self._buffer += chunk
+            *lines, rest = self._buffer.split(b"\r")
+            self._buffer = bytearray(rest)
+            self._lines.extend(lines)
+
+    def _command(self, line: bytes) -> can.Message | None:
+        if not line:
+            return None
+        kind = line[:1]
+        if kind == b"t" and len(line) >= 5:
+            dlc = int(line[4:5], 16)
+            data = bytes.fromhex(line[5:5 + 2 * dlc].decode())
+            return can.Message(arbitration_id=int(line[1:4], 16), data=data, is_extended_id=False,
+                               timestamp=time.time())
+        if kind in (b"O", b"L"):
+            self.is_open = True
+        elif kind == b"C":
+            self.is_open = False
+        if kind in (b"O", b"L", b"C", b"S", b"s", b"V", b"N", b"F", b"Z"):
+            self._write(b"\r")
+        return None
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if not self.is_open:
+            return  # a closed adapter puts nothing on the bus
+        self._write(f"t{msg.arbitration_id:03X}{msg.dlc:d}{bytes(msg.data).hex().upper()}\r".encode())
+
+    def _write(self, data: bytes) -> None:
+        with self._write_lock, contextlib.suppress(OSError):
+            os.write(self.fd, data)
+
+    def shutdown(self) -> None:
+        super().shutdown()
+
+
+def open_pty() -> tuple[int, int, str]:
+    """(master fd, slave fd, slave path); the slave raw, and held open so that the master never
+    sees a hang-up between the host's opens."""
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    return master, slave, os.ttyname(slave)
+
+
+# -- serial: the plate encoders ----------------------------------------------------------------
+
+
+class AksimEncoders(_Worker):
+    """The two plate encoders, each on its own pseudo-terminal, answering 'd'."""
+
+    def __init__(self, plant: TwinPlant, faults: Faults, resolution_bits: int) -> None:
+        self.plant, self.faults, self.bits = plant, faults, resolution_bits
+        self.ports = {name: open_pty() for name in ("inner", "outer")}
+        self._names = {master: name for name, (master, _, _) in self.ports.items()}
+
+    def path(self, name: str) -> str:
+        return self.ports[name][2]
+
+    def _serve_once(self) -> None:
+        ready, _, _ = select.select(list(self._names), [], [], 0.05)
+        for fd in ready:
+            try:
+                data = os.read(fd, 64)
+            except OSError:
+                time.sleep(0.01)
+                continue
+            for _ in range(data.count(aksim2.REQUEST)):
+                self._answer(fd, self._names[fd])
+
+    def _answer(self, fd: int, name: str) -> None:
+        f = self.faults
+        broken = name == "outer"
+        if broken and f.active(FaultKind.SERIAL_GARBAGE):
+            reply = os.urandom(aksim2.REPLY_BYTES).replace(aksim2.REQUEST, b"\x00")
+        else:
+            r = self.plant.read()
+            angle = r.inner_rad if name == "inner" else r.outer_rad
+            error = broken and f.active(FaultKind.ENCODER_ERROR)
+            reply = aksim2.encode_reply(angle, self.bits, error=error, status=0x0001 if error else 0)
+        with contextlib.suppress(OSError):
+            os.write(fd, reply)
+
+    def close(self) -> None:
+        for master, slave, _ in self.ports.values():
+            os.close(master)
+            os.close(slave)
+
+
+# -- UDP: the Net F/T sensor -------------------------------------------------------------------
+
+
+class NetFtServer(_Worker):
+    """RDT on 127.0.0.1: answers bias and stop at once; streams a record every `period_s`."""
+
+    def __init__(self, plant: TwinPlant, faults: Faults, counts_per_torque: float = 1_000_000.0,
+                 raw_offset_nm: float = 0.35, period_s: float = 0.001) -> None:
+        self.plant, self.faults = plant, faults
+        self.counts_per_torque = counts_per_torque
+        self.raw_offset_nm = raw_offset_nm   # what the gauges read unloaded, before a bias
+        self.resolution_nm = plant.params.sim.torque_sensor_resolution_nm
+        self.period_s = period_s
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.0)
+        self.port = self.sock.getsockname()[1]
+        self.client: tuple[str, int] | None = None
+        self._bias_nm = 0.0
+        self._sequence = 0
+        self._next_s = 0.0
+
+    def _serve_once(self) -> None:
+        timeout = max(0.0, self._next_s - time.perf_counter()) if self.client else 0.05
+        ready, _, _ = select.select([self.sock], [], [], timeout)
+        if ready:
+            with contextlib.suppress(OSError, ValueError):
+                data, address = self.sock.recvfrom(64)
+                command, _count = netft.decode_request(data)
+                if command == netft.RdtCommand.STREAM:
+                    self.client = address
+                    self._next_s = time.perf_counter()
+                elif command == netft.RdtCommand.STOP:
+                    self.client = None
+                elif command == netft.RdtCommand.BIAS:
+                    self._bias_nm = self._raw_nm()
+        now = time.perf_counter()
+        if self.client and now >= self._next_s:
+            # Behind by more than a period (the thread was not scheduled): skip, as a sensor's
+            # own clock would, rather than burst records to catch up.
+            self._next_s = max(self._next_s + self.period_s, now)
+            self._stream()
+
+    def _raw_nm(self) -> float:
+        torque = self.plant.read().sensor_torque_nm
+        return (0.0 if torque != torque else torque) + self.raw_offset_nm
+
+    def _stream(self) -> None:
+        self._sequence += 1
+        if self.faults.active(FaultKind.UDP_LOSS):
+            return
+        torque = self._raw_nm() - self._bias_nm
+        if self.resolution_nm > 0:
+            torque = round(torque / self.resolution_nm) * self.resolution_nm
+        counts = (0, 0, 0, 0, 0, round(torque * self.counts_per_torque))
+        status = 0x80000000 if self.faults.active(FaultKind.SENSOR_STATUS) else 0
+        record = netft.encode_record(self._sequence, self._sequence, status, counts)
+        assert self.client is not None
+        with contextlib.suppress(OSError):
+            self.sock.sendto(record, self.client)
+
+    def close(self) -> None:
+        self.sock.close()

@@ -1,0 +1,177 @@
+"""The whole bench as twins: plant, drive on CAN, encoders on serial, F/T on UDP.
+
+`Twin(...).bench()` is the bench file that reaches it; `rrsea-bench twin` runs one until
+stopped. Over `virtual` CAN the hardware backend must run in the same process (as in tests);
+over `slcan` a pseudo-terminal carries the CAN traffic, so any process on the machine reaches it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import signal
+import uuid
+from collections.abc import Callable
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import can
+
+from rrsea_bench.errors import ConfigError
+from rrsea_bench.hw.bench import (
+    Bench,
+    EncoderBench,
+    EncodersBench,
+    LimitsBench,
+    MotorBench,
+    TorqueSensorBench,
+    write_bench,
+)
+from rrsea_bench.model import SpringModel
+from rrsea_bench.params import ActuatorParams
+from sim_backend.devices import (
+    AksimEncoders,
+    FaultKind,
+    Faults,
+    InnfosDrive,
+    MitDrive,
+    NetFtServer,
+    SlcanAdapterBus,
+    open_pty,
+)
+from sim_backend.twin_plant import TwinPlant
+
+MOTOR_ID = 1
+MOTOR_OFFSET_RAD = 0.3   # the drive's own zero is not the plates': the bench file carries it
+
+
+class Twin:
+    """Device twins of one actuator on the bench; start() brings them up, stop() down."""
+
+    def __init__(self, params: ActuatorParams, *, motor: str = "innfos", transport: str = "virtual",
+                 fixture: str = "locked", fixture_options: dict[str, Any] | None = None, seed: int = 0,
+                 faults: Faults | None = None, torque_sensor: bool = True) -> None:
+        if motor not in ("innfos", "mit"):
+            raise ValueError(f"twin: unknown motor '{motor}' (innfos, mit)")
+        if transport not in ("virtual", "slcan"):
+            raise ValueError(f"twin: unknown transport '{transport}' (virtual, slcan)")
+        self.params = params
+        self.motor, self.transport = motor, transport
+        self.faults = faults or Faults()
+        self.plant = TwinPlant(params, fixture, fixture_options, seed, motor_offset_rad=MOTOR_OFFSET_RAD)
+        self._pty: tuple[int, int, str] | None = None
+        if transport == "virtual":
+            self.channel = f"rrsea-twin-{uuid.uuid4().hex[:8]}"
+            bus: can.BusABC = can.Bus(interface="virtual", channel=self.channel)
+        else:
+            self._pty = open_pty()
+            self.channel = self._pty[2]
+            bus = SlcanAdapterBus(self._pty[0])
+        self.bus = bus
+        drive = InnfosDrive if motor == "innfos" else MitDrive
+        self.drive = drive(bus, self.plant, MOTOR_ID, self.faults)
+        self.encoders = AksimEncoders(self.plant, self.faults, params.sim.encoder_bits)
+        self.sensor = NetFtServer(self.plant, self.faults) if torque_sensor else None
+
+    def start(self) -> Twin:
+        self.drive.start()
+        self.encoders.start()
+        if self.sensor is not None:
+            self.sensor.start()
+        return self
+
+    def stop(self) -> None:
+        for worker in (self.drive, self.encoders, self.sensor):
+            if worker is not None:
+                worker.stop()
+        self.bus.shutdown()
+        self.encoders.close()
+        if self.sensor is not None:
+            self.sensor.close()
+        if self._pty is not None:
+            os.close(self._pty[0])
+            os.close(self._pty[1])
+
+    def __enter__(self) -> Twin:
+        return self.start()
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.stop()
+
+    def bench(self, **changes: Any) -> Bench:
+        """The bench file that reaches these twins, with limits from the parameters."""
+        p = self.params
+        options: dict[str, Any] = {}
+        # In this process the twins share the interpreter lock with the loop, and a reply can
+        # wait a few ms for it: the watchdogs get 20 ms. Over slcan (another process), 5 ms.
+        timeout_ms = 20.0 if self.transport == "virtual" else 5.0
+        if self.transport == "slcan":
+            # A pty has no adapter start-up delay. timeout 0: reads never block, the driver
+            # waits on the port's descriptor instead.
+            options = {"sleep_after_open": 0.0, "timeout": 0.0}
+        model = SpringModel.from_params(p.spring)
+        motor = MotorBench(protocol=self.motor, id=MOTOR_ID, interface=self.transport, channel=self.channel,
+                           options=options, angle_offset_rad=MOTOR_OFFSET_RAD, timeout_ms=timeout_ms)
+        encoders = EncodersBench(
+            inner=EncoderBench(port=self.encoders.path("inner"), timeout_ms=timeout_ms),
+            outer=EncoderBench(port=self.encoders.path("outer"), timeout_ms=timeout_ms))
+        sensor = None
+        if self.sensor is not None:
+            sensor = TorqueSensorBench(address="127.0.0.1", port=self.sensor.port,
+                                       counts_per_torque=self.sensor.counts_per_torque,
+                                       timeout_ms=2.0 * timeout_ms)
+        limits = LimitsBench(current_a=p.drive.current_limit_a,
+                             torque_nm=1.05 * max(abs(t) for t in model.torque_limits_nm()),
+                             velocity_rad_s=4.0 * p.sim.drive.max_velocity_rad_s)
+        bench = Bench(name=f"twin-{self.motor}-{self.transport}", motor=motor, encoders=encoders,
+                      torque_sensor=sensor, limits=limits)
+        return _replace_nested(bench, changes)
+
+    def write_bench(self, path: Path, **changes: Any) -> Bench:
+        """Write the bench file atomically, so that whoever waits for it reads it whole."""
+        bench = self.bench(**changes)
+        tmp = path.with_name(path.name + ".tmp")
+        header = (f"Bench file for the device twins ({self.motor} over {self.transport}), written by "
+                  "`rrsea-bench twin`; valid while the twin runs.")
+        write_bench(bench, tmp, header=header)
+        tmp.replace(path)
+        return bench
+
+
+def _replace_nested(obj: Any, changes: dict[str, Any]) -> Any:
+    """dataclasses.replace with dotted keys: {"motor.timeout_ms": 3.0}."""
+    for key, value in changes.items():
+        head, _, rest = key.replace("__", ".").partition(".")
+        inner = getattr(obj, head)
+        obj = dataclasses.replace(obj, **{head: _replace_nested(inner, {rest: value}) if rest else value})
+    return obj
+
+
+def faults_from(kind: str, after_s: float = math.inf) -> Faults:
+    """The fault named on the command line; a one-line error for an unknown name."""
+    known = [k.value for k in FaultKind]
+    if kind not in known:
+        raise ConfigError(f"--fault: unknown fault '{kind}' (known: {', '.join(known)})")
+    return Faults(kind=FaultKind(kind), after_s=after_s)
+
+
+def serve(params: ActuatorParams, bench_path: Path, *, motor: str, fixture: str,
+          fixture_options: dict[str, Any], seed: int, faults: Faults, torque_sensor: bool,
+          on_ready: Callable[[Bench], None]) -> None:
+    """Run a twin until SIGINT or SIGTERM; its bench file exists exactly while it runs."""
+    twin = Twin(params, motor=motor, transport="slcan", fixture=fixture, fixture_options=fixture_options,
+                seed=seed, faults=faults, torque_sensor=torque_sensor)
+    signals = {signal.SIGINT, signal.SIGTERM}
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, signals)  # the twin's threads inherit the mask
+    try:
+        with twin:
+            on_ready(twin.write_bench(bench_path))
+            try:
+                signal.sigwait(signals)
+            finally:
+                bench_path.unlink(missing_ok=True)
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)

@@ -1,0 +1,188 @@
+"""The hardware backend against device twins: bench files, start-up checks, faults, safe stops.
+
+The twins run in this process over python-can's `virtual` interface; one test reaches a twin
+over `slcan` on a pseudo-terminal, the way a separate process does.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from rrsea_bench.devices import innfos, mit
+from rrsea_bench.errors import BackendError, BenchError, ConfigError, RunAborted
+from rrsea_bench.hal import Fault, create_backend
+from rrsea_bench.hw.backend import HardwareBackend
+from rrsea_bench.hw.bench import load_bench
+from rrsea_bench.params import load_params
+from rrsea_bench.protocol import load_protocol
+from rrsea_bench.runlog import load_run
+from rrsea_bench.runner import RunResult, backend_options, run_protocol
+from sim_backend.devices import FaultKind, Faults
+from sim_backend.twin import Twin
+
+DATA = Path(__file__).parent / "data"
+HW_SHORT = DATA / "hw_short.toml"
+PARAMS = load_params("high")
+
+
+@dataclasses.dataclass
+class TwinRun:
+    twin: Twin
+    backend: HardwareBackend
+    result: RunResult | None
+    error: BenchError | None
+    mcap: Path
+
+
+def run_on_twin(tmp_path: Path, *, motor: str = "innfos", protocol: Path | str = HW_SHORT,
+                faults: Faults | None = None, **bench_changes: Any) -> TwinRun:
+    proto = load_protocol(protocol)
+    out = tmp_path / "run"
+    with Twin(PARAMS, motor=motor, fixture=proto.spec.fixture, faults=faults) as twin:
+        bench = tmp_path / "bench.toml"
+        twin.write_bench(bench, **bench_changes)
+        backend = create_backend("hw", backend_options(proto, PARAMS, bench_path=bench))
+        assert isinstance(backend, HardwareBackend)
+        try:
+            return TwinRun(twin, backend, run_protocol(proto, PARAMS, backend, out), None, out / "run.mcap")
+        except BenchError as e:
+            return TwinRun(twin, backend, None, e, out / "run.mcap")
+
+
+def current_setpoints(received: list[bytes], current_max_a: float = 33.0) -> list[float]:
+    return [innfos.decode_setpoint(f)[1] * current_max_a for f in received if f[0] == innfos.Cmd.SET_CURRENT]
+
+
+# -- the bench file ------------------------------------------------------------------------------
+
+
+def test_twin_bench_file_round_trips(tmp_path: Path) -> None:
+    with Twin(PARAMS) as twin:
+        written = twin.write_bench(tmp_path / "bench.toml")
+    path = tmp_path / "bench.toml"
+    assert load_bench(path) == dataclasses.replace(written, source=str(path))
+
+
+@pytest.mark.parametrize(("edit", "message"), [
+    (('protocol = "innfos"', 'protocol = "canopen"'), r"'motor.protocol' = 'canopen' is not one of: innfos"),
+    (('ramp_s = 0.1', 'ramp_s = "slow"'), r"'motor.ramp_s' must be a number"),
+    (("[limits]", "[limits]\nbrake = true"), r"unknown key 'limits.brake'"),
+    (("baudrate = 1000000", "baudrate = 12"), r"'encoders.inner.baudrate' = 12 is out of range"),
+])
+def test_bench_file_errors_name_the_file_and_field(tmp_path: Path, edit: tuple[str, str],
+                                                   message: str) -> None:
+    with Twin(PARAMS) as twin:
+        path = tmp_path / "bench.toml"
+        twin.write_bench(path)
+    path.write_text(path.read_text().replace(*edit, 1))
+    with pytest.raises(ConfigError, match=message) as e:
+        load_bench(path)
+    assert str(path) in str(e.value) and "\n" not in str(e.value)
+
+
+def test_hw_backend_without_a_bench_file_says_how_to_get_one() -> None:
+    with pytest.raises(BackendError, match="--bench FILE"):
+        create_backend("hw", backend_options(load_protocol(HW_SHORT), PARAMS))
+
+
+# -- start-up checks: one line naming the device, the drive never enabled -------------------------
+
+
+def _never_powered(twin: Twin) -> bool:
+    return innfos.set_power(True) not in twin.drive.received
+
+
+@pytest.mark.parametrize(("bench_changes", "faults", "message"), [
+    ({"motor.id": 7}, None, r"motor 'innfos' id 7 .*: no answer"),
+    ({"motor.angle_offset_rad": 0.0}, None, r"motor 'innfos' id 1 .*disagrees with encoder 'inner'"),
+    ({"encoders.outer.port": "/dev/rrsea-x"}, None, r"encoder 'outer' \(/dev/rrsea-x\): cannot open"),
+    ({}, Faults(FaultKind.ENCODER_ERROR, after_s=0.0), r"encoder 'outer' .*error bit set"),
+    ({}, Faults(FaultKind.DRIVE_FAULT, after_s=0.0), r"0x0004 .*LOCKED_ROTOR.* at start-up; the drive stays"),
+    ({}, Faults(FaultKind.UDP_LOSS, after_s=0.0), r"torque sensor '127.0.0.1:\d+': no RDT records"),
+])
+def test_a_failed_start_up_check_is_one_line_and_the_drive_stays_off(
+        tmp_path: Path, bench_changes: dict[str, Any], faults: Faults | None, message: str) -> None:
+    run = run_on_twin(tmp_path, faults=faults, start_timeout_s=0.3, **bench_changes)
+    assert isinstance(run.error, BackendError) and not isinstance(run.error, RunAborted)
+    assert re.search(message, str(run.error)) and "\n" not in str(run.error)
+    assert _never_powered(run.twin)
+    log = load_run(run.mcap)  # the log is finished, with the reason
+    assert log.end_reason is not None and re.search(message, log.end_reason)
+    assert len(log.samples) == 0
+
+
+# -- faults mid-run: safe stop within a few ticks, zero current last, the log whole -------------
+
+FAULT_AFTER_S = 0.8
+TIMEOUT_MS = 20.0       # the in-process twin's watchdogs (Twin.bench says why)
+POLL_MS = 5.0           # the INNFOS error word is read every 5 ticks
+
+
+@pytest.mark.parametrize(("motor", "kind", "flag", "device", "within_ms"), [
+    ("innfos", FaultKind.CAN_DROP, Fault.TIMEOUT, "motor 'innfos'", TIMEOUT_MS),
+    ("innfos", FaultKind.CAN_LATE, Fault.TIMEOUT, "motor 'innfos'", TIMEOUT_MS),
+    ("innfos", FaultKind.MOTOR_SILENT, Fault.TIMEOUT, "motor 'innfos'", TIMEOUT_MS),
+    ("innfos", FaultKind.DRIVE_FAULT, Fault.DRIVE, "error word 0x0004", POLL_MS),
+    ("innfos", FaultKind.ENCODER_ERROR, Fault.ENCODER, "encoder 'outer'", 0.0),
+    ("innfos", FaultKind.SERIAL_GARBAGE, Fault.ENCODER, "encoder 'outer'", TIMEOUT_MS),
+    ("innfos", FaultKind.UDP_LOSS, Fault.TIMEOUT, "torque sensor", 2 * TIMEOUT_MS),
+    ("innfos", FaultKind.SENSOR_STATUS, Fault.TORQUE_SENSOR, "torque sensor", 0.0),
+    ("mit", FaultKind.CAN_DROP, Fault.TIMEOUT, "motor 'mit'", TIMEOUT_MS),
+    ("mit", FaultKind.DRIVE_FAULT, Fault.DRIVE, "motor 'mit' id 1 (virtual", 0.0),
+])
+def test_every_injected_fault_ends_in_a_safe_stop(tmp_path: Path, motor: str, kind: FaultKind, flag: Fault,
+                                                  device: str, within_ms: float) -> None:
+    run = run_on_twin(tmp_path, motor=motor, faults=Faults(kind, after_s=FAULT_AFTER_S))
+    assert isinstance(run.error, RunAborted), run.error
+    message = str(run.error)
+    assert flag.name in message and device in message and "\n" not in message
+    # Detected within the device's timeout (or poll period) plus a few ticks.
+    latency_ms = (run.backend.fault_at_s - run.twin.faults.hit_at_s) * 1e3
+    assert 0.0 <= latency_ms <= within_ms + 5.0, latency_ms
+
+    log = load_run(run.mcap)
+    end = log.event("end")
+    assert end is not None and device in end["reason"] and flag.name in end["reason"]
+    ticks = log.samples["tick"].to_numpy()
+    assert (ticks == range(len(ticks))).all()            # every sample, none lost
+    assert len(ticks) >= (FAULT_AFTER_S - 0.1) * 1000     # everything before the fault is there
+    assert end["last_command"] == {"mode": 1, "current_a": 0.0, "velocity_rad_s": 0.0, "position_rad": 0.0}
+
+    received = run.twin.drive.received
+    if motor == "innfos":
+        assert current_setpoints(received)[-1] == 0.0 and received[-1] == innfos.set_power(False)
+    else:
+        commands = [f for f in received if f not in (mit.ENTER_MOTOR_MODE, mit.EXIT_MOTOR_MODE)]
+        torque = mit.decode_command(commands[-1])[4]
+        assert abs(torque) <= 2 * 18.0 / 4095 and received[-1] == mit.EXIT_MOTOR_MODE
+
+
+@pytest.mark.parametrize("kind", [FaultKind.CAN_DROP_ONE])
+def test_one_lost_reply_is_ridden_out(tmp_path: Path, kind: FaultKind) -> None:
+    run = run_on_twin(tmp_path, faults=Faults(kind, after_s=FAULT_AFTER_S))
+    assert run.error is None and run.result is not None
+    assert run.result.analysis.outcome == "PASS"
+    assert not math.isnan(run.twin.faults.hit_at_s)   # the reply really was dropped
+
+
+# -- the same protocol on the twin and on the simulator ------------------------------------------
+
+
+def test_sine_tracking_on_the_in_process_twin_matches_the_simulator(tmp_path: Path) -> None:
+    """Tolerance: tracking RMS within 15 % (+ 0.005 N·m), gain within 0.02, phase within 1°."""
+    sim = run_protocol(load_protocol("sine_tracking"), PARAMS, "sim", tmp_path / "sim").analysis.metrics
+    run = run_on_twin(tmp_path, protocol="sine_tracking")
+    assert run.error is None and run.result is not None, run.error
+    hw = run.result.analysis.metrics
+    for key in ("rms_error_nm", "sensor_rms_error_nm"):
+        assert hw[key] == pytest.approx(sim[key], rel=0.15, abs=0.005), key
+    assert hw["gain"] == pytest.approx(sim["gain"], abs=0.02)
+    assert hw["phase_deg"] == pytest.approx(sim["phase_deg"], abs=1.0)
+    timing = run.result.analysis.timing
+    assert set(timing) >= {"lateness_p99_us", "overruns", "dropped_samples"}
