@@ -23,7 +23,8 @@ class Clock(ABC):
 class RealTimeClock(Clock):
     """Monotonic wall time; sleeps coarsely, then spins the last `spin_s` to the deadline."""
 
-    def __init__(self, spin_s: float = 300e-6) -> None:
+    def __init__(self, spin_s: float = 200e-6) -> None:
+        # time.sleep overshoots by ~90 µs (p99 ~140 µs) on a loaded Linux box: spin the rest.
         self._t0 = time.perf_counter()
         self._spin_s = spin_s
 

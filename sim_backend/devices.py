@@ -66,12 +66,33 @@ class Faults:
             self.enabled_at_s = time.perf_counter()
 
 
-class _Worker:
-    """A daemon thread running `_serve_once` until stopped."""
+class DeviceTwin:
+    """A twin served by the reactor: file descriptors to watch, and optionally a next deadline."""
+
+    def fds(self) -> list[int]:
+        return []
+
+    def on_readable(self, fd: int) -> None:
+        pass
+
+    def next_due_s(self) -> float:
+        """perf_counter time of the next timed action, inf if none."""
+        return math.inf
+
+    def on_due(self, now_s: float) -> None:
+        pass
+
+
+class Reactor:
+    """One thread serving every twin: a select over all their descriptors and deadlines, so
+    the twins never wait for each other's turn at the interpreter lock."""
+
+    def __init__(self, twins: list[DeviceTwin]) -> None:
+        self.twins = twins
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="rrsea-twin-reactor", daemon=True)
 
     def start(self) -> None:
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name=type(self).__name__, daemon=True)
         self._thread.start()
 
     def stop(self) -> None:
@@ -79,18 +100,26 @@ class _Worker:
         self._thread.join(timeout=2.0)
 
     def _run(self) -> None:
+        owners = {fd: twin for twin in self.twins for fd in twin.fds()}
+        fds = list(owners)
         while not self._stop.is_set():
-            self._serve_once()
-
-    def _serve_once(self) -> None:
-        raise NotImplementedError
+            due = min((t.next_due_s() for t in self.twins), default=math.inf)
+            timeout = min(0.05, max(0.0, due - time.perf_counter()))
+            ready = select.select(fds, [], [], timeout)[0]
+            for fd in ready:
+                owners[fd].on_readable(fd)
+            now = time.perf_counter()
+            for twin in self.twins:
+                if twin.next_due_s() <= now:
+                    twin.on_due(now)
 
 
 # -- CAN: the drives --------------------------------------------------------------------------
 
 
-class _CanDrive(_Worker):
-    """A drive on a CAN bus; replies may be held back (late) by the fault injector."""
+class _CanDrive(DeviceTwin):
+    """A drive on a CAN bus; replies may be held back (late) by the fault injector. On an
+    slcan adapter it is served by the reactor; on `virtual` (no descriptor) by its own thread."""
 
     def __init__(self, bus: can.BusABC, plant: TwinPlant, motor_id: int, faults: Faults) -> None:
         self.bus, self.plant, self.id, self.faults = bus, plant, motor_id, faults
@@ -99,10 +128,34 @@ class _CanDrive(_Worker):
         self._n = 0
         self._dropped_one = False
 
-    def _serve_once(self) -> None:
-        msg = self.bus.recv(0.0005 if self._held else 0.05)
-        self._release_held()
-        if msg is None or msg.arbitration_id != self.id or msg.is_error_frame:
+    def fds(self) -> list[int]:
+        return [self.bus.fd] if isinstance(self.bus, SlcanAdapterBus) else []
+
+    def on_readable(self, fd: int) -> None:
+        # A few frames at a time: the reactor's other twins must not wait behind a backlog.
+        for _ in range(4):
+            msg = self.bus.recv(0.0)
+            if msg is None:
+                return
+            self._on_frame(msg)
+
+    def next_due_s(self) -> float:
+        return self._held[0][0] if self._held else math.inf
+
+    def on_due(self, now_s: float) -> None:
+        while self._held and self._held[0][0] <= now_s:
+            self._send(heapq.heappop(self._held)[2])
+
+    def serve_forever(self, stop: threading.Event) -> None:
+        """The loop of a drive on a bus without a descriptor (python-can's `virtual`)."""
+        while not stop.is_set():
+            msg = self.bus.recv(min(0.05, max(0.0, self.next_due_s() - time.perf_counter())))
+            if msg is not None:
+                self._on_frame(msg)
+            self.on_due(time.perf_counter())
+
+    def _on_frame(self, msg: can.Message) -> None:
+        if msg.arbitration_id != self.id or msg.is_error_frame:
             return
         data = bytes(msg.data)
         self.received.append(data)   # on the wire, whether or not the drive still listens
@@ -127,11 +180,6 @@ class _CanDrive(_Worker):
             heapq.heappush(self._held, (time.perf_counter() + f.late_s, self._n, data))
             return
         self._send(data)
-
-    def _release_held(self) -> None:
-        now = time.perf_counter()
-        while self._held and self._held[0][0] <= now:
-            self._send(heapq.heappop(self._held)[2])
 
     def _send(self, data: bytes) -> None:
         with contextlib.suppress(can.CanError):
@@ -309,7 +357,7 @@ def open_pty() -> tuple[int, int, str]:
 # -- serial: the plate encoders ----------------------------------------------------------------
 
 
-class AksimEncoders(_Worker):
+class AksimEncoders(DeviceTwin):
     """The two plate encoders, each on its own pseudo-terminal, answering 'd'."""
 
     def __init__(self, plant: TwinPlant, faults: Faults, resolution_bits: int) -> None:
@@ -320,16 +368,17 @@ class AksimEncoders(_Worker):
     def path(self, name: str) -> str:
         return self.ports[name][2]
 
-    def _serve_once(self) -> None:
-        ready, _, _ = select.select(list(self._names), [], [], 0.05)
-        for fd in ready:
-            try:
-                data = os.read(fd, 64)
-            except OSError:
-                time.sleep(0.01)
-                continue
-            for _ in range(data.count(aksim2.REQUEST)):
-                self._answer(fd, self._names[fd])
+    def fds(self) -> list[int]:
+        return list(self._names)
+
+    def on_readable(self, fd: int) -> None:
+        try:
+            data = os.read(fd, 64)
+        except OSError:  # the host has closed its end for now
+            time.sleep(0.001)
+            return
+        for _ in range(data.count(aksim2.REQUEST)):
+            self._answer(fd, self._names[fd])
 
     def _answer(self, fd: int, name: str) -> None:
         f = self.faults
@@ -353,7 +402,7 @@ class AksimEncoders(_Worker):
 # -- UDP: the Net F/T sensor -------------------------------------------------------------------
 
 
-class NetFtServer(_Worker):
+class NetFtServer(DeviceTwin):
     """RDT on 127.0.0.1: answers bias and stop at once; streams a record every `period_s`."""
 
     def __init__(self, plant: TwinPlant, faults: Faults, counts_per_torque: float = 1_000_000.0,
@@ -372,26 +421,29 @@ class NetFtServer(_Worker):
         self._sequence = 0
         self._next_s = 0.0
 
-    def _serve_once(self) -> None:
-        timeout = max(0.0, self._next_s - time.perf_counter()) if self.client else 0.05
-        ready, _, _ = select.select([self.sock], [], [], timeout)
-        if ready:
-            with contextlib.suppress(OSError, ValueError):
-                data, address = self.sock.recvfrom(64)
-                command, _count = netft.decode_request(data)
-                if command == netft.RdtCommand.STREAM:
-                    self.client = address
-                    self._next_s = time.perf_counter()
-                elif command == netft.RdtCommand.STOP:
-                    self.client = None
-                elif command == netft.RdtCommand.BIAS:
-                    self._bias_nm = self._raw_nm()
-        now = time.perf_counter()
-        if self.client and now >= self._next_s:
-            # Behind by more than a period (the thread was not scheduled): skip, as a sensor's
-            # own clock would, rather than burst records to catch up.
-            self._next_s = max(self._next_s + self.period_s, now)
-            self._stream()
+    def fds(self) -> list[int]:
+        return [self.sock.fileno()]
+
+    def on_readable(self, fd: int) -> None:
+        with contextlib.suppress(OSError, ValueError):
+            data, address = self.sock.recvfrom(64)
+            command, _count = netft.decode_request(data)
+            if command == netft.RdtCommand.STREAM:
+                self.client = address
+                self._next_s = time.perf_counter()
+            elif command == netft.RdtCommand.STOP:
+                self.client = None
+            elif command == netft.RdtCommand.BIAS:
+                self._bias_nm = self._raw_nm()
+
+    def next_due_s(self) -> float:
+        return self._next_s if self.client else math.inf
+
+    def on_due(self, now_s: float) -> None:
+        # Behind by more than a period (the thread was not scheduled): skip, as a sensor's own
+        # clock would, rather than burst records to catch up.
+        self._next_s = max(self._next_s + self.period_s, now_s)
+        self._stream()
 
     def _raw_nm(self) -> float:
         torque = self.plant.read().sensor_torque_nm

@@ -8,9 +8,12 @@ over `slcan` a pseudo-terminal carries the CAN traffic, so any process on the ma
 from __future__ import annotations
 
 import dataclasses
+import gc
 import math
 import os
 import signal
+import sys
+import threading
 import uuid
 from collections.abc import Callable
 from pathlib import Path
@@ -33,11 +36,13 @@ from rrsea_bench.model import SpringModel
 from rrsea_bench.params import ActuatorParams
 from sim_backend.devices import (
     AksimEncoders,
+    DeviceTwin,
     FaultKind,
     Faults,
     InnfosDrive,
     MitDrive,
     NetFtServer,
+    Reactor,
     SlcanAdapterBus,
     open_pty,
 )
@@ -62,6 +67,7 @@ class Twin:
         self.faults = faults or Faults()
         self.plant = TwinPlant(params, fixture, fixture_options, seed, motor_offset_rad=MOTOR_OFFSET_RAD)
         self._pty: tuple[int, int, str] | None = None
+        self._switch_interval: float | None = None
         if transport == "virtual":
             self.channel = f"rrsea-twin-{uuid.uuid4().hex[:8]}"
             bus: can.BusABC = can.Bus(interface="virtual", channel=self.channel)
@@ -74,19 +80,35 @@ class Twin:
         self.drive = drive(bus, self.plant, MOTOR_ID, self.faults)
         self.encoders = AksimEncoders(self.plant, self.faults, params.sim.encoder_bits)
         self.sensor = NetFtServer(self.plant, self.faults) if torque_sensor else None
+        twins: list[DeviceTwin] = [self.encoders] + ([self.sensor] if self.sensor else [])
+        self._drive_stop = threading.Event()
+        self._drive_thread: threading.Thread | None = None
+        if self.drive.fds():
+            twins.append(self.drive)
+        else:  # python-can's virtual bus has no descriptor to wait on: a thread of its own
+            self._drive_thread = threading.Thread(target=self.drive.serve_forever, args=(self._drive_stop,),
+                                                  name="rrsea-twin-drive", daemon=True)
+        self.reactor = Reactor(twins)
 
     def start(self) -> Twin:
-        self.drive.start()
-        self.encoders.start()
-        if self.sensor is not None:
-            self.sensor.start()
+        if self.transport == "virtual":
+            # The twins share this interpreter with the loop; by default a thread waits up to
+            # 5 ms for the lock, which would read as a device that stopped answering.
+            self._switch_interval = sys.getswitchinterval()
+            sys.setswitchinterval(2e-4)
+        self.reactor.start()
+        if self._drive_thread is not None:
+            self._drive_thread.start()
         return self
 
     def stop(self) -> None:
-        for worker in (self.drive, self.encoders, self.sensor):
-            if worker is not None:
-                worker.stop()
+        self.reactor.stop()
+        if self._drive_thread is not None:
+            self._drive_stop.set()
+            self._drive_thread.join(timeout=2.0)
         self.bus.shutdown()
+        if self._switch_interval is not None:
+            sys.setswitchinterval(self._switch_interval)
         self.encoders.close()
         if self.sensor is not None:
             self.sensor.close()
@@ -105,9 +127,10 @@ class Twin:
         """The bench file that reaches these twins, with limits from the parameters."""
         p = self.params
         options: dict[str, Any] = {}
-        # In this process the twins share the interpreter lock with the loop, and a reply can
-        # wait a few ms for it: the watchdogs get 20 ms. Over slcan (another process), 5 ms.
-        timeout_ms = 20.0 if self.transport == "virtual" else 5.0
+        # The twins share the machine (and in this process the interpreter lock) with the loop;
+        # on 2 busy cores a twin can wait 2-3 ms for a core, several times running. A real
+        # device has its own processor: the bench file's default watchdog is 5 ms.
+        timeout_ms = 20.0
         if self.transport == "slcan":
             # A pty has no adapter start-up delay. timeout 0: reads never block, the driver
             # waits on the port's descriptor instead.
@@ -166,6 +189,9 @@ def serve(params: ActuatorParams, bench_path: Path, *, motor: str, fixture: str,
                 seed=seed, faults=faults, torque_sensor=torque_sensor)
     signals = {signal.SIGINT, signal.SIGTERM}
     previous = signal.pthread_sigmask(signal.SIG_BLOCK, signals)  # the twin's threads inherit the mask
+    # Everything imported so far lives as long as the process: out of the collector's way, so
+    # that a full collection does not stall the replies for milliseconds.
+    gc.freeze()
     try:
         with twin:
             on_ready(twin.write_bench(bench_path))

@@ -7,8 +7,14 @@ over `slcan` on a pseudo-terminal, the way a separate process does.
 from __future__ import annotations
 
 import dataclasses
+import itertools
+import json
 import math
 import re
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -186,3 +192,82 @@ def test_sine_tracking_on_the_in_process_twin_matches_the_simulator(tmp_path: Pa
     assert hw["phase_deg"] == pytest.approx(sim["phase_deg"], abs=1.0)
     timing = run.result.analysis.timing
     assert set(timing) >= {"lateness_p99_us", "overruns", "dropped_samples"}
+
+
+# -- over slcan: a twin in another process, the CLI as a user types it --------------------------
+
+CLI = str(Path(sys.executable).with_name("rrsea-bench"))
+
+
+def _wait_for(path: Path, process: subprocess.Popen[str], timeout_s: float = 30.0) -> None:
+    give_up = time.monotonic() + timeout_s
+    while not path.exists():
+        assert process.poll() is None, process.communicate()
+        assert time.monotonic() < give_up, "the twin did not write its bench file"
+        time.sleep(0.05)
+
+
+def test_quasi_static_over_slcan_against_a_twin_process_matches_the_simulator(
+        tmp_path: Path, quasi_static_run: RunResult) -> None:
+    """Tolerance: RMS model error within 15 % (+ 0.01 N·m), stiffness range within 3 %,
+    hysteresis within 0.03 N·m; the same protocol, configuration and plant as the sim run."""
+    bench = tmp_path / "bench.toml"
+    twin = subprocess.Popen([CLI, "twin", "--write-bench", str(bench), "--config", "high"], text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        _wait_for(bench, twin)
+        assert "slcan" in bench.read_text()
+        # Three processes on a shared 2-core machine: the twin can wait tens of ms for a core.
+        # This test is about the metrics; the watchdogs have tests of their own.
+        bench.write_text(bench.read_text().replace("timeout_ms = 20.0", "timeout_ms = 200.0")
+                         .replace("timeout_ms = 40.0", "timeout_ms = 200.0"))
+        result = subprocess.run([CLI, "run", "quasi_static", "--backend", "hw", "--bench", str(bench),
+                                 "--config", "high", "--out", str(tmp_path / "run"), "-q"],
+                                capture_output=True, text=True, timeout=300)
+    finally:
+        twin.send_signal(signal.SIGINT)
+        twin.wait(timeout=10)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "loop: lateness" in result.stdout and "on the bench" in result.stdout
+    assert not bench.exists()  # the twin took its bench file away when it stopped
+    hw = json.loads((tmp_path / "run" / "metrics.json").read_text())["metrics"]
+    sim = quasi_static_run.analysis.metrics
+    assert hw["rms_error_nm"] == pytest.approx(sim["rms_error_nm"], rel=0.15, abs=0.01)
+    for key in ("stiffness_min_nm_per_deg", "stiffness_max_nm_per_deg", "deflection_max_deg"):
+        assert hw[key] == pytest.approx(sim[key], rel=0.03), key
+    assert hw["hysteresis_nm"] == pytest.approx(sim["hysteresis_nm"], abs=0.03)
+
+
+def test_sigterm_ramps_the_current_to_zero_then_powers_the_drive_off(tmp_path: Path) -> None:
+    """SIGTERM mid-run: the current ramps down over motor.ramp_s, the last current is zero,
+    the drive is powered off, exit code 3, and the log holds every sample and the reason."""
+    with Twin(PARAMS, transport="slcan") as twin:
+        bench = tmp_path / "bench.toml"
+        twin.write_bench(bench, **{"motor.ramp_s": 0.05})
+        run = subprocess.Popen([CLI, "run", str(HW_SHORT), "--backend", "hw", "--bench", str(bench),
+                                "--out", str(tmp_path / "run"), "-q"], text=True,
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        time.sleep(0.5)
+        while abs(twin.plant.read().motor_current_a) < 1.0 and run.poll() is None:
+            time.sleep(0.01)   # SIGTERM while the motor carries current
+        run.send_signal(signal.SIGTERM)
+        _, stderr = run.communicate(timeout=60)
+        received = list(twin.drive.received)
+    assert run.returncode == 3, stderr
+    assert stderr.count("\n") == 1 and "interrupted" in stderr
+    assert received[-1] == innfos.set_power(False)
+    currents = current_setpoints(received)
+    assert currents[-1] == 0.0
+    ramp = currents[-50:]   # 0.05 s at 1 kHz
+    assert abs(ramp[0]) >= 0.9 and all(abs(b) <= abs(a) + 1e-6 for a, b in itertools.pairwise(ramp))
+    log = load_run(tmp_path / "run" / "run.mcap")
+    assert "Terminated" in (log.end_reason or "")
+    ticks = log.samples["tick"].to_numpy()
+    assert (ticks == range(len(ticks))).all() and len(ticks) > 200
+
+
+def test_a_safety_limit_stops_the_run(tmp_path: Path) -> None:
+    run = run_on_twin(tmp_path, **{"limits.torque_nm": 2.0})   # the protocol asks for 4 N·m
+    assert isinstance(run.error, RunAborted)
+    assert "LIMIT" in str(run.error) and "safety limit: spring torque" in str(run.error)
+    assert current_setpoints(run.twin.drive.received)[-1] == 0.0
