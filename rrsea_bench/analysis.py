@@ -225,4 +225,5 @@ def analyze(log: RunLog) -> Analysis:
         timing = loop_timing(s["lateness_s"], s["busy_s"], 1.0 / params.controller.loop_rate_hz)
         end = [e for e in log.events if e.get("kind") == "end"]
         timing["dropped_samples"] = end[-1].get("dropped_samples", 0) if end else 0
+        timing["skipped_ticks"] = end[-1].get("skipped_ticks", 0) if end else 0
     return Analysis(protocol.get("name", "?"), name, metrics, checks, log.end_reason, timing)

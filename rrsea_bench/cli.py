@@ -114,7 +114,8 @@ def run(
     if timing:
         console.print(f"loop: lateness median {timing['lateness_median_us']:.0f} µs, p99 "
                       f"{timing['lateness_p99_us']:.0f} µs, max {timing['lateness_max_us']:.0f} µs; "
-                      f"{timing['overruns']} overruns; {timing['dropped_samples']} samples dropped",
+                      f"{timing['overruns']} overruns, {timing['skipped_ticks']} ticks skipped; "
+                      f"{timing['dropped_samples']} samples dropped",
                       highlight=False)
         took = f"{result.sim_s:.1f} s on the bench"
     else:

@@ -36,6 +36,10 @@ class Differentiator:
         self._x = math.nan
         self.value = 0.0
 
+    def restart(self, x: float, value: float) -> None:
+        """Forget the history: after a gap of unknown length, x - x_prev means nothing."""
+        self._x, self.value = x, value
+
     def update(self, x: float) -> float:
         if self._x != self._x:  # first sample: no history, no derivative
             self._x = x
@@ -133,6 +137,11 @@ class Commander:
         self.controller = controller
         self.belt_ratio = belt_ratio
         self._motor_offset_rad = math.nan
+
+    def resync(self, state: State) -> None:
+        """After ticks were skipped: restart the velocity estimate from the drive's own."""
+        v = state.motor_velocity_rad_s / self.belt_ratio
+        self.controller.velocity.restart(state.inner_angle_rad, v if v == v else 0.0)
 
     def command(self, mode: int, value: float, state: State) -> Command:
         if mode == SetpointMode.TORQUE:

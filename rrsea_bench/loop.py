@@ -32,6 +32,7 @@ class ControlLoop:
         self.progress = progress
         self.tick = 0
         self.t_s = 0.0
+        self.skipped = 0   # ticks skipped after overruns (real time only)
 
     def run(self) -> None:
         """Every tick of the signal, in order. Raises RunAborted on a device fault."""
@@ -55,14 +56,29 @@ class ControlLoop:
         torque_mode = self.mode == SetpointMode.TORQUE
         nan = math.nan
         report_every = max(1, n // 200)
+        dt = self.dt_s
+        realtime = backend.realtime
         t0 = clock.now()
         phase = -1
-        for k in range(n):
-            deadline = t0 + k * self.dt_s
-            clock.sleep_until(deadline)
+        k = -1
+        while k + 1 < n:
+            k += 1
+            clock.sleep_until(t0 + k * dt)
             t = clock.now() - t0
+            missed = min(int(t / dt) - k, n - k) if realtime else 0
+            if missed > 0:
+                # Woken a whole tick or more late (the OS held us off): skip the missed ticks
+                # rather than run them back to back, and restart the velocity estimate, which
+                # a gap of unknown length would otherwise turn into a spike.
+                recorder.event(t, "overrun", first_skipped_tick=k, skipped=missed)
+                self.skipped += missed
+                k += missed
+                if k >= n:
+                    break
             self.tick, self.t_s = k, t
             state = backend.read()
+            if missed > 0:
+                commander.resync(state)
             if phases[k] != phase:
                 phase = int(phases[k])
                 recorder.event(t, "phase", index=phase, name=names[phase])
@@ -90,7 +106,7 @@ class ControlLoop:
                 command.current_a,
                 command.position_rad,
                 state.faults,
-                t - k * self.dt_s,
+                t - k * dt,
                 busy,
             ))
             if self.progress is not None and k % report_every == 0:

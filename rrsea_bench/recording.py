@@ -190,6 +190,7 @@ class Recorder:
         sink_args = {"metadata": metadata, "attachments": attachments, "config": config,
                      "start_ns": self.start_ns}
         self._pipe.write(pickle.dumps((path, sink_args)))
+        self._pipe.flush()  # the writer opens the file, and says so, as soon as it has these
         self._queue: queue.Queue[tuple[str, Any] | None] = queue.Queue(maxsize=queue_batches)
         self._feed_error: BaseException | None = None
         self._feeder = threading.Thread(target=self._feed, name="rrsea-recorder-feed", daemon=True)

@@ -120,6 +120,7 @@ def run_protocol(protocol: Protocol, params: ActuatorParams, backend: str | Back
     finally:
         last = backend.last_command
         recorder.close(reason, t_s=loop.t_s if loop else 0.0, ticks=loop.tick if loop else 0,
+                       skipped_ticks=loop.skipped if loop else 0,
                        last_command=dataclasses.asdict(last) if last else None)
     wall_s = time.perf_counter() - wall0
     log = load_run(mcap_path)

@@ -127,10 +127,10 @@ class Twin:
         """The bench file that reaches these twins, with limits from the parameters."""
         p = self.params
         options: dict[str, Any] = {}
-        # The twins share the machine (and in this process the interpreter lock) with the loop;
-        # on 2 busy cores a twin can wait 2-3 ms for a core, several times running. A real
-        # device has its own processor: the bench file's default watchdog is 5 ms.
-        timeout_ms = 20.0
+        # The twins share the machine (and in this process the interpreter lock) with the loop,
+        # and on a shared VM a process is now and then held off its core for ~20 ms. A real
+        # device has a processor of its own: the bench file's default watchdog is 5 ms.
+        timeout_ms = 50.0
         if self.transport == "slcan":
             # A pty has no adapter start-up delay. timeout 0: reads never block, the driver
             # waits on the port's descriptor instead.

@@ -27,7 +27,7 @@ from rrsea_bench.hw.backend import HardwareBackend
 from rrsea_bench.hw.bench import load_bench
 from rrsea_bench.params import load_params
 from rrsea_bench.protocol import load_protocol
-from rrsea_bench.runlog import load_run
+from rrsea_bench.runlog import RunLog, load_run
 from rrsea_bench.runner import RunResult, backend_options, run_protocol
 from sim_backend.devices import FaultKind, Faults
 from sim_backend.twin import Twin
@@ -59,6 +59,15 @@ def run_on_twin(tmp_path: Path, *, motor: str = "innfos", protocol: Path | str =
             return TwinRun(twin, backend, run_protocol(proto, PARAMS, backend, out), None, out / "run.mcap")
         except BenchError as e:
             return TwinRun(twin, backend, None, e, out / "run.mcap")
+
+
+def assert_every_tick_recorded(log: RunLog) -> None:
+    """Every tick run is in the log: the only gaps are ticks the loop skipped after an overrun."""
+    ticks = log.samples["tick"].to_numpy()
+    skipped = {int(e["first_skipped_tick"]) + i for e in log.events if e.get("kind") == "overrun"
+               for i in range(int(e["skipped"]))}
+    assert set(range(int(ticks[-1]) + 1)) - set(ticks.tolist()) <= skipped
+    assert (ticks[1:] > ticks[:-1]).all()
 
 
 def current_setpoints(received: list[bytes], current_max_a: float = 33.0) -> list[float]:
@@ -126,7 +135,7 @@ def test_a_failed_start_up_check_is_one_line_and_the_drive_stays_off(
 # -- faults mid-run: safe stop within a few ticks, zero current last, the log whole -------------
 
 FAULT_AFTER_S = 0.8
-TIMEOUT_MS = 20.0       # the in-process twin's watchdogs (Twin.bench says why)
+TIMEOUT_MS = 50.0       # the twins' watchdogs (Twin.bench says why)
 POLL_MS = 5.0           # the INNFOS error word is read every 5 ticks
 
 
@@ -155,9 +164,8 @@ def test_every_injected_fault_ends_in_a_safe_stop(tmp_path: Path, motor: str, ki
     log = load_run(run.mcap)
     end = log.event("end")
     assert end is not None and device in end["reason"] and flag.name in end["reason"]
-    ticks = log.samples["tick"].to_numpy()
-    assert (ticks == range(len(ticks))).all()            # every sample, none lost
-    assert len(ticks) >= (FAULT_AFTER_S - 0.1) * 1000     # everything before the fault is there
+    assert_every_tick_recorded(log)
+    assert len(log.samples) >= (FAULT_AFTER_S - 0.1) * 1000   # everything before the fault is there
     assert end["last_command"] == {"mode": 1, "current_a": 0.0, "velocity_rad_s": 0.0, "position_rad": 0.0}
 
     received = run.twin.drive.received
@@ -219,8 +227,8 @@ def test_quasi_static_over_slcan_against_a_twin_process_matches_the_simulator(
         assert "slcan" in bench.read_text()
         # Three processes on a shared 2-core machine: the twin can wait tens of ms for a core.
         # This test is about the metrics; the watchdogs have tests of their own.
-        bench.write_text(bench.read_text().replace("timeout_ms = 20.0", "timeout_ms = 200.0")
-                         .replace("timeout_ms = 40.0", "timeout_ms = 200.0"))
+        bench.write_text(bench.read_text().replace("timeout_ms = 50.0", "timeout_ms = 200.0")
+                         .replace("timeout_ms = 100.0", "timeout_ms = 200.0"))
         result = subprocess.run([CLI, "run", "quasi_static", "--backend", "hw", "--bench", str(bench),
                                  "--config", "high", "--out", str(tmp_path / "run"), "-q"],
                                 capture_output=True, text=True, timeout=300)
@@ -262,8 +270,8 @@ def test_sigterm_ramps_the_current_to_zero_then_powers_the_drive_off(tmp_path: P
     assert abs(ramp[0]) >= 0.9 and all(abs(b) <= abs(a) + 1e-6 for a, b in itertools.pairwise(ramp))
     log = load_run(tmp_path / "run" / "run.mcap")
     assert "Terminated" in (log.end_reason or "")
-    ticks = log.samples["tick"].to_numpy()
-    assert (ticks == range(len(ticks))).all() and len(ticks) > 200
+    assert_every_tick_recorded(log)
+    assert len(log.samples) > 200
 
 
 def test_a_safety_limit_stops_the_run(tmp_path: Path) -> None:

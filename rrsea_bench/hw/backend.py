@@ -183,10 +183,10 @@ class HardwareBackend(Backend):
         faults = 0
         problems: list[str] = []
         m = self.motor
-        if now_s - m.last_reply_s > m.settings.timeout_ms * 1e-3:
+        silent = m.silent_for_s(now_s)
+        if silent > m.settings.timeout_ms * 1e-3:
             faults |= Fault.TIMEOUT
-            problems.append(f"{m.label}: no reply for {(now_s - m.last_reply_s) * 1e3:.1f} ms "
-                            f"({m.late_replies} late)")
+            problems.append(f"{m.label}: no reply for {silent * 1e3:.1f} ms ({m.late_replies} late)")
         if m.error:
             faults |= Fault.DRIVE
             problems.append(f"{m.label}: {m.describe_error()}")
@@ -194,9 +194,9 @@ class HardwareBackend(Backend):
             if enc.error:
                 faults |= Fault.ENCODER
                 problems.append(f"{enc.label}: {enc.problem}")
-            elif now_s - enc.last_reply_s > enc.settings.timeout_ms * 1e-3:
+            elif (silent := enc.silent_for_s(now_s)) > enc.settings.timeout_ms * 1e-3:
                 faults |= Fault.ENCODER if enc.bad_replies else Fault.TIMEOUT
-                problems.append(f"{enc.label}: no valid reply for {(now_s - enc.last_reply_s) * 1e3:.1f} ms "
+                problems.append(f"{enc.label}: no valid reply for {silent * 1e3:.1f} ms "
                                 f"(last: {enc.problem})")
         s = self.sensor
         if s is not None:

@@ -33,7 +33,7 @@ class MotorDriver(ABC):
         self.velocity_rad_s = math.nan
         self.current_a = math.nan
         self.error = 0            # the drive's own error word or code, 0 = healthy
-        self.last_reply_s = -math.inf
+        self.waiting_since_s = math.inf  # when the oldest request still unanswered went out
         self.late_replies = 0     # answers to requests already given up
         self.pending = False      # a state request is out, unanswered
         self.mode = DriveMode.OFF
@@ -60,6 +60,15 @@ class MotorDriver(ABC):
             self.bus.shutdown()
             self.bus = None
 
+    def silent_for_s(self, now_s: float) -> float:
+        """How long the drive has left a request unanswered: a stall of our own, when nothing
+        was asked, does not count against it."""
+        return max(0.0, now_s - self.waiting_since_s)
+
+    def _asked(self) -> None:
+        self.pending = True
+        self.waiting_since_s = min(self.waiting_since_s, time.perf_counter())
+
     def send(self, data: bytes) -> None:
         assert self.bus is not None
         try:
@@ -81,7 +90,7 @@ class MotorDriver(ABC):
                 self.pending = False
                 return False
             if self._handle(bytes(msg.data)):
-                self.last_reply_s = time.perf_counter()
+                self.waiting_since_s = math.inf
                 return True
         return False
 
@@ -180,7 +189,7 @@ class InnfosDriver(MotorDriver):
         if self.pending:
             return
         self.send(innfos.read(innfos.Cmd.READ_CVP))
-        self.pending = True
+        self._asked()
         self._requests += 1
         if self._requests % self.settings.error_poll_ticks == 0:
             self.send(innfos.read(innfos.Cmd.READ_ERROR))
@@ -312,7 +321,7 @@ class MitDriver(MotorDriver):
         # An answer to an earlier frame still on its way would now be taken for this one's;
         # it is at most a tick older, and a drive that stops answering still trips the watchdog.
         self.send(frame)
-        self.pending = True
+        self._asked()
 
     def _handle(self, data: bytes) -> bool:
         if len(data) not in (6, 8) or data[0] != self.settings.id & 0xFF:
