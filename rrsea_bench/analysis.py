@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import pandas as pd
 from numpy.typing import NDArray
 
 from rrsea_bench.config import from_table
@@ -17,6 +18,7 @@ from rrsea_bench.metrics import (
     Limit,
     bandwidth_hz,
     collision_recovery,
+    energy_flow,
     frequency_response,
     interaction,
     loop_timing,
@@ -138,7 +140,15 @@ def _collision(log: RunLog, params: ActuatorParams) -> dict[str, float]:
     s = log.samples[log.samples.phase >= 1]
     desired = s.tau_desired_nm.to_numpy()
     error = s.tau_model_nm.to_numpy() - desired
-    return collision_recovery(s.t_s.to_numpy(), error, release, float(np.median(desired)))
+    metrics = collision_recovery(s.t_s.to_numpy(), error, release, float(np.median(desired)))
+    metrics.update(_energy(log.samples, params))
+    return metrics
+
+
+def _energy(s: pd.DataFrame, params: ActuatorParams) -> dict[str, float]:
+    """The interaction port's energy observer over the whole run, settle included."""
+    return energy_flow(s.tau_model_nm.to_numpy(), s.outer_angle_rad.to_numpy(), s.deflection_rad.to_numpy(),
+                       SpringModel.from_params(params.spring))
 
 
 def _interaction(log: RunLog, params: ActuatorParams) -> dict[str, float]:
@@ -157,6 +167,7 @@ def _interaction(log: RunLog, params: ActuatorParams) -> dict[str, float]:
     phasor = sine_fit(s.t_s.to_numpy(), s.outer_angle_rad.to_numpy(), frequency)
     metrics["motion_amplitude_deg"] = abs(phasor) / DEG
     metrics["motion_frequency_hz"] = frequency
+    metrics.update(_energy(log.samples, params))
     return metrics
 
 

@@ -289,3 +289,29 @@ def loop_timing(lateness_s: ArrayLike, busy_s: ArrayLike, dt_s: float) -> dict[s
         "busy_p99_us": float(np.percentile(busy, 99)),
         "overruns": int(np.count_nonzero(late + busy > dt_s * 1e6)),
     }
+
+
+def energy_flow(torque_nm: ArrayLike, output_angle_rad: ArrayLike, deflection_rad: ArrayLike,
+                model: SpringModel) -> dict[str, float]:
+    """Energy observer of the interaction port: E(t) = -∫ τ dq, the energy the environment has
+    put into the actuator (J). Passive while E(t) never falls below minus the energy the spring
+    can give back (∫ τ_e dβ at the largest deflection reached): the actuator then returns no
+    more energy than it was given."""
+    tau = np.asarray(torque_nm, dtype=float)
+    q = np.asarray(output_angle_rad, dtype=float)
+    energy = -np.concatenate(([0.0], np.cumsum(_trapezoids(tau, q))))
+    beta = np.asarray(deflection_rad, dtype=float)
+    grid = np.linspace(0.0, 1.0, 201)
+    stored = max(float(np.sum(_trapezoids(model.torque_nm(b * grid), b * grid)))
+                 for b in (beta.min(), beta.max()))
+    return {
+        "energy_in_j": float(energy[-1]),
+        "energy_in_min_j": float(energy.min()),
+        "spring_energy_max_j": stored,
+        "passive": float(energy.min() >= -stored),
+    }
+
+
+def _trapezoids(y: NDArray[np.float64], x: NDArray[np.float64]) -> NDArray[np.float64]:
+    """∫ y dx over each interval, by the trapezoid rule."""
+    return 0.5 * (y[1:] + y[:-1]) * np.diff(x)

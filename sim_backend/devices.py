@@ -48,7 +48,7 @@ class Faults:
 
     kind: FaultKind = FaultKind.NONE
     after_s: float = math.inf
-    late_s: float = 0.05
+    late_s: float = 0.2   # later than any watchdog the twins' bench files set
     enabled_at_s: float = math.inf
     hit_at_s: float = math.nan   # perf_counter time the fault first acted
 

@@ -279,3 +279,14 @@ def test_a_safety_limit_stops_the_run(tmp_path: Path) -> None:
     assert isinstance(run.error, RunAborted)
     assert "LIMIT" in str(run.error) and "safety limit: spring torque" in str(run.error)
     assert current_setpoints(run.twin.drive.received)[-1] == 0.0
+
+
+def test_the_readme_bench_file_is_a_valid_bench_file(tmp_path: Path) -> None:
+    readme = (Path(__file__).parent.parent / "README.md").read_text()
+    block = re.search(r"```toml\n(.*?)```", readme, re.S)
+    assert block is not None
+    path = tmp_path / "bench.toml"
+    path.write_text(block.group(1))
+    bench = load_bench(path)
+    assert bench.motor.protocol == "innfos" and bench.torque_sensor is not None
+    assert bench.motor.timeout_ms == 5.0

@@ -12,11 +12,14 @@ from rrsea_bench.errors import DataError
 from rrsea_bench.metrics import (
     bandwidth_hz,
     collision_recovery,
+    energy_flow,
     frequency_response,
     interaction,
     step_response,
     tracking,
 )
+from rrsea_bench.model import SpringModel
+from rrsea_bench.params import load_params
 from rrsea_bench.protocol import Chirp
 
 FS = 1000.0
@@ -109,3 +112,26 @@ def test_interaction_errors_against_the_desired_torque_and_deflection() -> None:
     assert m["rms_torque_error_nm"] == pytest.approx(0.1 / math.sqrt(2), rel=1e-3)
     assert m["max_abs_torque_error_nm"] == pytest.approx(0.1, rel=1e-3)
     assert m["rms_deflection_error_deg"] == pytest.approx(0.5 / math.sqrt(2), rel=1e-3)
+
+
+def test_energy_observer_on_a_damper_a_spring_and_an_active_port() -> None:
+    """Closed forms over one period of q = A·sin(ωt): a damper τ = -b·q̇ absorbs π·b·A²·ω,
+    a spring τ = -k·q absorbs nothing net, negative damping gives the same energy back out."""
+    model = SpringModel.from_params(load_params("high").spring)
+    a, w, b, k = 0.2, 2 * np.pi * 1.5, 0.3, 4.0
+    t = np.linspace(0.0, 2 * np.pi / w, 20001)
+    q, q_dot = a * np.sin(w * t), a * w * np.cos(w * t)
+    zeros = np.zeros_like(t)
+    damper = energy_flow(-b * q_dot, q, zeros, model)
+    assert damper["energy_in_j"] == pytest.approx(np.pi * b * a**2 * w, rel=1e-4)
+    assert damper["passive"] == 1.0 and damper["energy_in_min_j"] >= -1e-12
+    spring = energy_flow(-k * q, q, zeros, model)
+    assert abs(spring["energy_in_j"]) < 1e-9 and spring["energy_in_min_j"] >= -1e-9
+    active = energy_flow(b * q_dot, q, zeros, model)
+    assert active["energy_in_j"] == pytest.approx(-np.pi * b * a**2 * w, rel=1e-4)
+    assert active["passive"] == 0.0
+    # A real deflection lets the spring give back what it stored, and no more.
+    beta = np.full_like(t, np.radians(5.0))
+    stored = energy_flow(zeros, q, beta, model)["spring_energy_max_j"]
+    grid = np.linspace(0.0, np.radians(5.0), 20001)
+    assert stored == pytest.approx(float(np.sum(np.diff(grid) * model.torque_nm(grid[1:]))), rel=1e-3)
