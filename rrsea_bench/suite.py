@@ -13,13 +13,22 @@ from typing import Any
 import numpy as np
 
 from rrsea_bench.paper import FIGURES, PEERS
-from rrsea_bench.params import load_params
+from rrsea_bench.params import load_params, with_controller
 from rrsea_bench.protocol import builtin_protocols, load_protocol
 from rrsea_bench.runner import RunResult, run_protocol
 from rrsea_bench.summary_plots import summary_figures
 
 CONFIGS = ("high", "medium", "low")
 SuiteProgress = Callable[[str, int, int], None]
+# Run again with the scheduled controller, for the side-by-side: (protocol, metric, what).
+CONTROLLER_ROWS = (
+    ("chirp_closed_loop", "bandwidth_low_hz", "closed-loop bandwidth, low torque (Hz)"),
+    ("chirp_closed_loop", "bandwidth_high_hz", "closed-loop bandwidth, high torque (Hz)"),
+    ("sine_tracking", "rms_error_nm", "sine tracking RMS (N·m)"),
+    ("phri_transparent", "rms_torque_error_nm", "transparent RMS torque (N·m)"),
+    ("collision", "recovery_time_s", "collision recovery (s)"),
+    ("collision", "band_exits_after_recovery", "collision band exits after recovery"),
+)
 
 
 @dataclass
@@ -30,6 +39,7 @@ class SuiteResult:
     comparison: list[dict[str, Any]] = field(default_factory=list)
     trends: list[dict[str, Any]] = field(default_factory=list)
     figures: list[Path] = field(default_factory=list)
+    scheduled: dict[str, dict[str, dict[str, float]]] = field(default_factory=dict)  # as metrics
     sim_s: float = 0.0
     wall_s: float = 0.0
 
@@ -45,7 +55,8 @@ def run_all(out_dir: Path, backend: str = "sim", seed: int = 0,
     metrics: dict[str, dict[str, dict[str, float]]] = {}
     outcomes: dict[str, dict[str, str]] = {}
     runs: dict[tuple[str, str], RunResult] = {}
-    total, done = len(protocols) * len(CONFIGS), 0
+    again = sorted({protocol for protocol, _, _ in CONTROLLER_ROWS})
+    total, done = (len(protocols) + len(again)) * len(CONFIGS), 0
     for name in protocols:
         for config in CONFIGS:
             if progress:
@@ -56,7 +67,18 @@ def run_all(out_dir: Path, backend: str = "sim", seed: int = 0,
             metrics.setdefault(name, {})[config] = result.analysis.metrics
             outcomes.setdefault(name, {})[config] = result.analysis.outcome
             done += 1
-    suite = SuiteResult(out_dir, metrics, outcomes, sim_s=sum(r.sim_s for r in runs.values()),
+    scheduled: dict[str, dict[str, dict[str, float]]] = {}
+    for name in again:
+        for config in CONFIGS:
+            if progress:
+                progress(f"{name} · {config} · scheduled", done, total)
+            result = run_protocol(load_protocol(name), with_controller(load_params(config), "scheduled"),
+                                  backend, out_dir / f"{name}-{config}-scheduled", seed=seed)
+            runs[(name, f"{config}-scheduled")] = result
+            scheduled.setdefault(name, {})[config] = result.analysis.metrics
+            done += 1
+    suite = SuiteResult(out_dir, metrics, outcomes, scheduled=scheduled,
+                        sim_s=sum(r.sim_s for r in runs.values()),
                         wall_s=sum(r.wall_s for r in runs.values()))
     suite.comparison = compare_with_paper(metrics)
     suite.trends = paper_trends(metrics)
@@ -129,8 +151,26 @@ def paper_trends(metrics: dict[str, dict[str, dict[str, float]]]) -> list[dict[s
     return checks
 
 
+def controller_comparison(suite: SuiteResult) -> list[dict[str, Any]]:
+    """The constant-gain and the scheduled controller on the same runs, figure by figure."""
+    rows = []
+    for protocol, metric, what in CONTROLLER_ROWS:
+        for config in CONFIGS:
+            pi = ours(suite.metrics, protocol, metric, config)
+            scheduled = ours(suite.scheduled, protocol, metric, config)
+            rows.append({"what": what, "config": config, "pi": pi, "scheduled": scheduled})
+    def lowest(table: dict[str, dict[str, dict[str, float]]]) -> float:
+        return min(ours(table, "chirp_closed_loop", metric, "min")
+                   for metric in ("bandwidth_low_hz", "bandwidth_high_hz"))
+
+    rows.append({"what": "lowest closed-loop bandwidth (Hz)", "config": "all",
+                 "pi": lowest(suite.metrics), "scheduled": lowest(suite.scheduled)})
+    return rows
+
+
 def write_summary(suite: SuiteResult) -> None:
     payload = {"metrics": suite.metrics, "outcomes": suite.outcomes,
+               "scheduled": suite.scheduled, "controllers": controller_comparison(suite),
                "comparison": suite.comparison, "trends": suite.trends,
                "figures": [p.name for p in suite.figures],
                "sim_s": suite.sim_s, "wall_s": suite.wall_s}
@@ -153,6 +193,12 @@ def summary_markdown(suite: SuiteResult) -> str:
     lines += ["", "## The paper's trends, checked on our data", ""]
     for t in suite.trends:
         lines.append(f"- {'holds' if t['holds'] else '**does not hold**'}: {t['claim']} ({t['evidence']})")
+    lines += ["", "## Constant-gain (the paper's) vs scheduled torque control", "",
+              "| figure | config | pi | scheduled | scheduled / pi |", "|---|---|---|---|---|"]
+    for row in controller_comparison(suite):
+        pi, sch = row.get("pi", math.nan), row.get("scheduled", math.nan)
+        ratio = f"{sch / pi:.2f}" if pi and math.isfinite(pi) else "–"
+        lines.append(f"| {row['what']} | {row['config']} | {pi:.3g} | {sch:.3g} | {ratio} |")
     lines += ["", "## Every run", "", "| protocol | " + " | ".join(CONFIGS) + " |",
               "|---|" + "---|" * len(CONFIGS)]
     for protocol, by_config in suite.outcomes.items():

@@ -55,3 +55,17 @@ def test_the_simulated_bench_shows_the_papers_physical_trends(suite: SuiteResult
 
 def test_summary_files_are_in_the_out_dir(suite: SuiteResult) -> None:
     assert {p.name for p in Path(suite.out_dir).glob("summary.*")} == {"summary.json", "summary.md"}
+
+
+def test_summary_sets_the_two_controllers_side_by_side(suite: SuiteResult) -> None:
+    summary = json.loads((suite.out_dir / "summary.json").read_text())
+    rows = {(r["what"], r["config"]): r for r in summary["controllers"]}
+    for config in ("high", "medium", "low"):
+        row = rows[("sine tracking RMS (N·m)", config)]
+        assert row["pi"] == suite.metrics["sine_tracking"][config]["rms_error_nm"]
+        assert row["scheduled"] == suite.scheduled["sine_tracking"][config]["rms_error_nm"]
+        assert (suite.out_dir / f"collision-{config}-scheduled" / "run.mcap").is_file()
+    lowest = rows[("lowest closed-loop bandwidth (Hz)", "all")]
+    assert lowest["pi"] == min(suite.metrics["chirp_closed_loop"][c][f"bandwidth_{lv}_hz"]
+                               for c in ("high", "medium", "low") for lv in ("low", "high"))
+    assert "Constant-gain (the paper's) vs scheduled" in (suite.out_dir / "summary.md").read_text()
