@@ -14,6 +14,7 @@ import re
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -290,3 +291,22 @@ def test_the_readme_bench_file_is_a_valid_bench_file(tmp_path: Path) -> None:
     bench = load_bench(path)
     assert bench.motor.protocol == "innfos" and bench.torque_sensor is not None
     assert bench.motor.timeout_ms == 5.0
+
+
+def test_a_bus_that_dies_mid_run_is_reported_and_never_logged_as_a_safe_stop(tmp_path: Path) -> None:
+    """The CAN bus goes away: the run aborts, the zero-current command cannot be sent, and the
+    log says so instead of claiming it."""
+    proto = load_protocol(HW_SHORT)
+    with Twin(PARAMS) as twin:
+        bench = tmp_path / "bench.toml"
+        twin.write_bench(bench)
+        backend = create_backend("hw", backend_options(proto, PARAMS, bench_path=bench))
+        assert isinstance(backend, HardwareBackend)
+        killer = threading.Timer(0.8, lambda: backend.motor.bus.shutdown() if backend.motor.bus else None)
+        killer.start()
+        with pytest.raises(BenchError, match="could not command zero current"):
+            run_protocol(proto, PARAMS, backend, tmp_path / "run")
+        killer.join()
+    end = load_run(tmp_path / "run" / "run.mcap").event("end")
+    assert end is not None and "could not command zero current" in end["reason"]
+    assert end["last_command"]["current_a"] != 0.0

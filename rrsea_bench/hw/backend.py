@@ -9,6 +9,7 @@ configure runs the start-up checks with the drive off; deactivate ramps the curr
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 
@@ -49,9 +50,9 @@ class HardwareBackend(Backend):
         self.outer = AksimEncoder("outer", b.encoders.outer, wait_s)
         self.sensor = NetFtSensor(b.torque_sensor) if b.torque_sensor is not None else None
         self.reply_wait_s = wait_s
-        self.stop_problem = ""   # what went wrong while stopping, if anything did
         self.fault_at_s = math.nan  # perf_counter time the first fault was seen
         self._faulted = False
+        self._stop_failed = False
 
     # -- lifecycle -------------------------------------------------------------------------
 
@@ -111,7 +112,7 @@ class HardwareBackend(Backend):
 
     def _safe_stop(self) -> None:
         """Ramp the current to zero over the bench's ramp time (at once after a fault); the
-        last current sent is always zero."""
+        last current sent is zero. If it cannot be sent, say so: the log must not claim it."""
         try:
             try:
                 if not self._faulted:
@@ -119,22 +120,25 @@ class HardwareBackend(Backend):
             finally:
                 self.motor.command(ZERO_CURRENT)
         except BackendError as e:
-            self.stop_problem = str(e)
+            self._stop_failed = True
+            after = f" (after {self.fault_detail})" if self.fault_detail else ""
+            raise BackendError(f"could not command zero current: {e}{after}") from None
 
     def _on_deactivate(self) -> None:
         try:
             self.motor.disable()
         except BackendError as e:
-            self.stop_problem = self.stop_problem or str(e)
+            if not self._stop_failed:  # else that error, already on its way, says it first
+                raise BackendError(f"could not power the drive off: {e}") from None
 
     def _on_close(self) -> None:
         for close in (self.motor.close, self.inner.close, self.outer.close,
                       self.sensor.close if self.sensor is not None else None):
             if close is not None:
-                try:
+                # Closing goes on through every device; a port that will not close has nothing
+                # left to tell the run.
+                with contextlib.suppress(Exception):
                     close()
-                except Exception as e:  # closing must go on through every device
-                    self.stop_problem = self.stop_problem or f"close: {e}"
 
     # -- checks -----------------------------------------------------------------------------
 
