@@ -19,6 +19,9 @@ from sim_backend.fixtures import make_fixture
 from sim_backend.plant import Plant
 
 _MAX_CATCH_UP_S = 0.05  # after a stall longer than this the plant skips ahead rather than racing
+# The drive's own command watchdog: a torque or current setpoint not renewed for this long falls
+# to zero, as the MIT firmware's CAN timeout does; position and velocity setpoints are held.
+COMMAND_TIMEOUT_S = 0.01
 
 
 @dataclass(frozen=True)
@@ -66,6 +69,7 @@ class TwinPlant:
         self._t0 = time.perf_counter()
         self._steps = 0
         self._reading: Reading | None = None
+        self._command_expires_step = 0
         self._reading_step = -1
 
     @property
@@ -81,8 +85,11 @@ class TwinPlant:
             self._steps += skip
             self.plant.t_s += skip * self.dt_s
         plant, dt, c = self.plant, self.dt_s, self.command
+        expires = self._command_expires_step
         while self._steps < target:
-            if isinstance(c, PdCommand):
+            if self._steps >= expires and (isinstance(c, PdCommand) or c.mode == DriveMode.CURRENT):
+                plant.step(dt, DriveMode.CURRENT, 0.0, 0.0, 0.0)
+            elif isinstance(c, PdCommand):
                 p_m = plant.n * plant.theta + self.motor_offset_rad
                 tau = c.kp * (c.position_rad - p_m) + c.kd * (c.velocity_rad_s - plant.n * plant.theta_dot)
                 tau = max(-c.torque_limit_nm, min(c.torque_limit_nm, tau + c.torque_nm))
@@ -97,6 +104,7 @@ class TwinPlant:
             self.advance()
             self.command = command
             self.commands_received += 1
+            self._command_expires_step = self._steps + round(COMMAND_TIMEOUT_S / self.dt_s)
             self._reading = None
 
     def read(self) -> Reading:

@@ -226,10 +226,10 @@ def test_quasi_static_over_slcan_against_a_twin_process_matches_the_simulator(
     try:
         _wait_for(bench, twin)
         assert "slcan" in bench.read_text()
-        # Three processes on a shared 2-core machine: the twin can wait tens of ms for a core.
-        # This test is about the metrics; the watchdogs have tests of their own.
-        bench.write_text(bench.read_text().replace("timeout_ms = 50.0", "timeout_ms = 200.0")
-                         .replace("timeout_ms = 100.0", "timeout_ms = 200.0"))
+        # Three processes on a shared 2-core machine: the twin has been seen held off its core
+        # for 200 ms. This test is about the metrics; the watchdogs have tests of their own.
+        bench.write_text(bench.read_text().replace("timeout_ms = 50.0", "timeout_ms = 1000.0")
+                         .replace("timeout_ms = 100.0", "timeout_ms = 1000.0"))
         result = subprocess.run([CLI, "run", "quasi_static", "--backend", "hw", "--bench", str(bench),
                                  "--config", "high", "--out", str(tmp_path / "run"), "-q"],
                                 capture_output=True, text=True, timeout=300)
