@@ -100,15 +100,15 @@ def run(
                                 total=1.0)
             result = run_protocol(proto, params, drive, out_dir, dashboard=dashboard,
                                   progress=lambda k, n: bar.update(task, completed=k / n))
-    except (KeyboardInterrupt, Terminated):
+    except (KeyboardInterrupt, Terminated, BenchError) as e:
+        if viewer:  # a served web viewer is a process of its own: never leave it behind
+            viewer.close()
+        if isinstance(e, RunAborted):
+            raise _fail(f"run aborted: {e}; log in {out_dir}/run.mcap", EXIT_ABORTED) from None
+        if isinstance(e, BenchError):
+            raise _fail(str(e)) from None
         raise _fail(f"interrupted; the drive was set to zero current and the log closed in "
                     f"{out_dir}/run.mcap", EXIT_ABORTED) from None
-    except RunAborted as e:
-        raise _fail(f"run aborted: {e}; log in {out_dir}/run.mcap", EXIT_ABORTED) from None
-    except BenchError as e:
-        if viewer:
-            viewer.close()
-        raise _fail(str(e)) from None
     _print_metrics(result.analysis.to_dict())
     timing = result.analysis.timing
     if timing:
@@ -151,10 +151,12 @@ def _keep_serving(viewer: Viewer, seconds: float | None) -> None:
         return
     if viewer.mode == "serve":
         how = f"for {seconds:g} s" if seconds is not None else "until Ctrl-C"
-        err_console.print(f"serving the dashboard at {viewer.address} {how}", highlight=False,
-                          soft_wrap=True)
-        viewer.wait(seconds)
-        viewer.close()
+        try:  # a Ctrl-C at any moment must not leave the web viewer's process behind
+            err_console.print(f"serving the dashboard at {viewer.address} {how}", highlight=False,
+                              soft_wrap=True)
+            viewer.wait(seconds)
+        finally:
+            viewer.close()
 
 
 @app.command()

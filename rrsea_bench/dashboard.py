@@ -7,9 +7,11 @@ Rerun's own server bound to 127.0.0.1 as a child process and streams into it.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -85,12 +87,18 @@ class Viewer:
             pass
 
     def close(self) -> None:
-        if self.process is not None and self.process.poll() is None:
-            self.process.terminate()
+        """Stop the server's whole process group: `rerun` on PATH may be a Python wrapper whose
+        child is the real server, and terminating the wrapper alone would orphan it."""
+        if self.process is None:
+            return
+        for sig, grace_s in ((signal.SIGTERM, 10.0), (signal.SIGKILL, 5.0)):
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(self.process.pid, sig)
             try:
-                self.process.wait(timeout=10)
+                self.process.wait(timeout=grace_s)
+                break
             except subprocess.TimeoutExpired:
-                self.process.kill()
+                continue
 
 
 def open_viewer(rec: rr.RecordingStream, mode: str, path: Path | None = None) -> Viewer:
