@@ -18,8 +18,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from rrsea_bench.analysis import run_timing
 from rrsea_bench.errors import RunAborted
-from rrsea_bench.metrics import loop_timing
 from rrsea_bench.params import ActuatorParams, load_params
 from rrsea_bench.protocol import Protocol, load_protocol
 from rrsea_bench.runlog import load_run
@@ -45,13 +45,7 @@ def timed_run(protocol: Protocol, params: ActuatorParams, out: Path,
     with contextlib.suppress(RunAborted):
         run_protocol(protocol, params, "hw", out, bench_path=bench)
     log = load_run(out / "run.mcap")
-    s = log.samples
-    timing = loop_timing(s["lateness_s"], s["busy_s"], 1.0 / params.controller.loop_rate_hz)
-    timing["ticks"] = len(s)
-    end = log.event("end") or {}
-    timing["dropped_samples"] = end.get("dropped_samples", 0)
-    timing["skipped_ticks"] = end.get("skipped_ticks", 0)
-    return timing, log.end_reason or "?"
+    return {**run_timing(log, params), "ticks": len(log.samples)}, log.end_reason or "?"
 
 
 def main() -> None:

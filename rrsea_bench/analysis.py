@@ -230,11 +230,17 @@ def analyze(log: RunLog) -> Analysis:
         value = metrics.get(metric, math.nan)
         checks[metric] = {"value": value, "min": limit.min, "max": limit.max,
                           "pass": limit.passes(value)}
-    timing: dict[str, float] = {}
-    if log.config.get("realtime") and len(log.samples):
-        s = log.samples
-        timing = loop_timing(s["lateness_s"], s["busy_s"], 1.0 / params.controller.loop_rate_hz)
-        end = [e for e in log.events if e.get("kind") == "end"]
-        timing["dropped_samples"] = end[-1].get("dropped_samples", 0) if end else 0
-        timing["skipped_ticks"] = end[-1].get("skipped_ticks", 0) if end else 0
+    timing = run_timing(log, params) if log.config.get("realtime") else {}
     return Analysis(protocol.get("name", "?"), name, metrics, checks, log.end_reason, timing)
+
+
+def run_timing(log: RunLog, params: ActuatorParams) -> dict[str, float]:
+    """How the loop kept time, from the recorded lateness and work time and the end event."""
+    s = log.samples
+    if not len(s):
+        return {}
+    timing = loop_timing(s["lateness_s"], s["busy_s"], 1.0 / params.controller.loop_rate_hz)
+    end = [e for e in log.events if e.get("kind") == "end"]
+    timing["dropped_samples"] = end[-1].get("dropped_samples", 0) if end else 0
+    timing["skipped_ticks"] = end[-1].get("skipped_ticks", 0) if end else 0
+    return timing

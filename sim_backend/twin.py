@@ -167,7 +167,7 @@ class Twin:
 def _replace_nested(obj: Any, changes: dict[str, Any]) -> Any:
     """dataclasses.replace with dotted keys: {"motor.timeout_ms": 3.0}."""
     for key, value in changes.items():
-        head, _, rest = key.replace("__", ".").partition(".")
+        head, _, rest = key.partition(".")
         inner = getattr(obj, head)
         obj = dataclasses.replace(obj, **{head: _replace_nested(inner, {rest: value}) if rest else value})
     return obj

@@ -65,7 +65,6 @@ class TwinPlant:
         self.rng = np.random.default_rng(seed)
         self.lock = threading.Lock()
         self.command: Command | PdCommand = Command(DriveMode.OFF)
-        self.commands_received = 0
         self._t0 = time.perf_counter()
         self._steps = 0
         self._reading: Reading | None = None
@@ -103,7 +102,6 @@ class TwinPlant:
         with self.lock:
             self.advance()
             self.command = command
-            self.commands_received += 1
             self._command_expires_step = self._steps + round(COMMAND_TIMEOUT_S / self.dt_s)
             self._reading = None
 

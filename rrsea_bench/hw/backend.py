@@ -187,7 +187,7 @@ class HardwareBackend(Backend):
         faults = 0
         problems: list[str] = []
         m = self.motor
-        silent = m.silent_for_s(now_s)
+        silent = m.watchdog.silent_for_s(now_s)
         if silent > m.settings.timeout_ms * 1e-3:
             faults |= Fault.TIMEOUT
             problems.append(f"{m.label}: no reply for {silent * 1e3:.1f} ms ({m.late_replies} late)")
@@ -198,7 +198,7 @@ class HardwareBackend(Backend):
             if enc.error:
                 faults |= Fault.ENCODER
                 problems.append(f"{enc.label}: {enc.problem}")
-            elif (silent := enc.silent_for_s(now_s)) > enc.settings.timeout_ms * 1e-3:
+            elif (silent := enc.watchdog.silent_for_s(now_s)) > enc.settings.timeout_ms * 1e-3:
                 faults |= Fault.ENCODER if enc.bad_replies else Fault.TIMEOUT
                 problems.append(f"{enc.label}: no valid reply for {silent * 1e3:.1f} ms "
                                 f"(last: {enc.problem})")

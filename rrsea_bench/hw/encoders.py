@@ -11,6 +11,7 @@ import serial
 from rrsea_bench.devices import aksim2
 from rrsea_bench.errors import BackendError
 from rrsea_bench.hw.bench import EncoderBench
+from rrsea_bench.hw.watchdog import Watchdog
 
 
 class AksimEncoder:
@@ -22,7 +23,7 @@ class AksimEncoder:
         self.reply_wait_s = reply_wait_s
         self.port: serial.Serial | None = None
         self.angle_rad = math.nan
-        self.waiting_since_s = math.inf  # when the oldest request still unanswered went out
+        self.watchdog = Watchdog()
         self.error = False        # the last reply had nE low: its position is not valid
         self.warnings = 0         # replies with nW low (valid, near a limit): counted, not fatal
         self.bad_replies = 0      # malformed replies: wrong echo or length (garbage on the line)
@@ -50,7 +51,7 @@ class AksimEncoder:
                 self.port.reset_input_buffer()
             # os.write on the port's descriptor: pyserial's write() costs ~10x more per byte sent.
             os.write(self.port.fileno(), aksim2.REQUEST)
-            self.waiting_since_s = min(self.waiting_since_s, time.perf_counter())
+            self.watchdog.asked()
         except (serial.SerialException, OSError) as e:
             raise BackendError(f"{self.label}: write failed: {e}") from None
 
@@ -78,12 +79,8 @@ class AksimEncoder:
         s = self.settings
         angle = s.direction * reading.angle_rad - math.radians(s.offset_deg)
         self.angle_rad = math.remainder(angle, 2.0 * math.pi)
-        self.waiting_since_s = math.inf
+        self.watchdog.answered()
         return True
-
-    def silent_for_s(self, now_s: float) -> float:
-        """How long a request has gone without a valid reply (our own stalls do not count)."""
-        return max(0.0, now_s - self.waiting_since_s)
 
     def wait_for_reading(self, timeout_s: float) -> None:
         give_up = time.perf_counter() + timeout_s

@@ -19,6 +19,7 @@ from rrsea_bench.devices import innfos, mit
 from rrsea_bench.errors import BackendError
 from rrsea_bench.hal import Command, DriveMode
 from rrsea_bench.hw.bench import MotorBench
+from rrsea_bench.hw.watchdog import Watchdog
 
 
 class MotorDriver(ABC):
@@ -33,7 +34,7 @@ class MotorDriver(ABC):
         self.velocity_rad_s = math.nan
         self.current_a = math.nan
         self.error = 0            # the drive's own error word or code, 0 = healthy
-        self.waiting_since_s = math.inf  # when the oldest request still unanswered went out
+        self.watchdog = Watchdog()
         self.late_replies = 0     # answers to requests already given up
         self.pending = False      # a state request is out, unanswered
         self.mode = DriveMode.OFF
@@ -60,14 +61,9 @@ class MotorDriver(ABC):
             self.bus.shutdown()
             self.bus = None
 
-    def silent_for_s(self, now_s: float) -> float:
-        """How long the drive has left a request unanswered: a stall of our own, when nothing
-        was asked, does not count against it."""
-        return max(0.0, now_s - self.waiting_since_s)
-
     def _asked(self) -> None:
         self.pending = True
-        self.waiting_since_s = min(self.waiting_since_s, time.perf_counter())
+        self.watchdog.asked()
 
     def send(self, data: bytes) -> None:
         assert self.bus is not None
@@ -90,7 +86,7 @@ class MotorDriver(ABC):
                 self.pending = False
                 return False
             if self._handle(bytes(msg.data)):
-                self.waiting_since_s = math.inf
+                self.watchdog.answered()
                 return True
         return False
 
