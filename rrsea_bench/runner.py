@@ -33,8 +33,10 @@ from rrsea_bench.recording import Recorder
 from rrsea_bench.runlog import RunLog, load_run
 
 
-class Terminated(Exception):
-    """SIGTERM arrived during a run."""
+class Terminated(BaseException):
+    """SIGTERM arrived during a run. A BaseException, as KeyboardInterrupt is: raised inside a
+    library's `except Exception` (python-can wraps errors in its own), it must not be turned
+    into a device error."""
 
 
 @dataclass
