@@ -30,7 +30,7 @@ from rrsea_bench.metrics import (
     whole_periods,
 )
 from rrsea_bench.model import SpringModel
-from rrsea_bench.params import ActuatorParams
+from rrsea_bench.params import ActuatorParams, recorded_params
 from rrsea_bench.runlog import RunLog
 
 Analyzer = Callable[[RunLog, ActuatorParams], dict[str, float]]
@@ -213,7 +213,7 @@ class Analysis:
 def params_from_log(log: RunLog) -> ActuatorParams:
     if "params" not in log.config:
         raise DataError(f"{log.path}: no actuator parameters on /sea/config")
-    return from_table(ActuatorParams, log.config["params"], f"{log.path} /sea/config", "params")
+    return recorded_params(log.config["params"], f"{log.path} /sea/config")
 
 
 def analyze(log: RunLog) -> Analysis:

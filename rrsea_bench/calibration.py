@@ -26,7 +26,7 @@ from rrsea_bench.config import to_toml
 from rrsea_bench.errors import DataError
 from rrsea_bench.metrics import DEG, rms, trusted
 from rrsea_bench.model import SpringModel
-from rrsea_bench.params import ActuatorParams, SpringParams, same_unit
+from rrsea_bench.params import ActuatorParams, SpringParams, file_table, same_unit
 from rrsea_bench.runlog import RunLog
 
 # name: (SpringParams field or None for a nuisance parameter, scale that normalises the fit,
@@ -309,12 +309,7 @@ def data_from_log(log: RunLog) -> CalibrationData:
 def calibrated_params(result: FitResult, base: ActuatorParams, data: CalibrationData,
                       name: str) -> dict[str, Any]:
     """A full parameter file: the fitted spring, the fit's report, the same simulated unit."""
-    params = same_unit(base, result.spring(base.spring))
-    table = params.to_dict()
-    for key in ("source", "configuration_name", "configurations"):
-        table.pop(key)
-    table["name"] = name
-    table["description"] = f"fitted from {data.source}"
+    table = file_table(same_unit(base, result.spring(base.spring)), name, f"fitted from {data.source}")
     table["calibration"] = {
         "source": data.source, "data_sha256": data.sha256,
         "fitted_utc": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
@@ -469,11 +464,8 @@ def dynamics_params(result: DynamicsFit, base: ActuatorParams, source: str, name
         base.sim, coulomb_friction_nm=v["coulomb_nm"],
         viscous_friction_nms_per_rad=max(0.0, v["viscous_nms_per_rad"]
                                          - d.belt_ratio**2 * d.motor_damping_nms_per_rad))
-    table = dataclasses.replace(base, drive=drive, sim=sim).to_dict()
-    for key in ("source", "configuration_name", "configurations"):
-        table.pop(key)
-    table["name"] = name
-    table["description"] = f"drive dynamics fitted from {source}"
+    table = file_table(dataclasses.replace(base, drive=drive, sim=sim), name,
+                       f"drive dynamics fitted from {source}")
     table["calibration"] = {**base.calibration, "dynamics": {
         "source": source, "fitted_utc": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
         **result.report()}}

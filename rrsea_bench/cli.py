@@ -20,7 +20,7 @@ try:  # typer ≥ 0.22 carries its own copy of click
 except ImportError:  # pragma: no cover - older typer on click
     from click import exceptions as click_errors  # type: ignore[no-redef]
 
-from rrsea_bench import __version__
+from rrsea_bench import __version__, tuning
 from rrsea_bench.analysis import analyze as analyze_log
 from rrsea_bench.analysis import params_from_log
 from rrsea_bench.calibration import (
@@ -409,6 +409,74 @@ def twin(
                     faults=twins.faults_from(fault, fault_after), torque_sensor=torque_sensor, on_ready=ready)
     except BenchError as e:
         raise _fail(str(e)) from None
+
+
+@app.command()
+def tune(
+    config: Annotated[str, typer.Option(help="high | medium | low | a parameter .toml file")] = "high",
+    controller: Annotated[str, typer.Option(help="scheduled (outer gains per stiffness) | pi (one set)")
+                          ] = "scheduled",
+    target_bandwidth: Annotated[float, typer.Option(help="Hz, closed loop, at every operating stiffness")
+                                ] = 18.0,
+    gain_margin: Annotated[float, typer.Option(help="dB, every gain at once, at the motor input")] = 6.0,
+    phase_margin: Annotated[float, typer.Option(help="degrees, worst crossing, at the motor input")] = 40.0,
+    max_peak: Annotated[float, typer.Option(help="dB, resonant peak of the closed loop")] = 3.0,
+    max_friction_gain: Annotated[float, typer.Option(help="N·m of torque error per N·m of friction at "
+                                                          "1 Hz (the paper's gains: 0.07)")] = 0.05,
+    max_overshoot: Annotated[float, typer.Option(help="%, step response")] = 25.0,
+    torque: Annotated[float, typer.Option(help="N·m: tune for the stiffness anywhere within ±torque")] = 10.0,
+    stiffness: Annotated[tuple[float, float] | None, typer.Option(
+        help="N·m/°: tune over this stiffness range instead (e.g. to cover several configurations)")] = None,
+    output: Annotated[Path | None, typer.Option("-o", "--output", help="parameter file to write "
+                                                "(default runs/tune/<config>-<controller>.toml)")] = None,
+    check: Annotated[bool, typer.Option(help="run chirp_closed_loop on the simulator with the gains")] = True,
+    force: Annotated[bool, typer.Option(help="write the file even if the requirement is not met")] = False,
+) -> None:
+    """Find torque-controller gains on the linearised loop for a target closed-loop bandwidth
+    with stated margins, check them on the simulator, and write them into a parameter file."""
+    if controller not in ("pi", "scheduled"):
+        raise _fail(f"--controller: '{controller}' is not one of: pi, scheduled")
+    try:
+        params = load_params(config)
+        req = tuning.Requirement(target_bandwidth, gain_margin, phase_margin, max_peak, max_friction_gain,
+                                 max_overshoot)
+        k = (tuning.stiffness_points(stiffness[0] / tuning.DEG, stiffness[1] / tuning.DEG) if stiffness
+             else tuning.operating_stiffness(params, torque))
+        with console.status(f"tuning {controller} gains at {len(k)} stiffnesses"):
+            result = tuning.tune(params, controller, req, k)
+    except BenchError as e:
+        raise _fail(str(e)) from None
+    table = Table("K_eq N·m/°", "kpt", "kit", "bandwidth Hz", "GM dB", "PM °", "peak dB", "friction",
+                  "overshoot %", box=None, title=f"{controller}: kpv {result.inner.kpv:.3g}, kiv "
+                  f"{result.inner.kiv:.3g}, ω_c {result.inner.velocity_filter_hz:.0f} Hz (linearised loop)")
+    for f, kpt, kit in zip(result.figures, result.kpt, result.kit, strict=True):
+        table.add_row(f"{f.stiffness_nm_per_rad * tuning.DEG:.3f}", f"{kpt:.4g}", f"{kit:.4g}",
+                      f"{f.bandwidth_hz:.1f}", f"{f.gain_margin_db:.1f}", f"{f.phase_margin_deg:.0f}",
+                      f"{f.peak_db:.1f}", f"{f.friction_gain:.3f}", f"{f.overshoot_pct:.0f}")
+    console.print(table)
+    name = Path(config).stem if config.endswith(".toml") else config
+    output = output or Path("runs") / "tune" / f"{name}-{controller}.toml"
+    if not result.met:
+        failures = result.failures()
+        more = f" (and {len(failures) - 4} more)" if len(failures) > 4 else ""
+        then = "writing anyway (--force)" if force else "nothing written (--force writes it)"
+        err_console.print(f"[bold red]not met:[/] {'; '.join(failures[:4])}{more}; {then}",
+                          highlight=False, soft_wrap=True)
+        if not force:
+            raise typer.Exit(EXIT_FAIL)
+    tuned = tuning.tuned_params(params, result)
+    if check:
+        with console.status("checking on the simulator: chirp_closed_loop"):
+            checks = tuning.check_on_sim(tuned, output.with_suffix(""))
+        for c in checks:
+            console.print(f"simulator, {c.level} torque (K_eq {c.stiffness_nm_per_deg:.3f} N·m/°): "
+                          f"bandwidth {c.measured_hz:.1f} Hz measured, {c.predicted_hz:.1f} Hz predicted; "
+                          f"peak {c.measured_peak_db:.1f} dB", highlight=False)
+        tuned = tuning.with_check(tuned, controller, checks)
+    console.print(f"wrote {tuning.write_tuned(tuned, output)} (run it: rrsea-bench run PROTOCOL "
+                  f"--config {output})", highlight=False)
+    if not result.met:
+        raise typer.Exit(EXIT_FAIL)
 
 
 @app.command()

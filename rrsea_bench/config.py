@@ -74,7 +74,10 @@ def from_table(cls: type[T], table: Any, source: str, where: str = "") -> T:
                 raise ConfigError(f"{source}: missing field '{key}'")
             continue
         values[name] = _convert(hints[name], table[name], source, key, f.metadata)
-    return cls(**values)
+    try:
+        return cls(**values)
+    except ConfigError as e:  # a check across fields: say which file
+        raise ConfigError(f"{source}: {e}") from None
 
 
 def _dotted(where: str, key: str) -> str:
@@ -97,7 +100,7 @@ def _convert(hint: Any, value: Any, source: str, key: str, meta: Any) -> Any:
         vtype = args[1] if args else Any
         return {k: _convert(vtype, v, source, f"{key}.{k}", {}) for k, v in value.items()}
     if origin in (list, tuple):
-        if not isinstance(value, list):
+        if not isinstance(value, list | tuple):
             raise ConfigError(f"{source}: '{key}' must be a list")
         item = args[0] if args else Any
         items = [_convert(item, v, source, f"{key}[{i}]", meta) for i, v in enumerate(value)]
@@ -149,11 +152,15 @@ def _key(k: str) -> str:
 
 
 def _value(v: Any) -> str:
+    if hasattr(v, "item") and getattr(v, "shape", None) == ():  # a numpy scalar: its Python value
+        v = v.item()
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, int | float):
         return repr(float(v)) if isinstance(v, float) else str(v)
     if isinstance(v, list | tuple):
         return "[" + ", ".join(_value(x) for x in v) + "]"
-    escaped = str(v).replace("\\", "\\\\").replace('"', '\\"')
+    if not isinstance(v, str):  # a table in a list, say: never written as its repr
+        raise TypeError(f"to_toml: cannot write {type(v).__name__} {v!r}")
+    escaped = v.replace("\\", "\\\\").replace('"', '\\"')
     return f'"{escaped}"'

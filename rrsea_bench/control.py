@@ -14,7 +14,7 @@ import numpy as np
 
 from rrsea_bench.hal import Command, DriveMode, State
 from rrsea_bench.model import SpringModel
-from rrsea_bench.params import ControllerParams, DriveParams
+from rrsea_bench.params import ActuatorParams, CascadeGains, DriveParams, ScheduleParams
 
 
 class SetpointMode(enum.IntEnum):
@@ -51,14 +51,15 @@ class Differentiator:
 class CascadePI:
     """The paper's cascade PI torque controller with current limit and anti-windup.
 
-    `gain_scale` multiplies the outer loop's error before both its P and I terms, so a
-    scheduled scale changes the gains without a bump (the integrator state is not rescaled).
+    The outer gains come from `outer_gains()` each tick; the integrator sums kit·e·dt, so a
+    gain that changes does not bump the output (its state is never rescaled).
     """
 
-    def __init__(self, gains: ControllerParams, drive: DriveParams, model: SpringModel) -> None:
+    def __init__(self, gains: CascadeGains, loop_rate_hz: float, drive: DriveParams,
+                 model: SpringModel) -> None:
         self.gains = gains
         self.model = model
-        self.dt_s = 1.0 / gains.loop_rate_hz
+        self.dt_s = 1.0 / loop_rate_hz
         self.torque_per_amp = drive.plate_torque_per_amp
         self.current_limit_a = drive.current_limit_a
         self.velocity = Differentiator(gains.velocity_filter_hz, self.dt_s)
@@ -66,20 +67,20 @@ class CascadePI:
         self.velocity_integral = 0.0  # N·m at the inner plate
         self.tau_model_nm = 0.0
         self.saturated = False
-        self.gain_scale = 1.0
+        self.kpt, self.kit = gains.kpt, gains.kit
 
-    def schedule(self, tau_desired_nm: float) -> float:
-        """The outer-loop gain scale for this demand: 1 for constant gains."""
-        return 1.0
+    def outer_gains(self, tau_desired_nm: float, tau_model_nm: float) -> tuple[float, float]:
+        """(kpt, kit) for this demand and the torque the element carries now: constant here."""
+        return self.gains.kpt, self.gains.kit
 
     def update(self, tau_desired_nm: float, state: State) -> float:
         """One tick: the motor current command in A."""
         g = self.gains
         self.tau_model_nm = self.model.torque_at(state.deflection_rad)
         theta_dot = self.velocity.update(state.inner_angle_rad)
-        self.gain_scale = self.schedule(tau_desired_nm)
-        e_tau = self.gain_scale * (tau_desired_nm - self.tau_model_nm)
-        theta_dot_d = g.kpt * e_tau + self.torque_integral
+        self.kpt, self.kit = self.outer_gains(tau_desired_nm, self.tau_model_nm)
+        e_tau = tau_desired_nm - self.tau_model_nm
+        theta_dot_d = self.kpt * e_tau + self.torque_integral
         e_vel = theta_dot_d - theta_dot
         plate_torque = g.kpv * e_vel + self.velocity_integral
         current = plate_torque / self.torque_per_amp
@@ -91,43 +92,51 @@ class CascadePI:
         if not self.saturated or (e_vel * current) < 0.0:
             self.velocity_integral += g.kiv * e_vel * self.dt_s
         if not self.saturated or (e_tau * current) < 0.0:
-            self.torque_integral += g.kit * e_tau * self.dt_s
+            self.torque_integral += self.kit * e_tau * self.dt_s
         return current
 
 
 class ScheduledCascadePI(CascadePI):
-    """Outer-loop gains scaled by K_ref / K_eq(g⁻¹(τ_d)), so its crossover (∝ K_eq·K_pt) stays
-    put across the element's 24-fold stiffness range; clamped and rate-limited."""
+    """The outer PI's gains looked up in a table designed stiffness by stiffness, at K_eq(g⁻¹(τ_d))
+    (or at the measured deflection: `schedule_on`); held at the table's ends; a rise
+    rate-limited (in log), so that it never jumps."""
 
     _TABLE_POINTS = 2001
 
-    def __init__(self, gains: ControllerParams, drive: DriveParams, model: SpringModel) -> None:
-        super().__init__(gains, drive, model)
+    def __init__(self, schedule: ScheduleParams, loop_rate_hz: float, drive: DriveParams,
+                 model: SpringModel) -> None:
         lo, hi = model.torque_limits_nm()
-        self._tau = np.linspace(lo, hi, self._TABLE_POINTS)
-        k_ref = gains.reference_stiffness_nm_per_deg * 180.0 / math.pi
-        k = model.stiffness_nm_per_rad(model.deflection_rad(self._tau))
-        scale = np.clip(k_ref / k, gains.min_gain_scale, gains.max_gain_scale)
-        self._scale = scale.tolist()
+        tau = np.linspace(lo, hi, self._TABLE_POINTS)
+        kpt, kit = schedule.outer_gains(model.stiffness_nm_per_rad(model.deflection_rad(tau)))
+        at_rest = int(np.argmin(np.abs(tau)))
+        gains = CascadeGains(kpt=float(kpt[at_rest]), kit=float(kit[at_rest]), kpv=schedule.kpv,
+                             kiv=schedule.kiv, velocity_filter_hz=schedule.velocity_filter_hz)
+        super().__init__(gains, loop_rate_hz, drive, model)
+        self._log_kpt, self._log_kit = np.log(kpt).tolist(), np.log(kit).tolist()
         self._tau_lo, self._step = float(lo), float((hi - lo) / (self._TABLE_POINTS - 1))
-        self._max_change = gains.gain_scale_rate_per_s * self.dt_s
-        self.gain_scale = float(np.interp(0.0, self._tau, scale))
+        self._max_change = schedule.gain_rate_per_s * self.dt_s
+        self._now = [math.log(self.kpt), math.log(self.kit)]
+        self._on_deflection = schedule.schedule_on == "deflection"
 
-    def schedule(self, tau_desired_nm: float) -> float:
-        x = (tau_desired_nm - self._tau_lo) / self._step
+    def outer_gains(self, tau_desired_nm: float, tau_model_nm: float) -> tuple[float, float]:
+        tau = tau_model_nm if self._on_deflection else tau_desired_nm  # the same K_eq(β) table
+        x = (tau - self._tau_lo) / self._step
         i = min(max(int(x), 0), self._TABLE_POINTS - 2)
         frac = min(max(x - i, 0.0), 1.0)
-        target = self._scale[i] + frac * (self._scale[i + 1] - self._scale[i])
-        change = target - self.gain_scale
-        limit = self._max_change
-        return self.gain_scale + (limit if change > limit else -limit if change < -limit else change)
+        # Falling gains follow at once: a stiffer element wants them lower, and soft-end gains
+        # at the stiff end ring (a 0 → 6 N·m step overshot 89 %). Rising ones are rate-limited.
+        for j, table in enumerate((self._log_kpt, self._log_kit)):
+            target = table[i] + frac * (table[i + 1] - table[i])
+            self._now[j] = min(target, self._now[j] + self._max_change)
+        return math.exp(self._now[0]), math.exp(self._now[1])
 
 
-CONTROLLERS: dict[str, type[CascadePI]] = {"pi": CascadePI, "scheduled": ScheduledCascadePI}
-
-
-def make_controller(gains: ControllerParams, drive: DriveParams, model: SpringModel) -> CascadePI:
-    return CONTROLLERS[gains.kind](gains, drive, model)
+def make_controller(params: ActuatorParams) -> CascadePI:
+    """The torque controller `params.controller.kind` names, on the believed spring."""
+    c, model = params.controller, SpringModel.from_params(params.spring)
+    if c.kind == "scheduled":
+        return ScheduledCascadePI(c.scheduled, c.loop_rate_hz, params.drive, model)
+    return CascadePI(c, c.loop_rate_hz, params.drive, model)
 
 
 class Commander:

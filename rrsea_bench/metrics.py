@@ -184,6 +184,7 @@ def frequency_response(u: ArrayLike, y: ArrayLike, fs_hz: float, segment: int
 
 
 MIN_COHERENCE = 0.9
+SMOOTHING_OCTAVES = 1.0 / 6.0
 
 
 def trusted(f: NDArray[np.float64], h: NDArray[np.complex128], coherence: NDArray[np.float64],
@@ -197,6 +198,8 @@ def bandwidth_hz(f: NDArray[np.float64], h: NDArray[np.complex128], coherence: N
     """−3 dB bandwidth against the low-frequency gain G0, on the excited band [f_min, f_max]
     where γ² ≥ min_coherence (harmonics of a periodic signal are coherent but not excited).
 
+    |H| is smoothed over 1/6 octave first: a nonlinear plant's harmonics put bin-to-bin
+    ripple of a few dB on a chirp's H1, and the first bin to dip must not decide the bandwidth.
     G0 is the mean |H| over the first three masked frequencies. Also the first frequency
     where the phase crosses −90° and the resonant peak.
     """
@@ -204,20 +207,31 @@ def bandwidth_hz(f: NDArray[np.float64], h: NDArray[np.complex128], coherence: N
     fm, hm = f[mask], h[mask]
     if fm.size < 5:
         raise DataError(f"frequency response: only {fm.size} frequencies with coherence ≥ {min_coherence}")
-    g0 = float(np.mean(np.abs(hm[:3])))
-    db = 20.0 * np.log10(np.abs(hm) / g0)
+    magnitude = octave_smoothed(fm, np.abs(hm), SMOOTHING_OCTAVES)
+    g0 = float(np.mean(magnitude[:3]))
+    db = 20.0 * np.log10(magnitude / g0)
     phase = np.degrees(np.unwrap(np.angle(hm)))
     phase -= 360.0 * np.round(phase[0] / 360.0)
     return {
-        "bandwidth_hz": _log_crossing(fm, db, -3.0),
-        "phase_90_hz": _log_crossing(fm, phase, -90.0),
+        "bandwidth_hz": log_crossing(fm, db, -3.0),
+        "phase_90_hz": log_crossing(fm, phase, -90.0),
         "low_frequency_gain": g0,
         "peak_db": float(np.max(db)),
         "max_coherent_hz": float(fm[-1]),
     }
 
 
-def _log_crossing(f: NDArray[np.float64], x: NDArray[np.float64], level: float) -> float:
+def octave_smoothed(f: NDArray[np.float64], magnitude: NDArray[np.float64], octaves: float
+                    ) -> NDArray[np.float64]:
+    """RMS of `magnitude` over a window `octaves` wide centred (in log f) on each frequency."""
+    log_f = np.log2(f)
+    lo = np.searchsorted(log_f, log_f - octaves / 2.0, side="left")
+    hi = np.searchsorted(log_f, log_f + octaves / 2.0, side="right")
+    power = np.concatenate([[0.0], np.cumsum(magnitude**2)])
+    return np.sqrt((power[hi] - power[lo]) / (hi - lo))
+
+
+def log_crossing(f: NDArray[np.float64], x: NDArray[np.float64], level: float) -> float:
     """First frequency where x falls below level, interpolated on log frequency; NaN if never."""
     below = np.flatnonzero(x < level)
     if not below.size or below[0] == 0:

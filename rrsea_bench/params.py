@@ -12,6 +12,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
 from rrsea_bench.config import data_dir, field, from_table, read_toml
 from rrsea_bench.errors import ConfigError
 
@@ -72,21 +75,56 @@ class DriveParams:
 
 
 @dataclass(frozen=True, kw_only=True)
-class ControllerParams:
-    """Cascade PI torque controller, paper §III.B, plus what a discrete implementation needs."""
+class CascadeGains:
+    """The four gains of the cascade PI (paper §III.B) and the velocity estimate's cut-off."""
 
     kpt: float = field(range=(0.0, 1e3), doc="outer P: (rad/s) per N·m")
     kit: float = field(range=(0.0, 1e5), doc="outer I: (rad/s²) per N·m")
     kpv: float = field(range=(0.0, 1e3), doc="inner P: N·m per (rad/s)")
     kiv: float = field(range=(0.0, 1e5), doc="inner I: N·m per rad")
     velocity_filter_hz: float = field(range=(1.0, 5000.0), doc="ω_c of the differentiator")
+
+
+@dataclass(frozen=True, kw_only=True)
+class ScheduleParams:
+    """The scheduled controller: its own inner loop, and the outer PI's gains tabulated over
+    K_eq, each pair designed at its stiffness for one closed-loop bandwidth (`rrsea-bench tune`)."""
+
+    kpv: float = field(range=(0.0, 1e3), doc="inner P: N·m per (rad/s)")
+    kiv: float = field(range=(0.0, 1e5), doc="inner I: N·m per rad")
+    velocity_filter_hz: float = field(range=(1.0, 5000.0), doc="ω_c of the differentiator")
+    stiffness_nm_per_deg: tuple[float, ...] = field(range=(1e-4, 1e3), doc="the table's K_eq, ascending")
+    kpt: tuple[float, ...] = field(range=(1e-6, 1e3), doc="outer P at each stiffness")
+    kit: tuple[float, ...] = field(range=(1e-6, 1e5), doc="outer I at each stiffness")
+    gain_rate_per_s: float = field(20.0, range=(0.01, 1e4),
+                                   doc="the gains rise by at most this factor of e a second")
+    schedule_on: str = field("demand", choices=("demand", "deflection"),
+                             doc="K_eq at g⁻¹(τ_d), or at the measured deflection")
+
+    def __post_init__(self) -> None:
+        n = len(self.stiffness_nm_per_deg)
+        if n == 0 or len(self.kpt) != n or len(self.kit) != n:
+            raise ConfigError("[controller.scheduled]: stiffness_nm_per_deg, kpt and kit must be "
+                              "lists of the same, non-zero length")
+        if any(np.diff(self.stiffness_nm_per_deg) <= 0.0):
+            raise ConfigError("[controller.scheduled]: stiffness_nm_per_deg must be ascending")
+
+    def outer_gains(self, stiffness_nm_per_rad: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """(kpt, kit) at each stiffness: log-log interpolation, held at the table's ends."""
+        x = np.log(np.asarray(stiffness_nm_per_rad, dtype=float) * math.pi / 180.0)
+        nodes = np.log(self.stiffness_nm_per_deg)
+        return (np.exp(np.interp(x, nodes, np.log(self.kpt))),
+                np.exp(np.interp(x, nodes, np.log(self.kit))))
+
+
+@dataclass(frozen=True, kw_only=True)
+class ControllerParams(CascadeGains):
+    """Cascade PI torque controller, paper §III.B, plus what a discrete implementation needs."""
+
     loop_rate_hz: float = field(range=(10.0, 20000.0), doc="control tick rate")
-    kind: str = field("pi", choices=("pi", "scheduled"), doc="constant gains, or scheduled on K_eq")
-    reference_stiffness_nm_per_deg: float = field(1.3, range=(1e-3, 100.0),
-                                                  doc="scheduled: the K_eq the gains are tuned for")
-    min_gain_scale: float = field(0.5, range=(0.01, 1.0))
-    max_gain_scale: float = field(4.0, range=(1.0, 100.0))
-    gain_scale_rate_per_s: float = field(20.0, range=(0.01, 1e4), doc="scheduled: how fast the scale moves")
+    kind: str = field("pi", choices=("pi", "scheduled"), doc="these gains, or [controller.scheduled]")
+    scheduled: ScheduleParams = field(doc="the scheduled controller's gains and schedule")
+    tuning: dict[str, Any] = field({}, doc="how `rrsea-bench tune` found the gains, if it did")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -199,6 +237,16 @@ def same_unit(params: ActuatorParams, believed: SpringParams) -> ActuatorParams:
                                sim=dataclasses.replace(params.sim, plant=plant))
 
 
+def file_table(params: ActuatorParams, name: str, description: str) -> dict[str, Any]:
+    """`params` as the table of a parameter file of its own: its configuration already applied."""
+    table = params.to_dict()
+    for key in ("source", "configuration_name", "configurations"):
+        table.pop(key)
+    table["name"] = name
+    table["description"] = description
+    return table
+
+
 def with_controller(params: ActuatorParams, kind: str | None) -> ActuatorParams:
     """`params` with the torque controller `kind` (pi | scheduled); None keeps the file's."""
     if kind is None:
@@ -236,6 +284,23 @@ def apply_configuration(params: ActuatorParams, name: str) -> ActuatorParams:
                if v is not None and k != "description"}
     spring = dataclasses.replace(params.spring, **changes)
     return dataclasses.replace(params, spring=spring, configuration_name=name)
+
+
+# Controller keys of logs recorded before [controller.scheduled] held the scheduled gains.
+_RETIRED_CONTROLLER_KEYS = ("reference_stiffness_nm_per_deg", "min_gain_scale", "max_gain_scale",
+                            "gain_scale_rate_per_s")
+
+
+def recorded_params(table: dict[str, Any], source: str) -> ActuatorParams:
+    """The parameters a run recorded, as strictly checked as a file; a log from an older
+    version gets the built-in scheduled controller it could not have recorded."""
+    controller = dict(table.get("controller", {}))
+    if "scheduled" not in controller:
+        for key in _RETIRED_CONTROLLER_KEYS:
+            controller.pop(key, None)
+        builtin = _load_file(builtin_calib_dir() / f"{PROTOTYPE}.toml")
+        controller["scheduled"] = dataclasses.asdict(builtin.controller.scheduled)
+    return from_table(ActuatorParams, {**table, "controller": controller}, source, "params")
 
 
 def _load_file(path: Path) -> ActuatorParams:

@@ -102,7 +102,7 @@ def run_protocol(protocol: Protocol, params: ActuatorParams, backend: str | Back
         tap=dashboard.add if dashboard else None,
     )
     dt_s = 1.0 / params.controller.loop_rate_hz
-    controller = make_controller(params.controller, params.drive, SpringModel.from_params(params.spring))
+    controller = make_controller(params)
     reason = "completed"
     loop: ControlLoop | None = None
     wall0 = time.perf_counter()

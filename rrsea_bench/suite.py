@@ -28,6 +28,7 @@ CONTROLLER_ROWS = (
     ("phri_transparent", "rms_torque_error_nm", "transparent RMS torque (N·m)"),
     ("collision", "recovery_time_s", "collision recovery (s)"),
     ("collision", "band_exits_after_recovery", "collision band exits after recovery"),
+    ("step", "overshoot_pct_6nm", "step 0 → 6 N·m overshoot (%)"),
 )
 
 

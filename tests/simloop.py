@@ -8,7 +8,6 @@ import numpy as np
 
 from rrsea_bench.control import Commander, SetpointMode, make_controller
 from rrsea_bench.hal import BackendOptions, Command, State, create_backend
-from rrsea_bench.model import SpringModel
 from rrsea_bench.params import ActuatorParams
 
 
@@ -33,8 +32,7 @@ def drive(params: ActuatorParams, commands: list[Command], seed: int = 0) -> lis
 def torque_loop(params: ActuatorParams, reference: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The configured torque controller on the sim: (torque sensor, spring estimate) per tick."""
     b = create_backend("sim", BackendOptions(params=params))
-    commander = Commander(make_controller(params.controller, params.drive,
-                                          SpringModel.from_params(params.spring)), params.drive.belt_ratio)
+    commander = Commander(make_controller(params), params.drive.belt_ratio)
     clock = b.clock()
     sensor, model = np.empty(reference.size), np.empty(reference.size)
     with b:

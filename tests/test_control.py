@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from simloop import torque_loop
 
 from rrsea_bench.control import CascadePI, Differentiator
+from rrsea_bench.errors import ConfigError
 from rrsea_bench.hal import State
 from rrsea_bench.model import SpringModel
 from rrsea_bench.params import load_params
@@ -29,7 +32,7 @@ def test_differentiator_follows_a_ramp_and_rolls_off_a_step() -> None:
 
 def test_current_saturates_and_integrators_do_not_wind_up() -> None:
     p = load_params("high")
-    c = CascadePI(p.controller, p.drive, SpringModel.from_params(p.spring))
+    c = CascadePI(p.controller, p.controller.loop_rate_hz, p.drive, SpringModel.from_params(p.spring))
     state = at_rest()
     for _ in range(2000):  # a demand the drive cannot meet, with the plant stuck
         current = c.update(100.0, state)
@@ -60,22 +63,37 @@ def test_sine_tracking_error_against_the_spring_estimate_is_in_the_papers_range(
     assert rms < 0.2  # paper: 0.095-0.143 N·m
 
 
-def test_scheduled_gain_scale_follows_the_stiffness_and_moves_without_jumps() -> None:
+def test_scheduled_gains_follow_the_table_fall_at_once_and_rise_rate_limited() -> None:
     from rrsea_bench.control import ScheduledCascadePI
 
     p = load_params("high")
     model = SpringModel.from_params(p.spring)
-    c = ScheduledCascadePI(p.controller, p.drive, model)
-    assert c.gain_scale == pytest.approx(p.controller.max_gain_scale)  # softest at rest: clamped
-    state = at_rest(float(model.deflection_rad(8.0)))
-    scales = []
-    for _ in range(500):
-        c.update(8.0, state)
-        scales.append(c.gain_scale)
-    k8 = model.stiffness_nm_per_rad(model.deflection_rad(8.0)) * np.pi / 180
-    assert scales[-1] == pytest.approx(p.controller.reference_stiffness_nm_per_deg / k8, rel=1e-3)
-    steps = np.abs(np.diff(scales))
-    assert steps.max() <= p.controller.gain_scale_rate_per_s / p.controller.loop_rate_hz + 1e-12
+    s = p.controller.scheduled
+    c = ScheduledCascadePI(s, p.controller.loop_rate_hz, p.drive, model)
+
+    def table_at(tau: float) -> tuple[float, float]:
+        kpt, kit = s.outer_gains(model.stiffness_nm_per_rad(model.deflection_rad(tau)))
+        return float(kpt), float(kit)
+
+    assert (c.kpt, c.kit) == pytest.approx(table_at(0.0), rel=1e-3)  # softest, at rest
+    c.update(8.0, at_rest(float(model.deflection_rad(8.0))))  # a stiffer demand: lower gains now
+    assert (c.kpt, c.kit) == pytest.approx(table_at(8.0), rel=1e-3)
+    kpts = []
+    for _ in range(500):  # back to rest: the gains climb, never faster than the rate
+        c.update(0.0, at_rest())
+        kpts.append(c.kpt)
+    steps = np.diff(np.log(kpts))
+    assert steps.max() <= s.gain_rate_per_s / p.controller.loop_rate_hz + 1e-12
+    assert kpts[-1] == pytest.approx(table_at(0.0)[0], rel=1e-3)
+
+
+def test_a_schedule_table_that_does_not_line_up_is_refused(tmp_path: Path) -> None:
+    text = (Path(load_params().source).read_text()
+            .replace("kit = [469.627, 412.08,", "kit = [412.08,"))
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text)
+    with pytest.raises(ConfigError, match=r"bad.toml: \[controller.scheduled\]: .* same, non-zero length"):
+        load_params(bad)
 
 
 @pytest.mark.parametrize("config", ["high", "medium", "low"])
@@ -92,3 +110,21 @@ def test_scheduled_controller_tracks_a_sine_no_worse_than_the_paper_gains(config
         _, model = torque_loop(p, ref)
         rms[kind] = np.sqrt(np.mean((model - ref)[after_first_period] ** 2))
     assert rms["scheduled"] <= rms["pi"] * 1.05
+
+
+def test_scheduling_on_the_measured_deflection_tames_a_step_across_the_stiffening() -> None:
+    import dataclasses
+
+    # 0 → 6 N·m in the high configuration sweeps K_eq eight-fold: gains picked for where the
+    # demand ends up are weak where the element still is, and the step overshoots.
+    ref = np.where(np.arange(1500) >= 500, 6.0, 0.0)
+    overshoot = {}
+    for on in ("demand", "deflection"):
+        p = load_params("high")
+        schedule = dataclasses.replace(p.controller.scheduled, schedule_on=on)
+        p = dataclasses.replace(p, controller=dataclasses.replace(p.controller, kind="scheduled",
+                                                                   scheduled=schedule))
+        _, model = torque_loop(p, ref)
+        overshoot[on] = (model[500:].max() - 6.0) / 6.0
+        assert model[-200:].mean() == pytest.approx(6.0, abs=0.05)
+    assert overshoot["deflection"] < 0.8 * overshoot["demand"]

@@ -275,6 +275,29 @@ def test_sigterm_ramps_the_current_to_zero_then_powers_the_drive_off(tmp_path: P
     assert len(log.samples) > 200
 
 
+def test_a_garbled_slcan_line_costs_one_frame_not_the_run() -> None:
+    """python-can's slcan raises ValueError on a line cut short (as a signal landing mid-read
+    leaves one); the driver counts it and reads on, so a safe stop is never cut off by it."""
+    import os
+
+    from rrsea_bench.hw.bench import MotorBench
+    from rrsea_bench.hw.motors import InnfosDriver
+    from sim_backend.devices import open_pty
+
+    master, slave, path = open_pty()
+    driver = InnfosDriver(MotorBench(protocol="innfos", id=1, interface="slcan", channel=path), 0.44)
+    driver.open()
+    try:
+        os.write(master, b"t0018G2\rt00120A0B\r")  # not hex, then a good frame for id 1
+        msg = driver._recv(1.0)
+        assert msg is not None and bytes(msg.data) == b"\x0a\x0b"
+        assert driver.garbled_frames == 1
+    finally:
+        driver.close()
+        os.close(master)
+        os.close(slave)
+
+
 def test_a_safety_limit_stops_the_run(tmp_path: Path) -> None:
     run = run_on_twin(tmp_path, **{"limits.torque_nm": 2.0})   # the protocol asks for 4 N·m
     assert isinstance(run.error, RunAborted)

@@ -15,6 +15,7 @@ from rrsea_bench.metrics import (
     energy_flow,
     frequency_response,
     interaction,
+    octave_smoothed,
     step_response,
     tracking,
 )
@@ -74,6 +75,17 @@ def test_bandwidth_of_a_second_order_system_driven_by_the_periodic_chirp(zeta: f
     assert m["bandwidth_hz"] == pytest.approx(expected, rel=0.02)
     assert m["phase_90_hz"] == pytest.approx(fn, rel=0.02)
     assert m["low_frequency_gain"] == pytest.approx(1.0, abs=0.01)
+
+
+def test_one_dipping_bin_does_not_decide_the_bandwidth() -> None:
+    # A flat response to 20 Hz with one bin knocked 4 dB down at 7.3 Hz, as a nonlinear
+    # plant's harmonics do to a chirp's H1: smoothed over 1/6 octave, the dip is not the edge.
+    f = np.arange(0.5, 40.0, 0.1)
+    h = (1.0 / (1.0 + 1j * f / 20.0)).astype(complex)
+    h[np.argmin(np.abs(f - 7.3))] *= 10 ** (-4.0 / 20.0)
+    m = bandwidth_hz(f, h, np.ones_like(f), 0.5, 40.0)
+    assert m["bandwidth_hz"] == pytest.approx(20.0, rel=0.05)
+    assert octave_smoothed(f, np.ones_like(f), 1.0 / 6.0) == pytest.approx(1.0)
 
 
 def test_bandwidth_ignores_incoherent_frequencies() -> None:

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from rrsea_bench.errors import ConfigError
-from rrsea_bench.params import builtin_calib_dir, load_params
+from rrsea_bench.params import builtin_calib_dir, load_params, recorded_params
 
 PROTOTYPE = builtin_calib_dir() / "rrseans_prototype.toml"
 
@@ -70,3 +70,32 @@ def test_unknown_named_configuration_lists_the_known_ones() -> None:
 def test_missing_file_is_named(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="no such file"):
         load_params(tmp_path / "nope.toml")
+
+
+def test_a_log_from_before_the_scheduled_table_still_loads() -> None:
+    table = load_params("high").to_dict()
+    for key in ("source", "configuration_name"):
+        table.pop(key)
+    controller = table["controller"]
+    controller.pop("scheduled")
+    controller.update(reference_stiffness_nm_per_deg=1.3, min_gain_scale=0.5, max_gain_scale=4.0,
+                      gain_scale_rate_per_s=20.0)
+    old = recorded_params(table, "old.mcap /sea/config")
+    assert old.controller.kpt == 1.5 and old.controller.scheduled == load_params().controller.scheduled
+    table["controller"]["bogus"] = 1.0  # still as strict as a file about anything else
+    with pytest.raises(ConfigError, match=re.escape("old.mcap /sea/config: unknown key "
+                                                    "'params.controller.bogus'")):
+        recorded_params(table, "old.mcap /sea/config")
+
+
+def test_to_toml_writes_numpy_scalars_as_values_and_refuses_what_toml_cannot_hold() -> None:
+    import tomllib
+
+    import numpy as np
+
+    from rrsea_bench.config import to_toml
+
+    text = to_toml({"n": np.int64(3), "ok": np.bool_(True), "k": [np.float64(1.5)], "t": {"name": "x"}})
+    assert tomllib.loads(text) == {"n": 3, "ok": True, "k": [1.5], "t": {"name": "x"}}
+    with pytest.raises(TypeError, match="cannot write dict"):
+        to_toml({"checks": [{"level": "low"}]})

@@ -68,4 +68,11 @@ def test_summary_sets_the_two_controllers_side_by_side(suite: SuiteResult) -> No
     lowest = rows[("lowest closed-loop bandwidth (Hz)", "all")]
     assert lowest["pi"] == min(suite.metrics["chirp_closed_loop"][c][f"bandwidth_{lv}_hz"]
                                for c in ("high", "medium", "low") for lv in ("low", "high"))
+    # Issue 7's goal, as the suite measures it: half as much bandwidth again where it is least,
+    # sine tracking no worse, and a collision that recovers without chatter.
+    assert lowest["scheduled"] >= 1.5 * lowest["pi"]
+    for config in ("high", "medium", "low"):
+        assert rows[("sine tracking RMS (N·m)", config)]["scheduled"] <= rows[
+            ("sine tracking RMS (N·m)", config)]["pi"]
+        assert rows[("collision band exits after recovery", config)]["scheduled"] == 0
     assert "Constant-gain (the paper's) vs scheduled" in (suite.out_dir / "summary.md").read_text()

@@ -190,7 +190,8 @@ class HardwareBackend(Backend):
         silent = m.watchdog.silent_for_s(now_s)
         if silent > m.settings.timeout_ms * 1e-3:
             faults |= Fault.TIMEOUT
-            problems.append(f"{m.label}: no reply for {silent * 1e3:.1f} ms ({m.late_replies} late)")
+            problems.append(f"{m.label}: no reply for {silent * 1e3:.1f} ms ({m.late_replies} late, "
+                            f"{m.garbled_frames} garbled)")
         if m.error:
             faults |= Fault.DRIVE
             problems.append(f"{m.label}: {m.describe_error()}")

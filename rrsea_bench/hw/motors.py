@@ -36,6 +36,7 @@ class MotorDriver(ABC):
         self.error = 0            # the drive's own error word or code, 0 = healthy
         self.watchdog = Watchdog()
         self.late_replies = 0     # answers to requests already given up
+        self.garbled_frames = 0   # lines the interface could not parse (python-can's slcan raises)
         self.pending = False      # a state request is out, unanswered
         self.mode = DriveMode.OFF
 
@@ -106,21 +107,26 @@ class MotorDriver(ABC):
         assert self.bus is not None
         deadline = time.perf_counter() + timeout_s
         fd = self._fd
-        try:
-            while True:
-                if fd is not None:
-                    # A partial line completes only with new bytes: the descriptor tells the truth.
-                    if not select.select([fd], [], [], max(0.0, deadline - time.perf_counter()))[0]:
-                        return None
-                    msg = self.bus.recv(0.0)
-                else:
-                    msg = self.bus.recv(max(0.0, deadline - time.perf_counter()))
-                    if msg is None:
-                        return None
-                if msg is not None and msg.arbitration_id == self.settings.id and not msg.is_error_frame:
-                    return msg
-        except can.CanError as e:
-            raise BackendError(f"{self.label}: receive failed: {e}") from None
+        while True:
+            # A partial line completes only with new bytes: the descriptor tells the truth.
+            left = max(0.0, deadline - time.perf_counter())
+            if fd is not None and not select.select([fd], [], [], left)[0]:
+                return None
+            try:
+                msg = self.bus.recv(0.0 if fd is not None else left)
+            except can.CanError as e:
+                raise BackendError(f"{self.label}: receive failed: {e}") from None
+            except ValueError:
+                # A line cut short (a signal landed mid-read) or corrupted on the wire: python-can's
+                # slcan raises on it. One lost frame; the watchdog judges the drive, not this.
+                self.garbled_frames += 1
+                continue
+            if msg is None:
+                if fd is None:
+                    return None
+                continue
+            if msg.arbitration_id == self.settings.id and not msg.is_error_frame:
+                return msg
 
     @abstractmethod
     def start(self, timeout_s: float) -> None:

@@ -1,0 +1,100 @@
+"""`rrsea-bench tune`: gains for a target bandwidth with stated margins, written and checked."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rrsea_bench.errors import ConfigError
+from rrsea_bench.params import CascadeGains, load_params
+from rrsea_bench.tuning import (
+    DEG,
+    Requirement,
+    operating_stiffness,
+    predicted_at,
+    stiffness_points,
+    tune,
+    tuned_params,
+    write_tuned,
+)
+
+ONE_INNER_LOOP = [CascadeGains(kpt=1.0, kit=1.0, kpv=0.2, kiv=4.0, velocity_filter_hz=450.0)]
+
+
+CLI = str(Path(sys.executable).with_name("rrsea-bench"))
+
+
+def rrsea(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([CLI, *args], capture_output=True, text=True, timeout=600)
+
+
+def test_scheduled_gains_meet_the_requirement_at_every_stiffness_and_load_back(tmp_path: Path) -> None:
+    params = load_params("high")
+    req = Requirement(16.0)
+    k = operating_stiffness(params, 10.0)
+    result = tune(params, "scheduled", req, k, inner=ONE_INNER_LOOP)
+    assert result.met, result.failures()
+    for f in result.figures:
+        assert f.stable and f.bandwidth_hz == pytest.approx(16.0, rel=0.01)
+        assert f.gain_margin_db >= 6.0 and f.phase_margin_deg >= 40.0 and f.peak_db <= 3.0
+    assert np.all(np.diff(result.kpt) < 0)  # a stiffer element needs less proportional gain
+
+    written = write_tuned(tuned_params(params, result), tmp_path / "tuned.toml")
+    back = load_params(written)
+    assert back.controller.kind == "scheduled"
+    s = back.controller.scheduled
+    assert s.stiffness_nm_per_deg[0] == pytest.approx(k[0] * DEG, rel=1e-4)
+    # The controller, reading the file, runs the loop the tuner designed.
+    mid = float(k[len(k) // 2])
+    assert predicted_at(back, mid).bandwidth_hz == pytest.approx(16.0, rel=0.02)
+    assert back.controller.tuning["scheduled"]["met"] is True
+
+
+def test_constant_gains_cannot_hold_a_bandwidth_over_the_high_configurations_range() -> None:
+    params = load_params("high")
+    k = operating_stiffness(params, 10.0)  # K_eq from 0.095 to 1.23 N·m/°
+    result = tune(params, "pi", Requirement(16.0), k, inner=ONE_INNER_LOOP)
+    assert not result.met
+    assert np.all(result.kpt == result.kpt[0])
+    failures = result.failures()
+    assert failures and all("N·m/°" in line for line in failures)
+    # Where the element is nearly linear, one set of gains is enough.
+    low = load_params("low")
+    assert tune(low, "pi", Requirement(16.0), operating_stiffness(low, 10.0), inner=ONE_INNER_LOOP).met
+
+
+def test_bad_requirements_and_ranges_are_refused() -> None:
+    with pytest.raises(ConfigError, match="--phase-margin must be positive"):
+        Requirement(10.0, phase_margin_deg=0.0)
+    with pytest.raises(ConfigError, match="not a range"):
+        stiffness_points(1.0 / DEG, 0.5 / DEG)
+
+
+def test_tune_command_writes_a_file_that_runs_and_says_what_the_simulator_measured(tmp_path: Path) -> None:
+    out = tmp_path / "low-pi.toml"
+    done = rrsea("tune", "--config", "low", "--controller", "pi", "--target-bandwidth", "14", "-o", str(out))
+    assert done.returncode == 0, done.stderr
+    assert "predicted" in done.stdout and "measured" in done.stdout
+    check = load_params(out).controller.tuning["pi"]["checked_on_sim"]
+    assert set(check) == {"low", "high"}
+    for level in check.values():
+        # Friction and hitch hysteresis cost the simulated unit some of the linear model's bandwidth.
+        assert 0.6 * level["predicted_hz"] < level["measured_hz"] < 1.1 * level["predicted_hz"]
+    assert (tmp_path / "low-pi" / "run.mcap").is_file()
+    ran = rrsea("run", "step", "--config", str(out), "--out", str(tmp_path / "step"))
+    assert ran.returncode == 0, ran.stderr
+
+
+def test_tune_command_writes_nothing_when_the_requirement_cannot_be_met(tmp_path: Path) -> None:
+    out = tmp_path / "never.toml"
+    done = rrsea("tune", "--config", "low", "--controller", "pi", "--target-bandwidth", "150",
+                 "--no-check", "-o", str(out))
+    assert done.returncode == 1
+    assert "not met" in done.stderr and "nothing written" in done.stderr
+    assert not out.exists()
+    bad = rrsea("tune", "--config", "low", "--gain-margin", "-3", "-o", str(out))
+    assert bad.returncode == 2 and "--gain-margin must be positive" in bad.stderr
