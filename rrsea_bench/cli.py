@@ -429,7 +429,8 @@ def tune(
         help="N·m/°: tune over this stiffness range instead (e.g. to cover several configurations)")] = None,
     output: Annotated[Path | None, typer.Option("-o", "--output", help="parameter file to write "
                                                 "(default runs/tune/<config>-<controller>.toml)")] = None,
-    check: Annotated[bool, typer.Option(help="run chirp_closed_loop on the simulator with the gains")] = True,
+    check: Annotated[bool, typer.Option(help="run chirp_closed_loop and step on the simulator with them")
+                     ] = True,
     force: Annotated[bool, typer.Option(help="write the file even if the requirement is not met")] = False,
 ) -> None:
     """Find torque-controller gains on the linearised loop for a target closed-loop bandwidth
@@ -466,12 +467,11 @@ def tune(
             raise typer.Exit(EXIT_FAIL)
     tuned = tuning.tuned_params(params, result)
     if check:
-        with console.status("checking on the simulator: chirp_closed_loop"):
+        with console.status("checking on the simulator: chirp_closed_loop, step"):
             checks = tuning.check_on_sim(tuned, output.with_suffix(""))
         for c in checks:
-            console.print(f"simulator, {c.level} torque (K_eq {c.stiffness_nm_per_deg:.3f} N·m/°): "
-                          f"bandwidth {c.measured_hz:.1f} Hz measured, {c.predicted_hz:.1f} Hz predicted; "
-                          f"peak {c.measured_peak_db:.1f} dB", highlight=False)
+            console.print(f"simulator: {c.name} {c.measured:.3g} measured, {c.predicted:.3g} predicted "
+                          f"(at K_eq {c.stiffness_nm_per_deg:.3f} N·m/°)", highlight=False)
         tuned = tuning.with_check(tuned, controller, checks)
     console.print(f"wrote {tuning.write_tuned(tuned, output)} (run it: rrsea-bench run PROTOCOL "
                   f"--config {output})", highlight=False)

@@ -234,24 +234,32 @@ def predicted_at(params: ActuatorParams, k: float) -> LoopFigures:
 
 @dataclass(frozen=True)
 class SimCheck:
-    """One bias level of the closed-loop chirp on the simulator, beside the linear prediction."""
+    """One figure of a simulator run beside what the linearised loop predicts for it."""
 
-    level: str
-    stiffness_nm_per_deg: float
-    predicted_hz: float
-    measured_hz: float
-    measured_peak_db: float
+    name: str                    # the run's metric: bandwidth_low_hz, overshoot_pct_6nm, ...
+    stiffness_nm_per_deg: float  # where the prediction is taken
+    predicted: float
+    measured: float
 
 
 def check_on_sim(params: ActuatorParams, out_dir: Path, seed: int = 0) -> list[SimCheck]:
-    """Run chirp_closed_loop on the simulator with `params` and compare each level's measured
-    bandwidth with what the linearised loop predicts at that level's stiffness."""
-    m = run_protocol(load_protocol("chirp_closed_loop"), params, "sim", out_dir, seed=seed).analysis.metrics
+    """Run chirp_closed_loop and step on the simulator with `params`; set each level's measured
+    bandwidth and overshoot beside the linearised loop's at that level's stiffness (a step from
+    rest crosses the stiffness on its way there, so the overshoot may come out higher)."""
+    model = SpringModel.from_params(params.spring)
+    chirp = run_protocol(load_protocol("chirp_closed_loop"), params, "sim", out_dir,
+                         seed=seed).analysis.metrics
     checks = []
     for level in ("low", "high"):
-        k_deg = m[f"stiffness_{level}_nm_per_deg"]
-        checks.append(SimCheck(level, k_deg, predicted_at(params, k_deg / DEG).bandwidth_hz,
-                               m[f"bandwidth_{level}_hz"], m[f"peak_db_{level}"]))
+        k_deg = chirp[f"stiffness_{level}_nm_per_deg"]
+        checks.append(SimCheck(f"bandwidth_{level}_hz", k_deg, predicted_at(params, k_deg / DEG).bandwidth_hz,
+                               chirp[f"bandwidth_{level}_hz"]))
+    step = run_protocol(load_protocol("step"), params, "sim", out_dir.with_name(f"{out_dir.name}-step"),
+                        seed=seed).analysis.metrics
+    for name, measured in step.items():
+        if name.startswith("overshoot_pct_") and name.endswith("nm"):
+            k = float(model.stiffness_nm_per_rad(model.deflection_rad(float(name[14:-2]))))
+            checks.append(SimCheck(name, k * DEG, predicted_at(params, k).overshoot_pct, measured))
     return checks
 
 
@@ -259,7 +267,7 @@ def with_check(params: ActuatorParams, kind: str, checks: list[SimCheck]) -> Act
     """`params` with the simulator check recorded beside the tuning report."""
     tuning = dict(params.controller.tuning)
     tuning[kind] = {**tuning.get(kind, {}),
-                    "checked_on_sim": {c.level: dataclasses.asdict(c) for c in checks}}
+                    "checked_on_sim": {c.name: dataclasses.asdict(c) for c in checks}}
     return dataclasses.replace(params, controller=dataclasses.replace(params.controller, tuning=tuning))
 
 

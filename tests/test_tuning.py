@@ -80,11 +80,14 @@ def test_tune_command_writes_a_file_that_runs_and_says_what_the_simulator_measur
     assert done.returncode == 0, done.stderr
     assert "predicted" in done.stdout and "measured" in done.stdout
     check = load_params(out).controller.tuning["pi"]["checked_on_sim"]
-    assert set(check) == {"low", "high"}
-    for level in check.values():
+    assert set(check) == {"bandwidth_low_hz", "bandwidth_high_hz", "overshoot_pct_2nm", "overshoot_pct_6nm"}
+    for name in ("bandwidth_low_hz", "bandwidth_high_hz"):
         # Friction and hitch hysteresis cost the simulated unit some of the linear model's bandwidth.
-        assert 0.6 * level["predicted_hz"] < level["measured_hz"] < 1.1 * level["predicted_hz"]
-    assert (tmp_path / "low-pi" / "run.mcap").is_file()
+        assert 0.6 * check[name]["predicted"] < check[name]["measured"] < 1.1 * check[name]["predicted"]
+    # The low configuration is nearly linear: its step overshoots as the model says, give or take.
+    step = check["overshoot_pct_6nm"]
+    assert step["measured"] == pytest.approx(step["predicted"], abs=10)
+    assert (tmp_path / "low-pi" / "run.mcap").is_file() and (tmp_path / "low-pi-step" / "run.mcap").is_file()
     ran = rrsea("run", "step", "--config", str(out), "--out", str(tmp_path / "step"))
     assert ran.returncode == 0, ran.stderr
 
