@@ -107,11 +107,8 @@ class ScheduledCascadePI(CascadePI):
                  model: SpringModel) -> None:
         lo, hi = model.torque_limits_nm()
         tau = np.linspace(lo, hi, self._TABLE_POINTS)
-        kpt, kit = schedule.outer_gains(model.stiffness_nm_per_rad(model.deflection_rad(tau)))
-        at_rest = int(np.argmin(np.abs(tau)))
-        gains = CascadeGains(kpt=float(kpt[at_rest]), kit=float(kit[at_rest]), kpv=schedule.kpv,
-                             kiv=schedule.kiv, velocity_filter_hz=schedule.velocity_filter_hz)
-        super().__init__(gains, loop_rate_hz, drive, model)
+        kpt, kit = schedule.outer_gains(model.stiffness_at_torque(tau))
+        super().__init__(schedule.gains_at(float(model.stiffness_at_torque(0.0))), loop_rate_hz, drive, model)
         self._log_kpt, self._log_kit = np.log(kpt).tolist(), np.log(kit).tolist()
         self._tau_lo, self._step = float(lo), float((hi - lo) / (self._TABLE_POINTS - 1))
         self._max_change = schedule.gain_rate_per_s * self.dt_s

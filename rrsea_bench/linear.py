@@ -23,11 +23,12 @@ from rrsea_bench.params import ActuatorParams, CascadeGains
 F_MIN_HZ = 0.1       # the low end of every grid: there |T| is the loop's DC gain
 GRID_POINTS = 2000   # dense enough to find a lightly damped resonance's peak
 MAX_GAIN_MARGIN = 100.0
+FRICTION_HZ = 1.0    # friction's reversals put most of their tracking error near the motion's rate
 
 
 @dataclass(frozen=True)
 class LoopFigures:
-    """What the linearised loop predicts at one stiffness and outer-loop gain scale."""
+    """What the linearised loop predicts at one stiffness."""
 
     stiffness_nm_per_rad: float
     stable: bool
@@ -35,8 +36,7 @@ class LoopFigures:
     peak_db: float              # resonant peak of τ_e / τ_d
     gain_margin_db: float       # every gain ×10^(GM/20) before the loop goes unstable; NaN if it is
     phase_margin_deg: float     # lag at the motor input before it does (worst crossover)
-    friction_gain: float        # torque error per N·m of friction at the inner plate, at friction_hz
-    friction_hz: float
+    friction_gain: float        # torque error per N·m of friction at the inner plate, at FRICTION_HZ
     overshoot_pct: float        # of τ_e after a step of τ_d
 
 
@@ -111,13 +111,7 @@ class LoopModel:
 
     def stable(self, k: float, scale: float = 1.0, loop_gain: float = 1.0) -> bool:
         """All closed-loop poles inside the unit circle, with every gain × loop_gain."""
-        return bool(np.max(np.abs(self.poles(k, scale, loop_gain))) < 1.0 - 1e-9)
-
-    def step_overshoot_pct(self, k: float, scale: float = 1.0, seconds: float = 1.0) -> float:
-        """Overshoot of τ_e after a step of τ_d, in % of the step (the loop being stable)."""
-        char, numerator = self._characteristic(k, scale)
-        y = signal.lfilter(numerator, char, np.ones(round(seconds / self.dt_s)))
-        return float(max(0.0, np.max(y) / y[-1] - 1.0) * 100.0)
+        return _stable(self._characteristic(k, scale, loop_gain)[0])
 
     def responses(self, k: float, f_hz: ArrayLike, scale: float = 1.0) -> Responses:
         """The loop's transfer functions at e^{jωT} for the frequencies f_hz."""
@@ -133,19 +127,20 @@ class LoopModel:
         return Responses(loop=loop, outer=velocity * torque_pi / (1.0 + velocity * differentiator),
                          closed=velocity * torque_pi / (1.0 + loop), friction=k * plant / (1.0 + loop))
 
-    def figures(self, k: float, scale: float = 1.0, friction_hz: float = 1.0) -> LoopFigures:
+    def figures(self, k: float, scale: float = 1.0) -> LoopFigures:
         f = self.grid_hz()
-        r = self.responses(k, f, scale)
-        friction = self.responses(k, friction_hz, scale).friction
-        db = 20.0 * np.log10(np.abs(r.closed) / np.abs(r.closed[0]))
-        stable = self.stable(k, scale)
+        r = self.responses(k, np.append(f, FRICTION_HZ), scale)
+        loop, closed = r.loop[:-1], r.closed[:-1]
+        db = 20.0 * np.log10(np.abs(closed) / np.abs(closed[0]))
+        char, numerator = self._characteristic(k, scale)
+        stable = _stable(char)
         return LoopFigures(
             stiffness_nm_per_rad=k, stable=stable,
             bandwidth_hz=log_crossing(f, db, -3.0), peak_db=float(np.max(db)),
-            gain_margin_db=_gain_margin_db(r.loop) if stable else math.nan,
-            phase_margin_deg=_phase_margin_deg(r.loop),
-            friction_gain=float(np.abs(friction)), friction_hz=friction_hz,
-            overshoot_pct=self.step_overshoot_pct(k, scale) if stable else math.nan)
+            gain_margin_db=_gain_margin_db(loop) if stable else math.nan,
+            phase_margin_deg=_phase_margin_deg(loop), friction_gain=float(np.abs(r.friction[-1])),
+            overshoot_pct=(_step_overshoot_pct(char, numerator, round(1.0 / self.dt_s)) if stable
+                           else math.nan))
 
     def bandwidth_scale(self, k: float, bandwidth_hz: float, lo: float, hi: float) -> float:
         """The least outer-loop scale in [lo, hi] at which τ_e / τ_d stays within 3 dB of its
@@ -168,6 +163,16 @@ class LoopModel:
             mid = math.sqrt(a * b)
             a, b = (a, mid) if reaches(np.array([mid]))[0] else (mid, b)
         return float(b)
+
+
+def _stable(char: NDArray[np.float64]) -> bool:
+    return bool(np.max(np.abs(np.roots(char))) < 1.0 - 1e-9)
+
+
+def _step_overshoot_pct(char: NDArray[np.float64], numerator: NDArray[np.float64], ticks: int) -> float:
+    """Overshoot of τ_e after a step of τ_d, in % of the step (the loop being stable)."""
+    y = signal.lfilter(numerator, char, np.ones(ticks))
+    return float(max(0.0, np.max(y) / y[-1] - 1.0) * 100.0)
 
 
 def _gain_margin_db(loop: NDArray[np.complex128]) -> float:

@@ -145,6 +145,10 @@ class SpringModel:
             beta = beta - (self.torque_nm(beta) - tau) / self.stiffness_nm_per_rad(beta)
         return beta
 
+    def stiffness_at_torque(self, torque_nm: ArrayLike) -> NDArray[np.float64]:
+        """K_eq where the element carries torque_nm: K_eq(β(τ))."""
+        return self.stiffness_nm_per_rad(self.deflection_rad(torque_nm))
+
     def _inverse_table(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         return self._table
 

@@ -116,6 +116,12 @@ class ScheduleParams:
         return (np.exp(np.interp(x, nodes, np.log(self.kpt))),
                 np.exp(np.interp(x, nodes, np.log(self.kit))))
 
+    def gains_at(self, stiffness_nm_per_rad: float) -> CascadeGains:
+        """The whole cascade this controller runs at one stiffness."""
+        kpt, kit = (float(v) for v in self.outer_gains(stiffness_nm_per_rad))
+        return CascadeGains(kpt=kpt, kit=kit, kpv=self.kpv, kiv=self.kiv,
+                            velocity_filter_hz=self.velocity_filter_hz)
+
 
 @dataclass(frozen=True, kw_only=True)
 class ControllerParams(CascadeGains):

@@ -37,7 +37,6 @@ INNER_FILTER_HZ = (150.0, 300.0, 450.0)
 OUTER_RATIOS = np.geomspace(20.0, 3000.0, 16)      # kit / kpt, 1/s: the outer PI's zero
 SCALE_RANGE = (1e-3, 1e3)                          # the outer gain searched, × (1, ratio)
 STIFFNESS_POINTS = 9
-FRICTION_HZ = 1.0     # friction's reversals put most of their tracking error near the motion's rate
 MARGIN_WEIGHT = 0.1   # once the bandwidth is met, how much more margin is still worth
 
 
@@ -68,7 +67,7 @@ def operating_stiffness(params: ActuatorParams, torque_nm: float, points: int = 
     model = SpringModel.from_params(params.spring)
     lo, hi = model.torque_limits_nm()
     tau = np.linspace(max(lo, -torque_nm), min(hi, torque_nm), 801)
-    k = model.stiffness_nm_per_rad(model.deflection_rad(tau))
+    k = model.stiffness_at_torque(tau)
     return stiffness_points(float(k.min()), float(k.max()), points)
 
 
@@ -85,7 +84,7 @@ def score(figures: list[LoopFigures], req: Requirement) -> float:
     for f in figures:
         if not f.stable:
             return -10.0
-        f_bw = f.bandwidth_hz if f.bandwidth_hz == f.bandwidth_hz else 0.5 / 1e-3  # never −3 dB
+        f_bw = f.bandwidth_hz if f.bandwidth_hz == f.bandwidth_hz else math.inf  # never −3 dB
         bw = min(bw, math.log(f_bw / req.bandwidth_hz))
         margin = min(margin, f.gain_margin_db / req.gain_margin_db - 1.0,
                      f.phase_margin_deg / req.phase_margin_deg - 1.0,
@@ -175,7 +174,7 @@ def _outer(params: ActuatorParams, inner: CascadeGains, req: Requirement, k: flo
 
 
 def _figures(params: ActuatorParams, inner: CascadeGains, kpt: float, kit: float, k: float) -> LoopFigures:
-    return LoopModel(params, dataclasses.replace(inner, kpt=kpt, kit=kit)).figures(k, 1.0, FRICTION_HZ)
+    return LoopModel(params, dataclasses.replace(inner, kpt=kpt, kit=kit)).figures(k)
 
 
 def _best_ratio(evaluate: Callable[[float], float]) -> float:
@@ -223,13 +222,7 @@ def _constant_outer(params: ActuatorParams, inner: CascadeGains, req: Requiremen
 def predicted_at(params: ActuatorParams, k: float) -> LoopFigures:
     """The linearised loop at stiffness k with the gains `params`' controller runs there."""
     c = params.controller
-    if c.kind == "scheduled":
-        s = c.scheduled
-        kpt, kit = (float(v[0]) for v in s.outer_gains([k]))
-        gains = CascadeGains(kpt=kpt, kit=kit, kpv=s.kpv, kiv=s.kiv, velocity_filter_hz=s.velocity_filter_hz)
-    else:
-        gains = c
-    return LoopModel(params, gains).figures(k, 1.0, FRICTION_HZ)
+    return LoopModel(params, c.scheduled.gains_at(k) if c.kind == "scheduled" else c).figures(k)
 
 
 @dataclass(frozen=True)
@@ -258,7 +251,8 @@ def check_on_sim(params: ActuatorParams, out_dir: Path, seed: int = 0) -> list[S
                         seed=seed).analysis.metrics
     for name, measured in step.items():
         if name.startswith("overshoot_pct_") and name.endswith("nm"):
-            k = float(model.stiffness_nm_per_rad(model.deflection_rad(float(name[14:-2]))))
+            level_nm = float(name.removeprefix("overshoot_pct_").removesuffix("nm"))
+            k = float(model.stiffness_at_torque(level_nm))
             checks.append(SimCheck(name, k * DEG, predicted_at(params, k).overshoot_pct, measured))
     return checks
 
