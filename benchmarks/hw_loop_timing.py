@@ -1,6 +1,7 @@
 """The real-time loop at 1 kHz against the device twins: how well it holds its rate.
 
     python benchmarks/hw_loop_timing.py [--seconds 60] [--motor innfos|mit] [--transport slcan|virtual]
+        [--without-shim]   # python-can's own slcan read, one byte a system call: the "before"
 
 slcan: the twins run in another process (`rrsea-bench twin`), reached over a pseudo-terminal,
 as real devices would be reached over a USB adapter. virtual: the twins run in this process.
@@ -20,6 +21,7 @@ from pathlib import Path
 
 from rrsea_bench.analysis import run_timing
 from rrsea_bench.errors import RunAborted
+from rrsea_bench.hw import slcan
 from rrsea_bench.params import ActuatorParams, load_params
 from rrsea_bench.protocol import Protocol, load_protocol
 from rrsea_bench.runlog import load_run
@@ -55,7 +57,11 @@ def main() -> None:
     parser.add_argument("--motor", choices=("innfos", "mit"), default="innfos")
     parser.add_argument("--transport", choices=("slcan", "virtual"), default="slcan")
     parser.add_argument("--out", type=Path, help="keep the run folder here")
+    parser.add_argument("--without-shim", action="store_true",
+                        help="read slcan with python-can's own code (rrsea_bench/hw/slcan.py says why not)")
     args = parser.parse_args()
+    if args.without_shim:
+        slcan.shim_needed = lambda version="": False  # type: ignore[assignment]
     params = load_params("high")
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
@@ -83,8 +89,9 @@ def main() -> None:
                 twin.write_bench(bench)
                 t, ended = timed_run(protocol, params, args.out or folder / "run", bench)
     ticks = int(t["ticks"])
-    print(f"{args.motor} over {args.transport}, {ticks} ticks at {params.controller.loop_rate_hz:.0f} Hz "
-          f"({ended})")
+    shim = "python-can's slcan read" if args.without_shim else "slcan read shim"
+    print(f"{args.motor} over {args.transport} ({shim}), {ticks} ticks at "
+          f"{params.controller.loop_rate_hz:.0f} Hz ({ended})")
     print(f"  tick lateness  median {t['lateness_median_us']:7.1f} µs   p99 {t['lateness_p99_us']:7.1f} µs"
           f"   max {t['lateness_max_us']:8.1f} µs")
     print(f"  tick work      median {t['busy_median_us']:7.1f} µs   p99 {t['busy_p99_us']:7.1f} µs")

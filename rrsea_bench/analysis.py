@@ -13,9 +13,11 @@ from numpy.typing import NDArray
 
 from rrsea_bench.config import from_table
 from rrsea_bench.errors import DataError
+from rrsea_bench.measurements import declared
 from rrsea_bench.metrics import (
     DEG,
     Limit,
+    TimingLimits,
     bandwidth_hz,
     collision_recovery,
     energy_flow,
@@ -34,6 +36,7 @@ from rrsea_bench.params import ActuatorParams, recorded_params
 from rrsea_bench.runlog import RunLog
 
 Analyzer = Callable[[RunLog, ActuatorParams], dict[str, float]]
+METRICS_SCHEMA = "rrsea-bench.metrics/2"  # 2: strict JSON, units, failures, not_finite
 
 
 def _quasi_static(log: RunLog, params: ActuatorParams) -> dict[str, float]:
@@ -127,6 +130,8 @@ def _steps(log: RunLog, params: ActuatorParams) -> dict[str, float]:
     metrics: dict[str, float] = {}
     for i, level in enumerate(exc["levels"]):
         s = log.samples[log.samples.phase == i + 1]
+        if len(s) < 10:
+            raise DataError(f"{log.path}: step {level:g} N·m holds {len(s)} samples: the run ended before it")
         up = s[s.t_s < s.t_s.iloc[0] + exc["hold_s"] - 1e-9]
         for key, value in step_response(up.t_s.to_numpy(), up.tau_model_nm.to_numpy(), level).items():
             metrics[f"{key}_{level:g}nm"] = value
@@ -136,7 +141,7 @@ def _steps(log: RunLog, params: ActuatorParams) -> dict[str, float]:
 
 
 def _collision(log: RunLog, params: ActuatorParams) -> dict[str, float]:
-    release = float(log.config["protocol"]["fixture_options"]["release_s"])
+    release = analysis_needs(log, "release_s")
     s = log.samples[log.samples.phase >= 1]
     desired = s.tau_desired_nm.to_numpy()
     error = s.tau_model_nm.to_numpy() - desired
@@ -154,10 +159,11 @@ def _energy(s: pd.DataFrame, params: ActuatorParams) -> dict[str, float]:
 def _interaction(log: RunLog, params: ActuatorParams) -> dict[str, float]:
     """pHRI: torque from the spring estimate at the measured deflection, as the paper measures
     it (the SEA principle); the torque sensor at the hand beside it as sensor_*."""
-    options = log.config["protocol"]["fixture_options"]
-    frequency = float(options["motion_frequency_hz"])
+    frequency = analysis_needs(log, "motion_frequency_hz")
     s = log.samples[log.samples.phase >= 1]
-    s = s[whole_periods(s.t_s.to_numpy(), frequency)]
+    if len(s) < 2 or not (s := s[whole_periods(s.t_s.to_numpy(), frequency)]).size:
+        raise DataError(f"{log.path}: interaction analysis needs two whole periods of the motion "
+                        f"at {frequency:g} Hz; the run is shorter")
     desired = float(np.nan_to_num(s.tau_desired_nm.to_numpy(), nan=0.0).mean())
     beta_d = float(SpringModel.from_params(params.spring).deflection_rad(desired))
     beta = s.deflection_rad.to_numpy()
@@ -169,6 +175,17 @@ def _interaction(log: RunLog, params: ActuatorParams) -> dict[str, float]:
     metrics["motion_frequency_hz"] = frequency
     metrics.update(_energy(log.samples, params))
     return metrics
+
+
+def analysis_needs(log: RunLog, key: str) -> float:
+    """What the analysis needs to know of the run: the protocol's [analysis] table, or (logs
+    recorded before it had one) the simulated fixture's options."""
+    protocol = log.config.get("protocol", {})
+    for table in (protocol.get("analysis_options", {}), protocol.get("fixture_options", {})):
+        if key in table:
+            return float(table[key])
+    raise DataError(f"{log.path}: the protocol names no 'analysis.{key}', which analysis "
+                    f"'{protocol.get('analysis')}' needs")
 
 
 def _excitation(log: RunLog) -> dict[str, Any]:
@@ -197,6 +214,7 @@ class Analysis:
     checks: dict[str, dict[str, Any]] = field(default_factory=dict)
     end_reason: str | None = None
     timing: dict[str, float] = field(default_factory=dict)  # real-time runs: how the loop kept time
+    excitation: dict[str, Any] = field(default_factory=dict)  # as recorded: names the levels
 
     @property
     def outcome(self) -> str:
@@ -204,10 +222,38 @@ class Analysis:
             return "ABORTED"
         return "PASS" if all(c["pass"] for c in self.checks.values()) else "FAIL"
 
+    def failures(self) -> list[str]:
+        """Why the run did not PASS, one phrase a reason."""
+        out = [] if self.end_reason == "completed" else [f"ended: {self.end_reason}"]
+        for name, c in self.checks.items():
+            if not c["pass"]:
+                bounds = " and ".join(b for b in (f"≥ {c['min']:g}" if c["min"] is not None else "",
+                                                  f"≤ {c['max']:g}" if c["max"] is not None else "") if b)
+                out.append(f"{name} = {c['value']:.4g}, not {bounds}")
+        return out
+
     def to_dict(self) -> dict[str, Any]:
-        return {"protocol": self.protocol, "analysis": self.analysis, "outcome": self.outcome,
-                "end_reason": self.end_reason, "metrics": self.metrics, "checks": self.checks,
-                **({"timing": self.timing} if self.timing else {})}
+        """metrics.json: strict JSON (a non-finite value is null, its reason in `not_finite`),
+        integers as integers, each metric's unit beside it in `units`."""
+        known = declared(self.analysis, self.excitation)
+        not_finite: dict[str, str] = {}
+
+        def clean(name: str, value: Any) -> Any:
+            m = known.get(name)
+            if isinstance(value, float) and not math.isfinite(value):
+                not_finite[name] = f"{value} (the data did not define it)"
+                return None
+            return int(value) if m is not None and m.integer and value == value else value
+
+        metrics = {k: clean(k, v) for k, v in self.metrics.items()}
+        timing = {k: clean(f"timing.{k}", v) for k, v in self.timing.items()}
+        checks = {k: {**c, "value": clean(k, c["value"])} for k, c in self.checks.items()}
+        units = {k: known[k].unit for k in self.metrics if k in known}
+        return {"schema": METRICS_SCHEMA, "protocol": self.protocol, "analysis": self.analysis,
+                "outcome": self.outcome, "end_reason": self.end_reason, "failures": self.failures(),
+                "metrics": metrics, "units": units, "checks": checks,
+                **({"timing": timing} if timing else {}),
+                **({"not_finite": not_finite} if not_finite else {})}
 
 
 def params_from_log(log: RunLog) -> ActuatorParams:
@@ -224,14 +270,28 @@ def analyze(log: RunLog) -> Analysis:
         raise DataError(f"{log.path}: no analysis named {name!r} (known: {', '.join(ANALYSES)})")
     params = params_from_log(log)
     metrics = ANALYSES[name](log, params)
+    excitation = log.config.get("excitation", {})
+    undeclared = set(metrics) - set(declared(name, excitation))
+    if undeclared:  # OpenHTF's rule: a measurement nobody declared is a bug, not a result
+        raise RuntimeError(f"analysis '{name}' reported undeclared metrics: {', '.join(sorted(undeclared))}")
+    source = f"{log.path} /sea/config"
+    bands = {metric: from_table(Limit, band, source, f"limits.{metric}")
+             for metric, band in protocol.get("limits", {}).items()}
+    timing = run_timing(log, params) if log.config.get("realtime") else {}
+    judged: dict[str, float] = dict(metrics)
+    if timing:
+        # A loop the machine held off measured something else than the protocol asked for: the
+        # bench's timing bounds are part of the verdict (the protocol's own take precedence).
+        judged.update({f"timing.{k}": float(v) for k, v in timing.items()})
+        settings = log.config.get("backend_settings", {}).get("timing_limits", {})
+        limits = from_table(TimingLimits, settings, source, "backend_settings.timing_limits")
+        bands = {**limits.bands(), **bands}
     checks = {}
-    for metric, band in protocol.get("limits", {}).items():
-        limit = from_table(Limit, band, f"{log.path} /sea/config", f"limits.{metric}")
-        value = metrics.get(metric, math.nan)
+    for metric, limit in bands.items():
+        value = judged.get(metric, math.nan)
         checks[metric] = {"value": value, "min": limit.min, "max": limit.max,
                           "pass": limit.passes(value)}
-    timing = run_timing(log, params) if log.config.get("realtime") else {}
-    return Analysis(protocol.get("name", "?"), name, metrics, checks, log.end_reason, timing)
+    return Analysis(protocol.get("name", "?"), name, metrics, checks, log.end_reason, timing, excitation)
 
 
 def run_timing(log: RunLog, params: ActuatorParams) -> dict[str, float]:
@@ -243,4 +303,9 @@ def run_timing(log: RunLog, params: ActuatorParams) -> dict[str, float]:
     end = [e for e in log.events if e.get("kind") == "end"]
     timing["dropped_samples"] = end[-1].get("dropped_samples", 0) if end else 0
     timing["skipped_ticks"] = end[-1].get("skipped_ticks", 0) if end else 0
+    ticks = len(s) + timing["skipped_ticks"] + timing["dropped_samples"]
+    timing["overrun_fraction"] = timing["overruns"] / ticks
+    timing["skipped_fraction"] = timing["skipped_ticks"] / ticks
+    t = s["t_s"].to_numpy()
+    timing["gap_max_ms"] = float(np.max(np.diff(t))) * 1e3 if t.size > 1 else 0.0
     return timing

@@ -27,6 +27,7 @@ from rrsea_bench.errors import DataError
 from rrsea_bench.metrics import DEG, rms, trusted
 from rrsea_bench.model import SpringModel
 from rrsea_bench.params import ActuatorParams, SpringParams, file_table, same_unit
+from rrsea_bench.runfolder import OutputError, write_atomic
 from rrsea_bench.runlog import RunLog
 
 # name: (SpringParams field or None for a nuisance parameter, scale that normalises the fit,
@@ -307,24 +308,34 @@ def data_from_log(log: RunLog) -> CalibrationData:
 
 
 def calibrated_params(result: FitResult, base: ActuatorParams, data: CalibrationData,
-                      name: str) -> dict[str, Any]:
-    """A full parameter file: the fitted spring, the fit's report, the same simulated unit."""
+                      name: str, unit: str = "") -> dict[str, Any]:
+    """A full parameter file: the fitted spring, the fit's report (and the unit's serial),
+    the same simulated unit."""
     table = file_table(same_unit(base, result.spring(base.spring)), name, f"fitted from {data.source}")
     table["calibration"] = {
         "source": data.source, "data_sha256": data.sha256,
         "fitted_utc": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
         "base": base.source, "base_configuration": base.configuration_name, **result.report(),
+        **({"unit": unit} if unit else {}),
     }
     return table
 
 
 def write_calibration(result: FitResult, base: ActuatorParams, data: CalibrationData,
-                      out: Path) -> list[Path]:
-    """Write the parameter file and, beside it, the fit's torque–deflection and residual plot."""
+                      out: Path, unit: str = "") -> list[Path]:
+    """Write the parameter file (the base file's comments kept) and, beside it, the fit's
+    torque–deflection and residual plot."""
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text("# Written by `rrsea-bench calib fit`; [calibration] says how.\n"
-                   + to_toml(calibrated_params(result, base, data, out.stem)))
-    return [out, plot_fit(result, base.spring, data, out.with_name(f"{out.stem}_fit.png"))]
+    source = Path(base.source) if base.source else None
+    comments = source.read_text() if source is not None and source.is_file() else ""
+    write_atomic(out, "# Written by `rrsea-bench calib fit`; [calibration] says how.\n"
+                 + to_toml(calibrated_params(result, base, data, out.stem, unit), comments), "-o")
+    return [out, plot_fit(result, base.spring, data, fit_plot_path(out))]
+
+
+def fit_plot_path(out: Path) -> Path:
+    """Where `calib fit -o OUT` puts its plot."""
+    return out.with_name(f"{out.stem}_fit.png")
 
 
 def plot_fit(result: FitResult, nominal: SpringParams, data: CalibrationData, path: Path) -> Path:
@@ -361,7 +372,11 @@ def plot_fit(result: FitResult, nominal: SpringParams, data: CalibrationData, pa
     ax_r.legend(fontsize=8)
     ax_r.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    try:
+        fig.savefig(path, dpi=120)
+    except OSError as e:
+        plt.close(fig)
+        raise OutputError(path, e, "-o") from None
     plt.close(fig)
     return path
 
@@ -474,6 +489,6 @@ def dynamics_params(result: DynamicsFit, base: ActuatorParams, source: str, name
 
 def write_dynamics(result: DynamicsFit, base: ActuatorParams, source: str, out: Path) -> Path:
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text("# Written by `rrsea-bench calib fit-dynamics`; [calibration.dynamics] says how.\n"
-                   + to_toml(dynamics_params(result, base, source, out.stem)))
+    write_atomic(out, "# Written by `rrsea-bench calib fit-dynamics`; [calibration.dynamics] says how.\n"
+                 + to_toml(dynamics_params(result, base, source, out.stem)), "-o")
     return out

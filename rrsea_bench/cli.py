@@ -2,16 +2,22 @@
 
 from __future__ import annotations
 
+import dataclasses
+import datetime as dt
 import importlib
 import json
 import math
+import signal
 import sys
+import tempfile
+import traceback
 from pathlib import Path
 from typing import Annotated, Any
 
 import rerun as rr
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
@@ -20,7 +26,7 @@ try:  # typer ≥ 0.22 carries its own copy of click
 except ImportError:  # pragma: no cover - older typer on click
     from click import exceptions as click_errors  # type: ignore[no-redef]
 
-from rrsea_bench import __version__, tuning
+from rrsea_bench import __version__, cli_design, cli_runs, tuning
 from rrsea_bench.analysis import analyze as analyze_log
 from rrsea_bench.analysis import params_from_log
 from rrsea_bench.calibration import (
@@ -28,19 +34,33 @@ from rrsea_bench.calibration import (
     data_from_log,
     fit,
     fit_dynamics,
+    fit_plot_path,
     write_calibration,
     write_dynamics,
 )
-from rrsea_bench.dashboard import Dashboard, Viewer, open_viewer
-from rrsea_bench.errors import BackendError, BenchError, RunAborted
+from rrsea_bench.catalog import record_run
+from rrsea_bench.dashboard import MODES, Dashboard, Viewer, open_viewer
+from rrsea_bench.errors import BackendError, BenchError, ConfigError, DataError, RunAborted
 from rrsea_bench.hal import available_backends, create_backend
+from rrsea_bench.junit import from_metrics, write_junit
 from rrsea_bench.model import SpringModel
 from rrsea_bench.params import builtin_configurations, load_params, with_controller
 from rrsea_bench.plots import plot_run
 from rrsea_bench.protocol import builtin_protocols, load_protocol
-from rrsea_bench.recording import STATE_FIELD_NAMES, Recorder
-from rrsea_bench.runlog import load_run, summarize
+from rrsea_bench.recording import Recorder
+from rrsea_bench.recovery import recover_log
+from rrsea_bench.runfolder import (
+    RunFolder,
+    check_writable_file,
+    output_path,
+    refuse_inputs,
+    same_file,
+    write_atomic,
+)
+from rrsea_bench.runlog import RunLog, iter_state_rows, load_run, read_log
 from rrsea_bench.runner import (
+    AnalysisError,
+    RunRecord,
     Terminated,
     backend_options,
     default_out_dir,
@@ -49,67 +69,170 @@ from rrsea_bench.runner import (
 )
 from rrsea_bench.suite import run_all
 
+TWIN_MARK = "written by `rrsea-bench twin`"
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Bench tests and data acquisition for rotary series elastic actuators.")
 console = Console()
 err_console = Console(stderr=True)
 
 EXIT_FAIL = 1      # the run completed, a metric is outside its limits
-EXIT_USAGE = 2     # bad input: nothing ran
-EXIT_ABORTED = 3   # the run stopped early; the log holds what happened
+EXIT_USAGE = 2     # bad input (nothing ran), or a log an analysis cannot run on
+EXIT_ABORTED = 3   # the run stopped after the drive was activated; the log holds what happened
+EXIT_BUG = 4       # an unexpected error: the traceback is in a file, its path printed
+
+# Where an unexpected error's traceback goes: the run folder once there is one.
+_crash_dir: Path | None = None
 
 
 def _fail(message: str, code: int = EXIT_USAGE) -> typer.Exit:
-    err_console.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
+    err_console.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
     return typer.Exit(code)
+
+
+def _warn(message: str) -> None:
+    err_console.print(f"[yellow]warning:[/] {escape(message)}", highlight=False, soft_wrap=True)
+
+
+def _read(path: Path, recover: bool) -> RunLog:
+    """A log read back, with one warning line where it was not whole."""
+    log = load_run(path, recover=recover)
+    if (warning := log.warning()) is not None:
+        _warn(warning)
+    return log
+
+
+def _text_input(given: str | Path | None, option: str) -> None:
+    """A file given as input must be a readable UTF-8 text file (not a folder, not binary)."""
+    if given is None:
+        return
+    path = Path(given)
+    if not (str(given).endswith(".toml") or path.exists()):
+        return  # a built-in name: its own loader says whether it knows it
+    if path.is_dir():
+        raise ConfigError(f"{option}: {path} is a folder, not a file")
+    if not path.exists():
+        return  # the loader names the missing file
+    try:
+        path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"{path}: not a UTF-8 text file (byte {e.start}); is it the right file?") from None
+    except OSError as e:
+        raise ConfigError(f"{option}: cannot read {path} ({e.strerror})") from None
 
 
 @app.command()
 def run(
     protocol: Annotated[str, typer.Argument(help="protocol name (see `protocols`) or a .toml file")],
     backend: Annotated[str, typer.Option(help="backend name: " + ", ".join(available_backends()))] = "sim",
-    config: Annotated[str, typer.Option(help="high | medium | low | a parameter .toml file")] = "high",
-    out: Annotated[Path | None, typer.Option(help="run folder (default runs/<protocol>-<time>)")] = None,
+    config: Annotated[str | None, typer.Option(help="high | medium | low | a parameter .toml file "
+                                                    "(default high)")] = None,
+    out: Annotated[str | None, typer.Option(help="run folder (default runs/<protocol>-<time>)")] = None,
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="an existing run in --out is moved aside "
+                                                                "to OUT.old-<time>")] = False,
     seed: Annotated[int, typer.Option(min=0, help="simulator seed")] = 0,
     bench: Annotated[Path | None, typer.Option(help="bench file (hardware backends)")] = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="no progress bar")] = False,
     controller: Annotated[str | None, typer.Option(help="pi | scheduled (default: the file's)")] = None,
     rerun: Annotated[str | None, typer.Option(help="live dashboard: spawn | serve | save")] = None,
-    rerun_file: Annotated[Path | None, typer.Option(help="with --rerun save (default RUN/run.rrd)")] = None,
+    rerun_file: Annotated[str | None, typer.Option(help="with --rerun save (default RUN/run.rrd)")] = None,
     serve_seconds: Annotated[float | None, typer.Option(help="with --rerun serve: keep serving this "
                                                         "long after the run (default: until Ctrl-C)")] = None,
+    unit: Annotated[str, typer.Option(help="serial number of the unit under test")] = "",
+    operator: Annotated[str, typer.Option(help="who runs the test")] = "",
+    station: Annotated[str, typer.Option(help="the bench (default: the bench file's name)")] = "",
+    note: Annotated[str, typer.Option(help="a note kept with the run")] = "",
+    catalog: Annotated[str | None, typer.Option(help="run catalogue: a file or postgresql://… URL "
+                                                     "(default catalog.sqlite beside the run folder; "
+                                                     "'none': none)")] = None,
+    junit: Annotated[Path | None, typer.Option(help="also write the verdict as JUnit XML here")] = None,
 ) -> None:
     """Run one protocol (or `all`) and write run.mcap, metrics.json and plots to the run folder."""
+    global _crash_dir
     if protocol == "all":
-        _run_all(backend, out, seed, quiet)
+        _run_all(backend, out, seed, quiet, overwrite, bench, config, controller)
         return
     viewer = None
+    folder: RunFolder | None = None
     try:
+        out_given = output_path(out, "--out")
+        rrd_given = output_path(rerun_file, "--rerun-file")
+        for given, option in ((protocol, "protocol"), (config, "--config"), (bench, "--bench")):
+            _text_input(given, option)
         proto = load_protocol(protocol)
-        params = with_controller(load_params(config), controller)
+        params = with_controller(load_params(config or "high"), controller)
+        out_dir = out_given or default_out_dir(proto.name)
+        inputs = [proto.path, Path(params.source) if params.source else None, bench]
+        for name in ("run.mcap", "metrics.json"):
+            refuse_inputs(out_dir / name, inputs, "--out", run_log_ok=True)
+        rrd = rrd_given or out_dir / "run.rrd"
+        if rerun is not None and rerun not in MODES:
+            raise ConfigError(f"--rerun: '{rerun}' is not one of: {', '.join(MODES)}")
+        if rerun is not None:
+            refuse_inputs(rrd, inputs, "--rerun-file")
+            if any(same_file(rrd, out_dir / name) for name in ("run.mcap", "metrics.json")):
+                raise ConfigError(f"--rerun-file: {rrd} is where the run writes its log or metrics")
+            if rrd_given is not None:
+                check_writable_file(rrd, "--rerun-file")
+        if junit is not None:
+            refuse_inputs(junit, [*inputs, out_dir / "run.mcap"], "--junit")
+            check_writable_file(junit, "--junit")
         drive = create_backend(backend, backend_options(proto, params, seed, bench))
-        out_dir = out or default_out_dir(proto.name)
+        record = RunRecord(unit, operator, station or drive.settings().get("bench", {}).get("name", ""), note)
+        if mismatch := record.mismatch(params):
+            _warn(mismatch)
+        folder = RunFolder(out_dir, overwrite=overwrite).open()
+        _crash_dir = out_dir
         dashboard = None
         if rerun is not None:
-            dashboard, viewer = _dashboard(rerun, rerun_file or out_dir / "run.rrd", proto.spec.analysis,
+            dashboard, viewer = _dashboard(rerun, rrd, proto.spec.analysis,
                                            SpringModel.from_params(params.spring))
         with Progress(TextColumn("[bold]{task.description}"), BarColumn(),
                       TextColumn("{task.percentage:>3.0f}%"), TimeRemainingColumn(),
                       console=err_console, disable=quiet, transient=True) as bar:
-            task = bar.add_task(f"{proto.name} · {params.configuration_name or params.name} · {backend}",
-                                total=1.0)
-            result = run_protocol(proto, params, drive, out_dir, dashboard=dashboard,
-                                  progress=lambda k, n: bar.update(task, completed=k / n))
+            label = f"{proto.name} · {params.configuration_name or params.name} · {backend}"
+            task = bar.add_task(escape(label), total=1.0)
+            result = run_protocol(proto, params, drive, out_dir, dashboard=dashboard, folder=folder,
+                                  progress=lambda k, n: bar.update(task, completed=k / n), record=record)
     except (KeyboardInterrupt, Terminated, BenchError) as e:
         if viewer:  # a served web viewer is a process of its own: never leave it behind
             viewer.close()
+        started = folder is not None and folder.started
+        if folder is not None:
+            folder.close()
+        if isinstance(e, AnalysisError):
+            raise _fail(str(e), EXIT_ABORTED) from None
         if isinstance(e, RunAborted):
             raise _fail(f"run aborted: {e}; log in {out_dir}/run.mcap", EXIT_ABORTED) from None
         if isinstance(e, BenchError):
-            raise _fail(str(e)) from None
+            raise _fail(str(e) + ("" if folder is None or started else
+                                  f" (nothing ran; the start-up log is in {out_dir}/run.mcap)")) from None
+        if not started:
+            raise _fail("interrupted before the run started; nothing ran", EXIT_ABORTED) from None
         raise _fail(f"interrupted; the drive was set to zero current and the log closed in "
                     f"{out_dir}/run.mcap", EXIT_ABORTED) from None
+    except BaseException:
+        if viewer:
+            viewer.close()
+        if folder is not None:
+            folder.close()
+        raise
+    folder.close()
+    if folder.moved_aside is not None:
+        console.print(escape(f"the run that was in {out_dir} is now in {folder.moved_aside}"),
+                      highlight=False, soft_wrap=True)
+    for warning in result.warnings:
+        _warn(warning)
+    if catalog != "none":
+        where = catalog if catalog is not None else result.out_dir.parent / "catalog.sqlite"
+        if warning := record_run(result.out_dir, where):
+            _warn(warning)
+    if junit is not None:
+        verdict = from_metrics(result.analysis.to_dict(), name=proto.name, time_s=result.wall_s,
+                               properties={**dataclasses.asdict(record), "log": str(result.mcap_path)})
+        write_junit([verdict], junit)
     _print_metrics(result.analysis.to_dict())
+    for failure in result.analysis.failures():
+        err_console.print(f"[red]not met:[/] {escape(failure)}", highlight=False, soft_wrap=True)
     timing = result.analysis.timing
     if timing:
         console.print(f"loop: lateness median {timing['lateness_median_us']:.0f} µs, p99 "
@@ -121,7 +244,8 @@ def run(
     else:
         took = (f"{result.sim_s:.1f} s simulated in {result.wall_s:.1f} s, "
                 f"{result.real_time_factor:.0f}x")
-    console.print(f"[bold]{result.analysis.outcome}[/]  {result.out_dir}  ({took})", highlight=False)
+    console.print(f"[bold]{result.analysis.outcome}[/]  {escape(str(result.out_dir))}  ({took})",
+                  highlight=False)
     if viewer:
         _keep_serving(viewer, serve_seconds)
     if result.analysis.outcome != "PASS":
@@ -137,8 +261,7 @@ def _dashboard(mode: str, rrd: Path, analysis: str,
     except BackendError as e:
         if mode != "spawn":
             raise
-        err_console.print(f"[yellow]warning:[/] {e}; running without a dashboard", highlight=False,
-                          soft_wrap=True)
+        _warn(f"{e}; running without a dashboard")
         return None, None
     if mode == "serve":
         err_console.print(f"dashboard: {viewer.address}", highlight=False, soft_wrap=True)
@@ -163,33 +286,71 @@ def _keep_serving(viewer: Viewer, seconds: float | None) -> None:
 def view(
     log: Annotated[Path, typer.Argument(help="a run.mcap file")],
     serve: Annotated[bool, typer.Option("--serve", help="serve a web viewer on 127.0.0.1")] = False,
-    save: Annotated[Path | None, typer.Option(help="write the dashboard to this .rrd file")] = None,
+    save: Annotated[str | None, typer.Option(help="write the dashboard to this .rrd file")] = None,
     serve_seconds: Annotated[float | None, typer.Option(help="with --serve: how long (default: "
                                                         "until Ctrl-C)")] = None,
+    recover: Annotated[bool, typer.Option("--recover", help="skip corrupt chunks")] = False,
 ) -> None:
     """The run's dashboard from its log; the layout follows the protocol it recorded."""
-    mode = "serve" if serve else "save" if save else "spawn"
     try:
-        run_log = load_run(log)
-        analysis = analyze_log(run_log)
+        save_path = output_path(save, "--save")
+        mode = "serve" if serve else "save" if save_path else "spawn"
+        if save_path is not None:
+            refuse_inputs(save_path, [log], "--save")
+            check_writable_file(save_path, "--save")
+        run_log = _read(log, recover)
+        analysis = _analysis(run_log)
         params = params_from_log(run_log)
         rec = rr.RecordingStream("rrsea_bench")
-        viewer = open_viewer(rec, mode, save)
+        try:
+            viewer = open_viewer(rec, mode, save_path)
+        except BackendError as e:
+            if mode != "spawn":
+                raise
+            raise BackendError("view: no display here; use --serve (a web viewer on 127.0.0.1) or "
+                               "--save FILE.rrd") from e
         if mode == "serve":
             err_console.print(f"dashboard: {viewer.address}", highlight=False, soft_wrap=True)
         dashboard = Dashboard(rec, analysis.analysis, SpringModel.from_params(params.spring))
-        columns = [run_log.samples[name].to_numpy() for name in STATE_FIELD_NAMES]
-        rows = list(zip(*columns, strict=True))
+        rows = list(iter_state_rows(run_log))
         for start in range(0, len(rows), Recorder.BATCH):
             dashboard.add(rows[start:start + Recorder.BATCH])
         finish_dashboard(dashboard, run_log, analysis)
     except BenchError as e:
         raise _fail(str(e)) from None
+    except OSError as e:
+        raise _fail(f"--save: cannot write {save} ({e.strerror})") from None
     _keep_serving(viewer, serve_seconds)
 
 
-def _run_all(backend: str, out: Path | None, seed: int, quiet: bool) -> None:
-    out_dir = out or default_out_dir("all")
+def _analysis(log: RunLog) -> Any:
+    """The log's analysis; one that cannot run on this log is a one-line DataError."""
+    if len(log.samples) == 0:
+        raise DataError(f"{log.path}: holds no samples (the run ended before its first tick: "
+                        f"{log.end_reason or 'no end recorded'})")
+    try:
+        return analyze_log(log)
+    except BenchError:
+        raise
+    except (ValueError, IndexError, KeyError, ZeroDivisionError, TypeError) as e:
+        why = f"ended: {log.end_reason}; " if log.end_reason not in (None, "completed") else ""
+        raise DataError(f"{log.path}: the analysis cannot run on this log ({why}{type(e).__name__}: {e})"
+                        ) from None
+
+
+def _run_all(backend: str, out: str | None, seed: int, quiet: bool, overwrite: bool,
+             bench: Path | None, config: str | None, controller: str | None) -> None:
+    global _crash_dir
+    try:
+        if config is not None:
+            raise ConfigError("run all: --config does not apply (the suite runs high, medium and low)")
+        if controller is not None:
+            raise ConfigError("run all: --controller does not apply (the suite runs pi and scheduled)")
+        _text_input(bench, "--bench")
+        out_dir = output_path(out, "--out") or default_out_dir("all")
+    except BenchError as e:
+        raise _fail(str(e)) from None
+    _crash_dir = out_dir
     try:
         with Progress(TextColumn("[bold]{task.description}"), BarColumn(),
                       TextColumn("{task.completed}/{task.total}"), TimeRemainingColumn(),
@@ -197,9 +358,10 @@ def _run_all(backend: str, out: Path | None, seed: int, quiet: bool) -> None:
             task = bar.add_task("suite", total=1)
 
             def progress(label: str, done: int, total: int) -> None:
-                bar.update(task, description=label, completed=done, total=total)
+                bar.update(task, description=escape(label), completed=done, total=total)
 
-            suite = run_all(out_dir, backend=backend, seed=seed, progress=progress)
+            suite = run_all(out_dir, backend=backend, seed=seed, progress=progress, bench_path=bench,
+                            overwrite=overwrite)
     except (KeyboardInterrupt, Terminated):
         raise _fail(f"interrupted; finished runs are in {out_dir}", EXIT_ABORTED) from None
     except RunAborted as e:
@@ -209,14 +371,16 @@ def _run_all(backend: str, out: Path | None, seed: int, quiet: bool) -> None:
     table = Table("paper's figure", "config", "paper", "ours", "ratio", box=None)
     for row in suite.comparison:
         ratio = f"{row['ratio']:.2f}" + (" [yellow]>2x[/]" if row["beyond_factor_2"] else "")
-        table.add_row(f"{row['protocol']}: {row['what']}", row["config"],
+        table.add_row(escape(f"{row['protocol']}: {row['what']}"), row["config"],
                       f"{row['paper']:g} {row['unit']}", f"{row['ours']:.3g} {row['unit']}", ratio)
     console.print(table)
     for t in suite.trends:
         mark = "[green]holds[/]" if t["holds"] else "[red]does not hold[/]"
-        console.print(f"{mark}: {t['claim']} ({t['evidence']})", highlight=False)
+        console.print(f"{mark}: {escape(t['claim'])} ({escape(t['evidence'])})", highlight=False)
+    for run in suite.not_passed():
+        err_console.print(f"[red]not PASS:[/] {escape(run)}", highlight=False, soft_wrap=True)
     verdict = "PASS" if suite.all_passed else "FAIL"
-    console.print(f"[bold]{verdict}[/]  {out_dir}/summary.md  ({suite.sim_s:.0f} s simulated)",
+    console.print(f"[bold]{verdict}[/]  {escape(str(out_dir))}/summary.md  ({suite.sim_s:.0f} s simulated)",
                   highlight=False)
     if not suite.all_passed:
         raise typer.Exit(EXIT_FAIL)
@@ -224,22 +388,32 @@ def _run_all(backend: str, out: Path | None, seed: int, quiet: bool) -> None:
 
 @app.command()
 def analyze(log: Annotated[Path, typer.Argument(help="a run.mcap file")],
-            out: Annotated[Path | None, typer.Option(help="where to write metrics.json "
-                                                     "(default: beside the log)")] = None,
-            plots: Annotated[bool, typer.Option(help="redraw the run's plots too")] = True) -> None:
+            out: Annotated[str | None, typer.Option(help="where to write metrics.json "
+                                                    "(default: beside the log)")] = None,
+            plots: Annotated[bool, typer.Option(help="redraw the run's plots too")] = True,
+            recover: Annotated[bool, typer.Option("--recover", help="skip corrupt chunks")] = False) -> None:
     """Recompute metrics.json (and the plots) of a run from its log alone."""
     try:
-        run_log = load_run(log)
-        analysis = analyze_log(run_log)
+        out_dir = output_path(out, "--out") or log.parent
+        if out_dir.exists() and not out_dir.is_dir():
+            raise ConfigError(f"--out: {out_dir} is a file, not a folder")
+        refuse_inputs(out_dir / "metrics.json", [log], "--out")
+        run_log = _read(log, recover)
+        analysis = _analysis(run_log)
+        try:
+            out_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise ConfigError(f"--out: cannot create {out_dir} ({e.strerror})") from None
+        write_atomic(out_dir / "metrics.json", json.dumps(analysis.to_dict(), indent=2) + "\n", "--out")
     except BenchError as e:
         raise _fail(str(e)) from None
-    out_dir = out or log.parent
-    out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "metrics.json").write_text(json.dumps(analysis.to_dict(), indent=2) + "\n")
     if plots:
-        plot_run(run_log, analysis, out_dir)
+        try:
+            plot_run(run_log, analysis, out_dir)
+        except OSError as e:
+            _warn(f"plots not written in {out_dir} ({e.strerror or e})")
     _print_metrics(analysis.to_dict())
-    console.print(f"[bold]{analysis.outcome}[/]  {out_dir / 'metrics.json'}", highlight=False)
+    console.print(f"[bold]{analysis.outcome}[/]  {escape(str(out_dir / 'metrics.json'))}", highlight=False)
     if analysis.outcome != "PASS":
         raise typer.Exit(EXIT_FAIL)
 
@@ -251,35 +425,58 @@ def protocols() -> None:
     for name in builtin_protocols():
         p = load_protocol(name)
         table.add_row(name, p.spec.fixture, p.spec.mode, f"{p.duration_s():.0f} s",
-                      p.spec.description)
+                      escape(p.spec.description))
     console.print(table)
     console.print(f"configurations: {', '.join(builtin_configurations())}; "
                   f"backends: {', '.join(available_backends())}", highlight=False)
 
 
 @app.command()
-def inspect(log: Annotated[Path, typer.Argument(help="a run.mcap file")]) -> None:
+def inspect(log: Annotated[Path, typer.Argument(help="a run.mcap file")],
+            recover: Annotated[bool, typer.Option("--recover", help="skip corrupt chunks")] = False) -> None:
     """Say what a run log holds."""
     try:
-        summary = summarize(log)
-        end = load_run(log).event("end")
+        run_log, summary = read_log(log, recover=recover)
     except BenchError as e:
         raise _fail(str(e)) from None
-    console.print(f"[bold]{log}[/]  {summary.messages} messages over {summary.duration_s:.3f} s, "
-                  f"{summary.chunks} chunks", highlight=False)
+    if (warning := run_log.warning()) is not None:
+        _warn(warning)
+    end = run_log.event("end")
+    console.print(f"[bold]{escape(str(log))}[/]  {summary.messages} messages over "
+                  f"{summary.duration_s:.3f} s, {summary.chunks} chunks", highlight=False)
     table = Table("topic", "encoding", "schema", "messages", box=None)
     for topic, encoding, schema, count in summary.channels:
-        table.add_row(topic, encoding, schema, str(count))
+        table.add_row(escape(topic), escape(encoding), escape(schema), str(count))
     console.print(table)
     for name, data in summary.metadata.items():
         shown = ", ".join(f"{k}={v}" for k, v in list(data.items())[:12])
-        console.print(f"[bold]metadata {name}[/]: {shown}" + (" …" if len(data) > 12 else ""),
+        console.print(f"[bold]metadata {escape(name)}[/]: {escape(shown)}" + (" …" if len(data) > 12 else ""),
                       highlight=False)
     for name, size in summary.attachments:
-        console.print(f"attachment {name} ({size} bytes)", highlight=False)
+        console.print(f"attachment {escape(name)} ({size} bytes)", highlight=False)
     if end:
-        console.print(f"ended: {end.get('reason')} after {end.get('samples')} samples "
-                      f"({end.get('dropped_samples', 0)} dropped)", highlight=False)
+        console.print(escape(f"ended: {end.get('reason')} after {end.get('samples')} samples "
+                             f"({end.get('dropped_samples', 0)} dropped)"), highlight=False)
+    elif run_log.damage is not None:
+        console.print("ended: no end recorded (the log was cut short)", highlight=False)
+
+
+@app.command("recover")
+def recover_cmd(log: Annotated[Path, typer.Argument(help="a damaged or unfinished run.mcap")],
+                output: Annotated[str, typer.Option("-o", "--output", help="the repaired copy to write")],
+                ) -> None:
+    """Write a finished, indexed copy of a log cut short or with corrupt chunks."""
+    try:
+        out = output_path(output, "-o")
+        assert out is not None
+        if out.exists():
+            raise ConfigError(f"-o: {out} exists; recover writes a new file and overwrites none")
+        refuse_inputs(out, [log], "-o")
+        check_writable_file(out, "-o")
+        _, samples, note = recover_log(log, out)
+    except BenchError as e:
+        raise _fail(str(e)) from None
+    console.print(f"wrote {escape(str(out))}: {samples} samples; {escape(note)}", highlight=False)
 
 
 def _print_metrics(result: dict[str, object]) -> None:
@@ -303,12 +500,15 @@ def _print_metrics(result: dict[str, object]) -> None:
 
 calib_app = typer.Typer(no_args_is_help=True, help="Fit the actuator model to measured data.")
 app.add_typer(calib_app, name="calib")
+app.add_typer(cli_runs.app, name="runs")
+app.command()(cli_design.design)
+app.command()(cli_design.sweep)
 
 
 @calib_app.command("fit")
 def calib_fit(
     data: Annotated[Path, typer.Argument(help="a quasi-static run.mcap, or a CSV file with --format csv")],
-    output: Annotated[Path, typer.Option("-o", "--output", help="parameter file to write")],
+    output: Annotated[str, typer.Option("-o", "--output", help="parameter file to write")],
     fmt: Annotated[str, typer.Option("--format", help="mcap | csv")] = "mcap",
     config: Annotated[str, typer.Option(help="CSV: nominal parameters, high | medium | low | FILE")] = "high",
     time_column: Annotated[str, typer.Option(help="CSV: time column (s)")] = "t_s",
@@ -316,13 +516,17 @@ def calib_fit(
     outer_column: Annotated[str, typer.Option(help="CSV: outer plate angle column")] = "outer",
     torque_column: Annotated[str, typer.Option(help="CSV: torque column (N·m)")] = "torque_nm",
     counts_per_rev: Annotated[int | None, typer.Option(min=2, help="CSV: angles are encoder counts")] = None,
+    recover: Annotated[bool, typer.Option("--recover", help="skip corrupt chunks of the log")] = False,
+    unit: Annotated[str | None, typer.Option(help="the unit's serial (default: the log's --unit)")] = None,
 ) -> None:
     """Fit the spring model (stiffness, pre-tension, offset, encoder zero, sensor bias, hysteresis)."""
     try:
+        out = _calib_output(output, [data, Path(config)])
         if fmt == "mcap":
-            log = load_run(data)
+            log = _read(data, recover)
             measured = data_from_log(log)
             base = params_from_log(log)
+            unit = unit if unit is not None else log.metadata.get("record", {}).get("unit", "")
         elif fmt == "csv":
             base = load_params(config)
             measured = data_from_csv(data, time=time_column, inner=inner_column, outer=outer_column,
@@ -330,7 +534,7 @@ def calib_fit(
         else:
             raise _fail(f"--format: '{fmt}' is not one of: mcap, csv")
         result = fit(measured, base.spring)
-        written = write_calibration(result, base, measured, output)
+        written = write_calibration(result, base, measured, out, unit or "")
     except BenchError as e:
         raise _fail(str(e)) from None
     table = Table("parameter", "nominal", "fitted", "± 95 %", "", box=None)
@@ -339,7 +543,7 @@ def calib_fit(
         table.add_row(name, f"{result.nominal[name]:.6g}", f"{value:.6g}", f"{result.ci95[name]:.3g}", held)
     console.print(table)
     for warning in result.warnings:
-        err_console.print(f"[yellow]warning:[/] {warning}", highlight=False)
+        _warn(warning)
     report = result.report()
     console.print(f"RMS error {result.rms_before_nm:.3f} → {result.rms_after_nm:.3f} N·m "
                   f"({report['rms_before_pct_peak']:.2f} → {report['rms_after_pct_peak']:.2f} % of peak), "
@@ -347,19 +551,31 @@ def calib_fit(
                   + ", ".join(str(p) for p in written), highlight=False)
 
 
+def _calib_output(output: str, inputs: list[Path | None]) -> Path:
+    """-o of a fit: a writable file that is none of the inputs, nor a run log; its plot neither."""
+    out = output_path(output, "-o")
+    assert out is not None
+    for path in (out, fit_plot_path(out)):
+        refuse_inputs(path, inputs, "-o")
+    check_writable_file(out, "-o")
+    return out
+
+
 @calib_app.command("fit-dynamics")
 def calib_fit_dynamics(
     log: Annotated[Path, typer.Argument(help="an open-loop chirp run.mcap (chirp_open_loop)")],
-    output: Annotated[Path, typer.Option("-o", "--output", help="parameter file to write")],
+    output: Annotated[str, typer.Option("-o", "--output", help="parameter file to write")],
     config: Annotated[str | None, typer.Option(help="parameters whose spring to use (default: the log's); "
                                                     "a calib fit file is best")] = None,
+    recover: Annotated[bool, typer.Option("--recover", help="skip corrupt chunks of the log")] = False,
 ) -> None:
     """Fit inertia, viscous and Coulomb friction, torque constant and delay to an open-loop chirp."""
     try:
-        run_log = load_run(log)
+        out = _calib_output(output, [log, Path(config) if config else None])
+        run_log = _read(log, recover)
         base = load_params(config) if config else params_from_log(run_log)
         result = fit_dynamics(run_log, base)
-        written = write_dynamics(result, base, str(log), output)
+        written = write_dynamics(result, base, str(log), out)
     except BenchError as e:
         raise _fail(str(e)) from None
     table = Table("parameter", "nominal", "fitted", "± 95 %", box=None)
@@ -372,7 +588,7 @@ def calib_fit_dynamics(
 
 @app.command()
 def twin(
-    write_bench: Annotated[Path, typer.Option(help="write the bench file that reaches the twins here")],
+    write_bench: Annotated[str, typer.Option(help="write the bench file that reaches the twins here")],
     motor: Annotated[str, typer.Option(help="innfos | mit")] = "innfos",
     config: Annotated[str, typer.Option(help="high | medium | low | a parameter .toml file")] = "high",
     protocol: Annotated[str | None, typer.Option(help="take the fixture from this protocol "
@@ -392,6 +608,13 @@ def twin(
     if motor not in ("innfos", "mit"):
         raise _fail(f"--motor: unknown motor '{motor}' (innfos, mit)")
     try:
+        bench_file = output_path(write_bench, "--write-bench")
+        assert bench_file is not None
+        refuse_inputs(bench_file, [Path(config), Path(protocol) if protocol else None], "--write-bench")
+        if bench_file.is_file() and TWIN_MARK not in bench_file.read_text(errors="replace")[:400]:
+            raise ConfigError(f"--write-bench: {bench_file} exists and is not a twin's bench file; the twin "
+                              f"removes its file when it stops")
+        check_writable_file(bench_file, "--write-bench")
         params = load_params(config)
         fixture, options = "locked", {}
         if protocol is not None:
@@ -403,12 +626,15 @@ def twin(
             console.print(f"twin up: {m.protocol} drive on {m.interface} {m.channel}, encoders "
                           f"{bench.encoders.inner.port} {bench.encoders.outer.port}"
                           + (f", Net F/T 127.0.0.1:{bench.torque_sensor.port}" if bench.torque_sensor else "")
-                          + f"; bench file {write_bench}. Ctrl-C stops it.", highlight=False, soft_wrap=True)
+                          + escape(f"; bench file {bench_file}. Ctrl-C stops it."), highlight=False,
+                          soft_wrap=True)
 
-        twins.serve(params, write_bench, motor=motor, fixture=fixture, fixture_options=options, seed=seed,
+        twins.serve(params, bench_file, motor=motor, fixture=fixture, fixture_options=options, seed=seed,
                     faults=twins.faults_from(fault, fault_after), torque_sensor=torque_sensor, on_ready=ready)
     except BenchError as e:
         raise _fail(str(e)) from None
+    except OSError as e:
+        raise _fail(f"--write-bench: cannot write {write_bench} ({e.strerror})") from None
 
 
 @app.command()
@@ -486,7 +712,8 @@ def version() -> None:
 
 
 def main() -> None:
-    """Entry point: every usage or input error is one line on stderr and exit code 2."""
+    """Entry point: every error is one line on stderr and its exit code (see EXIT_*)."""
+    signal.signal(signal.SIGTERM, _terminated)  # outside a run too: one line and exit 3, not -15
     try:
         code = app(standalone_mode=False)
     except click_errors.NoArgsIsHelpError as e:
@@ -494,15 +721,41 @@ def main() -> None:
         sys.exit(EXIT_USAGE)
     except click_errors.UsageError as e:
         hint = f" (see '{e.ctx.command_path} --help')" if e.ctx else ""
-        err_console.print(f"[bold red]error:[/] {e.format_message()}{hint}", highlight=False,
+        err_console.print(f"[bold red]error:[/] {escape(e.format_message() + hint)}", highlight=False,
                           soft_wrap=True)
         sys.exit(EXIT_USAGE)
-    except typer.Abort:
+    except (typer.Abort, KeyboardInterrupt, Terminated):
+        err_console.print("[bold red]error:[/] interrupted", highlight=False)
         sys.exit(EXIT_ABORTED)
     except BenchError as e:  # anything a command did not catch itself
-        err_console.print(f"[bold red]error:[/] {e}", highlight=False, soft_wrap=True)
+        err_console.print(f"[bold red]error:[/] {escape(str(e))}", highlight=False, soft_wrap=True)
         sys.exit(EXIT_USAGE)
+    except Exception as e:
+        where = _write_traceback(e)
+        first = f"unexpected {type(e).__name__}: {e}".splitlines()[0]
+        err_console.print(f"[bold red]error:[/] {escape(first)} (a bug; the traceback is in {escape(where)})",
+                          highlight=False, soft_wrap=True)
+        sys.exit(EXIT_BUG)
     sys.exit(code if isinstance(code, int) else 0)
+
+
+def _terminated(signum: int, frame: object) -> None:
+    raise Terminated("SIGTERM")
+
+
+def _write_traceback(e: BaseException) -> str:
+    """The traceback in a file: the run folder if there is one, else the temporary folder."""
+    stamp = dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    text = f"rrsea-bench {__version__}: {' '.join(sys.argv)}\n" + "".join(traceback.format_exception(e))
+    for folder in ([_crash_dir] if _crash_dir is not None and _crash_dir.is_dir() else []) + [
+            Path(tempfile.gettempdir())]:
+        path = folder / f"traceback-{stamp}.txt"
+        try:
+            path.write_text(text)
+            return str(path)
+        except OSError:
+            continue
+    return "nowhere (no writable folder)"
 
 
 if __name__ == "__main__":

@@ -1,19 +1,24 @@
 """Strict loading of TOML tables into dataclasses.
 
-Every dataclass field may carry `metadata={"range": (lo, hi)}` (inclusive) or
-`metadata={"choices": (...)}`. Unknown keys, missing fields, wrong types and
-out-of-range values raise ConfigError naming the file and the dotted key.
+Every dataclass field may carry `metadata={"range": (lo, hi)}` (inclusive),
+`metadata={"choices": (...)}` or, for a list, `metadata={"min_items": n}`. Unknown keys,
+missing fields, wrong types, non-finite numbers (TOML allows nan and inf) and out-of-range
+values raise ConfigError naming the file and the dotted key.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 import types
 import typing
+from collections.abc import MutableMapping
 from importlib import resources
 from pathlib import Path
 from typing import Any, TypeVar
+
+import tomlkit
 
 from rrsea_bench.errors import ConfigError
 
@@ -41,13 +46,15 @@ def read_toml(path: Path) -> dict[str, Any]:
 
 
 def field(default: Any = dataclasses.MISSING, *, range: tuple[float, float] | None = None,
-          choices: tuple[Any, ...] | None = None, doc: str = "") -> Any:
-    """A dataclass field with a validated range or set of choices."""
+          choices: tuple[Any, ...] | None = None, min_items: int | None = None, doc: str = "") -> Any:
+    """A dataclass field with a validated range, set of choices or least list length."""
     meta: dict[str, Any] = {"doc": doc}
     if range is not None:
         meta["range"] = range
     if choices is not None:
         meta["choices"] = choices
+    if min_items is not None:
+        meta["min_items"] = min_items
     if isinstance(default, list | dict):
         return dataclasses.field(default_factory=lambda: type(default)(default), metadata=meta)
     return dataclasses.field(default=default, metadata=meta)
@@ -102,6 +109,9 @@ def _convert(hint: Any, value: Any, source: str, key: str, meta: Any) -> Any:
     if origin in (list, tuple):
         if not isinstance(value, list | tuple):
             raise ConfigError(f"{source}: '{key}' must be a list")
+        if len(value) < meta.get("min_items", 0):
+            raise ConfigError(f"{source}: '{key}' must hold at least {meta['min_items']} "
+                              f"item{'s' if meta['min_items'] > 1 else ''}, got {len(value)}")
         item = args[0] if args else Any
         items = [_convert(item, v, source, f"{key}[{i}]", meta) for i, v in enumerate(value)]
         return tuple(items) if origin is tuple else items
@@ -109,6 +119,8 @@ def _convert(hint: Any, value: Any, source: str, key: str, meta: Any) -> Any:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(f"{source}: '{key}' must be a number, got {value!r}")
         value = float(value)
+        if not math.isfinite(value):
+            raise ConfigError(f"{source}: '{key}' = {value} must be a finite number")
     elif hint is int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise ConfigError(f"{source}: '{key}' must be an integer, got {value!r}")
@@ -130,37 +142,33 @@ def _check_limits(value: Any, source: str, key: str, meta: Any) -> None:
         raise ConfigError(f"{source}: '{key}' = {value!r} is not one of: {options}")
 
 
-def to_toml(table: dict[str, Any]) -> str:
-    """Write nested dicts of numbers, strings, booleans and lists as TOML (what tomllib reads)."""
-    lines: list[str] = []
-    _emit(table, [], lines)
-    return "\n".join(lines).lstrip("\n") + "\n"
+def to_toml(table: dict[str, Any], base: str = "") -> str:
+    """Nested dicts of numbers, strings, booleans and lists as TOML, by tomlkit (so any string
+    and any key is written as TOML allows). Given `base`, the text of the file `table` was made
+    from, that file's comments and layout stay on every key the two share."""
+    doc = tomlkit.parse(base) if base else tomlkit.document()
+    _merge(doc, _plain(table))
+    return tomlkit.dumps(doc)
 
 
-def _emit(table: dict[str, Any], path: list[str], lines: list[str]) -> None:
-    scalars = {k: v for k, v in table.items() if not isinstance(v, dict) and v is not None}
-    tables = {k: v for k, v in table.items() if isinstance(v, dict)}
-    if path and (scalars or not tables):
-        lines += ["", f"[{'.'.join(path)}]"]
-    lines += [f"{_key(k)} = {_value(v)}" for k, v in scalars.items()]
-    for k, v in tables.items():
-        _emit(v, [*path, _key(k)], lines)
+def _merge(doc: MutableMapping[str, Any], table: dict[str, Any]) -> None:
+    for key in [k for k in doc if k not in table]:
+        del doc[key]
+    for key, value in table.items():
+        if isinstance(value, dict) and isinstance(doc.get(key), dict):
+            _merge(doc[key], value)
+        elif doc.get(key) != value or type(doc.get(key)) is not type(value):
+            doc[key] = value
 
 
-def _key(k: str) -> str:
-    return k if k.replace("_", "").replace("-", "").isalnum() else f'"{k}"'
-
-
-def _value(v: Any) -> str:
-    if hasattr(v, "item") and getattr(v, "shape", None) == ():  # a numpy scalar: its Python value
+def _plain(v: Any) -> Any:
+    """Python values TOML can hold: numpy scalars unwrapped, tuples as lists, None left out."""
+    if hasattr(v, "item") and getattr(v, "shape", None) == ():
         v = v.item()
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int | float):
-        return repr(float(v)) if isinstance(v, float) else str(v)
+    if isinstance(v, dict):
+        return {str(k): _plain(x) for k, x in v.items() if x is not None}
     if isinstance(v, list | tuple):
-        return "[" + ", ".join(_value(x) for x in v) + "]"
-    if not isinstance(v, str):  # a table in a list, say: never written as its repr
-        raise TypeError(f"to_toml: cannot write {type(v).__name__} {v!r}")
-    escaped = v.replace("\\", "\\\\").replace('"', '\\"')
-    return f'"{escaped}"'
+        return [_plain(x) for x in v]
+    if isinstance(v, bool | int | float | str):
+        return v
+    raise TypeError(f"to_toml: cannot write {type(v).__name__} {v!r}")

@@ -13,6 +13,10 @@ class DataError(BenchError):
     """Recorded or imported data cannot be used for what was asked."""
 
 
+class DiskFull(DataError):
+    """The disk filled while writing; what was written before is intact."""
+
+
 class BackendError(BenchError):
     """A backend cannot be found, configured, or refuses a command."""
 

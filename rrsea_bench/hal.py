@@ -3,6 +3,8 @@
 Lifecycle (after ros2_control): configure (devices open, read allowed) → activate (drive
 enabled) → read/write every tick → deactivate (zero current, drive disabled) → close.
 `with backend:` configures and activates, and always deactivates and closes.
+Every backend is supervised the same way here: its safety limits and following watchdog are
+checked on each read, and a non-finite command never reaches its `_write`.
 """
 
 from __future__ import annotations
@@ -14,11 +16,15 @@ from dataclasses import dataclass, field
 from importlib.metadata import entry_points
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from rrsea_bench.clock import Clock, RealTimeClock
-from rrsea_bench.errors import BackendError
+from rrsea_bench.errors import BackendError, RunAborted
 from rrsea_bench.params import ActuatorParams
+
+if TYPE_CHECKING:  # safety.py builds on State and Command
+    from rrsea_bench.model import SpringModel
+    from rrsea_bench.safety import FollowingWatchdog, SafetyLimits
 
 ENTRY_POINT_GROUP = "rrsea_bench.backends"
 
@@ -75,6 +81,14 @@ class Command:
 ZERO_CURRENT = Command(DriveMode.CURRENT, current_a=0.0)
 
 
+def non_finite_field(command: Command) -> str:
+    """The name of a NaN or infinite field of the command, else '' (one sum a tick)."""
+    if math.isfinite(command.current_a + command.velocity_rad_s + command.position_rad):
+        return ""
+    return next(name for name in ("current_a", "velocity_rad_s", "position_rad")
+                if not math.isfinite(getattr(command, name)))
+
+
 @dataclass
 class BackendOptions:
     """What the core tells a backend when creating it."""
@@ -102,8 +116,14 @@ class Backend(ABC):
     def __init__(self, options: BackendOptions) -> None:
         self.options = options
         self.lifecycle = Lifecycle.UNCONFIGURED
-        self.last_command: Command | None = None
-        self.fault_detail = ""  # what the latest fault flags mean, named by device
+        self.last_command: Command | None = None  # what was really sent (clamped), not what was asked
+        self.fault_detail = ""  # what the first fault means, named by device or limit
+        self.faulted = False    # a fault was seen: the safe stop goes to zero at once, no ramp
+        self.fault_at_s = math.nan  # State.t_s when the first fault was seen
+        # Set by a backend from its settings; supervised on every read and write.
+        self.safety: SafetyLimits | None = None
+        self.safety_model: SpringModel | None = None  # the model the torque limit is judged by
+        self.following: FollowingWatchdog | None = None
 
     # -- lifecycle, enforced here; backends implement the _on_* hooks ---------------------
 
@@ -113,20 +133,70 @@ class Backend(ABC):
         self.lifecycle = Lifecycle.INACTIVE
 
     def activate(self) -> None:
+        """Enable the drive. If that fails part way (enabled, then a device silent), the drive
+        is deactivated before the error goes on: whatever was enabled is undone."""
         self._require(Lifecycle.INACTIVE, "activate")
-        self._on_activate()
         self.lifecycle = Lifecycle.ACTIVE
+        try:
+            self._on_activate()
+        except BaseException:
+            self.deactivate()
+            raise
 
     def read(self) -> State:
+        """The sensors now; while active, with LIMIT set if a safety limit or the following
+        watchdog is tripped (and fault_detail saying which)."""
         if self.lifecycle not in (Lifecycle.INACTIVE, Lifecycle.ACTIVE):
             raise BackendError(f"{self.name}: read while {self.lifecycle.value}")
-        return self._read()
+        state = self._read()
+        if state.faults:
+            self.note_fault(state.t_s, self.fault_detail)
+        elif self.lifecycle is Lifecycle.ACTIVE:
+            problem = self._supervise(state)
+            if problem:
+                state.faults |= Fault.LIMIT
+                self.note_fault(state.t_s, problem)
+        return state
 
-    def write(self, command: Command) -> None:
+    def write(self, command: Command) -> Command:
+        """Send a command; returns what was sent (the current clamped to the safety limit).
+        A non-finite value is a fault: nothing is sent and the run aborts to zero current."""
         if self.lifecycle is not Lifecycle.ACTIVE:
             raise BackendError(f"{self.name}: command refused while {self.lifecycle.value}")
+        bad = non_finite_field(command)
+        if bad:
+            detail = (f"{self.name}: {command.mode.name.lower()} command with {bad} = "
+                      f"{getattr(command, bad)} refused")
+            self.note_fault(math.nan, detail)
+            raise RunAborted(f"{detail}; the drive was set to zero current")
+        safety = self.safety
+        if safety is not None and command.mode == DriveMode.CURRENT:
+            clamped = safety.clamp_current(command.current_a)
+            if clamped != command.current_a:
+                command = Command(DriveMode.CURRENT, current_a=clamped)
         self._write(command)
         self.last_command = command
+        return command
+
+    def note_fault(self, t_s: float, detail: str) -> None:
+        """Remember the first fault: when, and what it was."""
+        if not self.faulted:
+            self.faulted = True
+            self.fault_detail = detail
+            self.fault_at_s = t_s
+
+    def settings(self) -> dict[str, Any]:
+        """What this backend was set up with, recorded with the run (a bench file, say)."""
+        return {}
+
+    def _supervise(self, state: State) -> str:
+        if self.safety is not None and self.safety_model is not None:
+            problem = self.safety.violation(state, self.safety_model.torque_at(state.deflection_rad))
+            if problem:
+                return f"safety limit: {problem}"
+        if self.following is not None:
+            return self.following.check(self.last_command, state)
+        return ""
 
     def deactivate(self) -> None:
         """Zero current, drive disabled. Safe to call in any state."""

@@ -86,8 +86,8 @@ class ControlLoop:
                 detail = f": {backend.fault_detail}" if backend.fault_detail else ""
                 raise RunAborted(f"device fault at t = {t:.3f} s: {Fault(state.faults)!r}{detail}")
             setpoint = float(values[k])
-            command = commander.command(mode, setpoint, state)
-            backend.write(command)
+            # What the backend really sent (clamped to its limits) is what the log holds.
+            command = backend.write(commander.command(mode, setpoint, state))
             busy = clock.now() - t0 - t
             # In STATE_FIELD_NAMES order: one tuple a tick is all the loop pays for the log.
             recorder.state((

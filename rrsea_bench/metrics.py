@@ -58,6 +58,9 @@ def quasi_static(deflection_rad: ArrayLike, sensor_torque_nm: ArrayLike,
     beta, tau = beta[ok], tau[ok]
     if beta.size < 10 * bins:
         raise DataError(f"quasi-static analysis: {beta.size} usable samples, need {10 * bins}")
+    if np.ptp(beta) < 1e-3 * DEG * bins:  # fewer than one encoder count a bin
+        raise DataError(f"quasi-static analysis: the deflection spans {np.ptp(beta) / DEG:.4f}° only "
+                        "(a drive that did not follow, or encoders that do not count)")
     error = tau - model.torque_nm(beta)
     peak = float(np.max(np.abs(tau)))
     b_mid, t_mid = binned_mean(beta, tau, bins)
@@ -115,6 +118,8 @@ def tracking(t: ArrayLike, desired: ArrayLike, measured: ArrayLike, frequency_hz
              amplitude: float) -> dict[str, float]:
     """Sine tracking: RMS error over whole periods after the first, max error, gain, phase."""
     t, d, y = (np.asarray(a, dtype=float) for a in (t, desired, measured))
+    if t.size < 2:
+        raise DataError("tracking analysis: less than two whole periods recorded")
     keep = whole_periods(t, frequency_hz)
     if keep.sum() < 10:
         raise DataError("tracking analysis: less than two whole periods recorded")
@@ -286,6 +291,26 @@ def interaction(torque_nm: ArrayLike, deflection_rad: ArrayLike, desired_torque_
         "rms_deflection_error_deg": rms(beta) / DEG,
         "max_abs_deflection_error_deg": float(np.max(np.abs(beta)) / DEG),
     }
+
+
+@dataclass(frozen=True, kw_only=True)
+class TimingLimits:
+    """How well a real-time loop must keep time for its run to PASS (a bench file's [timing];
+    a protocol's [limits] may bound the same figures as "timing.<figure>")."""
+
+    max_overrun_fraction: float = field(0.01, range=(0.0, 1.0), doc="ticks whose work ran past the next "
+                                                                   "tick's deadline")
+    max_skipped_fraction: float = field(0.005, range=(0.0, 1.0), doc="ticks skipped after the loop was "
+                                                                    "held off")
+    max_lateness_p99_us: float = field(1000.0, range=(1.0, 1e7), doc="99th percentile of tick lateness")
+    max_gap_ms: float = field(20.0, range=(0.1, 1e5), doc="the longest time between two recorded ticks")
+
+    def bands(self) -> dict[str, Limit]:
+        """Each bound as a limit on the figure of `loop_timing` it bounds."""
+        return {"timing.overrun_fraction": Limit(max=self.max_overrun_fraction),
+                "timing.skipped_fraction": Limit(max=self.max_skipped_fraction),
+                "timing.lateness_p99_us": Limit(max=self.max_lateness_p99_us),
+                "timing.gap_max_ms": Limit(max=self.max_gap_ms)}
 
 
 def loop_timing(lateness_s: ArrayLike, busy_s: ArrayLike, dt_s: float) -> dict[str, float]:

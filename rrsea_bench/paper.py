@@ -1,4 +1,4 @@
-"""What the paper reports (SPEC.md §2), to set beside our figures. Data, not code."""
+"""What the paper reports (its §IV; docs/model.md), to set beside our figures. Data, not code."""
 
 from __future__ import annotations
 

@@ -187,6 +187,21 @@ class SimParams:
 
 
 @dataclass(frozen=True, kw_only=True)
+class SafetyParams:
+    """The simulated bench's safety limits, as a bench file's [limits] sets them for hardware:
+    a protocol that would abort on the bench aborts on `sim` too, with the same reason."""
+
+    current_a: float = field(35.0, range=(0.01, 200.0), doc="motor current, commanded (clamped) and measured")
+    torque_nm: float = field(32.0, range=(0.01, 500.0), doc="spring torque at the measured deflection")
+    deflection_fraction: float = field(1.0, range=(0.1, 1.0),
+                                       doc="of the working space: 1 = no spring past its extension limit")
+    velocity_rad_s: float = field(120.0, range=(0.01, 1000.0), doc="motor side")
+    following_error_deg: float = field(5.0, range=(0.01, 360.0),
+                                       doc="position / velocity modes: how far off the setpoint, motor side")
+    following_time_ms: float = field(300.0, range=(1.0, 60_000.0), doc="... for how long: a safe stop")
+
+
+@dataclass(frozen=True, kw_only=True)
 class ConfigurationOverride:
     """A named configuration: the spring fields it changes."""
 
@@ -207,10 +222,23 @@ class ActuatorParams:
     drive: DriveParams = field()
     controller: ControllerParams = field()
     sim: SimParams = field()
+    safety: SafetyParams = field(SafetyParams())
     configurations: dict[str, ConfigurationOverride] = field({})
     calibration: dict[str, Any] = field({}, doc="how a fitted file was fitted (written by calib fit)")
     source: str = field("", doc="the file these came from, set by the loader")
     configuration_name: str = field("", doc="the named configuration applied, if any")
+
+    def __post_init__(self) -> None:
+        d, c = self.drive, self.controller
+        if d.reflected_inertia_kg_m2 <= 1e-9:
+            raise ConfigError("drive.structure_inertia_kg_m2 + belt_ratio² · drive.motor_inertia_kg_m2 = "
+                              f"{d.reflected_inertia_kg_m2:g} kg·m²: an actuator has inertia")
+        nyquist = 0.5 * c.loop_rate_hz
+        for key, hz in (("controller.velocity_filter_hz", c.velocity_filter_hz),
+                        ("controller.scheduled.velocity_filter_hz", c.scheduled.velocity_filter_hz)):
+            if hz >= nyquist:
+                raise ConfigError(f"'{key}' = {hz:g} Hz is not below the loop's Nyquist frequency "
+                                  f"({nyquist:g} Hz at controller.loop_rate_hz = {c.loop_rate_hz:g})")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

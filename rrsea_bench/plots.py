@@ -6,11 +6,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import matplotlib
-
-matplotlib.use("Agg")  # files only; never needs a display
-import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.figure import Figure  # drawn on its own Agg canvas: no global backend
 
 from rrsea_bench.analysis import Analysis, params_from_log, trusted_responses
 from rrsea_bench.metrics import DEG
@@ -35,8 +32,9 @@ def quasi_static(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path]:
     step = max(1, beta.size // 4000)
     m = analysis.metrics
 
-    fig, (ax, ax_err) = plt.subplots(2, 1, figsize=(7.5, 7), sharex=True,
-                                     gridspec_kw={"height_ratios": [3, 1]})
+    fig = Figure(figsize=(7.5, 7))
+    ax, ax_err = fig.subplots(2, 1, sharex=True,
+                               gridspec_kw={"height_ratios": [3, 1]})
     ax.plot(beta[::step] / DEG, tau[::step], ".", ms=2, color="tab:blue", alpha=0.5,
             label="torque sensor")
     ax.plot(grid / DEG, model.torque_nm(grid), "k--", lw=1.5, label="nominal model τ_e(β)")
@@ -64,16 +62,16 @@ def phase_deg(h: np.ndarray) -> np.ndarray:
     return 90.0 - np.mod(90.0 - np.degrees(np.angle(h)), 360.0)
 
 
-def save_figure(fig: Any, path: Path, dpi: int = 120) -> Path:
+def save_figure(fig: Figure, path: Path, dpi: int = 120) -> Path:
     fig.tight_layout()
     fig.savefig(path, dpi=dpi)
-    plt.close(fig)
     return path
 
 
 def bode(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path]:
     """Magnitude and phase per torque level, coherent and excited frequencies only."""
-    fig, (ax_m, ax_p) = plt.subplots(2, 1, figsize=(7.5, 7), sharex=True)
+    fig = Figure(figsize=(7.5, 7))
+    ax_m, ax_p = fig.subplots(2, 1, sharex=True)
     for name, f, h in trusted_responses(log, params_from_log(log)):
         g0 = analysis.metrics.get(f"low_frequency_gain_{name}", 1.0)
         bw = analysis.metrics.get(f"bandwidth_{name}_hz", float("nan"))
@@ -97,8 +95,9 @@ def time_traces(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path]:
     """Desired, spring-estimated and sensor torque, the error, and the angles over the run."""
     s = log.samples
     t = s.t_s.to_numpy()
-    fig, (ax, ax_e, ax_a) = plt.subplots(3, 1, figsize=(8, 8), sharex=True,
-                                         gridspec_kw={"height_ratios": [3, 1.4, 1.4]})
+    fig = Figure(figsize=(8, 8))
+    ax, ax_e, ax_a = fig.subplots(3, 1, sharex=True,
+                               gridspec_kw={"height_ratios": [3, 1.4, 1.4]})
     desired = s.tau_desired_nm.to_numpy()
     if np.isfinite(desired).any():
         ax.plot(t, desired, "k--", lw=1.2, label="desired τ_d")

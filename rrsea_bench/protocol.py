@@ -9,6 +9,7 @@ configuration (clipped to `working_space_fraction` of the element's deflection l
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,6 +21,7 @@ from numpy.typing import NDArray
 from rrsea_bench.config import data_dir, field, from_table, read_toml
 from rrsea_bench.control import SetpointMode
 from rrsea_bench.errors import ConfigError
+from rrsea_bench.measurements import ANALYSIS_NEEDS, declared
 from rrsea_bench.metrics import Limit
 
 MODES = {"off": SetpointMode.OFF, "torque": SetpointMode.TORQUE,
@@ -118,7 +120,7 @@ class Steps(Excitation):
     """From 0 to each level and back, holding each for hold_s: one phase a level."""
 
     kind: ClassVar[str] = "steps"
-    levels: list[float] = field(doc="step heights")
+    levels: list[float] = field(min_items=1, doc="step heights")
     hold_s: float = field(range=(0.01, 1e4))
 
     @property
@@ -150,8 +152,18 @@ class Chirp(Excitation):
     period_s: float = field(range=(0.1, 1e3))
     periods: int = field(5, range=(2, 1000))
     amplitude: float = field(range=(-1e3, 1e3))
-    biases: list[float] = field([0.0])
+    biases: list[float] = field([0.0], min_items=1)
     lead_s: float = field(1.0, range=(0.0, 100.0))
+
+    def __post_init__(self) -> None:
+        # A logarithmic sweep needs two distinct frequencies, and a period long enough to hold
+        # a cycle of f0; f1 past the loop's Nyquist frequency is checked against the rate in use.
+        if not self.f1_hz > self.f0_hz:
+            raise ConfigError(f"'excitation.f1_hz' = {self.f1_hz:g} must be above 'excitation.f0_hz' = "
+                              f"{self.f0_hz:g}")
+        if self.f0_hz * self.period_s < 1.0:
+            raise ConfigError(f"'excitation.period_s' = {self.period_s:g} s does not hold one cycle "
+                              f"of 'excitation.f0_hz' = {self.f0_hz:g}")
 
     @property
     def phase_names(self) -> tuple[str, ...]:  # type: ignore[override]
@@ -204,9 +216,16 @@ class ProtocolFile:
     mode: str = field(choices=tuple(MODES))
     settle_s: float = field(0.5, range=(0.0, 600.0))
     working_space_fraction: float = field(0.9, range=(0.05, 1.0))
-    analysis: str = field()
+    analysis: str = field(doc="the analysis' name; in a table, `kind`")
+    analysis_options: dict[str, float] = field({}, doc="what the analysis needs to know of the run, "
+                                                       "from the [analysis] table")
     excitation: dict[str, Any] = field()
     limits: dict[str, Limit] = field({})
+
+    def __post_init__(self) -> None:
+        for name, limit in self.limits.items():
+            if limit.min is not None and limit.max is not None and limit.min > limit.max:
+                raise ConfigError(f"'limits.{name}': min = {limit.min:g} is above max = {limit.max:g}")
 
 
 @dataclass(frozen=True)
@@ -259,11 +278,53 @@ def load_protocol(name_or_path: str | Path) -> Protocol:
             known = ", ".join(builtin_protocols())
             raise ConfigError(f"unknown protocol '{name_or_path}' (built in: {known}; or a .toml file)")
     source = str(path)
-    spec = from_table(ProtocolFile, read_toml(path), source)
+    spec = from_table(ProtocolFile, _analysis_table(read_toml(path), source), source)
     table = dict(spec.excitation)
     kind = table.pop("kind", None)
     if kind not in EXCITATIONS:
         raise ConfigError(f"{source}: 'excitation.kind' = {kind!r} is not one of: "
                           f"{', '.join(EXCITATIONS)}")
     excitation = from_table(EXCITATIONS[kind], table, source, "excitation")
+    _check_limits_are_declared(spec, excitation, source)
+    for need in ANALYSIS_NEEDS.get(spec.analysis, {}):
+        if need not in spec.analysis_options and need not in spec.fixture_options:
+            raise ConfigError(f"{source}: analysis '{spec.analysis}' needs 'analysis.{need}' "
+                              f"(write analysis = {{ kind = \"{spec.analysis}\", {need} = ... }})")
     return Protocol(spec, excitation, path)
+
+
+def _analysis_table(table: dict[str, Any], source: str) -> dict[str, Any]:
+    """`analysis = "name"`, or an [analysis] table: `kind` and what that analysis needs (the
+    same on a hardware log as on the simulator's: a release time, a motion frequency)."""
+    analysis = table.get("analysis")
+    if not isinstance(analysis, dict):
+        return table
+    options = dict(analysis)
+    kind = options.pop("kind", None)
+    if not isinstance(kind, str):
+        raise ConfigError(f"{source}: 'analysis.kind' must name the analysis (a string)")
+    needs = ANALYSIS_NEEDS.get(kind, {})
+    for key, value in options.items():
+        if key not in needs:
+            known = ", ".join(needs) or "nothing"
+            raise ConfigError(f"{source}: unknown key 'analysis.{key}' (analysis '{kind}' takes: {known})")
+        lo, hi = needs[key]
+        if isinstance(value, bool) or not isinstance(value, int | float) or not lo <= value <= hi:
+            raise ConfigError(f"{source}: 'analysis.{key}' = {value!r} must be a number in [{lo:g}, {hi:g}]")
+    return {**table, "analysis": kind, "analysis_options": {k: float(v) for k, v in options.items()}}
+
+
+def _check_limits_are_declared(spec: ProtocolFile, excitation: Excitation, source: str) -> None:
+    """Every [limits] key names a metric the analysis reports, and one a limit makes sense on."""
+    known = declared(spec.analysis, excitation.describe())
+    for name in spec.limits:
+        m = known.get(name)
+        if m is None:
+            close = difflib.get_close_matches(name, list(known), n=3)
+            hint = f"did you mean {' or '.join(repr(c) for c in close)}?" if close else (
+                f"'{spec.analysis}' reports: {', '.join(k for k in known if not k.startswith('timing.'))}")
+            raise ConfigError(f"{source}: 'limits.{name}' is not a metric of analysis '{spec.analysis}' "
+                              f"({hint})")
+        if not m.limitable:
+            raise ConfigError(f"{source}: 'limits.{name}' describes the run ({m.doc}); a limit on it "
+                              "would judge the protocol, not the actuator")

@@ -8,11 +8,14 @@ The file is flushed periodically and finished on every exit path, so it is never
 from __future__ import annotations
 
 import contextlib
+import errno
+import fcntl
 import json
 import os
 import pickle
 import queue
 import select
+import signal
 import subprocess
 import sys
 import threading
@@ -23,9 +26,10 @@ from typing import IO, Any
 
 from google.protobuf import descriptor_pb2, descriptor_pool
 from google.protobuf.message_factory import GetMessageClass
+from mcap.records import Channel, Schema
 from mcap.writer import CompressionType, Writer
 
-from rrsea_bench.errors import DataError
+from rrsea_bench.errors import DataError, DiskFull
 
 STATE_TOPIC = "/sea/state"
 EVENTS_TOPIC = "/sea/events"
@@ -76,19 +80,31 @@ def _state_message_class() -> Any:
 SeaState, _SCHEMA_BYTES = _state_message_class()
 
 
+# The ids the writer below always gives (schemas and channels in registration order): a
+# reader whose copy of the first chunk was lost can still decode the rest.
+KNOWN_SCHEMAS = {1: Schema(id=1, name=SCHEMA_NAME, encoding="protobuf", data=_SCHEMA_BYTES),
+                 2: Schema(id=2, name="rrsea.Event", encoding="jsonschema", data=b'{"type": "object"}')}
+KNOWN_CHANNELS = {1: Channel(id=1, topic=STATE_TOPIC, message_encoding="protobuf", schema_id=1, metadata={}),
+                  2: Channel(id=2, topic=EVENTS_TOPIC, message_encoding="json", schema_id=2, metadata={}),
+                  3: Channel(id=3, topic=CONFIG_TOPIC, message_encoding="json", schema_id=2, metadata={})}
+# A chunk is ended and fsync'ed once it spans this much sample time or wall time, so a crash
+# or power cut costs at most this much of what reached the writer (the README's bound).
+FLUSH_EVERY_S = 0.2
+
+
 class McapSink:
     """Writes one run's MCAP file in the calling process."""
 
     def __init__(self, path: Path, *, metadata: dict[str, dict[str, str]],
                  attachments: dict[str, tuple[str, bytes]], config: dict[str, Any],
-                 start_ns: int, flush_every_s: float = 0.5) -> None:
+                 start_ns: int, flush_every_s: float = FLUSH_EVERY_S) -> None:
         self._stream: IO[bytes] = open(path, "wb")  # noqa: SIM115 - closed in finish()
         w = self._writer = Writer(self._stream, compression=CompressionType.ZSTD)
         w.start(profile="", library="rrsea-bench")
         self.start_ns = start_ns
         schema = w.register_schema(SCHEMA_NAME, "protobuf", _SCHEMA_BYTES)
-        self._state_channel = w.register_channel(STATE_TOPIC, "protobuf", schema)
         json_schema = w.register_schema("rrsea.Event", "jsonschema", b'{"type": "object"}')
+        self._state_channel = w.register_channel(STATE_TOPIC, "protobuf", schema)
         self._events_channel = w.register_channel(EVENTS_TOPIC, "json", json_schema)
         self._config_channel = w.register_channel(CONFIG_TOPIC, "json", json_schema)
         for name, data in metadata.items():
@@ -96,24 +112,41 @@ class McapSink:
         for name, (media_type, data) in attachments.items():
             w.add_attachment(start_ns, start_ns, name, media_type, data)
         self.json(self._config_channel, 0.0, config)
+        self.samples = 0
+        self.last_tick = -1
         self.last_t_s = 0.0
         self._flush_every_s = flush_every_s
-        self._next_flush = time.monotonic() + flush_every_s
+        self.flush()  # the first chunk: schemas, channels and config only, on disk at once
 
     def rows(self, rows: list[tuple[Any, ...]]) -> None:
-        """Samples as tuples in STATE_FIELD_NAMES order; field 0 is the tick, 1 the time."""
+        """Samples as tuples in STATE_FIELD_NAMES order; field 0 is the tick, 1 the time.
+        A tick already written (a batch handed over twice) is skipped."""
         add, channel, start_ns = self._writer.add_message, self._state_channel, self.start_ns
         for row in rows:
+            if row[0] <= self.last_tick:
+                continue
             log_time = start_ns + round(row[1] * 1e9)
             data = SeaState(**dict(zip(STATE_FIELD_NAMES, row, strict=True))).SerializeToString()
             add(channel, log_time, data, log_time, sequence=row[0])
-        if rows:
-            self.last_t_s = rows[-1][1]
+            self.last_tick = row[0]
+            self.last_t_s = row[1]
+            self.samples += 1
+            if self.last_t_s >= self._flushed_t_s + self._flush_every_s:
+                self.flush()
         if time.monotonic() >= self._next_flush:
-            self._writer.flush()
-            self._next_flush = time.monotonic() + self._flush_every_s
+            self.flush()
+
+    def flush(self) -> None:
+        """End the chunk in progress and put it on the disk (a chunk without messages is not
+        written, so an idle writer costs nothing)."""
+        self._writer.flush()
+        os.fsync(self._stream.fileno())
+        self._flushed_t_s = self.last_t_s
+        self._next_flush = time.monotonic() + self._flush_every_s
 
     def event(self, payload: dict[str, Any]) -> None:
+        if payload.get("kind") == "end":
+            payload = {**payload, "samples": self.samples}  # what is in the file, counted here
         self.json(self._events_channel, payload["t_s"], payload)
 
     def json(self, channel: int, t_s: float, payload: dict[str, Any]) -> None:
@@ -124,7 +157,14 @@ class McapSink:
     def finish(self) -> None:
         try:
             self._writer.finish()
+            self._stream.flush()
+            os.fsync(self._stream.fileno())
         finally:
+            self._stream.close()
+
+    def abandon(self) -> None:
+        """Close the file as it is (after a write failed): the reader recovers its chunks."""
+        with contextlib.suppress(OSError):
             self._stream.close()
 
 
@@ -132,32 +172,60 @@ def writer_main() -> None:
     """Body of the writer process: unpickle items from stdin into the MCAP file until EOF.
 
     The first item holds the sink's arguments. EOF without a "close" item means the run's
-    process died: the file is still finished, with that as its end.
+    process died: the file is still finished, with that as its end. A failure is one line
+    on stdout ("error: ...") and a non-zero exit, never a traceback.
     """
     # Below the control loop: where the two share a core, the loop should get it first.
     with contextlib.suppress(OSError):
         os.nice(10)
+    # The run's process decides when to stop; a signal meant for it must not end the writer.
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_IGN)
+    out = sys.stdout.buffer
     stream = sys.stdin.buffer
     path, sink_args = pickle.load(stream)
-    sink = McapSink(path, **sink_args)
-    sys.stdout.buffer.write(b"ready\n")
-    sys.stdout.buffer.flush()
+    try:
+        sink = McapSink(path, **sink_args)
+    except OSError as e:
+        _writer_failed(out, path, e)
+    out.write(b"ready\n")
+    out.flush()
     try:
         while True:
             try:
                 kind, payload = pickle.load(stream)
-            except EOFError:
+            except (EOFError, pickle.UnpicklingError):  # the run died, perhaps mid-batch
                 sink.event({"kind": "end", "t_s": sink.last_t_s,
                             "reason": "recorder lost the run's process (killed?)"})
-                return
+                break
             if kind == "rows":
                 sink.rows(payload)
             elif kind == "event":
                 sink.event(payload)
             elif kind == "close":
-                return
-    finally:
+                break
         sink.finish()
+    except BaseException as e:
+        sink.abandon()
+        _writer_failed(out, path, e)
+
+
+def _writer_failed(out: IO[bytes], path: Path, e: BaseException) -> None:
+    if isinstance(e, OSError) and e.errno in (errno.ENOSPC, errno.EDQUOT):
+        line = f"disk full: {path}: {e.strerror}; the log holds every sample up to the failure"
+        code = WRITER_DISK_FULL
+    elif isinstance(e, OSError):
+        line, code = f"{path}: cannot write ({e.strerror})", WRITER_FAILED
+    else:
+        line, code = f"{path}: the recorder process failed ({type(e).__name__}: {e})", WRITER_FAILED
+    with contextlib.suppress(OSError):
+        out.write(f"error: {line}\n".encode())
+        out.flush()
+    os._exit(code)
+
+
+WRITER_FAILED = 4
+WRITER_DISK_FULL = 5
 
 
 class Recorder:
@@ -166,27 +234,35 @@ class Recorder:
     The loop hands over a tuple per tick. Batches go into a bounded queue; a feeder thread
     pipes them to a writer process that encodes, compresses and writes on the other core.
     On a real-time loop a full queue drops the batch and counts it (the count is in the end
-    event); on simulated time (`drop_when_full=False`) the loop waits for the writer instead.
-    `close(reason)` drains everything and finishes the file.
+    event); on simulated time (`drop_when_full=False`) the loop waits for the writer instead,
+    with a short queue, so a crash of the run loses little. `close(reason)` drains everything
+    and finishes the file.
     """
 
     BATCH = 100
+    SIMULATED_QUEUE_BATCHES = 1
 
     def __init__(self, path: Path, *, metadata: dict[str, dict[str, str]],
                  attachments: dict[str, tuple[str, bytes]], config: dict[str, Any],
-                 queue_batches: int = 200, drop_when_full: bool = True,
+                 queue_batches: int | None = None, drop_when_full: bool = True,
                  tap: Callable[[list[tuple[Any, ...]]], None] | None = None) -> None:
         """`tap`, if given, also gets every batch of samples, on the feeder thread (a dashboard)."""
         self.path = path
         self.tap = tap
         self.drop_when_full = drop_when_full
         self.start_ns = time.time_ns()
+        if queue_batches is None:
+            queue_batches = 200 if drop_when_full else self.SIMULATED_QUEUE_BATCHES
         # A session of its own: Ctrl-C at the terminal reaches the run, which then closes
         # the log; the writer must not die of the same signal first.
         self._process = subprocess.Popen(
             [sys.executable, "-c", "from rrsea_bench.recording import writer_main; writer_main()"],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, start_new_session=True)
         self._pipe = self._process.stdin
+        # A pipe of one page: samples wait in the queue (counted), not unseen in a 64 kB buffer,
+        # so a writer killed mid-run takes at most a batch in flight with it.
+        with contextlib.suppress(OSError, AttributeError):
+            fcntl.fcntl(self._pipe.fileno(), fcntl.F_SETPIPE_SZ, 4096)
         sink_args = {"metadata": metadata, "attachments": attachments, "config": config,
                      "start_ns": self.start_ns}
         self._pipe.write(pickle.dumps((path, sink_args)))
@@ -200,14 +276,20 @@ class Recorder:
         self.dropped = 0
         self.closed = False
 
+    @property
+    def pid(self) -> int:
+        """The writer process."""
+        return self._process.pid
+
     def wait_ready(self, timeout_s: float = 30.0) -> None:
         """Block until the writer process has started and opened the file: a real-time loop
         should not share the CPU with the writer's start-up."""
         assert self._process.stdout is not None
         ready, _, _ = select.select([self._process.stdout], [], [], timeout_s)
-        if not ready or self._process.stdout.readline() != b"ready\n":
-            raise DataError(f"{self.path}: the recorder process did not start "
-                            f"(exit code {self._process.poll()})")
+        line = self._process.stdout.readline() if ready else b""
+        if line != b"ready\n":
+            self._process.wait(timeout=10.0)
+            raise self._failure(line, "did not start")
 
     def state(self, row: tuple[Any, ...]) -> None:
         """One tick's sample: a tuple in STATE_FIELD_NAMES order."""
@@ -234,7 +316,28 @@ class Recorder:
             self._stop_feeder()
             code = self._process.wait(timeout=60.0)
         if code != 0 or self._feed_error is not None:
-            raise DataError(f"{self.path}: the recorder process failed (exit code {code})")
+            raise self._failure(None, "failed")
+
+    def abandon(self) -> None:
+        """The writer is gone or failing: stop feeding it, keep what is on disk."""
+        self.closed = True
+        self._stop_feeder()
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            self._process.wait(timeout=10.0)
+
+    def _failure(self, line: bytes | None, what: str) -> DataError:
+        """The writer's own one-line reason, if it gave one, as the error to raise."""
+        if line is None and self._process.stdout is not None and self._process.poll() is not None:
+            with contextlib.suppress(OSError, ValueError):
+                line = self._process.stdout.read()
+        said = (line or b"").decode(errors="replace").strip().splitlines()
+        said = [s.removeprefix("error: ") for s in said if s.startswith("error: ")]
+        code = self._process.poll()
+        if said and code == WRITER_DISK_FULL:
+            return DiskFull(said[-1])
+        if said:
+            return DataError(said[-1])
+        return DataError(f"{self.path}: the recorder process {what} (exit code {code})")
 
     def _stop_feeder(self) -> None:
         while self._feeder.is_alive():
@@ -242,6 +345,9 @@ class Recorder:
                 self._queue.put(None, timeout=0.2)
                 break
             except queue.Full:
+                if self._feed_error is not None or self._process.poll() is not None:
+                    with contextlib.suppress(queue.Empty):  # nobody will drain it: make room
+                        self._queue.get_nowait()
                 continue
         self._feeder.join(timeout=60.0)
 
@@ -270,21 +376,23 @@ class Recorder:
             self.tap = None
 
     def _send_batch(self, block: bool = False) -> None:
+        # The batch is let go only once it is queued: a signal interrupting the put leaves it
+        # here for close() to send (the writer skips ticks it already has).
         if not self._batch:
             return
-        batch, self._batch = self._batch, []
+        batch = self._batch
         if self._put(("rows", batch), block=block or not self.drop_when_full):
             self.samples += len(batch)
         else:
             self.dropped += len(batch)
+        self._batch = []
 
     def _put(self, item: tuple[str, Any], block: bool) -> bool:
         """Queue an item; False if the queue is full and `block` is off."""
         deadline = time.monotonic() + 30.0
         while True:
             if self._feed_error is not None or self._process.poll() is not None:
-                raise DataError(f"{self.path}: the recorder process died "
-                                f"(exit code {self._process.poll()})")
+                raise self._failure(None, "died")
             try:
                 self._queue.put(item, block=block, timeout=0.2 if block else None)
                 return True

@@ -1,22 +1,72 @@
-"""Reading a run's MCAP log back: samples as a DataFrame, events, config, metadata."""
+"""Reading a run's MCAP log back: samples as a DataFrame, events, config, metadata.
+
+The log is read record by record from its start (the summary section is not needed), every
+chunk's CRC checked. A log cut short (power loss, SIGKILL, a full disk) is read up to its last
+intact chunk and says so; a corrupt chunk is an error naming it, or, with `recover`, is skipped.
+"""
 
 from __future__ import annotations
 
-import contextlib
+import io
 import json
 import struct
+import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import pandas as pd
+import zstandard
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
-from mcap.reader import make_reader
+from mcap.opcode import Opcode
+from mcap.records import Attachment, Channel, Chunk, Message, Metadata, Schema
+from mcap.stream_reader import breakup_chunk
 from mcap_protobuf.decoder import DecoderFactory
 
 from rrsea_bench.errors import DataError
-from rrsea_bench.recording import CONFIG_TOPIC, EVENTS_TOPIC, STATE_FIELD_NAMES, STATE_TOPIC
+from rrsea_bench.recording import (
+    CONFIG_TOPIC,
+    EVENTS_TOPIC,
+    KNOWN_CHANNELS,
+    KNOWN_SCHEMAS,
+    STATE_FIELD_NAMES,
+    STATE_TOPIC,
+)
+
+MAGIC = b"\x89MCAP0\r\n"
+_RECORD_HEADER = struct.Struct("<BQ")
+# What a corrupt record can raise while being parsed or decompressed.
+_BROKEN = (McapError, ValueError, EOFError, TypeError, struct.error, UnicodeDecodeError,
+           zstandard.ZstdError, IndexError, KeyError)
+
+
+@dataclass
+class Damage:
+    """What was wrong with a log as read: where it was cut short, which chunks were corrupt."""
+
+    size_bytes: int
+    finished: bool = True                 # the writer wrote its summary
+    cut_at_byte: int | None = None        # data ends here (unfinished, truncated or unframed)
+    corrupt: list[str] = field(default_factory=list)   # "chunk 12 at byte 34567 (CRC mismatch)"
+
+    @property
+    def any(self) -> bool:
+        return not self.finished or bool(self.corrupt)
+
+    def describe(self, samples: int, last_t_s: float | None) -> str:
+        """One line: how much was recovered and where the log was cut."""
+        parts = []
+        if self.corrupt:
+            parts.append(f"{len(self.corrupt)} corrupt record(s) skipped: {'; '.join(self.corrupt[:3])}"
+                         + (" …" if len(self.corrupt) > 3 else ""))
+        if self.cut_at_byte is not None:
+            parts.append(f"cut at byte {self.cut_at_byte} of {self.size_bytes}")
+        elif not self.finished:
+            parts.append("unfinished (no summary)")
+        upto = f" up to t = {last_t_s:.3f} s" if last_t_s is not None else ""
+        return f"{', '.join(parts)}; recovered {samples} samples{upto}"
 
 
 @dataclass
@@ -29,6 +79,7 @@ class RunLog:
     config: dict[str, Any]
     metadata: dict[str, dict[str, str]]
     attachments: dict[str, bytes]
+    damage: Damage | None = None   # set where the log was not whole
 
     @property
     def end_reason(self) -> str | None:
@@ -38,27 +89,22 @@ class RunLog:
     def event(self, kind: str) -> dict[str, Any] | None:
         return next((e for e in self.events if e.get("kind") == kind), None)
 
+    @property
+    def complete(self) -> bool:
+        """The run reached its end and the log is whole."""
+        return self.damage is None and self.end_reason == "completed"
 
-_UNREADABLE = (McapError, ValueError, EOFError, TypeError, struct.error)
-
-
-@contextlib.contextmanager
-def open_log(path: Path) -> Iterator[Any]:
-    """An mcap reader on `path`; a missing or unreadable file is a one-line DataError."""
-    try:
-        with open(path, "rb") as f:
-            yield make_reader(f)
-    except FileNotFoundError:
-        raise DataError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise DataError(f"{path}: is a folder, not an MCAP file") from None
-    except _UNREADABLE as e:
-        raise DataError(f"{path}: not a readable MCAP run log ({e or type(e).__name__})") from None
+    def warning(self) -> str | None:
+        """One line for a damaged log, None for a whole one."""
+        if self.damage is None:
+            return None
+        last = float(self.samples["t_s"].iloc[-1]) if len(self.samples) else None
+        return f"{self.path}: {self.damage.describe(len(self.samples), last)}"
 
 
 @dataclass
 class LogSummary:
-    """What a log holds, from its summary section: channels, counts, metadata, attachments."""
+    """What a log holds: channels, counts, metadata, attachments."""
 
     path: Path
     messages: int
@@ -69,39 +115,206 @@ class LogSummary:
     attachments: list[tuple[str, int]] = field(default_factory=list)
 
 
-def summarize(path: str | Path) -> LogSummary:
-    """Read the summary of a log without decoding its messages."""
-    path = Path(path)
-    with open_log(path) as reader:
-        summary = reader.get_summary()
-        if summary is None or summary.statistics is None:
-            raise DataError(f"{path}: MCAP file has no summary (was it finished?)")
-        metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-        attachments = [(a.name, len(a.data)) for a in reader.iter_attachments()]
-    stats = summary.statistics
-    channels = []
-    for cid, channel in sorted(summary.channels.items()):
-        schema = summary.schemas.get(channel.schema_id)
-        channels.append((channel.topic, channel.message_encoding, schema.name if schema else "",
-                         stats.channel_message_counts.get(cid, 0)))
-    duration = (stats.message_end_time - stats.message_start_time) / 1e9
-    return LogSummary(path, stats.message_count, stats.chunk_count, duration, channels,
-                      metadata, attachments)
+@dataclass
+class Records:
+    """Every intact record of a log's data section, in file order."""
+
+    schemas: dict[int, Schema] = field(default_factory=dict)
+    channels: dict[int, Channel] = field(default_factory=dict)
+    messages: list[Message] = field(default_factory=list)
+    metadata: list[Metadata] = field(default_factory=list)
+    attachments: list[Attachment] = field(default_factory=list)
+    chunks: int = 0
 
 
-def load_run(path: str | Path) -> RunLog:
-    """Read a run's MCAP file back; /sea/state becomes a DataFrame indexed by tick."""
+def read_records(path: str | Path, recover: bool = False) -> tuple[Records, Damage | None]:
+    """Read every record from the start of the file, each chunk's CRC checked.
+
+    A log cut short is read to its last intact record. A corrupt record is a DataError naming
+    it unless `recover`, which skips it (and, where its framing is lost, finds the next chunk).
+    """
     path = Path(path)
-    protobuf_decoders = DecoderFactory()
+    try:
+        f = open(path, "rb")  # noqa: SIM115 - closed below
+    except FileNotFoundError:
+        raise DataError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise DataError(f"{path}: is a folder, not an MCAP file") from None
+    except OSError as e:
+        raise DataError(f"{path}: cannot read ({e.strerror})") from None
+    with f:
+        try:
+            return _read_records(path, f, recover)
+        except OSError as e:
+            raise DataError(f"{path}: cannot read ({e.strerror})") from None
+
+
+def _read_records(path: Path, f: IO[bytes], recover: bool) -> tuple[Records, Damage | None]:
+    size = f.seek(0, io.SEEK_END)
+    f.seek(0)
+    if f.read(len(MAGIC)) != MAGIC:
+        raise DataError(f"{path}: not a readable MCAP run log (no MCAP magic at its start)")
+    damage = Damage(size, finished=False)
+    out = Records()
+    offset = len(MAGIC)
+    while True:
+        f.seek(offset)
+        header = f.read(_RECORD_HEADER.size)
+        if len(header) < _RECORD_HEADER.size:
+            damage.cut_at_byte = offset if offset < size else None
+            break
+        opcode, length = _RECORD_HEADER.unpack(header)
+        body_at = offset + _RECORD_HEADER.size
+        if body_at + length > size or not _known_opcode(opcode):
+            # The record runs past the end of the file: cut short here, or a flipped bit in the
+            # record's framing. A finished file ends with the magic; then it was a flip.
+            if recover and _ends_with_magic(f, size) and (found := _next_chunk(f, offset + 1, size)):
+                damage.corrupt.append(f"record at byte {offset} (its length or kind is corrupt)")
+                offset = found
+                continue
+            if _ends_with_magic(f, size):
+                raise DataError(f"{path}: record at byte {offset} is corrupt (its length or kind); "
+                                f"--recover reads the rest")
+            damage.cut_at_byte = offset
+            break
+        body = f.read(length)
+        if opcode in (Opcode.DATA_END, Opcode.FOOTER):
+            damage.finished = True
+            break
+        try:
+            _take(opcode, body, out)
+        except _BROKEN as e:
+            what = f"{'chunk ' + str(out.chunks) if opcode == Opcode.CHUNK else 'record'} at byte {offset}"
+            if not recover:
+                raise DataError(f"{path}: {what} is corrupt ({_why(e)}); --recover reads the rest"
+                                ) from None
+            damage.corrupt.append(f"{what} ({_why(e)})")
+            if opcode == Opcode.CHUNK:
+                out.chunks += 1
+        offset = body_at + length
+    return out, (damage if damage.any else None)
+
+
+def _take(opcode: int, body: bytes, out: Records) -> None:
+    """Parse one record into `out`; raises on anything corrupt, adding nothing then."""
+    stream = ReadDataStream(io.BytesIO(body))
+    if opcode == Opcode.CHUNK:
+        chunk = Chunk.read(stream)
+        if chunk.compression not in ("", "zstd"):
+            raise ValueError(f"unknown compression {chunk.compression!r}")
+        data = (zstandard.ZstdDecompressor().decompress(chunk.data, max_output_size=chunk.uncompressed_size)
+                if chunk.compression == "zstd" else chunk.data)
+        if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
+            raise ValueError("CRC mismatch")
+        records = breakup_chunk(Chunk(compression="", data=data, message_end_time=0, message_start_time=0,
+                                      uncompressed_crc=0, uncompressed_size=len(data)))
+        out.chunks += 1
+        for record in records:
+            _add(record, out)
+    elif opcode == Opcode.SCHEMA:
+        _add(Schema.read(stream), out)
+    elif opcode == Opcode.CHANNEL:
+        _add(Channel.read(stream), out)
+    elif opcode == Opcode.MESSAGE:
+        _add(Message.read(stream, len(body)), out)
+    elif opcode == Opcode.METADATA:
+        out.metadata.append(Metadata.read(stream))
+    elif opcode == Opcode.ATTACHMENT:
+        attachment = Attachment.read(stream)
+        # The attachment's own CRC covers everything before it in the record.
+        crc = struct.unpack_from("<I", body, len(body) - 4)[0]
+        if crc and zlib.crc32(body[:-4]) != crc:
+            raise ValueError(f"attachment {attachment.name!r}: CRC mismatch")
+        out.attachments.append(attachment)
+    # Indexes and anything else in the data section are not needed to read the run.
+
+
+def _add(record: Any, out: Records) -> None:
+    if isinstance(record, Schema):
+        out.schemas[record.id] = record
+    elif isinstance(record, Channel):
+        out.channels[record.id] = record
+    elif isinstance(record, Message):
+        out.messages.append(record)
+
+
+_OPCODES = {int(v) for k, v in vars(Opcode).items() if k.isupper()}
+
+
+def _known_opcode(opcode: int) -> bool:
+    return opcode in _OPCODES
+
+
+def _ends_with_magic(f: IO[bytes], size: int) -> bool:
+    if size < 2 * len(MAGIC):
+        return False
+    f.seek(size - len(MAGIC))
+    return f.read(len(MAGIC)) == MAGIC
+
+
+def _next_chunk(f: IO[bytes], start: int, size: int) -> int | None:
+    """The offset of the next record after `start` that parses as an intact chunk."""
+    block = 1 << 20
+    pos = start
+    while pos < size:
+        f.seek(pos)
+        data = f.read(block + 64)
+        at = data.find(bytes([Opcode.CHUNK]))
+        while 0 <= at < block:
+            candidate = pos + at
+            f.seek(candidate)
+            header = f.read(_RECORD_HEADER.size)
+            if len(header) == _RECORD_HEADER.size:
+                _, length = _RECORD_HEADER.unpack(header)
+                if candidate + _RECORD_HEADER.size + length <= size:
+                    try:
+                        _take(Opcode.CHUNK, f.read(length), Records())
+                        return candidate
+                    except _BROKEN:
+                        pass
+            at = data.find(bytes([Opcode.CHUNK]), at + 1)
+        pos += block
+    return None
+
+
+def _why(e: BaseException) -> str:
+    return "CRC mismatch" if "CRC" in str(e) else f"{type(e).__name__}: {e}" if str(e) else type(e).__name__
+
+
+def channel_of(records: Records, channel_id: int) -> tuple[Channel | None, Schema | None]:
+    """A channel and its schema; a log whose first chunk was lost falls back on the ids the
+    recorder always registers."""
+    channel = records.channels.get(channel_id) or KNOWN_CHANNELS.get(channel_id)
+    if channel is None:
+        return None, None
+    schema = records.schemas.get(channel.schema_id) or KNOWN_SCHEMAS.get(channel.schema_id)
+    return channel, schema
+
+
+def read_log(path: str | Path, recover: bool = False) -> tuple[RunLog, LogSummary]:
+    """The run and a summary of the file, in one pass; a foreign MCAP is a DataError."""
+    path = Path(path)
+    records, damage = read_records(path, recover)
+    decoders = DecoderFactory()
+    decode_state = None
     columns: dict[str, list[Any]] = {name: [] for name in STATE_FIELD_NAMES}
     events: list[dict[str, Any]] = []
-    config: dict[str, Any] = {}
-    with open_log(path) as reader:
-        decode_state = None
-        for schema, channel, message in reader.iter_messages(log_time_order=False):
+    config: dict[str, Any] | None = None
+    counts: dict[int, int] = {}
+    times: list[int] = []
+    for message in records.messages:
+        channel, schema = channel_of(records, message.channel_id)
+        if channel is None:
+            continue
+        counts[message.channel_id] = counts.get(message.channel_id, 0) + 1
+        times.append(message.log_time)
+        try:
             if channel.topic == STATE_TOPIC:
                 if decode_state is None:
-                    decode_state = protobuf_decoders.decoder_for(channel.message_encoding, schema)
+                    decode_state = decoders.decoder_for(channel.message_encoding, schema)
+                    if decode_state is None:
+                        raise DataError(f"{path}: not an rrsea-bench run log ({STATE_TOPIC} is "
+                                        f"{channel.message_encoding!r}, not protobuf)")
                 decoded = decode_state(message.data)
                 for name, values in columns.items():
                     values.append(getattr(decoded, name))
@@ -109,7 +322,42 @@ def load_run(path: str | Path) -> RunLog:
                 events.append(json.loads(message.data))
             elif channel.topic == CONFIG_TOPIC:
                 config = json.loads(message.data)
-        metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-        attachments = {a.name: bytes(a.data) for a in reader.iter_attachments()}
+        except DataError:
+            raise
+        except Exception as e:  # a message that decodes to nonsense: the log is not ours
+            raise DataError(f"{path}: message on {channel.topic} at log time {message.log_time} cannot "
+                            f"be decoded ({type(e).__name__})") from None
+    if config is None and not columns["tick"]:
+        why = (f"nothing intact after byte {damage.cut_at_byte}"
+               if damage and damage.cut_at_byte and not records.messages
+               else f"no {CONFIG_TOPIC} or {STATE_TOPIC} messages: not rrsea-bench's")
+        raise DataError(f"{path}: not a readable MCAP run log ({why})")
     samples = pd.DataFrame(columns).set_index("tick", drop=False)
-    return RunLog(path, samples, events, config, metadata, attachments)
+    metadata = {m.name: dict(m.metadata) for m in records.metadata}
+    attachments = {a.name: bytes(a.data) for a in records.attachments}
+    run = RunLog(path, samples, events, config or {}, metadata, attachments, damage)
+    channels = []
+    for cid in sorted(counts):
+        channel, schema = channel_of(records, cid)
+        assert channel is not None
+        channels.append((channel.topic, channel.message_encoding, schema.name if schema else "", counts[cid]))
+    duration = (max(times) - min(times)) / 1e9 if times else 0.0
+    summary = LogSummary(path, len(records.messages), records.chunks, duration, channels, metadata,
+                         [(a.name, len(a.data)) for a in records.attachments])
+    return run, summary
+
+
+def summarize(path: str | Path, recover: bool = False) -> LogSummary:
+    """What a log holds: channels, message counts, duration, metadata, attachments."""
+    return read_log(path, recover)[1]
+
+
+def load_run(path: str | Path, recover: bool = False) -> RunLog:
+    """Read a run's MCAP file back; /sea/state becomes a DataFrame indexed by tick."""
+    return read_log(path, recover)[0]
+
+
+def iter_state_rows(log: RunLog) -> Iterator[tuple[Any, ...]]:
+    """The samples as tuples in STATE_FIELD_NAMES order (what the recorder was handed)."""
+    columns = [log.samples[name].to_numpy() for name in STATE_FIELD_NAMES]
+    yield from zip(*columns, strict=True)

@@ -10,8 +10,7 @@ import signal
 import subprocess
 import threading
 import time
-from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
 from typing import Any
@@ -22,7 +21,7 @@ from rrsea_bench import __version__
 from rrsea_bench.analysis import ANALYSES, Analysis, analyze, params_from_log, trusted_responses
 from rrsea_bench.control import Commander, SetpointMode, make_controller
 from rrsea_bench.dashboard import Dashboard
-from rrsea_bench.errors import ConfigError
+from rrsea_bench.errors import BenchError, ConfigError, DataError, RunAborted
 from rrsea_bench.hal import Backend, BackendOptions, create_backend
 from rrsea_bench.loop import ControlLoop, ProgressCallback
 from rrsea_bench.model import SpringModel
@@ -30,6 +29,7 @@ from rrsea_bench.params import ActuatorParams
 from rrsea_bench.plots import plot_run
 from rrsea_bench.protocol import Protocol, Signal
 from rrsea_bench.recording import Recorder
+from rrsea_bench.runfolder import OutputError, RunFolder, safe_name, write_atomic
 from rrsea_bench.runlog import RunLog, load_run
 
 
@@ -47,6 +47,7 @@ class RunResult:
     plots: list[Path]
     wall_s: float
     sim_s: float
+    warnings: list[str] = field(default_factory=list)
 
     @property
     def real_time_factor(self) -> float:
@@ -55,7 +56,7 @@ class RunResult:
 
 def default_out_dir(protocol: str, root: Path = Path("runs")) -> Path:
     stamp = dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-    return root / f"{protocol}-{stamp}"
+    return root / f"{safe_name(protocol)}-{stamp}"
 
 
 def reference_signal(protocol: Protocol, params: ActuatorParams) -> Signal:
@@ -73,12 +74,16 @@ def reference_signal(protocol: Protocol, params: ActuatorParams) -> Signal:
 def run_protocol(protocol: Protocol, params: ActuatorParams, backend: str | Backend, out_dir: Path,
                  *, seed: int = 0, bench_path: Path | None = None,
                  progress: ProgressCallback | None = None,
-                 dashboard: Dashboard | None = None) -> RunResult:
+                 dashboard: Dashboard | None = None, overwrite: bool = False,
+                 folder: RunFolder | None = None, record: RunRecord | None = None) -> RunResult:
     """Run `protocol` on a backend (a registered name, or an instance made with
     `backend_options`); write run.mcap, metrics.json and plots into out_dir.
 
     Whatever ends the run, the drive is deactivated (zero current) and the log is finished
-    with the reason before the exception goes on.
+    with the reason before the exception goes on. A device or recorder error after the drive
+    was activated comes out as RunAborted, with an ABORTED metrics.json beside the log.
+    `folder`, if given, is an opened RunFolder for out_dir (the caller locks it); otherwise
+    one is opened here (see runfolder: an existing run is refused unless `overwrite`).
     """
     spec = protocol.spec
     if spec.analysis not in ANALYSES:
@@ -87,17 +92,26 @@ def run_protocol(protocol: Protocol, params: ActuatorParams, backend: str | Back
     reference = reference_signal(protocol, params)
     if isinstance(backend, str):
         backend = create_backend(backend, backend_options(protocol, params, seed, bench_path))
+    if folder is not None:
+        return _run(protocol, params, backend, folder, reference, seed, progress, dashboard, record)
+    with RunFolder(out_dir, overwrite=overwrite) as own:
+        return _run(protocol, params, backend, own, reference, seed, progress, dashboard, record)
+
+
+def _run(protocol: Protocol, params: ActuatorParams, backend: Backend, folder: RunFolder,
+         reference: Signal, seed: int, progress: ProgressCallback | None,
+         dashboard: Dashboard | None, record: RunRecord | None) -> RunResult:
+    out_dir = folder.path
     backend_name = backend.name
-    out_dir.mkdir(parents=True, exist_ok=True)
     mcap_path = out_dir / "run.mcap"
     recorder = Recorder(
         mcap_path,
-        metadata=_metadata(protocol, params, backend_name, seed),
+        metadata=_metadata(protocol, params, backend_name, seed, record or RunRecord()),
         attachments=_attachments(protocol, params),
-        config={"protocol": dataclasses.asdict(spec), "excitation": protocol.excitation.describe(),
+        config={"protocol": dataclasses.asdict(protocol.spec), "excitation": protocol.excitation.describe(),
                 "params": params.to_dict(),
                 "backend": backend_name, "realtime": backend.realtime, "seed": seed,
-                "version": __version__},
+                "backend_settings": backend.settings(), "version": __version__},
         drop_when_full=backend.realtime,
         tap=dashboard.add if dashboard else None,
     )
@@ -106,32 +120,97 @@ def run_protocol(protocol: Protocol, params: ActuatorParams, backend: str | Back
     reason = "completed"
     loop: ControlLoop | None = None
     wall0 = time.perf_counter()
+    with StopSignals() as stop:
+        try:
+            try:
+                if backend.realtime:
+                    recorder.wait_ready()
+                backend.configure()
+                try:
+                    backend.activate()
+                    folder.start()
+                    commander = Commander(controller, params.drive.belt_ratio)
+                    loop = ControlLoop(backend, backend.clock(), commander, reference, protocol.mode,
+                                       recorder, dt_s, progress)
+                    loop.run()
+                finally:
+                    stop.hold()  # from here on a signal must not cut the safe stop short
+                    try:
+                        backend.deactivate()
+                    finally:
+                        backend.close()
+            except KeyboardInterrupt:
+                reason = "interrupted (Ctrl-C)"
+                raise
+            except BaseException as e:
+                reason = f"{type(e).__name__}: {e}"
+                raise
+            finally:
+                stop.hold()
+                _close_log(recorder, reason, loop, backend)
+        except BenchError as e:
+            if not folder.started:
+                raise
+            _write_aborted(out_dir, reason, recorder)
+            if isinstance(e, RunAborted):
+                raise
+            raise RunAborted(str(e)) from e
+        except BaseException:
+            if folder.started:
+                _write_aborted(out_dir, reason, recorder)
+            raise
+    wall_s = time.perf_counter() - wall0
+    log = load_run(mcap_path)
     try:
-        if backend.realtime:
-            recorder.wait_ready()
-        with _sigterm_raises(), backend:
-            loop = ControlLoop(backend, backend.clock(), Commander(controller, params.drive.belt_ratio),
-                               reference, protocol.mode, recorder, dt_s, progress)
-            loop.run()
-    except KeyboardInterrupt:
-        reason = "interrupted (Ctrl-C)"
-        raise
-    except BaseException as e:
-        reason = f"{type(e).__name__}: {e}"
-        raise
-    finally:
-        last = backend.last_command
+        analysis = analyze(log)
+    except DataError as e:  # the run happened: its log is kept, and the reason beside it
+        with contextlib.suppress(BenchError):
+            _write_metrics(out_dir, {"outcome": "ERROR", "reason": str(e), "log": mcap_path.name})
+        raise AnalysisError(f"{mcap_path}: the run completed but its analysis cannot run: {e}") from None
+    try:
+        _write_metrics(out_dir, analysis.to_dict())
+    except OutputError as e:
+        raise RunAborted(f"{e}; the log is whole in {mcap_path}") from None
+    warnings = []
+    try:
+        plots = plot_run(log, analysis, out_dir)
+    except OSError as e:  # the log and the metrics are safe; a figure is not worth failing for
+        plots = []
+        warnings.append(f"plots not written in {out_dir} ({e.strerror or e})")
+    if dashboard is not None:
+        finish_dashboard(dashboard, log, analysis)
+    return RunResult(out_dir, mcap_path, analysis, plots, wall_s, loop.tick * dt_s if loop else 0.0,
+                     warnings)
+
+
+class AnalysisError(RunAborted):
+    """The run completed, but its analysis cannot run on the log (kept, with the reason)."""
+
+
+def _close_log(recorder: Recorder, reason: str, loop: ControlLoop | None, backend: Backend) -> None:
+    """Finish the log with the end event. A recorder that already failed (a full disk) has left
+    its chunks on disk: that failure is what the run reports, unless another came first."""
+    last = backend.last_command
+    try:
         recorder.close(reason, t_s=loop.t_s if loop else 0.0, ticks=loop.tick if loop else 0,
                        skipped_ticks=loop.skipped if loop else 0,
                        last_command=dataclasses.asdict(last) if last else None)
-    wall_s = time.perf_counter() - wall0
-    log = load_run(mcap_path)
-    analysis = analyze(log)
-    (out_dir / "metrics.json").write_text(json.dumps(analysis.to_dict(), indent=2) + "\n")
-    plots = plot_run(log, analysis, out_dir)
-    if dashboard is not None:
-        finish_dashboard(dashboard, log, analysis)
-    return RunResult(out_dir, mcap_path, analysis, plots, wall_s, loop.tick * dt_s)
+    except DataError:
+        recorder.abandon()
+        if reason == "completed":
+            raise
+
+
+def _write_metrics(out_dir: Path, payload: dict[str, Any]) -> None:
+    write_atomic(out_dir / "metrics.json", json.dumps(payload, indent=2, default=str) + "\n")
+
+
+def _write_aborted(out_dir: Path, reason: str, recorder: Recorder) -> None:
+    """metrics.json for a run that did not finish: what ended it and how much the log holds.
+    A disk too full for it leaves the reason in the log (or nowhere, if it is that full)."""
+    with contextlib.suppress(BenchError):
+        _write_metrics(out_dir, {"outcome": "ABORTED", "reason": reason, "samples": recorder.samples,
+                                 "dropped_samples": recorder.dropped, "log": "run.mcap"})
 
 
 def finish_dashboard(dashboard: Dashboard, log: RunLog, analysis: Analysis) -> None:
@@ -150,25 +229,60 @@ def backend_options(protocol: Protocol, params: ActuatorParams, seed: int = 0,
                           bench_path=bench_path)
 
 
-@contextlib.contextmanager
-def _sigterm_raises() -> Iterator[None]:
-    """Turn SIGTERM into an exception so the run ends through the same safe path as Ctrl-C."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
+class StopSignals:
+    """SIGINT and SIGTERM stop a run once. The first raises where the loop is
+    (KeyboardInterrupt, Terminated); any later one, and any arriving once `hold()` was called
+    (the safe stop, the log's close), is counted and ignored, so those always run to their end."""
 
-    def handler(signum: int, frame: FrameType | None) -> None:
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self) -> None:
+        self.stopping = False
+        self.ignored: list[int] = []
+        self._previous: dict[int, Any] = {}
+
+    def __enter__(self) -> StopSignals:
+        if threading.current_thread() is threading.main_thread():
+            self._previous = {sig: signal.signal(sig, self._handler) for sig in self.SIGNALS}
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, previous in self._previous.items():
+            signal.signal(sig, previous)
+
+    def hold(self) -> None:
+        self.stopping = True
+
+    def _handler(self, signum: int, frame: FrameType | None) -> None:
+        if self.stopping:
+            self.ignored.append(signum)
+            return
+        self.stopping = True
+        if signum == signal.SIGINT:
+            raise KeyboardInterrupt
         raise Terminated("SIGTERM")
 
-    previous = signal.signal(signal.SIGTERM, handler)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
+
+@dataclass(frozen=True)
+class RunRecord:
+    """Which unit a run tested, who ran it, where, and why: the MCAP's "record" metadata."""
+
+    unit: str = ""       # the unit's serial number
+    operator: str = ""
+    station: str = ""    # the bench (a bench file's `name` unless given)
+    note: str = ""
+
+    def mismatch(self, params: ActuatorParams) -> str:
+        """A warning when the calibration in use was fitted on another unit, '' if not."""
+        fitted_on = str(params.calibration.get("unit", ""))
+        if self.unit and fitted_on and fitted_on != self.unit:
+            return (f"the calibration {params.source} was fitted on unit {fitted_on}, "
+                    f"this run tests unit {self.unit}")
+        return ""
 
 
 def _metadata(protocol: Protocol, params: ActuatorParams, backend: str,
-              seed: int) -> dict[str, dict[str, str]]:
+              seed: int, record: RunRecord) -> dict[str, dict[str, str]]:
     run = {
         "protocol": protocol.name,
         "protocol_file": str(protocol.path),
@@ -181,7 +295,7 @@ def _metadata(protocol: Protocol, params: ActuatorParams, backend: str,
         "started_utc": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
     }
     flat = {k: str(v) for k, v in _flatten(params.to_dict()).items()}
-    return {"run": run, "parameters": flat}
+    return {"run": run, "record": dataclasses.asdict(record), "parameters": flat}
 
 
 def _attachments(protocol: Protocol, params: ActuatorParams) -> dict[str, tuple[str, bytes]]:

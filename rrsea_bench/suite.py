@@ -14,9 +14,11 @@ import numpy as np
 
 from rrsea_bench.paper import FIGURES, PEERS
 from rrsea_bench.params import load_params, with_controller
-from rrsea_bench.protocol import builtin_protocols, load_protocol
-from rrsea_bench.runner import RunResult, run_protocol
+from rrsea_bench.protocol import builtin_protocols
+from rrsea_bench.runfolder import RunFolder, holds_suite, write_atomic
+from rrsea_bench.runner import RunResult
 from rrsea_bench.summary_plots import summary_figures
+from rrsea_bench.sweep import RunJob, run_jobs
 
 CONFIGS = ("high", "medium", "low")
 SuiteProgress = Callable[[str, int, int], None]
@@ -36,7 +38,7 @@ CONTROLLER_ROWS = (
 class SuiteResult:
     out_dir: Path
     metrics: dict[str, dict[str, dict[str, float]]]  # protocol → config → metrics
-    outcomes: dict[str, dict[str, str]]
+    outcomes: dict[str, dict[str, str]]  # protocol → config (and config-scheduled) → outcome
     comparison: list[dict[str, Any]] = field(default_factory=list)
     trends: list[dict[str, Any]] = field(default_factory=list)
     figures: list[Path] = field(default_factory=list)
@@ -45,39 +47,55 @@ class SuiteResult:
     wall_s: float = 0.0
 
     @property
+    def passed(self) -> bool:
+        return self.all_passed
+
+    @property
     def all_passed(self) -> bool:
+        """PASS only when every run is: the scheduled controller's too."""
         return all(o == "PASS" for by_config in self.outcomes.values() for o in by_config.values())
+
+    def not_passed(self) -> list[str]:
+        """Every run that did not PASS, as `protocol-config: OUTCOME`."""
+        return [f"{protocol}-{config}: {o}" for protocol, by_config in self.outcomes.items()
+                for config, o in by_config.items() if o != "PASS"]
 
 
 def run_all(out_dir: Path, backend: str = "sim", seed: int = 0,
-            progress: SuiteProgress | None = None) -> SuiteResult:
-    """Run the suite into out_dir/<protocol>-<config>/ and write the summary into out_dir."""
+            progress: SuiteProgress | None = None, *, bench_path: Path | None = None,
+            overwrite: bool = False, workers: int | None = None) -> SuiteResult:
+    """Run the suite into out_dir/<protocol>-<config>/ and write the summary into out_dir.
+
+    out_dir is a RunFolder: a suite already there is refused unless `overwrite` (moved aside)."""
+    with RunFolder(out_dir, overwrite=overwrite, holds=holds_suite) as folder:
+        return _run_all(folder, backend, seed, progress, bench_path, workers)
+
+
+def _run_all(folder: RunFolder, backend: str, seed: int, progress: SuiteProgress | None,
+             bench_path: Path | None, workers: int | None) -> SuiteResult:
+    out_dir = folder.path
     protocols = builtin_protocols()
+    again = sorted({protocol for protocol, _, _ in CONTROLLER_ROWS})
+    plan = [(n, c, load_params(c), f"{n}-{c}") for n in protocols for c in CONFIGS]
+    plan += [(n, f"{c}-scheduled", with_controller(load_params(c), "scheduled"), f"{n}-{c}-scheduled")
+             for n in again for c in CONFIGS]
+    jobs = [RunJob(n, p, out_dir / sub, seed, backend, bench_path) for n, _, p, sub in plan]
+    try:  # in parallel on this machine's cores; a bench runs them one after the other
+        results = run_jobs(jobs, workers=workers, progress=progress)
+    finally:
+        if any((j.out_dir / "run.mcap").exists() for j in jobs):  # a run happened: keep the folder
+            folder.start()
     metrics: dict[str, dict[str, dict[str, float]]] = {}
     outcomes: dict[str, dict[str, str]] = {}
-    runs: dict[tuple[str, str], RunResult] = {}
-    again = sorted({protocol for protocol, _, _ in CONTROLLER_ROWS})
-    total, done = (len(protocols) + len(again)) * len(CONFIGS), 0
-    for name in protocols:
-        for config in CONFIGS:
-            if progress:
-                progress(f"{name} · {config}", done, total)
-            result = run_protocol(load_protocol(name), load_params(config), backend,
-                                  out_dir / f"{name}-{config}", seed=seed)
-            runs[(name, config)] = result
-            metrics.setdefault(name, {})[config] = result.analysis.metrics
-            outcomes.setdefault(name, {})[config] = result.analysis.outcome
-            done += 1
     scheduled: dict[str, dict[str, dict[str, float]]] = {}
-    for name in again:
-        for config in CONFIGS:
-            if progress:
-                progress(f"{name} · {config} · scheduled", done, total)
-            result = run_protocol(load_protocol(name), with_controller(load_params(config), "scheduled"),
-                                  backend, out_dir / f"{name}-{config}-scheduled", seed=seed)
-            runs[(name, f"{config}-scheduled")] = result
-            scheduled.setdefault(name, {})[config] = result.analysis.metrics
-            done += 1
+    runs: dict[tuple[str, str], RunResult] = {}
+    for (name, config, _, _), result in zip(plan, results, strict=True):
+        runs[(name, config)] = result
+        outcomes.setdefault(name, {})[config] = result.analysis.outcome
+        if config.endswith("-scheduled"):
+            scheduled.setdefault(name, {})[config.removesuffix("-scheduled")] = result.analysis.metrics
+        else:
+            metrics.setdefault(name, {})[config] = result.analysis.metrics
     suite = SuiteResult(out_dir, metrics, outcomes, scheduled=scheduled,
                         sim_s=sum(r.sim_s for r in runs.values()),
                         wall_s=sum(r.wall_s for r in runs.values()))
@@ -175,15 +193,15 @@ def write_summary(suite: SuiteResult) -> None:
                "comparison": suite.comparison, "trends": suite.trends,
                "figures": [p.name for p in suite.figures],
                "sim_s": suite.sim_s, "wall_s": suite.wall_s}
-    (suite.out_dir / "summary.json").write_text(json.dumps(payload, indent=2, default=float) + "\n")
-    (suite.out_dir / "summary.md").write_text(summary_markdown(suite))
+    write_atomic(suite.out_dir / "summary.json", json.dumps(payload, indent=2, default=float) + "\n")
+    write_atomic(suite.out_dir / "summary.md", summary_markdown(suite))
 
 
 def summary_markdown(suite: SuiteResult) -> str:
     lines = ["# rrsea-bench suite: our figures beside the paper's", "",
              f"{len(suite.outcomes)} protocols × {len(CONFIGS)} configurations, "
              f"{suite.sim_s:.0f} s simulated in {suite.wall_s:.0f} s of runs.", "",
-             "## The paper's figures (SPEC.md §2)", "",
+             "## The paper's figures (its §IV)", "",
              "| protocol | figure | config | paper | ours | ours / paper |",
              "|---|---|---|---|---|---|"]
     for row in suite.comparison:
@@ -200,11 +218,14 @@ def summary_markdown(suite: SuiteResult) -> str:
         pi, sch = row.get("pi", math.nan), row.get("scheduled", math.nan)
         ratio = f"{sch / pi:.2f}" if pi and math.isfinite(pi) else "–"
         lines.append(f"| {row['what']} | {row['config']} | {pi:.3g} | {sch:.3g} | {ratio} |")
-    lines += ["", "## Every run", "", "| protocol | " + " | ".join(CONFIGS) + " |",
-              "|---|" + "---|" * len(CONFIGS)]
+    columns = [*CONFIGS, *(f"{c}-scheduled" for c in CONFIGS)]
+    verdict = "PASS" if suite.all_passed else f"FAIL: {', '.join(suite.not_passed())}"
+    lines += ["", "## Every run", "", f"Verdict: {verdict}", "",
+              "| protocol | " + " | ".join(columns) + " |", "|---|" + "---|" * len(columns)]
     for protocol, by_config in suite.outcomes.items():
         lines.append(f"| {protocol} | " + " | ".join(
-            f"[{by_config[c]}]({protocol}-{c}/metrics.json)" for c in CONFIGS) + " |")
+            f"[{by_config[c]}]({protocol}-{c}/metrics.json)" if c in by_config else "–"
+            for c in columns) + " |")
     lines += ["", "## Peers the paper compares with", ""]
     lines += [f"- {who}: {what}" for who, what in PEERS]
     lines += ["", "## Figures", ""] + [f"![{p.stem}]({p.name})" for p in suite.figures]

@@ -4,13 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.figure import Figure  # drawn on its own Agg canvas: no global backend
 
-from rrsea_bench.analysis import analyze, params_from_log, trusted_responses
+from rrsea_bench.analysis import analysis_needs, analyze, params_from_log, trusted_responses
 from rrsea_bench.metrics import DEG
 from rrsea_bench.model import SpringModel
 from rrsea_bench.paper import FIGURES
@@ -29,7 +26,7 @@ def summary_figures(runs: Runs, out_dir: Path) -> list[Path]:
     return [path for make in makers if (path := make(logs, out_dir)) is not None]
 
 
-def _save(fig: plt.Figure, path: Path) -> Path:
+def _save(fig: Figure, path: Path) -> Path:
     return save_figure(fig, path, dpi=110)
 
 
@@ -39,7 +36,8 @@ def _each_config(logs: dict[tuple[str, str], RunLog], protocol: str) -> list[tup
 
 
 def torque_deflection(logs: dict[tuple[str, str], RunLog], out_dir: Path) -> Path | None:
-    fig, ax = plt.subplots(figsize=(7, 5))
+    fig = Figure(figsize=(7, 5))
+    ax = fig.subplots()
     for config, log in _each_config(logs, "quasi_static"):
         s = log.samples[log.samples.phase >= 1]
         beta, tau = s.deflection_rad.to_numpy(), s.tau_sensor_nm.to_numpy()
@@ -57,7 +55,8 @@ def torque_deflection(logs: dict[tuple[str, str], RunLog], out_dir: Path) -> Pat
 
 
 def bode(logs: dict[tuple[str, str], RunLog], out_dir: Path) -> Path | None:
-    fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
+    fig = Figure(figsize=(11, 7))
+    axes = fig.subplots(2, 2, sharex=True)
     for col, (protocol, title) in enumerate((("chirp_open_loop", "open loop: current → torque"),
                                              ("chirp_closed_loop", "closed loop: τ_d → torque"))):
         for config, log in _each_config(logs, protocol):
@@ -80,7 +79,8 @@ def bode(logs: dict[tuple[str, str], RunLog], out_dir: Path) -> Path | None:
 
 
 def steps(logs: dict[tuple[str, str], RunLog], out_dir: Path) -> Path | None:
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=False)
+    fig = Figure(figsize=(11, 4))
+    axes = fig.subplots(1, 2, sharey=False)
     for config, log in _each_config(logs, "step"):
         exc = log.config["excitation"]
         for i, level in enumerate(exc["levels"][:2]):
@@ -99,9 +99,10 @@ def steps(logs: dict[tuple[str, str], RunLog], out_dir: Path) -> Path | None:
 
 
 def collision(logs: dict[tuple[str, str], RunLog], out_dir: Path) -> Path | None:
-    fig, ax = plt.subplots(figsize=(7, 4))
+    fig = Figure(figsize=(7, 4))
+    ax = fig.subplots()
     for config, log in _each_config(logs, "collision"):
-        release = float(log.config["protocol"]["fixture_options"]["release_s"])
+        release = analysis_needs(log, "release_s")
         s = log.samples
         t = s.t_s.to_numpy() - release
         keep = (t > -0.2) & (t < 0.8)
@@ -122,7 +123,8 @@ def phri_bars(logs: dict[tuple[str, str], RunLog], out_dir: Path) -> Path | None
     if not metrics:
         return None
     paper = {(f.protocol, f.config, f.metric): f.value for f in FIGURES}
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    fig = Figure(figsize=(11, 4))
+    axes = fig.subplots(1, 2)
     width = 0.25
     for ax, metric, unit in ((axes[0], "rms_torque_error_nm", "N·m"),
                              (axes[1], "rms_deflection_error_deg", "°")):

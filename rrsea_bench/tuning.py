@@ -286,5 +286,7 @@ def tuned_params(params: ActuatorParams, result: TuneResult) -> ActuatorParams:
 def write_tuned(params: ActuatorParams, out: Path) -> Path:
     out.parent.mkdir(parents=True, exist_ok=True)
     table = file_table(params, out.stem, f"{params.description}; gains by rrsea-bench tune")
-    out.write_text("# Written by `rrsea-bench tune`; [controller.tuning] says how.\n" + to_toml(table))
+    source = Path(params.source) if params.source else None
+    base = source.read_text() if source is not None and source.is_file() else ""  # its comments kept
+    out.write_text("# Written by `rrsea-bench tune`; [controller.tuning] says how.\n" + to_toml(table, base))
     return out

@@ -9,15 +9,23 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from typing import Any
 
 import numpy as np
 
 from rrsea_bench.clock import Clock
+from rrsea_bench.errors import ConfigError
 from rrsea_bench.hal import ZERO_CURRENT, Backend, BackendOptions, Command, DriveMode, State
+from rrsea_bench.model import SpringModel
+from rrsea_bench.params import ActuatorParams
+from rrsea_bench.safety import FollowingWatchdog, SafetyLimits
 from sim_backend.fixtures import make_fixture
 from sim_backend.plant import Plant
 
 _NOISE_BLOCK = 4096
+# Semi-implicit Euler is stable to ω·dt = 2; well below that it is also accurate (0.5: the
+# stiffest spring mode's frequency within 1 %).
+_MAX_OMEGA_DT = 0.5
 
 
 class SimClock(Clock):
@@ -52,6 +60,11 @@ class SimBackend(Backend):
         self._noise_i = 0
         fixture = make_fixture(options.fixture, dict(options.fixture_options), p.sim.fixtures)
         self.plant = Plant(p, fixture)
+        _check_plant_step(p, self.plant, self.dt_s)
+        # The safety limits of the parameter file, judged by the model the controller believes.
+        self.safety_model = SpringModel.from_params(p.spring)
+        self.safety = SafetyLimits.from_settings(self.safety_model, p.safety, p.drive.current_limit_a)
+        self.following = FollowingWatchdog.from_settings(p.safety)
         # (time it takes effect, command); half a plant step of slack absorbs rounding.
         self._pending: deque[tuple[float, Command]] = deque()
         self.delay_s = p.sim.loop_delay_samples * self.tick_s - 0.5 * self.dt_s
@@ -112,6 +125,9 @@ class SimBackend(Backend):
         self._pending.clear()
         self._active_command = Command(DriveMode.OFF)
 
+    def settings(self) -> dict[str, Any]:
+        return {"fixture": self.options.fixture, "seed": self.options.seed}
+
     def _encoder(self, angle_rad: float) -> float:
         step = self.encoder_step_rad
         return round(angle_rad / step) * step
@@ -122,3 +138,16 @@ class SimBackend(Backend):
             self._noise_i = 0
         self._noise_i += 1
         return float(self._noise[self._noise_i - 1])
+
+
+def _check_plant_step(params: ActuatorParams, plant: Plant, dt_s: float) -> None:
+    """The plant's step must resolve the stiffest spring mode: one line naming the keys if not."""
+    lo, hi = plant.spring.deflection_limits_rad()
+    k_max = float(np.max(plant.spring.stiffness_nm_per_rad(np.linspace(lo, hi, 201))))
+    omega_dt = math.sqrt(k_max / plant.inertia) * dt_s
+    if omega_dt > _MAX_OMEGA_DT:
+        need = math.ceil(params.sim.substeps * omega_dt / _MAX_OMEGA_DT)
+        raise ConfigError(
+            f"{params.source or params.name}: plant step {dt_s * 1e3:.3g} ms (controller.loop_rate_hz = "
+            f"{params.controller.loop_rate_hz:g}, sim.substeps = {params.sim.substeps}) is too long for the "
+            f"spring's stiffest mode (ω·dt = {omega_dt:.2f} > {_MAX_OMEGA_DT:g}); set sim.substeps ≥ {need}")

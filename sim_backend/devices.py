@@ -123,6 +123,7 @@ class _CanDrive(DeviceTwin):
 
     def __init__(self, bus: can.BusABC, plant: TwinPlant, motor_id: int, faults: Faults) -> None:
         self.bus, self.plant, self.id, self.faults = bus, plant, motor_id, faults
+        self.reply_id = motor_id          # the arbitration id the drive answers on
         self.received: list[bytes] = []   # every frame sent to the drive, for the tests
         self._held: list[tuple[float, int, bytes]] = []
         self._n = 0
@@ -183,7 +184,7 @@ class _CanDrive(DeviceTwin):
 
     def _send(self, data: bytes) -> None:
         with contextlib.suppress(can.CanError):
-            self.bus.send(can.Message(arbitration_id=self.id, data=data, is_extended_id=False))
+            self.bus.send(can.Message(arbitration_id=self.reply_id, data=data, is_extended_id=False))
 
 
 class InnfosDrive(_CanDrive):
@@ -206,9 +207,9 @@ class InnfosDrive(_CanDrive):
         if cmd in (C.SET_CURRENT, C.SET_VELOCITY, C.SET_POSITION):
             self._setpoint(data)
             return None
-        if cmd == C.READ_ERROR:
+        if cmd == C.READ_ERROR:  # IQ8, as the vendor's SDK reads it
             word = int(innfos.ErrorBit.LOCKED_ROTOR) if self.faults.active(FaultKind.DRIVE_FAULT) else 0
-            return bytes([C.READ_ERROR]) + word.to_bytes(2, "big")
+            return innfos.encode_error(word)
         if cmd == C.HEARTBEAT:
             return bytes([C.HEARTBEAT, 1])
         if cmd == C.READ_CURRENT_MAX:
@@ -252,17 +253,32 @@ class InnfosDrive(_CanDrive):
 
 
 class MitDrive(_CanDrive):
-    """A drive speaking the MIT protocol; answers every frame, acts only in motor mode."""
+    """A drive as bgkatz/motorcontrol's firmware runs it (stm32f4xx_it.c, can.c): every frame
+    is answered, on the master id, with the state packed before the frame is acted on; the
+    position field wraps; set-zero (0xFE) is honoured out of motor mode only (fsm.c)."""
 
     def __init__(self, bus: can.BusABC, plant: TwinPlant, motor_id: int, faults: Faults,
-                 limits: mit.MitLimits | None = None) -> None:
+                 limits: mit.MitLimits | None = None, master_id: int = 0, reply_dlc: int = 7,
+                 bus_voltage_v: float = 24.0) -> None:
         super().__init__(bus, plant, motor_id, faults)
+        if reply_dlc not in mit.REPLY_DLCS:
+            raise ValueError(f"MIT twin: reply DLC {reply_dlc}, expected one of {mit.REPLY_DLCS}")
         self.limits = limits or mit.MitLimits()
+        self.reply_id, self.reply_dlc, self.bus_voltage_v = master_id, reply_dlc, bus_voltage_v
         self.motor_mode = False
+        self.zero_rad = 0.0   # the plant's motor angle where the drive reads 0
 
     def handle(self, data: bytes) -> bytes | None:
         if len(data) != 8:
             return None
+        r = self.plant.read()
+        lim = self.limits
+        reply = mit.encode_reply(
+            self.id, r.motor_position_rad - self.zero_rad,
+            max(-lim.v_max_rad_s, min(lim.v_max_rad_s, r.motor_velocity_rad_s)),
+            max(-lim.t_max_nm, min(lim.t_max_nm, r.motor_current_a * self.plant.k_m)),
+            dlc=self.reply_dlc, bus_voltage_v=self.bus_voltage_v, temperature_c=30,
+            error=1 if self.faults.active(FaultKind.DRIVE_FAULT) else 0, limits=lim)
         if data == mit.ENTER_MOTOR_MODE:
             self.motor_mode = True
             self.faults.drive_enabled()
@@ -270,14 +286,14 @@ class MitDrive(_CanDrive):
         elif data == mit.EXIT_MOTOR_MODE:
             self.motor_mode = False
             self.plant.set_command(Command(DriveMode.OFF))
-        elif data != mit.SET_ZERO and self.motor_mode:
-            p, v, kp, kd, t = mit.decode_command(data, self.limits)
-            self.plant.set_command(PdCommand(p, v, kp, kd, t, self.limits.t_max_nm))
-        r = self.plant.read()
-        error = 1 if self.faults.active(FaultKind.DRIVE_FAULT) else 0
-        return mit.encode_reply(self.id, r.motor_position_rad, r.motor_velocity_rad_s,
-                                r.motor_current_a * self.plant.k_m, temperature_c=30, error=error,
-                                limits=self.limits)
+        elif data == mit.SET_ZERO:
+            if not self.motor_mode:
+                self.zero_rad = r.motor_position_rad
+        elif self.motor_mode:
+            p, v, kp, kd, t = mit.decode_command(data, lim)
+            # The firmware's PD works on its own (zeroed) multi-turn angle.
+            self.plant.set_command(PdCommand(p + self.zero_rad, v, kp, kd, t, lim.t_max_nm))
+        return reply
 
 
 # -- slcan: a USB-CAN adapter on a pseudo-terminal ---------------------------------------------
@@ -403,7 +419,8 @@ class AksimEncoders(DeviceTwin):
 
 
 class NetFtServer(DeviceTwin):
-    """RDT on 127.0.0.1: answers bias and stop at once; streams a record every `period_s`."""
+    """RDT on 127.0.0.1: answers bias and stop at once; streams a record every `period_s`,
+    as many as the request's sample count asks (0: until stopped)."""
 
     def __init__(self, plant: TwinPlant, faults: Faults, counts_per_torque: float = 1_000_000.0,
                  raw_offset_nm: float = 0.35, period_s: float = 0.001) -> None:
@@ -417,6 +434,8 @@ class NetFtServer(DeviceTwin):
         self.sock.settimeout(0.0)
         self.port = self.sock.getsockname()[1]
         self.client: tuple[str, int] | None = None
+        self.requests: list[tuple[netft.RdtCommand, int]] = []   # every request received, for the tests
+        self._remaining = 0   # records still to send; 0 = until stopped
         self._bias_nm = 0.0
         self._sequence = 0
         self._next_s = 0.0
@@ -427,9 +446,11 @@ class NetFtServer(DeviceTwin):
     def on_readable(self, fd: int) -> None:
         with contextlib.suppress(OSError, ValueError):
             data, address = self.sock.recvfrom(64)
-            command, _count = netft.decode_request(data)
-            if command == netft.RdtCommand.STREAM:
+            command, count = netft.decode_request(data)
+            self.requests.append((command, count))
+            if command in netft.STREAMING:
                 self.client = address
+                self._remaining = count
                 self._next_s = time.perf_counter()
             elif command == netft.RdtCommand.STOP:
                 self.client = None
@@ -451,6 +472,12 @@ class NetFtServer(DeviceTwin):
 
     def _stream(self) -> None:
         self._sequence += 1
+        client = self.client
+        assert client is not None
+        if self._remaining:   # a counted request: this many records, then the stream ends
+            self._remaining -= 1
+            if self._remaining == 0:
+                self.client = None
         if self.faults.active(FaultKind.UDP_LOSS):
             return
         torque = self._raw_nm() - self._bias_nm
@@ -459,9 +486,8 @@ class NetFtServer(DeviceTwin):
         counts = (0, 0, 0, 0, 0, round(torque * self.counts_per_torque))
         status = 0x80000000 if self.faults.active(FaultKind.SENSOR_STATUS) else 0
         record = netft.encode_record(self._sequence, self._sequence, status, counts)
-        assert self.client is not None
         with contextlib.suppress(OSError):
-            self.sock.sendto(record, self.client)
+            self.sock.sendto(record, client)
 
     def close(self) -> None:
         self.sock.close()

@@ -28,6 +28,7 @@ from rrsea_bench.hw.bench import (
     EncoderBench,
     EncodersBench,
     LimitsBench,
+    MitSettings,
     MotorBench,
     TorqueSensorBench,
     write_bench,
@@ -57,7 +58,10 @@ class Twin:
 
     def __init__(self, params: ActuatorParams, *, motor: str = "innfos", transport: str = "virtual",
                  fixture: str = "locked", fixture_options: dict[str, Any] | None = None, seed: int = 0,
-                 faults: Faults | None = None, torque_sensor: bool = True) -> None:
+                 faults: Faults | None = None, torque_sensor: bool = True, mit_master_id: int = 0,
+                 mit_reply_dlc: int = 7) -> None:
+        """An MIT drive replies as bgkatz/motorcontrol does: on `mit_master_id`, with
+        `mit_reply_dlc` bytes (7 as the firmware today, 6 as before 2023, 8 as CubeMars)."""
         if motor not in ("innfos", "mit"):
             raise ValueError(f"twin: unknown motor '{motor}' (innfos, mit)")
         if transport not in ("virtual", "slcan"):
@@ -76,8 +80,12 @@ class Twin:
             self.channel = self._pty[2]
             bus = SlcanAdapterBus(self._pty[0])
         self.bus = bus
-        drive = InnfosDrive if motor == "innfos" else MitDrive
-        self.drive = drive(bus, self.plant, MOTOR_ID, self.faults)
+        self.drive: InnfosDrive | MitDrive
+        if motor == "innfos":
+            self.drive = InnfosDrive(bus, self.plant, MOTOR_ID, self.faults)
+        else:
+            self.drive = MitDrive(bus, self.plant, MOTOR_ID, self.faults, master_id=mit_master_id,
+                                  reply_dlc=mit_reply_dlc)
         self.encoders = AksimEncoders(self.plant, self.faults, params.sim.encoder_bits)
         self.sensor = NetFtServer(self.plant, self.faults) if torque_sensor else None
         twins: list[DeviceTwin] = [self.encoders] + ([self.sensor] if self.sensor else [])
@@ -136,8 +144,16 @@ class Twin:
             # waits on the port's descriptor instead.
             options = {"sleep_after_open": 0.0, "timeout": 0.0}
         model = SpringModel.from_params(p.spring)
+        mit_settings = MitSettings()
+        if isinstance(self.drive, MitDrive):
+            # The drive's own PD holds position against the spring: at the default kp of
+            # 20 N·m/rad, 4 N·m at the motor is 11° off, past the following watchdog's 5°.
+            mit_settings = MitSettings(limits=self.drive.limits, master_id=self.drive.reply_id,
+                                       reply_dlc=self.drive.reply_dlc, position_kp_nm_per_rad=200.0,
+                                       position_kd_nms_per_rad=1.0)
         motor = MotorBench(protocol=self.motor, id=MOTOR_ID, interface=self.transport, channel=self.channel,
-                           options=options, angle_offset_rad=MOTOR_OFFSET_RAD, timeout_ms=timeout_ms)
+                           options=options, angle_offset_rad=MOTOR_OFFSET_RAD, timeout_ms=timeout_ms,
+                           mit=mit_settings)
         encoders = EncodersBench(
             inner=EncoderBench(port=self.encoders.path("inner"), timeout_ms=timeout_ms),
             outer=EncoderBench(port=self.encoders.path("outer"), timeout_ms=timeout_ms))

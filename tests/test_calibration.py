@@ -59,10 +59,30 @@ def test_fit_recovers_the_true_parameters_inside_their_intervals(runs: dict[str,
             continue
         value = abs(result.values[name]) if name == "offset_deg" else result.values[name]
         assert abs(value - true) <= result.ci95[name], (name, value, true, result.ci95[name])
+        if name == "offset_deg" and config == "high":
+            continue   # |φ| enters only to second order at φ = 0: the ±4° interval says so
+        # A fit that returned the nominal values (0.4 kN/m, 0.05 mm, 0.2°, ... off) would pass
+        # the interval check above; it must be 4× closer to the truth than the nominal was
+        # (measured: 5.5× for the pre-tension at high, 20× to 4000× for the others).
+        nominal_error = abs(result.nominal[name] - true)
+        assert nominal_error > 0.0, name   # the simulated unit differs from the nominal here
+        assert abs(value - true) <= nominal_error / 4.0, (name, value, true, result.nominal[name])
     assert result.rms_after_nm < result.rms_before_nm
     assert result.rms_after_nm <= 0.02 * result.peak_nm
     assert math.isfinite(result.condition_number) and result.condition_number > 1
     assert set(result.correlation) == set(result.values)
+
+
+@pytest.mark.xfail(strict=True, reason="holding a collinear parameter at a wrong nominal biases its partner, "
+                   "and the partner's ci95 (conditional on the held value) does not cover the truth: at low, "
+                   "pretension 0.74±0.17 mm (true 0.55), zero offset 0.025±0.001° (true 0.04°)")
+def test_intervals_of_the_free_parameters_cover_the_truth_when_a_partner_is_held(
+        runs: dict[str, Path]) -> None:
+    result, params = fitted(runs["low"])
+    assert result.held
+    for name, true in truth(params).items():
+        if name not in result.held:
+            assert abs(result.values[name] - true) <= result.ci95[name], (name, result.values[name], true)
 
 
 def test_what_the_data_cannot_identify_is_named_and_held(runs: dict[str, Path]) -> None:
@@ -156,7 +176,11 @@ def test_dynamics_fit_recovers_inertia_and_torque_constant(runs: dict[str, Path]
     spring_file, _ = write_calibration(result, nominal, data_from_log(load_run(runs["low"])),
                                        tmp_path / "unit.toml")
     calibrated = load_params(spring_file)
-    chirp = run_protocol(load_protocol("chirp_open_loop"), calibrated, "sim", tmp_path / "chirp")
+    # The fitted low-configuration model ends its working space at 10.5°, which the shipped 9 A
+    # level reaches at resonance (a safety stop, as on the bench); 8 A stays inside it.
+    shipped = load_protocol("chirp_open_loop").path.read_text()
+    (tmp_path / "chirp.toml").write_text(shipped.replace("biases = [1.2, 9.0]", "biases = [1.2, 8.0]"))
+    chirp = run_protocol(load_protocol(tmp_path / "chirp.toml"), calibrated, "sim", tmp_path / "chirp")
     dynamics = fit_dynamics(load_run(chirp.mcap_path), calibrated)
     drive = nominal.drive
     assert dynamics.values["inertia_kg_m2"] == pytest.approx(drive.reflected_inertia_kg_m2, rel=0.05)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
@@ -38,19 +39,22 @@ def test_mit_command_round_trips_within_one_count(p: float, v: float, kp: float,
     decoded = mit.decode_command(mit.encode_command(p, v, kp, kd, t))
     counts = (25 / 65535, 100 / 4095, 500 / 4095, 5 / 4095, 36 / 4095)
     for got, want, count in zip(decoded, (p, v, kp, kd, t), counts, strict=True):
-        assert want - count - 1e-9 <= got <= want + 1e-9  # the firmware truncates
+        slack = 1e-6 * max(1.0, abs(want))   # the drive decodes in float32
+        assert want - count - slack <= got <= want + slack  # the host truncates, as the firmware
 
 
-def test_mit_reply_of_6_and_8_bytes() -> None:
+def test_mit_reply_of_6_7_and_8_bytes() -> None:
     frame = mit.encode_reply(7, 1.0, -2.0, 3.0, temperature_c=41, error=2)
     r = mit.decode_reply(frame)
-    assert (r.motor_id, r.temperature_c, r.error) == (7, 41, 2)
+    assert (r.motor_id, r.temperature_c, r.error, r.bus_voltage_v) == (7, 41, 2, None)
     assert r.position_rad == pytest.approx(1.0, abs=25 / 65535)
     assert r.velocity_rad_s == pytest.approx(-2.0, abs=100 / 4095)
     assert r.torque_nm == pytest.approx(3.0, abs=36 / 4095)
     short = mit.decode_reply(frame[:6])
     assert short.temperature_c is None and short.position_rad == r.position_rad
-    with pytest.raises(ValueError, match="expected 6 or 8"):
+    seven = mit.decode_reply(mit.encode_reply(7, 1.0, -2.0, 3.0, dlc=7, bus_voltage_v=24.0))
+    assert seven.bus_voltage_v == pytest.approx(24.0, abs=40 / 255) and seven.error is None
+    with pytest.raises(ValueError, match="expected 6, 7 or 8"):
         mit.decode_reply(frame[:5])
 
 
@@ -89,15 +93,12 @@ def test_innfos_saturates_instead_of_wrapping() -> None:
     assert innfos.to_iq(1e9, 24) == 2**31 - 1 and innfos.to_iq(-1e9, 24) == -(2**31)
 
 
-def test_innfos_error_word_and_bad_frames() -> None:
-    bits = innfos.decode_error(bytes([0xFF, 0x04, 0x04]))
-    assert bits == innfos.ErrorBit.DRIVER_PROTECTION | innfos.ErrorBit.LOCKED_ROTOR
+def test_innfos_bad_frames() -> None:
     with pytest.raises(ValueError, match="CVP"):
         innfos.decode_cvp(bytes(8), 33.0)
+    with pytest.raises(ValueError, match="error reply"):
+        innfos.decode_error(bytes([0xFF, 0x04]))
     assert innfos.decode_current_max(bytes([0x53, 0x21, 0x00])) == pytest.approx(33.0)  # IQ8
-    # "If the return data is 0x05, the error is 0x01 overvoltage and 0x04 blocked" (Appendix C).
-    assert innfos.decode_error(bytes([0xFF, 0x00, 0x05])) == (innfos.ErrorBit.OVER_VOLTAGE
-                                                             | innfos.ErrorBit.LOCKED_ROTOR)
 
 
 def test_aksim2_reply_layout() -> None:
@@ -145,3 +146,225 @@ def test_netft_record_round_trip_with_negative_counts() -> None:
     assert len(frame) == 36 and frame[:4] == b"\x00\x00\x00\x07"
     record = netft.decode_record(frame)
     assert (record.rdt_sequence, record.ft_sequence, record.status, record.counts) == (7, 9, 0, counts)
+
+
+# -- the makers' own code, transcribed here from their sources (not our encoders) ----------------
+#
+# bgkatz/motorcontrol Core/Src/math_ops.c and can.c (commit 3586419), as an STM32F4 computes
+# them: float32 arithmetic, (int) truncates toward zero, a uint8_t assignment keeps the low byte.
+
+F32 = np.float32
+
+
+def fw_float_to_uint(x: float, x_min: float, x_max: float, bits: int) -> int:
+    # float span = x_max - x_min; float offset = x_min;
+    # return (int) ((x-offset)*((float)((1<<bits)-1))/span);
+    span = F32(x_max) - F32(x_min)
+    offset = F32(x_min)
+    return int((F32(x) - offset) * F32((1 << bits) - 1) / span)
+
+
+def fw_uint_to_float(x_int: int, x_min: float, x_max: float, bits: int) -> float:
+    # return ((float)x_int)*span/((float)((1<<bits)-1)) + offset;
+    span = F32(x_max) - F32(x_min)
+    return float(F32(x_int) * span / F32((1 << bits) - 1) + F32(x_min))
+
+
+def u8(n: int) -> int:
+    return n & 0xFF
+
+
+def fw_pack_reply(id_: int, p: float, v: float, t: float, vb: float | None, lim: mit.MitLimits) -> bytes:
+    """pack_reply; vb None is the version before 08bfade (DLC 6), else DLC 7."""
+    p_int = fw_float_to_uint(p, -lim.p_max_rad, lim.p_max_rad, 16)
+    v_int = fw_float_to_uint(v, -lim.v_max_rad_s, lim.v_max_rad_s, 12)
+    t_int = fw_float_to_uint(t, -lim.t_max_nm, lim.t_max_nm, 12)
+    data = [u8(id_), u8(p_int >> 8), u8(p_int & 0xFF), u8(v_int >> 4),
+            u8(((v_int & 0xF) << 4) + (t_int >> 8)), u8(t_int & 0xFF)]
+    if vb is not None:
+        data.append(u8(fw_float_to_uint(vb, 0.0, 40.0, 8)))   # VB_MIN 0, VB_MAX 40
+    return bytes(data)
+
+
+def fw_unpack_cmd(data: bytes, lim: mit.MitLimits) -> tuple[tuple[int, ...], tuple[float, ...]]:
+    """unpack_cmd: the five integers, then commands[0..4] = p_des, v_des, kp, kd, t_ff."""
+    p_int = (data[0] << 8) | data[1]
+    v_int = (data[2] << 4) | (data[3] >> 4)
+    kp_int = ((data[3] & 0xF) << 8) | data[4]
+    kd_int = (data[5] << 4) | (data[6] >> 4)
+    t_int = ((data[6] & 0xF) << 8) | data[7]
+    return (p_int, v_int, kp_int, kd_int, t_int), (
+        fw_uint_to_float(p_int, -lim.p_max_rad, lim.p_max_rad, 16),
+        fw_uint_to_float(v_int, -lim.v_max_rad_s, lim.v_max_rad_s, 12),
+        fw_uint_to_float(kp_int, 0.0, lim.kp_max, 12),
+        fw_uint_to_float(kd_int, 0.0, lim.kd_max, 12),
+        fw_uint_to_float(t_int, -lim.t_max_nm, lim.t_max_nm, 12))
+
+
+@given(st.floats(-200.0, 200.0), st.floats(-50.0, 50.0), st.floats(-18.0, 18.0), st.floats(0.0, 40.0),
+       st.sampled_from([None, 7]))
+def test_mit_twin_replies_bit_for_bit_as_the_firmware_packs(p: float, v: float, t: float, vb: float,
+                                                           dlc: int | None) -> None:
+    """Positions far beyond ±p_max included: the firmware does not clamp, the field wraps."""
+    want = fw_pack_reply(3, p, v, t, vb if dlc else None, LIMITS)
+    assert mit.encode_reply(3, p, v, t, dlc=dlc or 6, bus_voltage_v=vb) == want
+
+
+@given(st.binary(min_size=8, max_size=8))
+def test_mit_twin_reads_a_command_bit_for_bit_as_the_firmware_unpacks(data: bytes) -> None:
+    assert mit.decode_command(data) == fw_unpack_cmd(data, LIMITS)[1]
+
+
+@given(st.floats(-12.5, 12.5), st.floats(-50, 50), st.floats(0, 500), st.floats(0, 5), st.floats(-18, 18))
+def test_the_firmware_reads_our_command_fields_where_we_put_them(p: float, v: float, kp: float, kd: float,
+                                                                 t: float) -> None:
+    """Velocity, kp, kd and torque swapped on both sides would pass a round trip, not this."""
+    _, got = fw_unpack_cmd(mit.encode_command(p, v, kp, kd, t), LIMITS)
+    steps = (25 / 65535, 100 / 4095, 500 / 4095, 5 / 4095, 36 / 4095)
+    for value, want, step in zip(got, (p, v, kp, kd, t), steps, strict=True):
+        assert want - step - 1e-5 <= value <= want + 1e-5
+
+
+def test_the_position_field_wraps_with_the_firmwares_period() -> None:
+    """2·p_max·65536/65535, not 2·p_max: a host unwrapping by 2·p_max drifts 0.38 mrad a turn."""
+    period = mit.position_period_rad(LIMITS)
+    assert period == pytest.approx(2 * 12.5 * 65536 / 65535, rel=1e-12)
+    for p in (0.3, 5.0, -7.0):
+        for k in (1, 2, -3):
+            # float32 rounds p + k·period: at most one count apart, never a whole period
+            a = int.from_bytes(fw_pack_reply(1, p, 0, 0, None, LIMITS)[1:3], "big")
+            b = int.from_bytes(fw_pack_reply(1, p + k * period, 0, 0, None, LIMITS)[1:3], "big")
+            assert abs(a - b) <= 1, (p, k)
+    # Just past p_max the field starts again at 0; just below -p_max it is at the top.
+    assert fw_pack_reply(1, 12.5 + 30 / 65535 * 25, 0, 0, None, LIMITS)[1:3] == b"\x00\x1d"
+    assert fw_pack_reply(1, -12.5 - 30 / 65535 * 25, 0, 0, None, LIMITS)[1:3] == b"\xff\xe3"
+
+
+def test_mit_known_frames_catch_swapped_fields() -> None:
+    # Reply, DLC 6: p 0x8000 (just above 0), v 0xFFF (+v_max), torque 0x000 (-t_max).
+    r = mit.decode_reply(bytes.fromhex("018000fff000"))
+    assert r.motor_id == 1 and r.position_counts == 0x8000
+    assert r.position_rad == pytest.approx(25 / 65535 / 2, abs=1e-9)
+    assert (r.velocity_rad_s, r.torque_nm) == (pytest.approx(50.0), pytest.approx(-18.0))
+    # p = v = t = 0 as the firmware packs it, 24 V in the DLC-7 byte.
+    assert fw_pack_reply(1, 0.0, 0.0, 0.0, 24.0, LIMITS).hex() == "017fff7ff7ff99"
+    zero = mit.decode_reply(bytes.fromhex("017fff7ff7ff99"))
+    assert abs(zero.position_rad) < 25 / 65535 and abs(zero.torque_nm) < 36 / 4095
+    assert zero.bus_voltage_v == pytest.approx(24.0, abs=0.1)
+    # Command: p top, v bottom, kp top, kd bottom, t top.
+    assert mit.encode_command(12.5, -50.0, 500.0, 0.0, 18.0).hex() == "ffff000fff000fff"
+    assert fw_unpack_cmd(bytes.fromhex("ffff000fff000fff"), LIMITS)[0] == (0xFFFF, 0, 0xFFF, 0, 0xFFF)
+
+
+def test_a_non_finite_mit_command_is_refused_by_the_codec() -> None:
+    for bad in (math.nan, math.inf, -math.inf):
+        with pytest.raises(ValueError, match="not a finite number"):
+            mit.torque_command(bad)
+
+
+# mintasca INNFOS_CAN_SDK_STM32 SCA/SCA_Protocol.c: R2dataProcess (error word), R4 CVP decode.
+
+def sdk_error_code(data: bytes) -> int:
+    # temp = ((int16_t)Data[1])<<8 | Data[2]; RxData = (float)temp / IQ8; Error_Code = (uint16_t)RxData;
+    temp = int.from_bytes(data[1:3], "big", signed=True)
+    rx = F32(temp) / F32(256.0)
+    assert rx >= 0, "a negative float to uint16_t is undefined in C"
+    return int(rx)
+
+
+def sdk_cvp(data: bytes, current_max_a: float) -> tuple[float, float, float]:
+    """(revolutions, rpm, amperes): temp = (int32)(D1<<24 | D2<<16 | D3<<8) / IQ24, then
+    (int32)(D4<<24 | D5<<16) / IQ30 * Velocity_Max, (D6<<24 | D7<<16) / IQ30 * Current_Max."""
+    def int32(n: int) -> int:
+        return n - (1 << 32) if n & 0x80000000 else n
+    pos = F32(int32(data[1] << 24 | data[2] << 16 | data[3] << 8)) / F32(16777216.0)
+    vel = F32(int32(data[4] << 24 | data[5] << 16)) / F32(1073741824.0) * F32(6000.0)
+    cur = F32(int32(data[6] << 24 | data[7] << 16)) / F32(1073741824.0) * F32(current_max_a)
+    return float(pos), float(vel), float(cur)
+
+
+def test_innfos_error_word_as_the_sdk_decodes_it() -> None:
+    # The SDK reads IQ8: our earlier locked-rotor reply `ff 00 04` is "no error" to it.
+    assert sdk_error_code(bytes.fromhex("ff0004")) == 0 == innfos.decode_error(bytes.fromhex("ff0004"))
+    assert innfos.decode_error(bytes.fromhex("ff0400")) == innfos.ErrorBit.LOCKED_ROTOR
+    assert innfos.decode_error(bytes.fromhex("ff0500")) == (innfos.ErrorBit.OVER_VOLTAGE
+                                                            | innfos.ErrorBit.LOCKED_ROTOR)
+    for raw in range(0x8000):   # every non-negative word, against the SDK's own arithmetic
+        frame = b"\xff" + raw.to_bytes(2, "big")
+        assert innfos.decode_error(frame) == sdk_error_code(frame), hex(raw)
+    # The C leaves negative words undefined: we never read one as healthy.
+    assert all(innfos.decode_error(b"\xff" + bytes([hi, 0])) for hi in range(0x80, 0x100))
+
+
+def test_innfos_error_bits_are_the_sdks() -> None:
+    E = innfos.ErrorBit
+    # actuatordefine.h ErrorsDefine; warnBitAnaly's WARN_* in the same order
+    assert (E.OVER_VOLTAGE, E.UNDER_VOLTAGE, E.LOCKED_ROTOR, E.OVER_TEMPERATURE) == (0x1, 0x2, 0x4, 0x8)
+    assert (E.PARAMETER_READ_WRITE, E.MULTI_TURN_COUNT, E.INVERTER_TEMPERATURE_SENSOR) == (0x10, 0x20, 0x40)
+    assert (E.CAN_COMMUNICATION, E.MOTOR_TEMPERATURE_SENSOR, E.POSITION_STEP_OVER_ONE_TURN) == (0x80, 0x100,
+                                                                                                0x200)
+    assert (E.DRV_PROTECTION, E.ENCODER_FAILURE) == (0x400, 0x800)
+    assert innfos.describe_error(0x0105) == "OVER_VOLTAGE|LOCKED_ROTOR|MOTOR_TEMPERATURE_SENSOR"
+    assert innfos.describe_error(0x1000) == "0x1000" and innfos.describe_error(0) == "none"
+
+
+@given(st.integers(0, 0x7F))
+def test_the_twins_error_reply_reads_back_in_the_sdk(code: int) -> None:
+    assert sdk_error_code(innfos.encode_error(code)) == code
+
+
+def test_an_error_word_iq8_cannot_carry_is_refused() -> None:
+    with pytest.raises(ValueError, match="0x0100"):
+        innfos.encode_error(innfos.ErrorBit.MOTOR_TEMPERATURE_SENSOR)
+
+
+def test_innfos_cvp_known_frame_and_the_sdks_reading_of_ours() -> None:
+    # 1 revolution, +0.5 of 6000 rpm, -1.0 of Current_Max: big-endian, as the SDK shifts it.
+    frame = bytes.fromhex("9401000020 00c000".replace(" ", ""))
+    assert sdk_cvp(frame, 33.0) == (1.0, 3000.0, -33.0)
+    cvp = innfos.decode_cvp(frame, 33.0)
+    assert cvp.position_rad == pytest.approx(2 * math.pi)
+    assert cvp.velocity_rad_s == pytest.approx(3000 * 2 * math.pi / 60)
+    assert cvp.current_a == pytest.approx(-33.0)
+    revs, rpm, amps = sdk_cvp(innfos.encode_cvp(-3.0, 40.0, 7.5, 33.0), 33.0)
+    assert revs == pytest.approx(-3.0 / (2 * math.pi), abs=1 / 65536)
+    assert rpm == pytest.approx(40.0 * 60 / (2 * math.pi), abs=6000 / 16384)
+    assert amps == pytest.approx(7.5, abs=33.0 / 16384)
+
+
+# ATI's own Java (com.atiia.automation.sensors.NetFTSensor): getDatagramPacketFromNetFTRDTCommand,
+# getNetFTRDTPacketFromDatagramPacket, and the requests it sends.
+
+def ati_command(command: int, count: int) -> bytes:
+    header = 0x1234
+    return bytes([(header >> 8) & 0xFF, header & 0xFF, (command >> 8) & 0xFF, command & 0xFF,
+                  (count >> 24) & 0xFF, (count >> 16) & 0xFF, (count >> 8) & 0xFF, count & 0xFF])
+
+
+def ati_fields(data: bytes) -> list[int]:
+    """RDTSequence, FTSequence, Status, Fx, Fy, Fz, Tx, Ty, Tz (Java ints: signed)."""
+    fields = []
+    for i in range(9):
+        n = data[i * 4]
+        for j in range(i * 4 + 1, i * 4 + 4):
+            n = (n << 8) | data[j]
+        fields.append(n - (1 << 32) if n & 0x80000000 else n)
+    return fields
+
+
+def test_netft_requests_as_atis_code_builds_them() -> None:
+    assert netft.decode_request(ati_command(1, 1)) == (netft.RdtCommand.STREAM_SLOW, 1)   # readLowSpeedData
+    assert netft.decode_request(ati_command(0x42, 1)) == (netft.RdtCommand.BIAS, 1)        # tare
+    assert netft.encode_request(netft.RdtCommand.STREAM, 0) == ati_command(2, 0)  # startHighSpeed...(0)
+    assert netft.encode_request(netft.RdtCommand.STOP) == ati_command(0, 0)        # stopDataCollection
+    assert ati_command(2, 1000).hex() == "12340002000003e8"
+
+
+def test_netft_record_known_frame_and_atis_reading_of_ours() -> None:
+    frame = bytes.fromhex("00000007" "00000009" "00000000" "00000001" "fffffffe" "00000003"
+                          "ffc2f700" "00000005" "80000000")
+    record = netft.decode_record(frame)
+    assert (record.rdt_sequence, record.ft_sequence, record.status) == (7, 9, 0)
+    assert record.counts == (1, -2, 3, -4_000_000, 5, -2_147_483_648)
+    assert ati_fields(netft.encode_record(7, 9, 0x80000000, record.counts))[2:] == [
+        -2_147_483_648, 1, -2, 3, -4_000_000, 5, -2_147_483_648]

@@ -88,7 +88,7 @@ def test_a_log_from_before_the_scheduled_table_still_loads() -> None:
         recorded_params(table, "old.mcap /sea/config")
 
 
-def test_to_toml_writes_numpy_scalars_as_values_and_refuses_what_toml_cannot_hold() -> None:
+def test_to_toml_writes_numpy_scalars_as_values_and_tables_in_lists() -> None:
     import tomllib
 
     import numpy as np
@@ -97,5 +97,4 @@ def test_to_toml_writes_numpy_scalars_as_values_and_refuses_what_toml_cannot_hol
 
     text = to_toml({"n": np.int64(3), "ok": np.bool_(True), "k": [np.float64(1.5)], "t": {"name": "x"}})
     assert tomllib.loads(text) == {"n": 3, "ok": True, "k": [1.5], "t": {"name": "x"}}
-    with pytest.raises(TypeError, match="cannot write dict"):
-        to_toml({"checks": [{"level": "low"}]})
+    assert tomllib.loads(to_toml({"checks": [{"level": "low"}]})) == {"checks": [{"level": "low"}]}

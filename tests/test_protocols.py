@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.optimize import brentq
+from spec_spring import spec_torque_nm
 
 from rrsea_bench.control import SetpointMode
 from rrsea_bench.errors import ConfigError
@@ -38,7 +40,11 @@ def test_reference_signals_are_what_the_files_say() -> None:
     qs = load_protocol("quasi_static")
     assert qs.mode == SetpointMode.DEFLECTION
     deflection = reference_signal(qs, params).value  # torques turned into β by the model
-    assert np.degrees(deflection.max()) == pytest.approx(19.5, abs=0.5)
+    # 10 N·m peak (0.9 of the working space is not reached): β where SPEC's τ_e(β) = 10 N·m,
+    # solved here by bisection on the equations written out, not by the model's inverse table.
+    peak = brentq(lambda b: spec_torque_nm(params.spring, b) - 10.0, 0.0, 0.5, xtol=1e-14)
+    assert deflection.max() == pytest.approx(peak, abs=1e-9)
+    assert deflection.min() == pytest.approx(-peak, abs=1e-9)   # the φ = 0 element is odd
 
 
 @pytest.mark.parametrize(("text", "message"), [

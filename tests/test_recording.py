@@ -8,6 +8,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -16,7 +17,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
-from rrsea_bench.errors import DataError
+from rrsea_bench.errors import BackendError, DataError, RunAborted
 from rrsea_bench.hal import BackendOptions, State
 from rrsea_bench.model import SpringModel
 from rrsea_bench.params import load_params
@@ -185,7 +186,7 @@ def test_a_real_time_recorder_drops_and_counts_when_the_writer_falls_behind(tmp_
 def test_a_dead_writer_is_an_error_not_a_hang(tmp_path: Path) -> None:
     rec = Recorder(tmp_path / "r.mcap", metadata={}, attachments={}, config={})
     rec.state(("not a tick",) * len(STATE_FIELD_NAMES))  # the writer cannot encode this
-    with pytest.raises(DataError, match="recorder process"):
+    with pytest.raises(DataError, match="recorder process failed"):
         rec.close("completed")
 
 
@@ -194,3 +195,117 @@ def test_load_run_names_the_file_it_cannot_read(tmp_path: Path) -> None:
     bad.write_bytes(b"\x89MCAP0\r\n" + b"garbage" * 20)
     with pytest.raises(DataError, match=r"bad.mcap: not a readable MCAP run log"):
         load_run(bad)
+
+
+def _row(k: int) -> tuple[object, ...]:
+    ints = {"tick", "phase", "setpoint_mode", "command_mode", "faults"}
+    return tuple(k if n == "tick" else k * 1e-3 if n == "t_s" else 0 if n in ints else 0.5
+                 for n in STATE_FIELD_NAMES)
+
+
+def test_a_signal_during_a_blocked_put_loses_no_batch(tmp_path: Path) -> None:
+    """Ctrl-C while the loop waits for a busy writer: the batch it was handing over stays with
+    the recorder, and close() sends it (it used to be emptied first, losing 99 ticks)."""
+    rec = Recorder(tmp_path / "r.mcap", metadata={}, attachments={}, config={}, drop_when_full=False)
+    rec.wait_ready()
+    os.kill(rec.pid, signal.SIGSTOP)           # the writer stalls: pipe, then queue, fill up
+    timer = threading.Timer(0.5, os.kill, (os.getpid(), signal.SIGINT))
+    timer.start()
+    k = -1
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            for k in range(10_000_000):
+                rec.state(_row(k))
+    finally:
+        timer.cancel()
+        os.kill(rec.pid, signal.SIGCONT)
+    rec.close("interrupted (Ctrl-C)")
+    states, events, _ = plain_read(tmp_path / "r.mcap")
+    assert [s[0] for s in states] == list(range(k + 1))   # every tick handed over, once
+    assert events[-1]["samples"] == k + 1
+
+
+SEQUENCES = [
+    ((signal.SIGINT, signal.SIGTERM), 0.02, "interrupted (Ctrl-C)"),
+    ((signal.SIGTERM, signal.SIGTERM), 0.02, "Terminated: SIGTERM"),
+    ((signal.SIGTERM, signal.SIGINT), 0.0, None),   # together: whichever Python handles first
+    ((signal.SIGINT, signal.SIGINT, signal.SIGTERM), 0.05, "interrupted (Ctrl-C)"),
+]
+
+
+@pytest.mark.parametrize(("signals", "gap_s", "reason"), SEQUENCES)
+def test_any_signal_sequence_ends_the_run_once_with_every_tick_recorded(
+        tmp_path: Path, signals: tuple[int, ...], gap_s: float, reason: str | None) -> None:
+    proc, mcap = _start_cli_run(tmp_path)
+    for sig in signals:
+        proc.send_signal(sig)
+        time.sleep(gap_s)
+    _, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 3, stderr
+    lines = stderr.decode().strip().splitlines()
+    assert len(lines) == 1 and "interrupted" in lines[0]
+    assert finished(mcap)
+    states, events, _ = plain_read(mcap)
+    ticks = [s[0] for s in states]
+    end = events[-1]
+    assert ticks == list(range(len(ticks))) and len(ticks) > 1000
+    assert end["reason"] in ((reason,) if reason else ("interrupted (Ctrl-C)", "Terminated: SIGTERM"))
+    assert end["samples"] == len(ticks)
+    assert end["ticks"] <= len(ticks) <= end["ticks"] + 1   # up to the tick the stop landed in
+    assert end["last_command"]["current_a"] == 0.0
+
+
+class SignalledSim(SimBackend):
+    """The simulated bench, sent SIGINT at 1 s of its run, and SIGTERM again in the middle of
+    its safe stop, as a second Ctrl-C or a service manager would."""
+
+    def _read(self) -> State:
+        state = super()._read()
+        if state.t_s >= 1.0 and not getattr(self, "signalled", False):
+            self.signalled = True
+            os.kill(os.getpid(), signal.SIGINT)
+        return state
+
+    def _safe_stop(self) -> None:
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(0.05)        # the handler runs here: it must not cut the stop short
+        super()._safe_stop()
+
+
+def test_a_second_signal_during_the_safe_stop_cannot_cut_it_short(
+        tmp_path: Path, short_protocol: Path) -> None:
+    protocol, params = load_protocol(short_protocol), load_params("medium")
+    backend = SignalledSim(backend_options(protocol, params))
+    before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    with pytest.raises(KeyboardInterrupt):
+        run_protocol(protocol, params, backend, tmp_path / "run")
+    end = load_run(tmp_path / "run" / "run.mcap").event("end")
+    assert end is not None and end["reason"] == "interrupted (Ctrl-C)"
+    assert end["last_command"]["current_a"] == 0.0 and backend.last_command.current_a == 0.0
+    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before  # restored
+
+
+def test_a_device_error_mid_run_is_an_abort_with_its_reason_beside_the_log(
+        tmp_path: Path, short_protocol: Path) -> None:
+    protocol, params = load_protocol(short_protocol), load_params("medium")
+    backend = FailingSim(backend_options(protocol, params), at_s=1.0,
+                         error=BackendError("motor 'innfos' id 1: CAN send failed"))
+    with pytest.raises(RunAborted, match="CAN send failed"):
+        run_protocol(protocol, params, backend, tmp_path / "run")
+    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert metrics["outcome"] == "ABORTED" and "CAN send failed" in metrics["reason"]
+    assert metrics["samples"] == 1000 == len(load_run(tmp_path / "run" / "run.mcap").samples)
+
+
+def test_a_device_error_before_the_drive_is_on_leaves_no_aborted_metrics(
+        tmp_path: Path, short_protocol: Path) -> None:
+    protocol, params = load_protocol(short_protocol), load_params("medium")
+
+    class NoStart(SimBackend):
+        def _on_activate(self) -> None:
+            raise BackendError("motor 'sim': will not enable")
+
+    with pytest.raises(BackendError, match="will not enable") as e:
+        run_protocol(protocol, params, NoStart(backend_options(protocol, params)), tmp_path / "run")
+    assert not isinstance(e.value, RunAborted)
+    assert not (tmp_path / "run" / "metrics.json").exists()

@@ -11,6 +11,7 @@ from simloop import drive, torque_loop, with_sim
 from rrsea_bench.hal import BackendOptions, Command, DriveMode, create_backend
 from rrsea_bench.model import SpringModel
 from rrsea_bench.params import load_params
+from rrsea_bench.runlog import load_run
 from rrsea_bench.runner import RunResult
 from sim_backend.backend import SimBackend
 from sim_backend.plant import true_spring
@@ -79,9 +80,27 @@ def test_stable_at_the_stiffest_point_of_the_working_space() -> None:
 def test_quasi_static_model_error_lands_near_the_papers(quasi_static_run: RunResult) -> None:
     # Paper: 0.21-0.28 N·m on hardware; the plant deviates from nominal as a unit would.
     m = quasi_static_run.analysis.metrics
-    assert 0.15 < m["rms_error_nm"] < 0.40
+    assert 0.21 / 1.5 < m["rms_error_nm"] < 0.28 * 1.5   # the paper's range, within 1.5×
     assert 1.5 < m["rms_error_pct_peak"] < 3.6
-    assert m["hysteresis_nm"] == pytest.approx(load_params("high").sim.hysteresis_nm, rel=0.2)
+    assert m["hysteresis_nm"] == pytest.approx(load_params("high").sim.hysteresis_nm, rel=0.05)
+
+
+def test_quasi_static_model_error_is_what_the_plant_deviation_predicts(quasi_static_run: RunResult) -> None:
+    """The error the analysis reports, predicted from the plant's own parameters and the recorded
+    deflections: the true spring (stiffness, pre-tension, offset, encoder zero) plus the sensor
+    bias minus the nominal model, with the ±h hysteresis band on top (√(dev² + h²)). Measured
+    2 % apart: the hysteresis is a Dahl element (corners rounded at 40 N·m/rad) and the sensor
+    adds 0.004 N·m noise and 0.006 N·m steps; tolerance 5 %."""
+    p = load_params("high")
+    samples = load_run(quasi_static_run.mcap_path).samples
+    beta = samples["deflection_rad"].to_numpy()
+    true, nominal = SpringModel.from_params(true_spring(p)), SpringModel.from_params(p.spring)
+    zero = math.radians(p.sim.plant.encoder_zero_offset_deg)
+    deviation = true.torque_nm(beta - zero) + p.sim.plant.torque_sensor_bias_nm - nominal.torque_nm(beta)
+    predicted = math.sqrt(float(np.mean(deviation**2)) + p.sim.hysteresis_nm**2)
+    assert quasi_static_run.analysis.metrics["rms_error_nm"] == pytest.approx(predicted, rel=0.05)
+    assert quasi_static_run.analysis.metrics["mean_error_nm"] == pytest.approx(float(np.mean(deviation)),
+                                                                              abs=0.01)
 
 
 def test_the_plant_is_not_the_nominal_model() -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import pytest
@@ -17,10 +18,15 @@ def suite(tmp_path_factory: pytest.TempPathFactory) -> SuiteResult:
     return run_all(tmp_path_factory.mktemp("suite"))
 
 
-def test_every_protocol_runs_on_every_configuration(suite: SuiteResult) -> None:
+def test_every_protocol_runs_and_passes_on_every_configuration(suite: SuiteResult) -> None:
     assert set(suite.outcomes) >= PAPER_SUITE
+    failed = [f"{p}-{c}: {o}" for p, by_config in suite.outcomes.items() for c, o in by_config.items()
+              if o != "PASS"]
+    assert not failed and suite.passed   # the simulated unit meets every protocol's own limits
     for protocol, by_config in suite.outcomes.items():
         assert set(by_config) == {"high", "medium", "low"}
+        metrics = json.loads((suite.out_dir / f"{protocol}-high" / "metrics.json").read_text())
+        assert metrics["outcome"] == "PASS"
         for config in by_config:
             folder = suite.out_dir / f"{protocol}-{config}"
             assert (folder / "run.mcap").exists() and (folder / "metrics.json").exists()
@@ -30,11 +36,17 @@ def test_every_protocol_runs_on_every_configuration(suite: SuiteResult) -> None:
 def test_summary_sets_every_paper_figure_beside_ours(suite: SuiteResult) -> None:
     summary = json.loads((suite.out_dir / "summary.json").read_text())
     assert len(summary["comparison"]) == len(FIGURES)
-    for row in summary["comparison"]:
-        expected = suite.metrics[row["protocol"]]
-        assert row["ours"] == pytest.approx(
-            min(m[row["metric"]] for m in expected.values()) if row["config"] == "min"
-            else expected[row["config"]][row["metric"]], nan_ok=True)
+    for row, figure in zip(summary["comparison"], FIGURES, strict=True):
+        # Ours is read from each run's own metrics.json, not from the suite's table.
+        by_config = {c: json.loads((suite.out_dir / f"{figure.protocol}-{c}" / "metrics.json").read_text())
+                     ["metrics"][figure.metric] for c in ("high", "medium", "low")}
+        finite = [v for v in by_config.values() if math.isfinite(v)]
+        ours = (min(finite) if finite else math.nan) if figure.config == "min" else by_config[figure.config]
+        assert (row["protocol"], row["metric"], row["config"]) == (
+            figure.protocol, figure.metric, figure.config)
+        assert row["paper"] == figure.value
+        assert row["ours"] == pytest.approx(ours, rel=1e-12, nan_ok=True)
+        assert row["ratio"] == pytest.approx(ours / figure.value, rel=1e-12, nan_ok=True)
         assert row["beyond_factor_2"] == (not 0.5 <= row["ratio"] <= 2.0)
     markdown = (suite.out_dir / "summary.md").read_text()
     assert "beyond 2×" in markdown and "## The paper's trends" in markdown

@@ -1,4 +1,4 @@
-"""RLS AksIM-2 absolute encoder on asynchronous serial, SPEC.md §5.
+"""RLS AksIM-2 absolute encoder on asynchronous serial, docs/device-protocols.md.
 
 The host sends 'd'; the encoder answers 6 bytes: 'd', a 24-bit big-endian field holding the
 position left-aligned in bits 23:2, nE (bit 1, low = position invalid) and nW (bit 0, low =

@@ -1,4 +1,4 @@
-"""The INNFOS SCA CAN protocol (QDD-NU80-6, the paper's motor), SPEC.md §5.
+"""The INNFOS SCA CAN protocol (QDD-NU80-6, the paper's motor), docs/device-protocols.md.
 
 CAN 2.0A at 1 Mbit/s; the 11-bit id is the actuator id (1-255) and replies come back on it.
 Byte 0 is the command, parameters are big-endian. Values are fixed point: IQ24 for the
@@ -43,7 +43,9 @@ class Mode(enum.IntEnum):
 
 
 class ErrorBit(enum.IntFlag):
-    """The alarm word (INNFOS wiki, CAN protocol, Appendix C)."""
+    """The alarm bits, named and valued as the vendor's SDKs define them (mintasca
+    innfos-cpp-sdk actuatordefine.h ErrorsDefine; INNFOS_CAN_SDK_STM32 SCA_Protocol.c
+    warnBitAnaly, which also flags any of 0xF800 as a device error)."""
 
     OVER_VOLTAGE = 0x0001
     UNDER_VOLTAGE = 0x0002
@@ -52,10 +54,11 @@ class ErrorBit(enum.IntFlag):
     PARAMETER_READ_WRITE = 0x0010
     MULTI_TURN_COUNT = 0x0020
     INVERTER_TEMPERATURE_SENSOR = 0x0040
-    CAN = 0x0080
-    COMMUNICATION = 0x0100
+    CAN_COMMUNICATION = 0x0080
+    MOTOR_TEMPERATURE_SENSOR = 0x0100
     POSITION_STEP_OVER_ONE_TURN = 0x0200  # position mode ignores a step of more than 1 revolution
-    DRIVER_PROTECTION = 0x0400
+    DRV_PROTECTION = 0x0400
+    ENCODER_FAILURE = 0x0800
 
 
 def to_iq(x: float, q: int, bits: int = 32) -> int:
@@ -138,10 +141,29 @@ def decode_setpoint(data: bytes) -> tuple[Cmd, float]:
 
 
 def decode_error(data: bytes) -> ErrorBit:
-    """The error word reply: 0xFF then an int16."""
+    """The error reply, as the STM32 SDK decodes it (R2dataProcess): 0xFF, then an int16 in
+    IQ8, Error_Code = (uint16_t)((float)int16 / 256). So `ff 04 00` is LOCKED_ROTOR and
+    `ff 00 04` no error. A negative value (first byte >= 0x80) is undefined in C; we take the
+    16-bit wrap, which never reads as healthy."""
     if len(data) != 3 or data[0] != Cmd.READ_ERROR:
         raise ValueError(f"INNFOS error reply: expected 3 bytes starting 0xFF, got {data.hex()}")
-    return ErrorBit(int.from_bytes(data[1:3], "big", signed=True) & 0xFFFF)
+    raw = int.from_bytes(data[1:3], "big", signed=True)
+    return ErrorBit(math.trunc(raw / 256) & 0xFFFF)
+
+
+def encode_error(code: int) -> bytes:
+    """The error reply a drive (or its twin) sends, as the SDK's IQ8 reads it. IQ8 in an
+    int16 carries 0..0x7F only: the SDKs' own bits 0x0080-0x0800 cannot travel this way."""
+    if not 0 <= code <= 0x7F:
+        raise ValueError(f"INNFOS error word {code:#06x}: IQ8 in 16 bits carries 0x0000-0x007F only")
+    return bytes([Cmd.READ_ERROR]) + (code << 8).to_bytes(2, "big")
+
+
+def describe_error(code: int) -> str:
+    """The names of the bits set, e.g. 'LOCKED_ROTOR|OVER_VOLTAGE'; unnamed bits in hex."""
+    names = [bit.name for bit in ErrorBit if code & bit and bit.name]
+    rest = code & ~sum(ErrorBit)
+    return "|".join(names + ([f"{rest:#06x}"] if rest else [])) or "none"
 
 
 def decode_current_max(data: bytes) -> float:

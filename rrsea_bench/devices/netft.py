@@ -1,8 +1,9 @@
-"""ATI Net F/T raw data transfer (RDT) over UDP, SPEC.md §5.
+"""ATI Net F/T raw data transfer (RDT) over UDP, docs/device-protocols.md.
 
-Request, 8 bytes big-endian: header 0x1234, command (0 stop, 2 stream, 0x42 bias), sample
-count (0 = until stopped). Each record, 36 bytes: RDT sequence, F/T sequence, status, then
-Fx Fy Fz Tx Ty Tz as int32 counts (divide by counts per force / per torque).
+Request, 8 bytes big-endian: header 0x1234, command (0 stop, 1 or 2 stream, 0x42 bias), sample
+count: the sensor sends that many records, 0 = until stopped (ATI's own NetFTSensor.java asks
+for one record with command 1, count 1). Each record, 36 bytes: RDT sequence, F/T sequence,
+status, then Fx Fy Fz Tx Ty Tz as int32 counts (divide by counts per force / per torque).
 """
 
 from __future__ import annotations
@@ -20,8 +21,12 @@ RECORD_BYTES = _RECORD.size
 
 class RdtCommand(enum.IntEnum):
     STOP = 0x0000
-    STREAM = 0x0002
-    BIAS = 0x0042
+    STREAM_SLOW = 0x0001    # "main-loop-driven" in ATI's Java sample: its single-record read
+    STREAM = 0x0002         # high-speed real-time streaming
+    BIAS = 0x0042           # software bias (tare); the count is ignored
+
+
+STREAMING = (RdtCommand.STREAM_SLOW, RdtCommand.STREAM)
 
 
 @dataclass(frozen=True)

@@ -10,8 +10,10 @@ configure runs the start-up checks with the drive off; deactivate ramps the curr
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 import time
+from typing import Any
 
 from rrsea_bench.errors import BackendError
 from rrsea_bench.hal import ZERO_CURRENT, Backend, BackendOptions, Command, DriveMode, Fault, State
@@ -20,7 +22,7 @@ from rrsea_bench.hw.encoders import AksimEncoder
 from rrsea_bench.hw.motors import DRIVERS, MotorDriver
 from rrsea_bench.hw.netft import NetFtSensor
 from rrsea_bench.model import SpringModel
-from rrsea_bench.safety import SafetyLimits
+from rrsea_bench.safety import FollowingWatchdog, SafetyLimits
 
 _AT_REST_RAD_S = 0.5   # start-up: the motor must be (nearly) still before the sensor is biased
 
@@ -40,18 +42,15 @@ class HardwareBackend(Backend):
         self.dt_s = 1.0 / p.controller.loop_rate_hz
         self.belt_ratio = p.drive.belt_ratio
         self.model = SpringModel.from_params(p.spring)
-        self.limits = SafetyLimits.from_model(
-            self.model, current_a=min(b.limits.current_a, p.drive.current_limit_a),
-            torque_nm=b.limits.torque_nm, deflection_fraction=b.limits.deflection_fraction,
-            velocity_rad_s=b.limits.velocity_rad_s)
+        self.safety_model = self.model
+        self.safety = SafetyLimits.from_settings(self.model, b.limits, p.drive.current_limit_a)
+        self.following = FollowingWatchdog.from_settings(b.limits)
         wait_s = b.reply_wait_ms * 1e-3
         self.motor: MotorDriver = DRIVERS[b.motor.protocol](b.motor, p.drive.torque_constant_nm_per_a)
         self.inner = AksimEncoder("inner", b.encoders.inner, wait_s)
         self.outer = AksimEncoder("outer", b.encoders.outer, wait_s)
         self.sensor = NetFtSensor(b.torque_sensor) if b.torque_sensor is not None else None
         self.reply_wait_s = wait_s
-        self.fault_at_s = math.nan  # perf_counter time the first fault was seen
-        self._faulted = False
         self._stop_failed = False
 
     # -- lifecycle -------------------------------------------------------------------------
@@ -102,11 +101,11 @@ class HardwareBackend(Backend):
         state.faults = self._check(state, time.perf_counter())
         return state
 
+    def settings(self) -> dict[str, Any]:
+        return {"bench": dataclasses.asdict(self.bench),
+                "timing_limits": dataclasses.asdict(self.bench.timing)}
+
     def _write(self, command: Command) -> None:
-        if command.mode == DriveMode.CURRENT:
-            clamped = self.limits.clamp_current(command.current_a)
-            if clamped != command.current_a:
-                command = Command(DriveMode.CURRENT, current_a=clamped)
         self.motor.command(command)
         self.motor.request()  # the answer travels while the loop sleeps
 
@@ -115,7 +114,7 @@ class HardwareBackend(Backend):
         last current sent is zero. If it cannot be sent, say so: the log must not claim it."""
         try:
             try:
-                if not self._faulted:
+                if not self.faulted:
                     self._ramp_down()
             finally:
                 self.motor.command(ZERO_CURRENT)
@@ -212,15 +211,8 @@ class HardwareBackend(Backend):
                 faults |= Fault.TIMEOUT
                 problems.append(f"{s.label}: no record for {(now_s - s.last_record_s) * 1e3:.1f} ms "
                                 f"({s.lost_records} lost)")
-        if not faults:
-            violation = self.limits.violation(state, self.model.torque_at(state.deflection_rad))
-            if violation:
-                faults |= Fault.LIMIT
-                problems.append(f"safety limit: {violation}")
-        if faults and not self._faulted:
-            self._faulted = True
-            self.fault_detail = problems[0]
-            self.fault_at_s = now_s
+        if faults:  # the safety limits are the base's to check, on a state without faults
+            self.note_fault(now_s, problems[0])
         return faults
 
     def _ramp_down(self) -> None:

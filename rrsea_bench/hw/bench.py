@@ -13,13 +13,21 @@ from typing import Any
 
 from rrsea_bench.config import field, from_table, read_toml, to_toml
 from rrsea_bench.devices.mit import MitLimits
+from rrsea_bench.metrics import TimingLimits
 
 
 @dataclass(frozen=True, kw_only=True)
 class MitSettings:
-    """The MIT drive's ranges (from its manual) and the gains its own PD uses in position mode."""
+    """The MIT drive's ranges (from its manual), where and how it replies, and the gains its
+    own PD uses in position mode."""
 
     limits: MitLimits = field(MitLimits())
+    master_id: int = field(0, range=(0, 0x7FF),
+                           doc="the id the drive replies on: the firmware's CAN_MASTER (setup menu 'm'), "
+                               "0 unless changed; replies on the drive's own id are taken too")
+    reply_dlc: int = field(8, choices=(6, 7, 8),
+                           doc="reply length: 6 bgkatz firmware before 2023-07, 7 since (bus voltage), "
+                               "8 CubeMars (temperature, error code)")
     position_kp_nm_per_rad: float = field(20.0, range=(0.0, 500.0))
     position_kd_nms_per_rad: float = field(0.5, range=(0.0, 5.0))
     velocity_kd_nms_per_rad: float = field(0.5, range=(0.0, 5.0))
@@ -83,6 +91,12 @@ class LimitsBench:
     deflection_fraction: float = field(0.95, range=(0.1, 1.0), doc="of the spring's working space")
     velocity_rad_s: float = field(range=(0.01, 1000.0), doc="motor side")
     rest_deflection_deg: float = field(1.0, range=(0.0, 45.0), doc="start-up: |β| with the drive off")
+    following_error_deg: float = field(5.0, range=(0.01, 360.0),
+                                       doc="position mode: |setpoint - motor angle|, motor side; velocity "
+                                           "mode: the same angle per second of velocity error")
+    following_time_ms: float = field(300.0, range=(1.0, 60_000.0),
+                                     doc="a drive off its setpoint by more than following_error this long "
+                                         "is not following: safe stop")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -95,6 +109,7 @@ class Bench:
     encoders: EncodersBench
     torque_sensor: TorqueSensorBench | None = None
     limits: LimitsBench
+    timing: TimingLimits = field(TimingLimits(), doc="how well the loop must keep time to PASS")
     source: str = ""
 
 

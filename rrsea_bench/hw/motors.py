@@ -19,6 +19,7 @@ from rrsea_bench.devices import innfos, mit
 from rrsea_bench.errors import BackendError
 from rrsea_bench.hal import Command, DriveMode
 from rrsea_bench.hw.bench import MotorBench
+from rrsea_bench.hw.slcan import buffered, open_bus
 from rrsea_bench.hw.watchdog import Watchdog
 
 
@@ -39,6 +40,7 @@ class MotorDriver(ABC):
         self.garbled_frames = 0   # lines the interface could not parse (python-can's slcan raises)
         self.pending = False      # a state request is out, unanswered
         self.mode = DriveMode.OFF
+        self.reply_ids = frozenset((settings.id,))   # the arbitration ids the drive answers on
 
     @property
     def label(self) -> str:
@@ -48,7 +50,7 @@ class MotorDriver(ABC):
     def open(self) -> None:
         s = self.settings
         try:
-            self.bus = can.Bus(interface=s.interface, channel=s.channel, bitrate=s.bitrate, **s.options)
+            self.bus = open_bus(s.interface, s.channel, s.bitrate, **s.options)
         except Exception as e:  # python-can raises many kinds, by interface
             raise BackendError(f"{self.label}: cannot open the CAN bus: {e}") from None
         try:
@@ -108,9 +110,10 @@ class MotorDriver(ABC):
         deadline = time.perf_counter() + timeout_s
         fd = self._fd
         while True:
-            # A partial line completes only with new bytes: the descriptor tells the truth.
+            # A partial line completes only with new bytes: the descriptor tells the truth, but
+            # for whole lines the bus already read into its own buffer (the slcan shim's).
             left = max(0.0, deadline - time.perf_counter())
-            if fd is not None and not select.select([fd], [], [], left)[0]:
+            if fd is not None and not buffered(self.bus) and not select.select([fd], [], [], left)[0]:
                 return None
             try:
                 msg = self.bus.recv(0.0 if fd is not None else left)
@@ -125,7 +128,7 @@ class MotorDriver(ABC):
                 if fd is None:
                     return None
                 continue
-            if msg.arbitration_id == self.settings.id and not msg.is_error_frame:
+            if msg.arbitration_id in self.reply_ids and not msg.is_error_frame:
                 return msg
 
     @abstractmethod
@@ -213,7 +216,7 @@ class InnfosDriver(MotorDriver):
             self.send(innfos.set_position(command.position_rad + self.settings.angle_offset_rad))
 
     def describe_error(self) -> str:
-        return f"error word {self.error:#06x} ({innfos.ErrorBit(self.error)!r})"
+        return f"error word {self.error:#06x} ({innfos.describe_error(self.error)})"
 
     def _set_mode(self, mode: DriveMode) -> None:
         innfos_mode = {DriveMode.CURRENT: innfos.Mode.CURRENT, DriveMode.VELOCITY: innfos.Mode.VELOCITY,
@@ -263,17 +266,28 @@ class InnfosDriver(MotorDriver):
 
 class MitDriver(MotorDriver):
     """MIT protocol: every frame is answered with the drive's state, so a command is its own
-    state request."""
+    state request. Replies come on the master id (bgkatz/motorcontrol's CAN_MASTER, 0 unless
+    set; hosts such as TMotorCANControl listen on every id) and are told apart by byte 0, the
+    motor id. Replies on the drive's own id are taken too: that firmware with CAN_MASTER set
+    to the drive's id does so, as did this project's twins before. The position field wraps
+    every 65536 counts (2·p_max·65536/65535): the driver unwraps it, in counts."""
 
     def __init__(self, settings: MotorBench, torque_constant_nm_per_a: float) -> None:
         super().__init__(settings, torque_constant_nm_per_a)
         self.limits = settings.mit.limits
         self._last_frame = mit.torque_command(0.0, self.limits)
-        self._turns = 0           # the position field wraps at ±p_max; count the wraps
-        self._last_raw = math.nan
+        self._counts: int | None = None   # the position field, unwrapped: any integer
+        self.wrong_dlc: int | None = None  # a reply of another length than motor.mit.reply_dlc
+        self.reply_ids = frozenset((settings.mit.master_id, settings.id))
 
     def start(self, timeout_s: float) -> None:
-        self.wait_for_state(timeout_s)
+        try:
+            self.wait_for_state(timeout_s)
+        except BackendError as e:
+            if self.wrong_dlc is None:
+                raise
+            raise BackendError(f"{e}: it replies with DLC {self.wrong_dlc}, the bench file says "
+                               f"motor.mit.reply_dlc = {self.settings.mit.reply_dlc}") from None
 
     def enable(self) -> None:
         self._last_frame = mit.torque_command(0.0, self.limits)
@@ -305,7 +319,9 @@ class MitDriver(MotorDriver):
         elif command.mode == DriveMode.VELOCITY:
             frame = mit.encode_command(0.0, command.velocity_rad_s, 0.0, s.velocity_kd_nms_per_rad, 0.0, lim)
         else:
-            target = command.position_rad + self.settings.angle_offset_rad - self._turns * self._span
+            # The firmware's PD compares p_des with its multi-turn angle, not the wrapped field:
+            # the target is absolute (within ±p_max, the field's range).
+            target = command.position_rad + self.settings.angle_offset_rad
             frame = mit.encode_command(target, 0.0, s.position_kp_nm_per_rad, s.position_kd_nms_per_rad,
                                        0.0, lim)
         self.mode = command.mode
@@ -313,11 +329,7 @@ class MitDriver(MotorDriver):
         self._send_frame(frame)
 
     def describe_error(self) -> str:
-        return f"error code {self.error}"
-
-    @property
-    def _span(self) -> float:
-        return 2.0 * self.limits.p_max_rad
+        return f"error code {self.error} ({mit.CUBEMARS_ERRORS.get(self.error, 'unknown')})"
 
     def _send_frame(self, frame: bytes) -> None:
         # An answer to an earlier frame still on its way would now be taken for this one's;
@@ -326,18 +338,22 @@ class MitDriver(MotorDriver):
         self._asked()
 
     def _handle(self, data: bytes) -> bool:
-        if len(data) not in (6, 8) or data[0] != self.settings.id & 0xFF:
+        if len(data) not in mit.REPLY_DLCS or data[0] != self.settings.id & 0xFF:
+            return False
+        if len(data) != self.settings.mit.reply_dlc:
+            self.wrong_dlc = len(data)
             return False
         if not self.pending:
             self.late_replies += 1
             return False
         self.pending = False
         reply = mit.decode_reply(data, self.limits)
-        raw = reply.position_rad
-        if self._last_raw == self._last_raw and abs(raw - self._last_raw) > self.limits.p_max_rad:
-            self._turns += 1 if raw < self._last_raw else -1
-        self._last_raw = raw
-        self.position_rad = raw + self._turns * self._span - self.settings.angle_offset_rad
+        if self._counts is None:
+            self._counts = reply.position_counts
+        else:  # the shortest way round: less than half a period (~12.5 rad) between replies
+            self._counts += ((reply.position_counts - self._counts + 0x8000) & 0xFFFF) - 0x8000
+        position = mit.counts_to_position_rad(self._counts, self.limits)
+        self.position_rad = position - self.settings.angle_offset_rad
         self.velocity_rad_s = reply.velocity_rad_s
         self.current_a = reply.torque_nm / self.k_m
         self.error = reply.error or 0

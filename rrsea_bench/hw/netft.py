@@ -49,7 +49,8 @@ class NetFtSensor:
             self.sock = None
 
     def start_streaming(self) -> None:
-        self._send(netft.RdtCommand.STREAM)
+        """A record every sensor period until stopped: count 0, what a 1 kHz loop needs."""
+        self._send(netft.RdtCommand.STREAM, sample_count=0)
 
     def bias(self) -> None:
         self._send(netft.RdtCommand.BIAS)
@@ -91,9 +92,9 @@ class NetFtSensor:
             self.poll()
             time.sleep(0.001)
 
-    def _send(self, command: netft.RdtCommand) -> None:
+    def _send(self, command: netft.RdtCommand, sample_count: int = 0) -> None:
         assert self.sock is not None
         try:
-            self.sock.send(netft.encode_request(command))
+            self.sock.send(netft.encode_request(command, sample_count))
         except OSError as e:
             raise BackendError(f"{self.label}: send failed: {e}") from None

@@ -1,0 +1,170 @@
+"""Mutation score of the modules a bench trusts most, each against the smallest test subset that covers it.
+
+    python benchmarks/mutation.py                      # every module, on the work tree as it is
+    python benchmarks/mutation.py safety metrics       # some modules
+    python benchmarks/mutation.py --rev HEAD           # on a commit (git archive), e.g. for "before"
+    python benchmarks/mutation.py safety --survivors   # also list the mutants no test killed
+
+mutmut (3.x) does the mutating: it mutates a copy (never the work tree), finds which tests reach
+each mutated function and forks a warm pytest process per mutant, so a mutant costs a fraction of
+a second instead of a fresh interpreter importing numpy, scipy and pandas. The tree is copied to a
+scratch folder first, so that concurrent edits of the work tree neither break a run nor get mutated.
+Runs at nice 15, one mutant at a time; a module still running after --timeout-min is stopped and
+its partial score printed. Needs the `mutation` extra: pip install -e '.[mutation]'.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tarfile
+import tempfile
+import time
+from collections import Counter
+from dataclasses import dataclass
+from io import BytesIO
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@dataclass(frozen=True)
+class Target:
+    """Files mutated (globs relative to the repo) and the pytest arguments that select their tests."""
+
+    mutate: tuple[str, ...]
+    tests: tuple[str, ...]
+
+
+TARGETS: dict[str, Target] = {
+    # test_hw's own limit test keeps the twins' 50 ms watchdogs, which a mutation run at nice 15
+    # can trip; test_oracles reaches every limit with patient watchdogs.
+    "safety": Target(("rrsea_bench/safety.py",),
+                     ("tests/test_oracles.py", "tests/test_safety.py", "-k", "limit or watchdog")),
+    "metrics": Target(("rrsea_bench/metrics.py",), ("tests/test_metrics.py",)),
+    "model": Target(("rrsea_bench/model.py",), ("tests/test_model.py",)),
+    "control": Target(("rrsea_bench/control.py",), ("tests/test_control.py", "tests/test_oracles.py", "-k",
+                                                     "not recorder and not limit and not watchdog")),
+    # The signal tests send SIGINT to the test process, which under mutmut is the tool's own.
+    "recording": Target(("rrsea_bench/recording.py",),
+                        ("tests/test_recording.py", "tests/test_oracles.py", "-k",
+                         "not deflection and not limit and not signal and not sigterm")),
+    "devices": Target(("rrsea_bench/devices/*",), ("tests/test_device_codecs.py",)),
+}
+
+KILLED = {"killed", "timeout", "segfault", "caught by type check"}  # the tests noticed the mutant
+UNCOUNTED = {"not checked", "skipped", "check was interrupted by user"}  # never ran to a verdict
+
+
+def copy_tree(rev: str | None, dest: Path) -> None:
+    """The project's files (not its venv, git or caches) at `rev`, or as the work tree has them."""
+    if rev is not None:
+        archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev], check=True,
+                                 capture_output=True).stdout
+        with tarfile.open(fileobj=BytesIO(archive)) as tar:
+            tar.extractall(dest, filter="data")
+        return
+    ignore = shutil.ignore_patterns(".venv", ".git", "mutants", "__pycache__", "*.egg-info",
+                                    ".ruff_cache", ".pytest_cache", "runs", "out")
+    shutil.copytree(ROOT, dest, ignore=ignore, dirs_exist_ok=True)
+
+
+def nest_data_packages(tree: Path) -> None:
+    """rrsea_bench.protocols and .calib live outside rrsea_bench/ (pyproject's package-dir); the
+    editable install would find them in the work tree, so the copy carries them inside its package."""
+    for name in ("protocols", "calib"):
+        shutil.copytree(tree / name, tree / "rrsea_bench" / name, dirs_exist_ok=True)
+
+
+def write_config(tree: Path, target: Target) -> None:
+    """mutmut reads [tool.mutmut] from pyproject.toml first, else [mutmut] from setup.cfg."""
+    tests = [t for t in target.tests if t.startswith("-") or not t.startswith("tests/")
+             or (tree / t).exists()]  # a test file a commit does not have yet is left out
+    lines = ["[mutmut]", "source_paths = rrsea_bench", "only_mutate =",
+             *(f"    {m}" for m in target.mutate),
+             "also_copy =", "    sim_backend",
+             "pytest_add_cli_args_test_selection =", *(f"    {t}" for t in tests),
+             "pytest_add_cli_args =", "    -p", "    no:cacheprovider", ""]
+    (tree / "setup.cfg").write_text("\n".join(lines))
+
+
+def mutmut(tree: Path, *args: str, timeout_s: float | None = None) -> tuple[str, bool]:
+    """Run mutmut in `tree` (its own process group, so a timeout stops all its forks): (output, finished)."""
+    exe = Path(sys.executable).with_name("mutmut")
+    with tempfile.TemporaryFile("w+") as out:
+        proc = subprocess.Popen([str(exe), *args], cwd=tree, stdout=out, stderr=subprocess.STDOUT,
+                                start_new_session=True, preexec_fn=lambda: os.nice(15))
+        try:
+            proc.wait(timeout=timeout_s)
+            finished = True
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGTERM)
+            try:
+                proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+            finished = False
+        out.seek(0)
+        return out.read(), finished
+
+
+def score(name: str, rev: str | None, timeout_min: float, survivors: bool) -> Counter[str]:
+    target = TARGETS[name]
+    with tempfile.TemporaryDirectory(prefix=f"mutation-{name}-") as scratch:
+        tree = Path(scratch)
+        copy_tree(rev, tree)
+        nest_data_packages(tree)
+        write_config(tree, target)
+        t0 = time.monotonic()
+        run_output, finished = mutmut(tree, "run", "--max-children", "1", timeout_s=60 * timeout_min)
+        elapsed = time.monotonic() - t0
+        listing, _ = mutmut(tree, "results", "--all", "true")
+        statuses: dict[str, str] = {}
+        for line in listing.splitlines():
+            key, sep, status = line.strip().rpartition(": ")
+            if sep and "__mutmut_" in key:
+                statuses[key] = status
+        counts = Counter(statuses.values())
+        checked = sum(n for s, n in counts.items() if s not in UNCOUNTED)
+        if not checked:   # e.g. a test failed on the unmutated code: mutmut says which
+            print(f"{name}: no mutant checked\n{run_output[-3000:]}", file=sys.stderr)
+            return counts
+        killed = sum(n for s, n in counts.items() if s in KILLED)
+        pct = 100.0 * killed / checked if checked else float("nan")
+        state = "" if finished else f" (stopped after {timeout_min:g} min: partial)"
+        detail = ", ".join(f"{n} {s}" for s, n in sorted(counts.items()))
+        print(f"{name:10s} {pct:5.1f} % killed  ({killed}/{checked}; {detail}) in {elapsed:.0f} s{state}",
+              flush=True)
+        if survivors:
+            for key, status in sorted(statuses.items()):
+                if status not in KILLED | UNCOUNTED:
+                    shown, _ = mutmut(tree, "show", key)
+                    diff = [ln for ln in shown.splitlines() if ln.startswith(("+", "-"))
+                            and not ln.startswith(("+++", "---"))]
+                    print(f"  {status}: {key}\n" + "".join(f"      {ln}\n" for ln in diff), end="")
+        return counts
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("modules", nargs="*", help=f"of {', '.join(TARGETS)} (default: all)")
+    parser.add_argument("--rev", help="a git revision to measure instead of the work tree")
+    parser.add_argument("--timeout-min", type=float, default=15.0, help="per module (default 15)")
+    parser.add_argument("--survivors", action="store_true", help="list the mutants that survived")
+    args = parser.parse_args()
+    if shutil.which("mutmut", path=str(Path(sys.executable).parent)) is None:
+        sys.exit("mutation: mutmut is not installed here (pip install -e '.[mutation]')")
+    unknown = sorted(set(args.modules) - set(TARGETS))
+    if unknown:
+        sys.exit(f"mutation: unknown module {', '.join(unknown)} (one of {', '.join(TARGETS)})")
+    for name in args.modules or TARGETS:
+        score(name, args.rev, args.timeout_min, args.survivors)
+
+
+if __name__ == "__main__":
+    main()

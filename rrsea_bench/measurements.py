@@ -1,0 +1,143 @@
+"""What each analysis measures: every metric declared with its unit and meaning (after
+OpenHTF's measurements), so that a protocol's limits are checked when its file loads and an
+analysis cannot report a metric nobody declared. Plain data: no numpy, cheap to import.
+
+A name may hold `{level}`: one metric per excitation level, named as the analysis names the
+levels (chirp biases: low/high or level_1, ...; steps: the step height, e.g. `2nm`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """One declared metric: unit ("" for a ratio), meaning, and whether a limit on it makes sense."""
+
+    name: str
+    unit: str
+    doc: str
+    limitable: bool = True
+    integer: bool = False
+
+
+M = Measurement
+_ENERGY = (
+    M("energy_in_j", "J", "energy the environment put into the actuator over the run, −∫τ dq"),
+    M("energy_in_min_j", "J", "its lowest point: most energy the actuator ever gave back"),
+    M("spring_energy_max_j", "J", "energy the spring can store at the largest deflection reached", False),
+    M("passive", "", "1 if the actuator never returned more energy than it was given, else 0"),
+)
+_TRACKING = (
+    M("rms_error_nm", "N·m", "RMS of spring-model torque − demand"),
+    M("rms_error_pct_amplitude", "%", "the same, in % of the sine's amplitude"),
+    M("max_abs_error_nm", "N·m", "largest |spring-model torque − demand|"),
+    M("gain", "", "|response / demand| at the sine's frequency"),
+    M("phase_deg", "°", "phase of the response against the demand at the sine's frequency"),
+)
+_INTERACTION = (
+    M("rms_torque_error_nm", "N·m", "RMS interaction torque (spring model) − demand"),
+    M("max_abs_torque_error_nm", "N·m", "largest |interaction torque − demand|"),
+    M("rms_deflection_error_deg", "°", "RMS deflection − the deflection the demand asks"),
+    M("max_abs_deflection_error_deg", "°", "largest |deflection − the demanded deflection|"),
+)
+
+DECLARED: dict[str, tuple[Measurement, ...]] = {
+    "quasi_static": (
+        M("rms_error_nm", "N·m", "RMS of torque sensor − nominal model over the sweep"),
+        M("rms_error_pct_peak", "%", "the same, in % of the peak torque"),
+        M("max_abs_error_nm", "N·m", "largest |torque sensor − model|"),
+        M("mean_error_nm", "N·m", "mean of torque sensor − model"),
+        M("peak_torque_nm", "N·m", "largest |torque sensor| reached"),
+        M("deflection_min_deg", "°", "most negative deflection reached"),
+        M("deflection_max_deg", "°", "most positive deflection reached"),
+        M("stiffness_min_nm_per_deg", "N·m/°", "least measured stiffness (slope of binned torque)"),
+        M("stiffness_max_nm_per_deg", "N·m/°", "largest measured stiffness"),
+        M("model_stiffness_min_nm_per_deg", "N·m/°", "least model stiffness over the same deflections"),
+        M("model_stiffness_max_nm_per_deg", "N·m/°", "largest model stiffness over the same deflections"),
+        M("hysteresis_nm", "N·m", "half the torque gap between loading and unloading"),
+        M("samples", "", "samples analysed", limitable=False, integer=True),
+    ),
+    "frequency_response": (
+        M("bandwidth_{level}_hz", "Hz", "−3 dB of the smoothed |H| from demand to torque sensor"),
+        M("phase_90_hz_{level}", "Hz", "where the phase crosses −90°"),
+        M("low_frequency_gain_{level}", "", "|H| at the lowest excited frequencies"),
+        M("peak_db_{level}", "dB", "largest |H| over its low-frequency gain"),
+        M("max_coherent_hz_{level}", "Hz", "highest frequency whose coherence is trusted"),
+        M("stiffness_{level}_nm_per_deg", "N·m/°", "model stiffness at the level's mean deflection"),
+    ),
+    "tracking": (*_TRACKING, *(M(f"sensor_{m.name}", m.unit, m.doc.replace("spring-model", "sensor"))
+                               for m in _TRACKING)),
+    "steps": (
+        M("rise_time_s_{level}", "s", "10 → 90 % of the step, spring-model torque"),
+        M("overshoot_pct_{level}", "%", "peak past the final value, in % of the step"),
+        M("settling_time_s_{level}", "s", "until the torque stays within 5 % of the step"),
+        M("final_nm_{level}", "N·m", "mean torque over the last 20 % of the hold"),
+        M("steady_state_error_nm_{level}", "N·m", "final − demanded torque"),
+        M("sensor_steady_state_error_nm_{level}", "N·m", "the same by the torque sensor"),
+    ),
+    "collision": (
+        M("recovery_time_s", "s", "from impact until the torque error stays within its band"),
+        M("peak_error_nm", "N·m", "largest |torque error| after the impact"),
+        M("integral_abs_error_nm_s", "N·m·s", "∫|torque error| dt after the impact"),
+        M("impact_time_s", "s", "when the handle hit the stop", limitable=False),
+        M("band_exits_after_recovery", "", "times the error left its band again (chattering)",
+          integer=True),
+        *_ENERGY,
+    ),
+    "interaction": (
+        *_INTERACTION,
+        *(M(f"sensor_{m.name}", m.unit, m.doc + ", by the torque sensor at the hand")
+          for m in _INTERACTION if "torque" in m.name),
+        M("motion_amplitude_deg", "°", "amplitude of the person's motion of the output (a lower limit: "
+          "the handle was really moved)"),
+        M("motion_frequency_hz", "Hz", "frequency of the person's motion", limitable=False),
+        *_ENERGY,
+    ),
+}
+
+# What an analysis needs to know of the run that the samples do not say, from a protocol's
+# [analysis] table: key → (least, largest) value. Seconds are from the start of the run.
+ANALYSIS_NEEDS: dict[str, dict[str, tuple[float, float]]] = {
+    "collision": {"release_s": (0.0, 1e5)},        # when the handle is let go
+    "interaction": {"motion_frequency_hz": (1e-3, 100.0)},  # the person's motion, for whole periods
+}
+
+TIMING: tuple[Measurement, ...] = (
+    M("timing.lateness_median_us", "µs", "median lateness of a tick against its deadline"),
+    M("timing.lateness_p99_us", "µs", "99th percentile of tick lateness"),
+    M("timing.lateness_max_us", "µs", "largest tick lateness"),
+    M("timing.busy_median_us", "µs", "median work time from a tick's start to its command"),
+    M("timing.busy_p99_us", "µs", "99th percentile of the work time"),
+    M("timing.overruns", "", "ticks whose work ran past the next deadline", integer=True),
+    M("timing.overrun_fraction", "", "the same, as a share of all ticks"),
+    M("timing.skipped_ticks", "", "ticks skipped after the machine held the loop off", integer=True),
+    M("timing.skipped_fraction", "", "the same, as a share of all ticks"),
+    M("timing.dropped_samples", "", "samples the recorder could not keep up with", integer=True),
+    M("timing.gap_max_ms", "ms", "the longest time between two recorded ticks"),
+)
+
+
+def level_names(analysis: str, excitation: dict[str, Any]) -> list[str]:
+    """What `{level}` stands for in the analysis' names, for this excitation."""
+    if analysis == "frequency_response":
+        count = len(excitation.get("biases", ()))
+        return ["low", "high"] if count == 2 else [f"level_{i + 1}" for i in range(count)]
+    if analysis == "steps":
+        return [f"{level:g}nm" for level in excitation.get("levels", ())]
+    return []
+
+
+def declared(analysis: str, excitation: dict[str, Any]) -> dict[str, Measurement]:
+    """Every metric `analysis` reports for this excitation (names expanded), and the loop's
+    timing figures, by name."""
+    out: dict[str, Measurement] = {}
+    levels = level_names(analysis, excitation)
+    for m in DECLARED.get(analysis, ()):
+        names = [m.name.format(level=level) for level in levels] if "{level}" in m.name else [m.name]
+        for name in names:
+            out[name] = Measurement(name, m.unit, m.doc, m.limitable, m.integer)
+    out.update((m.name, m) for m in TIMING)
+    return out

@@ -1,0 +1,247 @@
+"""Where runs write: run folders are never overwritten nor shared, outputs never an input.
+
+A folder holding a run (run.mcap or metrics.json) is refused unless `overwrite`, which moves it
+aside to `DIR.old-<time>` first; a run that fails before its first tick moves it back. A lock
+(fcntl.flock on `.DIR.lock` beside the folder) keeps a second run out while one is writing.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as dt
+import fcntl
+import os
+import re
+import shutil
+import tempfile
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import IO
+
+from rrsea_bench.errors import BenchError, ConfigError
+
+RUN_FILES = ("run.mcap", "metrics.json", "summary.json")
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+def safe_name(name: str) -> str:
+    """A protocol name as a folder name: no separators, no dots up front, nothing outside runs/."""
+    cleaned = re.sub(r"[^A-Za-z0-9._-]+", "_", name).lstrip("._-")
+    return cleaned[:80] or "run"
+
+
+def output_path(raw: str | Path | None, option: str) -> Path | None:
+    """An output option as given: None stays None, an empty one is refused."""
+    if raw is None:
+        return None
+    if str(raw).strip() == "":
+        raise ConfigError(f"{option}: empty path")
+    return Path(raw)
+
+
+def holds_run(folder: Path) -> bool:
+    """True where `folder` holds a run's log, metrics or a suite's summary."""
+    return folder.is_dir() and any((folder / name).exists() for name in RUN_FILES)
+
+
+def holds_suite(folder: Path) -> bool:
+    """A `run all` folder: a summary, or any run in it (a suite cut short has no summary)."""
+    return holds_run(folder) or (folder.is_dir() and any(holds_run(p) for p in folder.iterdir()))
+
+
+def never_started(folder: Path) -> bool:
+    """A folder whose only run file is a log without one sample: a run that failed its
+    start-up checks. It is moved aside without --overwrite (nothing of value is in the way)."""
+    log = folder / "run.mcap"
+    if any((folder / name).exists() for name in RUN_FILES if name != "run.mcap") or not log.is_file():
+        return False
+    if log.stat().st_size > (4 << 20):
+        return False
+    from rrsea_bench.runlog import load_run  # here: runlog is heavy, and only this needs it
+
+    try:
+        return len(load_run(log, recover=True).samples) == 0
+    except BenchError:
+        return False
+
+
+def same_file(a: Path, b: Path) -> bool:
+    try:
+        return a.resolve() == b.resolve() or (a.exists() and b.exists() and os.path.samefile(a, b))
+    except OSError:
+        return False
+
+
+def refuse_inputs(output: Path, inputs: Iterable[Path | None], option: str, *,
+                  run_log_ok: bool = False) -> None:
+    """An output file must not be one of the command's inputs, nor (unless `run_log_ok`: a run
+    folder's own log, which RunFolder guards) an existing run log."""
+    for given in inputs:
+        if given is not None and same_file(output, given):
+            raise ConfigError(f"{option}: {output} is also an input of this command; it would be overwritten")
+    if not run_log_ok and is_mcap(output):
+        raise ConfigError(f"{option}: {output} is a run log; it would be overwritten")
+
+
+def is_mcap(path: Path) -> bool:
+    try:
+        with open(path, "rb") as f:
+            return f.read(len(MCAP_MAGIC)) == MCAP_MAGIC
+    except OSError:
+        return False
+
+
+def check_writable_file(path: Path, option: str) -> None:
+    """The file can be created or replaced: not a folder, its folder exists and is writable."""
+    if path.is_dir():
+        raise ConfigError(f"{option}: {path} is a folder, not a file")
+    parent = path.parent
+    if not parent.exists():
+        try:
+            parent.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise ConfigError(f"{option}: cannot create {parent} ({e.strerror})") from None
+    if not parent.is_dir():
+        raise ConfigError(f"{option}: {parent} is not a folder")
+    if not os.access(parent, os.W_OK | os.X_OK) or (path.exists() and not os.access(path, os.W_OK)):
+        raise ConfigError(f"{option}: cannot write {path} (permission denied or read-only)")
+
+
+def write_atomic(path: Path, data: str | bytes, option: str = "output") -> Path:
+    """Write a file whole or not at all: a temporary file beside it, fsync'ed, then renamed."""
+    payload = data.encode() if isinstance(data, str) else data
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    except OSError as e:
+        raise OutputError(path, e, option) from None
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(payload)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except OSError as e:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise OutputError(path, e, option) from None
+    return path
+
+
+class OutputError(ConfigError):
+    """An output could not be written (a full disk, a read-only place); nothing was replaced."""
+
+    def __init__(self, path: Path, error: OSError, option: str = "output") -> None:
+        what = "disk full" if error.errno in (28, 122) else error.strerror or type(error).__name__
+        super().__init__(f"{option}: cannot write {path} ({what})")
+
+
+class RunFolder:
+    """The folder one run writes into, locked while it does; see the module docstring."""
+
+    def __init__(self, path: Path, *, overwrite: bool = False, option: str = "--out",
+                 holds: Callable[[Path], bool] | None = None) -> None:
+        self.path = path
+        self._holds = holds or holds_run
+        self.overwrite = overwrite
+        self.option = option
+        self.moved_aside: Path | None = None   # where the old run went (--overwrite)
+        self.created = False
+        self.started = False
+        self._lock: IO[bytes] | None = None
+        self._abs = Path(os.path.abspath(path))   # "." has no name to put beside it
+        self._lock_path = self._abs.parent / f".{self._abs.name}.lock"
+
+    def open(self) -> RunFolder:
+        """Check, lock, move an old run aside (with overwrite), create the folder."""
+        path, option = self.path, self.option
+        if path.exists() and not path.is_dir():
+            raise ConfigError(f"{option}: {path} is a file, not a folder")
+        if self._holds(path) and not self.overwrite and not never_started(path):
+            raise ConfigError(f"{option}: {path} already holds a run; choose another folder, or "
+                              f"--overwrite to move the old one aside")
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise ConfigError(f"{option}: cannot create {path} ({e.strerror})") from None
+        self._take_lock()
+        try:
+            if self._holds(path):  # checked again under the lock
+                if not self.overwrite and not never_started(path):
+                    raise ConfigError(f"{option}: {path} already holds a run; choose another folder, "
+                                      f"or --overwrite to move the old one aside")
+                self.moved_aside = _aside(self._abs)
+                os.rename(self._abs, self.moved_aside)
+            self.created = not path.exists()
+            path.mkdir(parents=True, exist_ok=True)
+            if not os.access(path, os.W_OK | os.X_OK):
+                raise ConfigError(f"{option}: cannot write into {path} (permission denied or read-only)")
+        except OSError as e:
+            self.release()
+            raise ConfigError(f"{option}: cannot create {path} ({e.strerror})") from None
+        except BaseException:
+            self.release()
+            raise
+        return self
+
+    def start(self) -> None:
+        """The drive is on: from here the folder is this run's, whatever happens."""
+        self.started = True
+
+    def close(self) -> None:
+        """A run that never started gives the old run back its place; then unlock."""
+        try:
+            if not self.started and self.moved_aside is not None:
+                shutil.rmtree(self._abs, ignore_errors=True)
+                os.rename(self.moved_aside, self._abs)
+                self.moved_aside = None
+            elif not self.started and self.created:
+                with contextlib.suppress(OSError):
+                    self._abs.rmdir()  # only if nothing was written into it
+        finally:
+            self.release()
+
+    def release(self) -> None:
+        if self._lock is None:
+            return
+        with contextlib.suppress(OSError):
+            os.unlink(self._lock_path)
+        self._lock.close()  # closing the file releases the flock
+        self._lock = None
+
+    def __enter__(self) -> RunFolder:
+        return self.open()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _take_lock(self) -> None:
+        while True:
+            try:
+                lock = open(self._lock_path, "ab")  # noqa: SIM115 - held until release()
+            except OSError as e:
+                raise ConfigError(f"{self.option}: cannot create {self.path} ({e.strerror})") from None
+            try:
+                fcntl.flock(lock.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                lock.close()
+                raise ConfigError(f"{self.option}: another run is writing into {self.path} "
+                                  f"(lock {self._lock_path})") from None
+            # The holder before us may have unlinked the file between our open and our lock:
+            # then we hold a lock nobody else can see, and must take the one on the path.
+            try:
+                if os.fstat(lock.fileno()).st_ino == os.stat(self._lock_path).st_ino:
+                    self._lock = lock
+                    return
+            except FileNotFoundError:
+                pass
+            lock.close()
+
+
+def _aside(path: Path) -> Path:
+    stamp = dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    candidate = path.with_name(f"{path.name}.old-{stamp}")
+    n = 1
+    while candidate.exists():
+        n += 1
+        candidate = path.with_name(f"{path.name}.old-{stamp}-{n}")
+    return candidate

@@ -1,0 +1,691 @@
+"""Sweeps: many ordinary runs of the simulated bench over parameter-file fields, on an engine.
+
+A sweep file names protocols, a configuration, a [grid] of values (every combination) and
+[random] Monte Carlo draws at each grid point, each by the dotted key of a parameter-file field.
+Sample s is the same simulated unit at every grid point (common random numbers: its draws and its
+simulator seed depend on the sweep's seed, s and the key or protocol, never on the grid point), so
+a change across the grid is the grid's doing. Every point is `runner.run_protocol` on `sim`, as
+`run` does it; its row goes to DIR/points.jsonl the moment it ends, so an interrupted sweep keeps
+what finished and `--resume` runs only the rest. Engines: this machine's cores (one process per
+worker, no server) or a Dask distributed cluster, which reruns the points of a worker that dies.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import dataclasses
+import io
+import itertools
+import json
+import math
+import os
+import shutil
+import socket
+import tempfile
+import time
+import zlib
+from collections.abc import Callable, Iterator
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from rrsea_bench.config import from_table, read_toml, to_toml
+from rrsea_bench.errors import BenchError, ConfigError
+from rrsea_bench.params import ActuatorParams, file_table, load_params, with_controller
+from rrsea_bench.protocol import load_protocol
+from rrsea_bench.runfolder import safe_name
+
+KEEP = ("all", "failed", "none")
+ENGINES = ("local", "dask")
+DISTRIBUTIONS = {"normal": "[mean, standard deviation]", "uniform": "[low, high]"}
+NORMAL_SPAN = 4.0        # a normal draw must be valid to ±4σ (a draw beyond is clipped there)
+MAX_ATTEMPTS = 3         # a point whose worker died this often is recorded as an ERROR
+_SWEEP_KEYS = ("name", "description", "protocols", "config", "controller", "grid", "random", "pareto")
+
+
+# -- the sweep file ---------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Distribution:
+    kind: str   # normal | uniform
+    a: float    # mean | low
+    b: float    # standard deviation | high
+
+    def draw(self, rng: np.random.Generator) -> float:
+        if self.kind == "uniform":
+            return float(rng.uniform(self.a, self.b))
+        return float(np.clip(rng.normal(self.a, self.b), *self.support()))
+
+    def support(self) -> tuple[float, float]:
+        if self.kind == "uniform":
+            return self.a, self.b
+        return self.a - NORMAL_SPAN * self.b, self.a + NORMAL_SPAN * self.b
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """A validated sweep file; paths in it are resolved against the file's folder."""
+
+    name: str
+    source: str
+    protocols: tuple[str, ...]          # built-in names or absolute .toml paths
+    config: str                         # a named configuration or an absolute .toml path
+    controller: str | None
+    grid: dict[str, tuple[Any, ...]]
+    samples: int
+    seed: int
+    random: dict[str, Distribution]
+    pareto: tuple[str, str] | None      # ("protocol.metric", "protocol.metric")
+    description: str = ""
+
+    @property
+    def swept(self) -> tuple[str, ...]:
+        return (*self.grid, *self.random)
+
+    def table(self) -> dict[str, Any]:
+        """The spec as a sweep file again (resolved paths): what DIR/sweep.toml holds."""
+        t: dict[str, Any] = {"name": self.name, "description": self.description,
+                             "protocols": list(self.protocols), "config": self.config}
+        if self.controller:
+            t["controller"] = self.controller
+        if self.pareto:
+            t["pareto"] = list(self.pareto)
+        t["grid"] = {k: list(v) for k, v in self.grid.items()}
+        t["random"] = {"samples": self.samples, "seed": self.seed,
+                       **{k: {d.kind: [d.a, d.b]} for k, d in self.random.items()}}
+        return t
+
+
+def load_sweep(path: Path) -> SweepSpec:
+    """Read and validate a sweep file: every error is one line naming the file and the key."""
+    src = str(path)
+    raw = read_toml(path)
+    for key in raw:
+        if key not in _SWEEP_KEYS:
+            raise ConfigError(f"{src}: unknown key '{key}' (known: {', '.join(_SWEEP_KEYS)})")
+    name = _get(raw, "name", str, src)
+    protocols = raw.get("protocols")
+    if not isinstance(protocols, list) or not protocols or not all(isinstance(p, str) for p in protocols):
+        raise ConfigError(f"{src}: 'protocols' must be a non-empty list of protocol names or files")
+    base_dir = path.resolve().parent
+    resolved = tuple(_resolve(p, base_dir) for p in protocols)
+    for i, p in enumerate(resolved):
+        try:
+            load_protocol(p)
+        except ConfigError as e:
+            raise ConfigError(f"{src}: 'protocols[{i}]': {e}") from None
+    names = [load_protocol(p).name for p in resolved]
+    if len(set(names)) != len(names):
+        raise ConfigError(f"{src}: 'protocols' names a protocol twice ({', '.join(names)})")
+    config = _resolve(_get(raw, "config", str, src), base_dir)
+    controller = raw.get("controller")
+    if controller is not None and controller not in ("pi", "scheduled"):
+        raise ConfigError(f"{src}: 'controller' = {controller!r} is not one of: pi, scheduled")
+    try:
+        base = with_controller(load_params(config), controller)
+    except ConfigError as e:
+        raise ConfigError(f"{src}: 'config': {e}") from None
+    base_table = file_table(base, base.name, base.description)
+    grid = _grid(raw.get("grid", {}), base_table, src)
+    samples, seed, random = _random(raw.get("random", {}), base_table, src)
+    for key in random:
+        if key in grid:
+            raise ConfigError(f"{src}: '{key}' is in both [grid] and [random]")
+    pareto = raw.get("pareto")
+    if pareto is not None:
+        if (not isinstance(pareto, list) or len(pareto) != 2
+                or not all(isinstance(p, str) and p.split(".", 1)[0] in names and "." in p for p in pareto)):
+            raise ConfigError(f"{src}: 'pareto' must be two \"protocol.metric\" names of this sweep's "
+                              f"protocols ({', '.join(names)})")
+        pareto = (pareto[0], pareto[1])
+    return SweepSpec(name, src, resolved, config, controller, grid, samples, seed, random, pareto,
+                     str(raw.get("description", "")))
+
+
+def _get(raw: dict[str, Any], key: str, kind: type, src: str) -> Any:
+    if key not in raw:
+        raise ConfigError(f"{src}: missing field '{key}'")
+    if not isinstance(raw[key], kind):
+        raise ConfigError(f"{src}: '{key}' must be a {kind.__name__}, got {raw[key]!r}")
+    return raw[key]
+
+
+def _resolve(name: str, base_dir: Path) -> str:
+    """A .toml path relative to the sweep file's folder; a name stays a name."""
+    if not name.endswith(".toml"):
+        return name
+    p = Path(name)
+    return str(p if p.is_absolute() else (base_dir / p).resolve())
+
+
+def _leaf(table: dict[str, Any], key: str, src: str, section: str) -> Any:
+    node: Any = table
+    for part in key.split("."):
+        if not isinstance(node, dict) or part not in node:
+            raise ConfigError(f"{src}: [{section}] '{key}' is not a field of the parameter file")
+        node = node[part]
+    if isinstance(node, dict | list | tuple):
+        raise ConfigError(f"{src}: [{section}] '{key}' is a table or list, not a single value")
+    return node
+
+
+def with_values(table: dict[str, Any], values: dict[str, Any]) -> dict[str, Any]:
+    """A copy of a parameter table with dotted keys set."""
+    out = copy.deepcopy(table)
+    for key, value in values.items():
+        *parents, last = key.split(".")
+        node = out
+        for p in parents:
+            node = node[p]
+        node[last] = value
+    return out
+
+
+def _params(base_table: dict[str, Any], values: dict[str, Any], source: str) -> ActuatorParams:
+    params = from_table(ActuatorParams, with_values(base_table, values), source)
+    return dataclasses.replace(params, source="")
+
+
+def _grid(raw: Any, base_table: dict[str, Any], src: str) -> dict[str, tuple[Any, ...]]:
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{src}: [grid] must be a table")
+    grid = {}
+    for key, values in raw.items():
+        current = _leaf(base_table, key, src, "grid")
+        if not isinstance(values, list) or not values:
+            raise ConfigError(f"{src}: [grid] '{key}' must be a non-empty list of values")
+        for v in values:
+            if isinstance(current, float) and isinstance(v, int) and not isinstance(v, bool):
+                v = float(v)
+            _params(base_table, {key: v}, f"{src} [grid]")  # range, type, cross-field checks
+        grid[key] = tuple(float(v) if isinstance(current, float) and not isinstance(v, bool) else v
+                          for v in values)
+    return grid
+
+
+def _random(raw: Any, base_table: dict[str, Any], src: str
+            ) -> tuple[int, int, dict[str, Distribution]]:
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{src}: [random] must be a table")
+    samples, seed = raw.get("samples", 1), raw.get("seed", 0)
+    for key, v in (("samples", samples), ("seed", seed)):
+        if isinstance(v, bool) or not isinstance(v, int) or v < (1 if key == "samples" else 0):
+            raise ConfigError(f"{src}: 'random.{key}' must be an integer ≥ {1 if key == 'samples' else 0}")
+    dists = {}
+    for key, spec in raw.items():
+        if key in ("samples", "seed"):
+            continue
+        current = _leaf(base_table, key, src, "random")
+        if not isinstance(current, float):
+            raise ConfigError(f"{src}: [random] '{key}' is not a real-valued field: draws need one")
+        if not (isinstance(spec, dict) and len(spec) == 1 and next(iter(spec)) in DISTRIBUTIONS):
+            raise ConfigError(f"{src}: [random] '{key}' must be one of "
+                              + ", ".join(f"{{ {k} = {v} }}" for k, v in DISTRIBUTIONS.items()))
+        kind, args = next(iter(spec.items()))
+        if (not isinstance(args, list) or len(args) != 2
+                or not all(isinstance(a, int | float) and not isinstance(a, bool) and math.isfinite(a)
+                           for a in args)):
+            raise ConfigError(f"{src}: [random] '{key}'.{kind} must be {DISTRIBUTIONS[kind]}, two numbers")
+        d = Distribution(kind, float(args[0]), float(args[1]))
+        if (kind == "uniform" and d.b < d.a) or (kind == "normal" and d.b < 0.0):
+            raise ConfigError(f"{src}: [random] '{key}'.{kind} = {args}: "
+                              + ("low above high" if kind == "uniform" else "negative deviation"))
+        for end in d.support():  # every draw must be a valid file
+            _params(base_table, {key: float(f"{end:.12g}")}, f"{src} [random] ({kind} {args}"
+                    + (f", ±{NORMAL_SPAN:g}σ)" if kind == "normal" else ")"))
+        dists[key] = d
+    return samples, seed, dists
+
+
+# -- points -----------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Task:
+    """One run: a point of the sweep on one protocol; everything a worker needs, picklable."""
+
+    point: str
+    grid_index: int
+    sample: int
+    protocol: str          # as load_protocol takes it
+    protocol_name: str
+    seed: int
+    values: dict[str, Any]
+    params: ActuatorParams
+    keep: str
+
+    @property
+    def key(self) -> str:
+        return f"{self.point}/{self.protocol_name}"
+
+
+def _stable(text: str) -> int:
+    return zlib.crc32(text.encode())
+
+
+def point_values(spec: SweepSpec) -> list[tuple[str, int, int, dict[str, Any]]]:
+    """(point id, grid index, sample, values) of every point, in a fixed order."""
+    combos = list(itertools.product(*spec.grid.values())) if spec.grid else [()]
+    draws = []
+    for s in range(spec.samples):
+        draws.append({key: d.draw(np.random.default_rng([spec.seed, s, _stable(key)]))
+                      for key, d in spec.random.items()})
+    points = []
+    for g, combo in enumerate(combos):
+        for s in range(spec.samples):
+            values = dict(zip(spec.grid, combo, strict=True)) | draws[s]
+            points.append((f"g{g:04d}-s{s:03d}", g, s, values))
+    return points
+
+
+def run_seed(spec: SweepSpec, sample: int, protocol_name: str) -> int:
+    """The simulator seed of sample s on a protocol: the same unit's noise at every grid point."""
+    return int(np.random.SeedSequence([spec.seed, sample, _stable(protocol_name)]).generate_state(1)[0])
+
+
+def tasks(spec: SweepSpec, keep: str = "failed") -> list[Task]:
+    base = with_controller(load_params(spec.config), spec.controller)
+    base_table = file_table(base, base.name, base.description)
+    names = [load_protocol(p).name for p in spec.protocols]
+    out = []
+    for point, g, s, values in point_values(spec):
+        params = _params(base_table, values, f"{spec.source} point {point}")
+        params = dataclasses.replace(params, configuration_name=f"{spec.name}/{point}")
+        for proto, name in zip(spec.protocols, names, strict=True):
+            out.append(Task(point, g, s, proto, name, run_seed(spec, s, name), values, params, keep))
+    return out
+
+
+# -- one point, on a worker -------------------------------------------------------------------
+
+@dataclass
+class PointResult:
+    row: dict[str, Any]
+    files: dict[str, bytes] = field(default_factory=dict)  # the kept run folder, by relative name
+
+
+def run_task(task: Task) -> PointResult:
+    """Run one task on the sim backend in a scratch folder; return its row and, if kept, its files.
+    A run that ends early is a row too (outcome ABORTED or ERROR, with the reason)."""
+    from rrsea_bench.runner import run_protocol  # the worker's import, not the client's
+
+    row: dict[str, Any] = {"point": task.point, "grid_index": task.grid_index, "sample": task.sample,
+                           "protocol": task.protocol_name, "seed": task.seed, **task.values,
+                           "worker": f"{socket.gethostname()}:{os.getpid()}"}
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="rrsea-sweep-") as tmp:
+        out = Path(tmp) / "run"
+        try:
+            result = run_protocol(load_protocol(task.protocol), task.params, "sim", out, seed=task.seed)
+            a = result.analysis
+            row |= {"outcome": a.outcome, "failures": "; ".join(a.failures()), "sim_s": result.sim_s}
+            row |= {f"metric.{k}": float(v) for k, v in a.metrics.items()}
+        except BenchError as e:
+            metrics = out / "metrics.json"
+            outcome = json.loads(metrics.read_text()).get("outcome", "ERROR") if metrics.exists() else "ERROR"
+            reason = str(e).replace(str(out), "RUN")  # the scratch folder is gone; RUN is run_dir if kept
+            row |= {"outcome": outcome, "failures": f"{type(e).__name__}: {reason}", "sim_s": math.nan}
+        row["wall_s"] = time.perf_counter() - t0
+        keep = task.keep == "all" or (task.keep == "failed" and row["outcome"] != "PASS")
+        files = ({str(p.relative_to(out)): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+                 if keep and out.exists() else {})
+    return PointResult(row, files)
+
+
+def _warm() -> None:
+    """Worker start-up: import the run's code once, not in the first point's time."""
+    import rrsea_bench.runner  # noqa: F401
+
+
+# -- engines ----------------------------------------------------------------------------------
+
+Outcome = tuple[Task, PointResult]
+
+
+class Engine(Protocol):
+    workers: int
+
+    def run(self, todo: list[Task]) -> Iterator[Outcome]:
+        """Run every task, yield each as it ends (in any order); a task whose worker died is rerun."""
+        ...
+
+    def close(self) -> None: ...
+
+
+def _lost(task: Task, why: str) -> PointResult:
+    return PointResult({"point": task.point, "grid_index": task.grid_index, "sample": task.sample,
+                        "protocol": task.protocol_name, "seed": task.seed, **task.values,
+                        "outcome": "ERROR", "failures": why, "sim_s": math.nan, "wall_s": math.nan})
+
+
+class LocalEngine:
+    """This machine's cores: one single-process pool per worker, so a worker that dies breaks only
+    its own pool (rebuilt) and costs only the point it was running."""
+
+    def __init__(self, workers: int | None = None) -> None:
+        self.workers = max(1, workers or os.cpu_count() or 1)
+        self._pools: list[ProcessPoolExecutor | None] = [None] * self.workers
+
+    def _pool(self, i: int) -> ProcessPoolExecutor:
+        pool = self._pools[i]
+        if pool is None:
+            import multiprocessing as mp
+
+            # forkserver: a clean worker, not a fork of a client that may hold threads and locks;
+            # the server imports the run's code once, so a worker (or its replacement) starts in ms.
+            ctx = mp.get_context("forkserver")
+            ctx.set_forkserver_preload(["rrsea_bench.runner", "rrsea_bench.sweep"])
+            pool = ProcessPoolExecutor(1, mp_context=ctx, initializer=_warm)
+            self._pools[i] = pool
+        return pool
+
+    def pids(self) -> list[int]:
+        """The worker processes now alive (for tests and the benchmark)."""
+        return [pid for p in self._pools if p is not None for pid in p._processes]
+
+    def run(self, todo: list[Task]) -> Iterator[Outcome]:
+        queue = list(reversed(todo))
+        attempts: dict[str, int] = {}
+        running: dict[Future[PointResult], tuple[int, Task]] = {}
+
+        def submit(i: int) -> None:
+            if queue:
+                task = queue.pop()
+                running[self._pool(i).submit(run_task, task)] = (i, task)
+
+        for i in range(self.workers):
+            submit(i)
+        while running:
+            done, _ = wait(running, return_when=FIRST_COMPLETED)
+            for fut in done:
+                i, task = running.pop(fut)
+                try:
+                    yield task, fut.result()
+                except BrokenProcessPool:
+                    self._broken(i)
+                    attempts[task.key] = attempts.get(task.key, 0) + 1
+                    if attempts[task.key] >= MAX_ATTEMPTS:
+                        yield task, _lost(task, f"its worker died {MAX_ATTEMPTS} times")
+                    else:
+                        queue.append(task)  # rerun next
+                submit(i)
+
+    def _broken(self, i: int) -> None:
+        pool = self._pools[i]
+        self._pools[i] = None
+        if pool is not None:
+            pool.shutdown(wait=False, cancel_futures=True)
+
+    def close(self) -> None:
+        for i, pool in enumerate(self._pools):
+            if pool is not None:
+                for proc in list(pool._processes.values()):
+                    with contextlib.suppress(OSError):
+                        proc.terminate()
+                pool.shutdown(wait=True, cancel_futures=True)
+                self._pools[i] = None
+
+
+class DaskEngine:
+    """A Dask distributed cluster (`tcp://scheduler:8786`). The scheduler itself reruns the tasks
+    of a worker that dies; one that killed workers MAX_ATTEMPTS times is recorded as an ERROR."""
+
+    def __init__(self, address: str | Any, timeout_s: float = 10.0) -> None:
+        try:
+            from distributed import Client
+        except ImportError:
+            raise ConfigError("--engine dask needs Dask distributed: pip install 'rrsea-bench[cluster]'") \
+                from None
+        try:
+            self.client = (address if hasattr(address, "submit")
+                           else Client(address, timeout=f"{timeout_s}s"))
+        except (OSError, TimeoutError, ValueError) as e:
+            raise ConfigError(f"--address {address}: cannot reach a Dask scheduler: {e}") from None
+        self._own = not hasattr(address, "submit")
+        self.workers = max(1, sum(w.get("nthreads", 1)
+                                  for w in self.client.scheduler_info()["workers"].values()))
+
+    def run(self, todo: list[Task]) -> Iterator[Outcome]:
+        from distributed import as_completed
+        from distributed.scheduler import KilledWorker
+
+        token = f"{time.time_ns():x}"
+        outstanding: dict[str, tuple[Any, Task]] = {}
+
+        def submit(task: Task, key: str) -> Any:
+            f = self.client.submit(run_task, task, key=key, pure=False)
+            outstanding[f.key] = (f, task)
+            return f
+
+        pending = as_completed([submit(t, f"rrsea-{token}-{t.key}") for t in todo])
+        attempts: dict[str, int] = {}
+        try:
+            for fut in pending:
+                _, task = outstanding.pop(fut.key)
+                try:
+                    result = fut.result()
+                except KilledWorker:
+                    attempts[task.key] = attempts.get(task.key, 0) + 1
+                    if attempts[task.key] < MAX_ATTEMPTS:
+                        pending.add(submit(task, f"rrsea-{token}-{task.key}-{attempts[task.key]}"))
+                        continue
+                    result = _lost(task, "its workers kept dying")
+                finally:
+                    fut.release()
+                yield task, result
+        finally:  # interrupted: what is still queued is cancelled, not left to run
+            self.client.cancel([f for f, _ in outstanding.values()])
+
+    def close(self) -> None:
+        if self._own:
+            self.client.close()
+
+
+def make_engine(engine: str, address: str | None = None, workers: int | None = None) -> Engine:
+    if engine == "local":
+        return LocalEngine(workers)
+    if engine == "dask":
+        if not address:
+            raise ConfigError("--engine dask needs --address tcp://HOST:PORT (the scheduler's)")
+        return DaskEngine(address)
+    raise ConfigError(f"--engine: '{engine}' is not one of: {', '.join(ENGINES)}")
+
+
+# -- the sweep, on a folder -------------------------------------------------------------------
+
+JOURNAL = "points.jsonl"
+Progress = Callable[[int, int, dict[str, Any]], None]   # (done, total, the row that just ended)
+
+
+@dataclass
+class SweepResult:
+    out_dir: Path
+    spec: SweepSpec
+    rows: list[dict[str, Any]]
+    total: int
+    ran: int            # runs done by this call (the rest came from --resume)
+    wall_s: float
+    figures: list[Path] = field(default_factory=list)
+
+    @property
+    def complete(self) -> bool:
+        return len(self.rows) == self.total
+
+    @property
+    def all_passed(self) -> bool:
+        return self.complete and all(r["outcome"] == "PASS" for r in self.rows)
+
+
+def open_sweep(out_dir: Path, sweep_file: Path | None, resume: bool, *, create: bool = True) -> SweepSpec:
+    """A new sweep folder for `sweep_file`, or the sweep already in `out_dir` when resuming
+    (then a sweep file, if given, must be the same sweep). `create=False` only checks."""
+    stored = out_dir / "sweep.toml"
+    if resume:
+        if not stored.exists():
+            raise ConfigError(f"--resume {out_dir}: no sweep there (no sweep.toml)")
+        spec = load_sweep(stored)
+        if sweep_file is not None and load_sweep(sweep_file).table() != spec.table():
+            raise ConfigError(f"--resume {out_dir}: {sweep_file} is not the sweep this folder holds")
+        return spec
+    if sweep_file is None:
+        raise ConfigError("sweep: give a sweep file, or --resume DIR")
+    spec = load_sweep(sweep_file)
+    if out_dir.exists() and any(out_dir.iterdir()):
+        raise ConfigError(f"--out {out_dir}: not empty; --resume {out_dir} to go on with the sweep there")
+    if not create:
+        return spec
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "sweep.toml").write_text(f"# The sweep {sweep_file} as run here (paths resolved).\n"
+                                        + to_toml(spec.table()))
+    return dataclasses.replace(spec, source=str(stored))
+
+
+def read_journal(out_dir: Path) -> dict[str, dict[str, Any]]:
+    """The rows already done, by task key; a line cut short by an interrupt is ignored."""
+    rows = {}
+    path = out_dir / JOURNAL
+    if path.exists():
+        for line in path.read_text().splitlines():
+            with contextlib.suppress(json.JSONDecodeError, KeyError):
+                row = json.loads(line)
+                rows[f"{row['point']}/{row['protocol']}"] = row
+    return rows
+
+
+def run_sweep(spec: SweepSpec, out_dir: Path, engine: Engine, *, keep: str = "failed",
+              progress: Progress | None = None) -> SweepResult:
+    """Run the points not yet in out_dir's journal, journal each as it ends, then write
+    results.parquet, summary.md and the figures (also when interrupted, for what finished)."""
+    from rrsea_bench.sweep_report import write_report
+
+    if keep not in KEEP:
+        raise ConfigError(f"--keep: '{keep}' is not one of: {', '.join(KEEP)}")
+    every = tasks(spec, keep)
+    done = read_journal(out_dir)
+    todo = [t for t in every if t.key not in done]
+    t0 = time.perf_counter()
+    ran = 0
+    stream = engine.run(todo)
+    try:
+        with open(out_dir / JOURNAL, "a") as journal:
+            for task, result in stream:
+                row = result.row
+                if result.files:
+                    row["run_dir"] = str(_write_files(out_dir, task, result.files))
+                journal.write(json.dumps(row, default=float) + "\n")
+                journal.flush()
+                done[task.key] = row
+                ran += 1
+                if progress:
+                    progress(len(done), len(every), row)
+    finally:
+        stream.close()  # a Dask engine cancels what is still queued
+        engine.close()
+        order = {t.key: n for n, t in enumerate(every)}
+        rows = sorted((r for k, r in done.items() if k in order),
+                      key=lambda r: order[f"{r['point']}/{r['protocol']}"])
+        result_ = SweepResult(out_dir, spec, rows, len(every), ran, time.perf_counter() - t0)
+        if ran or not (out_dir / "summary.md").exists():  # a resume with nothing left keeps its report
+            write_report(result_)
+    return result_
+
+
+def _write_files(out_dir: Path, task: Task, files: dict[str, bytes]) -> Path:
+    rel = Path("runs") / task.point / safe_name(task.protocol_name)
+    target = out_dir / rel
+    if target.exists():  # a rerun of a point whose first attempt got this far
+        shutil.rmtree(target)
+    for name, data in files.items():
+        p = target / name
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_bytes(data)
+    return rel
+
+
+def results_frame(rows: list[dict[str, Any]]) -> Any:
+    """One row per point and protocol: swept values, every metric (metric.*), outcome, seed."""
+    import pandas as pd
+
+    return pd.DataFrame(rows)
+
+
+def write_parquet(rows: list[dict[str, Any]], path: Path) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    buf = io.BytesIO()
+    results_frame(rows).to_parquet(buf, index=False)
+    tmp.write_bytes(buf.getvalue())
+    tmp.replace(path)
+
+
+# -- many ordinary runs into their own folders (for `run all`) ---------------------------------
+
+@dataclass(frozen=True)
+class RunJob:
+    """One `run_protocol` call, as `run all` makes it: the folder is the caller's, on a disk the
+    workers share (this machine's, for the local engine)."""
+
+    protocol: str
+    params: ActuatorParams
+    out_dir: Path
+    seed: int = 0
+    backend: str = "sim"
+    bench_path: Path | None = None
+
+
+def _run_job(job: RunJob) -> Any:
+    from rrsea_bench.runner import run_protocol
+
+    return run_protocol(load_protocol(job.protocol), job.params, job.backend, job.out_dir, seed=job.seed,
+                        bench_path=job.bench_path)
+
+
+def run_jobs(jobs: list[RunJob], workers: int | None = None,
+             progress: Callable[[str, int, int], None] | None = None,
+             address: str | None = None) -> list[Any]:
+    """RunResults of `jobs` in their order, run in parallel on this machine's cores (or on the Dask
+    scheduler at `address`, whose workers see the same folders); a hardware backend runs them one
+    after the other. The first run that raises stops the rest and raises here."""
+    import multiprocessing as mp
+
+    labels = [f"{j.protocol} · {j.params.configuration_name or j.params.name}" for j in jobs]
+    results: list[Any] = [None] * len(jobs)
+    if workers == 1 or any(j.backend != "sim" for j in jobs):  # one bench runs one protocol at a time
+        for n, job in enumerate(jobs):
+            results[n] = _run_job(job)
+            if progress:
+                progress(labels[n], n + 1, len(jobs))
+        return results
+    if address is not None:
+        from distributed import Client, as_completed
+
+        with Client(address, timeout="10s") as client:
+            futures = {client.submit(_run_job, j, pure=False): n for n, j in enumerate(jobs)}
+            for done, fut in enumerate(as_completed(futures), 1):
+                results[futures[fut]] = fut.result()
+                if progress:
+                    progress(labels[futures[fut]], done, len(jobs))
+        return results
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload(["rrsea_bench.runner", "rrsea_bench.sweep"])
+    with ProcessPoolExecutor(max(1, workers or os.cpu_count() or 1), mp_context=ctx,
+                             initializer=_warm) as pool:
+        pending = {pool.submit(_run_job, j): n for n, j in enumerate(jobs)}
+        try:
+            for done, fut in enumerate(_as_done(pending), 1):
+                results[pending[fut]] = fut.result()
+                if progress:
+                    progress(labels[pending[fut]], done, len(jobs))
+        finally:
+            for fut in pending:
+                fut.cancel()
+    return results
+
+
+def _as_done(futures: dict[Future[Any], int]) -> Iterator[Future[Any]]:
+    from concurrent.futures import as_completed
+
+    yield from as_completed(futures)
