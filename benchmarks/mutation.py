@@ -48,7 +48,7 @@ TARGETS: dict[str, Target] = {
     "metrics": Target(("rrsea_bench/metrics.py",), ("tests/test_metrics.py",)),
     "model": Target(("rrsea_bench/model.py",), ("tests/test_model.py",)),
     "control": Target(("rrsea_bench/control.py",), ("tests/test_control.py", "tests/test_oracles.py", "-k",
-                                                     "not recorder and not limit and not watchdog")),
+                                                     "not recorder and not test_limit and not watchdog")),
     # The signal tests send SIGINT to the test process, which under mutmut is the tool's own.
     "recording": Target(("rrsea_bench/recording.py",),
                         ("tests/test_recording.py", "tests/test_oracles.py", "-k",

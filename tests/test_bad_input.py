@@ -304,7 +304,7 @@ def test_a_run_that_fails_before_its_first_tick_gives_the_old_run_back(
 def test_a_protocol_name_cannot_leave_runs(tmp_path: Path) -> None:
     result = run_cli(["run", str(DATA / "escaping_name.toml"), "-q"], tmp_path)
     assert result.returncode == 0, result.stderr
-    (folder,) = (tmp_path / "runs").iterdir()
+    (folder,) = [p for p in (tmp_path / "runs").iterdir() if p.is_dir()]   # beside it: the catalogue
     assert folder.name.startswith("escape_drive_-") and (folder / "run.mcap").is_file()
     assert {p.name for p in tmp_path.iterdir()} == {"runs"}
 

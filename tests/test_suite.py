@@ -19,18 +19,27 @@ def suite(tmp_path_factory: pytest.TempPathFactory) -> SuiteResult:
 
 
 def test_every_protocol_runs_and_passes_on_every_configuration(suite: SuiteResult) -> None:
+    """The paper's controller meets every protocol's own limits on every configuration; the
+    suite's verdict is every run's, the scheduled controller's too, each read from its own
+    metrics.json."""
     assert set(suite.outcomes) >= PAPER_SUITE
+    constant_gain = {"high", "medium", "low"}
     failed = [f"{p}-{c}: {o}" for p, by_config in suite.outcomes.items() for c, o in by_config.items()
-              if o != "PASS"]
-    assert not failed and suite.passed   # the simulated unit meets every protocol's own limits
+              if o != "PASS" and c in constant_gain]
+    assert not failed
     for protocol, by_config in suite.outcomes.items():
-        assert set(by_config) == {"high", "medium", "low"}
-        metrics = json.loads((suite.out_dir / f"{protocol}-high" / "metrics.json").read_text())
-        assert metrics["outcome"] == "PASS"
-        for config in by_config:
+        assert constant_gain <= set(by_config) <= constant_gain | {f"{c}-scheduled" for c in constant_gain}
+        for config, outcome in by_config.items():
             folder = suite.out_dir / f"{protocol}-{config}"
-            assert (folder / "run.mcap").exists() and (folder / "metrics.json").exists()
-            assert list(folder.glob("*.png"))
+            assert (folder / "run.mcap").exists() and list(folder.glob("*.png"))
+            assert json.loads((folder / "metrics.json").read_text())["outcome"] == outcome
+    everything = [o for by_config in suite.outcomes.values() for o in by_config.values()]
+    assert suite.passed == all(o == "PASS" for o in everything)
+    assert set(suite.not_passed()) == {f"{p}-{c}: {o}" for p, by_config in suite.outcomes.items()
+                                       for c, o in by_config.items() if o != "PASS"}
+    summary = (suite.out_dir / "summary.md").read_text()
+    for run in suite.not_passed():   # a failing run is never hidden
+        assert run in summary
 
 
 def test_summary_sets_every_paper_figure_beside_ours(suite: SuiteResult) -> None:
