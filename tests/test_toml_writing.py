@@ -34,8 +34,8 @@ def test_non_ascii_and_dotted_keys_are_quoted_as_toml_requires() -> None:
 def test_a_rewritten_file_keeps_the_comments_of_the_file_it_was_made_from() -> None:
     params = load_params("low")
     base = Path(params.source).read_text()
-    table = file_table(dataclasses.replace(params, controller=dataclasses.replace(params.controller, kpt=2.0)),
-                       name="unit7", description="unit 7, tuned")
+    tuned = dataclasses.replace(params, controller=dataclasses.replace(params.controller, kpt=2.0))
+    table = file_table(tuned, name="unit7", description="unit 7, tuned")
     written = to_toml(table, base)
     assert "k_s, Table I: 20 kN/m" in written          # a comment on a key both share
     assert "kpt = 2.0" in written and "kpt = 1.5" not in written
