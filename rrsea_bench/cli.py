@@ -12,9 +12,8 @@ import sys
 import tempfile
 import traceback
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
-import rerun as rr
 import typer
 from rich.console import Console
 from rich.markup import escape
@@ -26,23 +25,11 @@ try:  # typer ≥ 0.22 carries its own copy of click
 except ImportError:  # pragma: no cover - older typer on click
     from click import exceptions as click_errors  # type: ignore[no-redef]
 
-from rrsea_bench import __version__, cli_design, cli_runs, tuning
+from rrsea_bench import __version__, cli_design, cli_runs
 from rrsea_bench.analysis import analyze as analyze_log
 from rrsea_bench.analysis import params_from_log
-from rrsea_bench.calibration import (
-    data_from_csv,
-    data_from_log,
-    fit,
-    fit_dynamics,
-    fit_plot_path,
-    write_calibration,
-    write_dynamics,
-)
-from rrsea_bench.catalog import record_run
-from rrsea_bench.dashboard import MODES, Dashboard, Viewer, open_viewer
 from rrsea_bench.errors import BackendError, BenchError, ConfigError, DataError, RunAborted
 from rrsea_bench.hal import available_backends, create_backend
-from rrsea_bench.junit import from_metrics, write_junit
 from rrsea_bench.model import SpringModel
 from rrsea_bench.params import builtin_configurations, load_params, with_controller
 from rrsea_bench.plots import plot_run
@@ -68,6 +55,11 @@ from rrsea_bench.runner import (
     run_protocol,
 )
 from rrsea_bench.suite import run_all
+
+if TYPE_CHECKING:  # the dashboard brings rerun: imported by the commands that draw one
+    from rrsea_bench.dashboard import Dashboard, Viewer
+
+VIEWER_MODES = ("save", "serve", "spawn")  # dashboard.MODES, without importing rerun to check an option
 
 TWIN_MARK = "written by `rrsea-bench twin`"
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
@@ -165,8 +157,8 @@ def run(
         for name in ("run.mcap", "metrics.json"):
             refuse_inputs(out_dir / name, inputs, "--out", run_log_ok=True)
         rrd = rrd_given or out_dir / "run.rrd"
-        if rerun is not None and rerun not in MODES:
-            raise ConfigError(f"--rerun: '{rerun}' is not one of: {', '.join(MODES)}")
+        if rerun is not None and rerun not in VIEWER_MODES:
+            raise ConfigError(f"--rerun: '{rerun}' is not one of: {', '.join(VIEWER_MODES)}")
         if rerun is not None:
             refuse_inputs(rrd, inputs, "--rerun-file")
             if any(same_file(rrd, out_dir / name) for name in ("run.mcap", "metrics.json")):
@@ -222,6 +214,10 @@ def run(
                       highlight=False, soft_wrap=True)
     for warning in result.warnings:
         _warn(warning)
+    # Imported here, not at start-up: a command that does not need them does not wait for them.
+    from rrsea_bench.catalog import record_run
+    from rrsea_bench.junit import from_metrics, write_junit
+
     if catalog != "none":
         where = catalog if catalog is not None else result.out_dir.parent / "catalog.sqlite"
         if warning := record_run(result.out_dir, where):
@@ -255,6 +251,10 @@ def run(
 def _dashboard(mode: str, rrd: Path, analysis: str,
                model: SpringModel) -> tuple[Dashboard | None, Viewer | None]:
     """The dashboard for --rerun MODE; without a display, spawn says so and the run goes on."""
+    import rerun as rr
+
+    from rrsea_bench.dashboard import Dashboard, open_viewer
+
     rec = rr.RecordingStream("rrsea_bench")
     try:
         viewer = open_viewer(rec, mode, rrd)
@@ -301,6 +301,10 @@ def view(
         run_log = _read(log, recover)
         analysis = _analysis(run_log)
         params = params_from_log(run_log)
+        import rerun as rr
+
+        from rrsea_bench.dashboard import Dashboard, open_viewer
+
         rec = rr.RecordingStream("rrsea_bench")
         try:
             viewer = open_viewer(rec, mode, save_path)
@@ -520,6 +524,8 @@ def calib_fit(
     unit: Annotated[str | None, typer.Option(help="the unit's serial (default: the log's --unit)")] = None,
 ) -> None:
     """Fit the spring model (stiffness, pre-tension, offset, encoder zero, sensor bias, hysteresis)."""
+    from rrsea_bench.calibration import data_from_csv, data_from_log, fit, write_calibration
+
     try:
         out = _calib_output(output, [data, Path(config)])
         if fmt == "mcap":
@@ -555,6 +561,8 @@ def _calib_output(output: str, inputs: list[Path | None]) -> Path:
     """-o of a fit: a writable file that is none of the inputs, nor a run log; its plot neither."""
     out = output_path(output, "-o")
     assert out is not None
+    from rrsea_bench.calibration import fit_plot_path
+
     for path in (out, fit_plot_path(out)):
         refuse_inputs(path, inputs, "-o")
     check_writable_file(out, "-o")
@@ -574,6 +582,8 @@ def calib_fit_dynamics(
         out = _calib_output(output, [log, Path(config) if config else None])
         run_log = _read(log, recover)
         base = load_params(config) if config else params_from_log(run_log)
+        from rrsea_bench.calibration import fit_dynamics, write_dynamics
+
         result = fit_dynamics(run_log, base)
         written = write_dynamics(result, base, str(log), out)
     except BenchError as e:
@@ -661,6 +671,7 @@ def tune(
 ) -> None:
     """Find torque-controller gains on the linearised loop for a target closed-loop bandwidth
     with stated margins, check them on the simulator, and write them into a parameter file."""
+    from rrsea_bench import tuning  # scipy's signal tools: only this command needs them
     if controller not in ("pi", "scheduled"):
         raise _fail(f"--controller: '{controller}' is not one of: pi, scheduled")
     try:

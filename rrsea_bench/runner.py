@@ -13,14 +13,13 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from rrsea_bench import __version__
 from rrsea_bench.analysis import ANALYSES, Analysis, analyze, params_from_log, trusted_responses
 from rrsea_bench.control import Commander, SetpointMode, make_controller
-from rrsea_bench.dashboard import Dashboard
 from rrsea_bench.errors import BenchError, ConfigError, DataError, RunAborted
 from rrsea_bench.hal import Backend, BackendOptions, create_backend
 from rrsea_bench.loop import ControlLoop, ProgressCallback
@@ -31,6 +30,9 @@ from rrsea_bench.protocol import Protocol, Signal
 from rrsea_bench.recording import Recorder
 from rrsea_bench.runfolder import OutputError, RunFolder, safe_name, write_atomic
 from rrsea_bench.runlog import RunLog, load_run
+
+if TYPE_CHECKING:  # the dashboard brings rerun: imported only by who makes one
+    from rrsea_bench.dashboard import Dashboard
 
 
 class Terminated(BaseException):

@@ -111,3 +111,10 @@ def _processes_with(fragment: str) -> list[int]:
         except OSError:
             continue
     return found
+
+
+def test_the_cli_checks_the_dashboard_modes_the_dashboard_has() -> None:
+    """The CLI validates --rerun without importing rerun at start-up: the same modes."""
+    from rrsea_bench import cli, dashboard
+
+    assert tuple(dashboard.MODES) == cli.VIEWER_MODES

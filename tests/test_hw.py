@@ -366,9 +366,13 @@ def test_sigterm_ramps_the_current_to_zero_then_powers_the_drive_off(tmp_path: P
     assert received[-1] == innfos.set_power(False)
     currents = current_setpoints(received)
     assert currents[-1] == 0.0
-    ramp = currents[-50:]   # 0.05 s at 1 kHz
-    assert abs(ramp[0]) >= 0.9 and all(abs(b) <= abs(a) + 1e-6 for a, b in itertools.pairwise(ramp))
     log = load_run(tmp_path / "run" / "run.mcap")
+    # The ramp starts from the last current the loop sent (a loaded machine may notice the signal
+    # a few ticks after the motor carried 1 A), steps down over 0.05 s at 1 kHz, and ends at zero.
+    last = float(log.samples["current_command_a"].iloc[-1])
+    ramp = currents[-50:]
+    assert abs(last) > 0.05 and abs(ramp[0]) == pytest.approx(abs(last) * (1 - 1 / 50), rel=0.02, abs=0.01)
+    assert all(abs(b) <= abs(a) + 1e-6 for a, b in itertools.pairwise(ramp))
     assert "Terminated" in (log.end_reason or "")
     assert_every_tick_recorded(log)
     assert log.samples["tick"].iloc[-1] > 200   # half a second in, at least (skipped ticks aside)
