@@ -111,7 +111,11 @@ class HardwareBackend(Backend):
 
     def _safe_stop(self) -> None:
         """Ramp the current to zero over the bench's ramp time (at once after a fault); the
-        last current sent is zero. If it cannot be sent, say so: the log must not claim it."""
+        last current sent is zero. If it cannot be sent, say so: the log must not claim it.
+        A drive never enabled (an activation that failed) gets no current command: for an INNFOS
+        drive that would power it on; it is only powered off."""
+        if self.motor.mode == DriveMode.OFF:
+            return
         try:
             try:
                 if not self.faulted:
