@@ -169,7 +169,7 @@ def run(
             refuse_inputs(junit, [*inputs, out_dir / "run.mcap"], "--junit")
             check_writable_file(junit, "--junit")
         drive = create_backend(backend, backend_options(proto, params, seed, bench))
-        record = RunRecord(unit, operator, station or drive.settings().get("bench", {}).get("name", ""), note)
+        record = RunRecord(unit, operator, station or drive.settings().get("station", ""), note)
         if mismatch := record.mismatch(params):
             _warn(mismatch)
         folder = RunFolder(out_dir, overwrite=overwrite).open()

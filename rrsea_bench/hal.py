@@ -186,7 +186,8 @@ class Backend(ABC):
             self.fault_at_s = t_s
 
     def settings(self) -> dict[str, Any]:
-        """What this backend was set up with, recorded with the run (a bench file, say)."""
+        """What this backend was set up with, recorded with the run (a bench file, say); a
+        real bench names itself as `station`, and may bound the verdict's `timing_limits`."""
         return {}
 
     def _supervise(self, state: State) -> str:

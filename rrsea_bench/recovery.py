@@ -2,10 +2,7 @@
 
 from __future__ import annotations
 
-import contextlib
 import json
-import os
-import tempfile
 from pathlib import Path
 from typing import IO
 
@@ -13,7 +10,7 @@ from mcap.writer import CompressionType, Writer
 
 from rrsea_bench.errors import DataError
 from rrsea_bench.recording import EVENTS_TOPIC, STATE_TOPIC
-from rrsea_bench.runfolder import OutputError
+from rrsea_bench.runfolder import atomic_file
 from rrsea_bench.runlog import Records, RunLog, channel_of, load_run, read_records
 
 
@@ -25,20 +22,8 @@ def recover_log(path: Path, out: Path) -> tuple[RunLog, int, str]:
     log = load_run(path, recover=True)  # checks it is a run log, and gives the note
     note = log.warning() or f"{path}: the log was whole"
     note = note.removeprefix(f"{path}: ")
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
-    except OSError as e:
-        raise OutputError(out, e, "-o") from None
-    try:
-        with os.fdopen(fd, "wb") as f:
-            samples = _write_copy(f, records, log, note)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, out)
-    except OSError as e:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise OutputError(out, e, "-o") from None
+    with atomic_file(out, "-o") as f:
+        samples = _write_copy(f, records, log, note)
     return log, samples, note
 
 

@@ -14,7 +14,7 @@ import os
 import re
 import shutil
 import tempfile
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import IO
 
@@ -107,23 +107,32 @@ def check_writable_file(path: Path, option: str) -> None:
         raise ConfigError(f"{option}: cannot write {path} (permission denied or read-only)")
 
 
-def write_atomic(path: Path, data: str | bytes, option: str = "output") -> Path:
-    """Write a file whole or not at all: a temporary file beside it, fsync'ed, then renamed."""
-    payload = data.encode() if isinstance(data, str) else data
+@contextlib.contextmanager
+def atomic_file(path: Path, option: str = "output") -> Iterator[IO[bytes]]:
+    """A file written whole or not at all: a temporary file beside it, fsync'ed, then renamed
+    over `path`; on any failure the temporary file is removed and `path` left as it was."""
     try:
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     except OSError as e:
         raise OutputError(path, e, option) from None
     try:
         with os.fdopen(fd, "wb") as f:
-            f.write(payload)
+            yield f
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except OSError as e:
+    except BaseException as e:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
-        raise OutputError(path, e, option) from None
+        if isinstance(e, OSError):
+            raise OutputError(path, e, option) from None
+        raise
+
+
+def write_atomic(path: Path, data: str | bytes, option: str = "output") -> Path:
+    """Write a file whole or not at all (atomic_file)."""
+    with atomic_file(path, option) as f:
+        f.write(data.encode() if isinstance(data, str) else data)
     return path
 
 

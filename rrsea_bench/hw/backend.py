@@ -102,7 +102,7 @@ class HardwareBackend(Backend):
         return state
 
     def settings(self) -> dict[str, Any]:
-        return {"bench": dataclasses.asdict(self.bench),
+        return {"bench": dataclasses.asdict(self.bench), "station": self.bench.name,
                 "timing_limits": dataclasses.asdict(self.bench.timing)}
 
     def _write(self, command: Command) -> None:
