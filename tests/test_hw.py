@@ -164,14 +164,20 @@ def held_off(mcap: Path) -> str:
 def run_until_steady(tmp_path: Path, expected: str, **kwargs: Any) -> TwinRun:
     """run_on_twin, tried up to three times while a run ends for any other reason than
     `expected` and its log shows the machine held the loop off (or, held off at start-up, the
-    twin did not answer in time and there is no log); skipped, saying so, if that never stops."""
+    twin did not answer in time and there is no log), or ends as expected before the injected
+    fault ever acted (the machine held the twin's thread off past a watchdog); skipped, saying
+    so, if that never stops."""
     busy_seen = ""
     for attempt in range(3):
         (folder := tmp_path / f"try{attempt}").mkdir()
-        run = run_on_twin(folder, **kwargs)
+        # Each try gets its own copy of the faults: they remember when the drive was enabled.
+        injected = dataclasses.replace(kwargs["faults"]) if kwargs.get("faults") else None
+        run = run_on_twin(folder, **{**kwargs, "faults": injected})
         ended = str(run.error) if run.error is not None else "completed"
         busy = held_off(run.mcap) if run.mcap.exists() else ""
-        if expected in ended or not (busy or "no answer" in ended):
+        if expected in ended and injected is not None and math.isnan(injected.hit_at_s):
+            busy = busy or "the twin was held off before its fault acted"
+        elif expected in ended or not (busy or "no answer" in ended):
             return run
         busy_seen = busy_seen or busy
     if not busy_seen:
