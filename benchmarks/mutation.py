@@ -4,6 +4,8 @@
     python benchmarks/mutation.py safety metrics       # some modules
     python benchmarks/mutation.py --rev HEAD           # on a commit (git archive), e.g. for "before"
     python benchmarks/mutation.py safety --survivors   # also list the mutants no test killed
+    python benchmarks/mutation.py recording --tests-rev HEAD   # today's code against a commit's tests
+    python benchmarks/mutation.py recording --only 'rrsea_bench.recording.xǁRecorderǁ*'   # some functions
 
 mutmut (3.x) does the mutating: it mutates a copy (never the work tree), finds which tests reach
 each mutated function and forks a warm pytest process per mutant, so a mutant costs a fraction of
@@ -49,10 +51,11 @@ TARGETS: dict[str, Target] = {
     "model": Target(("rrsea_bench/model.py",), ("tests/test_model.py",)),
     "control": Target(("rrsea_bench/control.py",), ("tests/test_control.py", "tests/test_oracles.py", "-k",
                                                      "not recorder and not test_limit and not watchdog")),
-    # The signal tests send SIGINT to the test process, which under mutmut is the tool's own.
+    # The signal tests send SIGINT to the test process, which under mutmut is the tool's own; the
+    # killed-run test starts the `rrsea-bench` script, which imports the work tree, not the mutant.
     "recording": Target(("rrsea_bench/recording.py",),
-                        ("tests/test_recording.py", "tests/test_oracles.py", "-k",
-                         "not deflection and not limit and not signal and not sigterm")),
+                        ("tests/test_recording.py", "tests/test_oracles.py", "tests/test_perf_paths.py", "-k",
+                         "not deflection and not limit and not signal and not sigterm and not killed_run")),
     "devices": Target(("rrsea_bench/devices/*",), ("tests/test_device_codecs.py",)),
 }
 
@@ -71,6 +74,16 @@ def copy_tree(rev: str | None, dest: Path) -> None:
     ignore = shutil.ignore_patterns(".venv", ".git", "mutants", "__pycache__", "*.egg-info",
                                     ".ruff_cache", ".pytest_cache", "runs", "out")
     shutil.copytree(ROOT, dest, ignore=ignore, dirs_exist_ok=True)
+
+
+def old_tests(rev: str, tree: Path, target: Target) -> None:
+    """The target's test files as they were at `rev`: the score of the code as it is now against
+    the tests it had then. A test file `rev` does not have (someone's new work) stays as it is."""
+    for name in target.tests:
+        if name.startswith("tests/"):
+            shown = subprocess.run(["git", "-C", str(ROOT), "show", f"{rev}:{name}"], capture_output=True)
+            if shown.returncode == 0:
+                (tree / name).write_bytes(shown.stdout)
 
 
 def nest_data_packages(tree: Path) -> None:
@@ -113,15 +126,18 @@ def mutmut(tree: Path, *args: str, timeout_s: float | None = None) -> tuple[str,
         return out.read(), finished
 
 
-def score(name: str, rev: str | None, timeout_min: float, survivors: bool) -> Counter[str]:
+def score(name: str, rev: str | None, timeout_min: float, survivors: bool,
+          tests_rev: str | None = None, only: tuple[str, ...] = ()) -> Counter[str]:
     target = TARGETS[name]
     with tempfile.TemporaryDirectory(prefix=f"mutation-{name}-") as scratch:
         tree = Path(scratch)
         copy_tree(rev, tree)
+        if tests_rev is not None:
+            old_tests(tests_rev, tree, target)
         nest_data_packages(tree)
         write_config(tree, target)
         t0 = time.monotonic()
-        run_output, finished = mutmut(tree, "run", "--max-children", "1", timeout_s=60 * timeout_min)
+        run_output, finished = mutmut(tree, "run", "--max-children", "1", *only, timeout_s=60 * timeout_min)
         elapsed = time.monotonic() - t0
         listing, _ = mutmut(tree, "results", "--all", "true")
         statuses: dict[str, str] = {}
@@ -137,6 +153,7 @@ def score(name: str, rev: str | None, timeout_min: float, survivors: bool) -> Co
         killed = sum(n for s, n in counts.items() if s in KILLED)
         pct = 100.0 * killed / checked if checked else float("nan")
         state = "" if finished else f" (stopped after {timeout_min:g} min: partial)"
+        state += f" (only {', '.join(only)})" if only else ""
         detail = ", ".join(f"{n} {s}" for s, n in sorted(counts.items()))
         print(f"{name:10s} {pct:5.1f} % killed  ({killed}/{checked}; {detail}) in {elapsed:.0f} s{state}",
               flush=True)
@@ -154,6 +171,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("modules", nargs="*", help=f"of {', '.join(TARGETS)} (default: all)")
     parser.add_argument("--rev", help="a git revision to measure instead of the work tree")
+    parser.add_argument("--tests-rev", help="the modules' test files from this git revision (a 'before')")
+    parser.add_argument("--only", action="append", default=[],
+                        help="mutant names to run (mutmut globs, e.g. 'rrsea_bench.safety.x*'); repeatable")
     parser.add_argument("--timeout-min", type=float, default=15.0, help="per module (default 15)")
     parser.add_argument("--survivors", action="store_true", help="list the mutants that survived")
     args = parser.parse_args()
@@ -163,7 +183,7 @@ def main() -> None:
     if unknown:
         sys.exit(f"mutation: unknown module {', '.join(unknown)} (one of {', '.join(TARGETS)})")
     for name in args.modules or TARGETS:
-        score(name, args.rev, args.timeout_min, args.survivors)
+        score(name, args.rev, args.timeout_min, args.survivors, args.tests_rev, tuple(args.only))
 
 
 if __name__ == "__main__":

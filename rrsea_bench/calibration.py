@@ -195,7 +195,15 @@ def fit(data: CalibrationData, nominal: SpringParams,
     free_names = [nm for nm, f in zip(names, free, strict=True) if f]
     corr = cov / np.outer(sd, sd)
     result.values = dict(zip(names, fitted.tolist(), strict=True))
-    result.ci95 = {nm: (float(half[free_names.index(nm)]) if nm in free_names else 0.0) for nm in names}
+    if not free.all():
+        # A held parameter is only known to its tolerance, and a collinear partner absorbs its
+        # error: widen the free intervals by the held tolerances propagated through the fit.
+        held_jac = _jacobian(lambda p, m=inliers: predict(p, beta_bins[m], dir_bins[m]), fitted, scale, ~free)
+        shift = -np.linalg.pinv(jac.T @ jac) @ jac.T @ held_jac   # d free / d held, normalised
+        spread = shift @ np.diag((tolerance[~free] / scale[~free]) ** 2) @ shift.T
+        half = np.hypot(half, np.sqrt(np.maximum(np.diag(spread), 0.0)) * scale[free])
+    result.ci95 = {nm: float(half[free_names.index(nm)]) if nm in free_names else PARAMETERS[nm][2]
+                   for nm in names}   # held: nominal ± its tolerance, what the fit assumed
     _, sv, _ = np.linalg.svd(jac, full_matrices=False)
     result.condition_number = float(sv[0] / sv[-1]) if sv[-1] > 0 else math.inf
     result.correlation = {a: {b: float(corr[i, j]) for j, b in enumerate(free_names)}

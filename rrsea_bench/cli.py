@@ -6,6 +6,7 @@ import dataclasses
 import datetime as dt
 import importlib
 import json
+import logging
 import math
 import signal
 import sys
@@ -17,7 +18,6 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 from rich.console import Console
 from rich.markup import escape
-from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
 try:  # typer ≥ 0.22 carries its own copy of click
@@ -25,17 +25,11 @@ try:  # typer ≥ 0.22 carries its own copy of click
 except ImportError:  # pragma: no cover - older typer on click
     from click import exceptions as click_errors  # type: ignore[no-redef]
 
-from rrsea_bench import __version__, cli_design, cli_runs
-from rrsea_bench.analysis import analyze as analyze_log
-from rrsea_bench.analysis import params_from_log
+from rrsea_bench import __version__, cli_bench, cli_design, cli_runs
 from rrsea_bench.errors import BackendError, BenchError, ConfigError, DataError, RunAborted
 from rrsea_bench.hal import available_backends, create_backend
-from rrsea_bench.model import SpringModel
 from rrsea_bench.params import builtin_configurations, load_params, with_controller
-from rrsea_bench.plots import plot_run
 from rrsea_bench.protocol import builtin_protocols, load_protocol
-from rrsea_bench.recording import Recorder
-from rrsea_bench.recovery import recover_log
 from rrsea_bench.runfolder import (
     RunFolder,
     check_writable_file,
@@ -44,25 +38,18 @@ from rrsea_bench.runfolder import (
     same_file,
     write_atomic,
 )
-from rrsea_bench.runlog import RunLog, iter_state_rows, load_run, read_log
-from rrsea_bench.runner import (
-    AnalysisError,
-    RunRecord,
-    Terminated,
-    backend_options,
-    default_out_dir,
-    finish_dashboard,
-    run_protocol,
-)
-from rrsea_bench.suite import run_all
 
-if TYPE_CHECKING:  # the dashboard brings rerun: imported by the commands that draw one
+# What only some commands need (pandas, matplotlib, scipy, rerun come with it) is imported in
+# those commands: `--help`, `version`, `protocols` and a bad argument answer at once.
+if TYPE_CHECKING:
     from rrsea_bench.dashboard import Dashboard, Viewer
+    from rrsea_bench.model import SpringModel
+    from rrsea_bench.runlog import RunLog
 
 VIEWER_MODES = ("save", "serve", "spawn")  # dashboard.MODES, without importing rerun to check an option
 
 TWIN_MARK = "written by `rrsea-bench twin`"
-app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+app = typer.Typer(add_completion=True, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Bench tests and data acquisition for rotary series elastic actuators.")
 console = Console()
 err_console = Console(stderr=True)
@@ -76,9 +63,67 @@ EXIT_BUG = 4       # an unexpected error: the traceback is in a file, its path p
 _crash_dir: Path | None = None
 
 
+def _show_version(value: bool) -> None:
+    if value:
+        console.print(__version__, highlight=False)
+        raise typer.Exit()
+
+
+class _OneLineHandler(logging.Handler):
+    """Log records as the CLI's own warnings: one line each on stderr, never wrapped."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            level = record.levelno
+            colour = "red" if level >= logging.ERROR else "yellow" if level >= logging.WARNING else "dim"
+            where = f"{record.name}: " if level < logging.INFO else ""
+            message = " ".join(self.format(record).split("\n"))
+            err_console.print(f"[{colour}]{record.levelname.lower()}:[/] {escape(where + message)}",
+                              highlight=False, soft_wrap=True)
+        except Exception:
+            self.handleError(record)
+
+
+def configure_logging(verbose: int) -> None:
+    """Warnings always; -v what rrsea-bench does (info); -vv debug, from every library too."""
+    root = logging.getLogger()
+    for handler in [h for h in root.handlers if isinstance(h, _OneLineHandler)]:
+        root.removeHandler(handler)
+    root.addHandler(_OneLineHandler())
+    root.setLevel(logging.DEBUG if verbose >= 2 else logging.WARNING)
+    logging.getLogger("rrsea_bench").setLevel(logging.DEBUG if verbose >= 2 else
+                                              logging.INFO if verbose == 1 else logging.WARNING)
+
+
+@app.callback()
+def _root(
+    version: Annotated[bool, typer.Option("--version", is_eager=True, callback=_show_version,
+                                          help="Print the version and exit.")] = False,
+    verbose: Annotated[int, typer.Option("-v", "--verbose", count=True,
+                                         help="Say more on stderr: -v what it does, -vv debug.")] = 0,
+) -> None:
+    """Bench tests and data acquisition for rotary series elastic actuators."""
+    configure_logging(verbose)
+
+
 def _fail(message: str, code: int = EXIT_USAGE) -> typer.Exit:
     err_console.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
     return typer.Exit(code)
+
+
+def _print_json(payload: object) -> None:
+    """Strict JSON on stdout (a non-finite number is null): for scripts and other tools."""
+    typer.echo(json.dumps(_finite(payload), indent=2, ensure_ascii=False, allow_nan=False))
+
+
+def _finite(value: object) -> object:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite(v) for v in value]
+    return value
 
 
 def _warn(message: str) -> None:
@@ -87,6 +132,8 @@ def _warn(message: str) -> None:
 
 def _read(path: Path, recover: bool) -> RunLog:
     """A log read back, with one warning line where it was not whole."""
+    from rrsea_bench.runlog import load_run
+
     log = load_run(path, recover=recover)
     if (warning := log.warning()) is not None:
         _warn(warning)
@@ -152,6 +199,12 @@ def run(
             _text_input(given, option)
         proto = load_protocol(protocol)
         params = with_controller(load_params(config or "high"), controller)
+        # Here, once the protocol and parameters are read: a bad one is an answer at once.
+        from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+        from rrsea_bench.model import SpringModel
+        from rrsea_bench.runner import RunRecord, backend_options, default_out_dir, run_protocol
+
         out_dir = out_given or default_out_dir(proto.name)
         inputs = [proto.path, Path(params.source) if params.source else None, bench]
         for name in ("run.mcap", "metrics.json"):
@@ -185,13 +238,13 @@ def run(
             task = bar.add_task(escape(label), total=1.0)
             result = run_protocol(proto, params, drive, out_dir, dashboard=dashboard, folder=folder,
                                   progress=lambda k, n: bar.update(task, completed=k / n), record=record)
-    except (KeyboardInterrupt, Terminated, BenchError) as e:
+    except (KeyboardInterrupt, BenchError, *_runner_class("Terminated")) as e:
         if viewer:  # a served web viewer is a process of its own: never leave it behind
             viewer.close()
         started = folder is not None and folder.started
         if folder is not None:
             folder.close()
-        if isinstance(e, AnalysisError):
+        if isinstance(e, _runner_class("AnalysisError")):
             raise _fail(str(e), EXIT_ABORTED) from None
         if isinstance(e, RunAborted):
             raise _fail(f"run aborted: {e}; log in {out_dir}/run.mcap", EXIT_ABORTED) from None
@@ -292,6 +345,12 @@ def view(
     recover: Annotated[bool, typer.Option("--recover", help="skip corrupt chunks")] = False,
 ) -> None:
     """The run's dashboard from its log; the layout follows the protocol it recorded."""
+    from rrsea_bench.analysis import params_from_log
+    from rrsea_bench.model import SpringModel
+    from rrsea_bench.recording import Recorder
+    from rrsea_bench.runlog import iter_state_rows
+    from rrsea_bench.runner import finish_dashboard
+
     try:
         save_path = output_path(save, "--save")
         mode = "serve" if serve else "save" if save_path else "spawn"
@@ -329,6 +388,8 @@ def view(
 
 def _analysis(log: RunLog) -> Any:
     """The log's analysis; one that cannot run on this log is a one-line DataError."""
+    from rrsea_bench.analysis import analyze as analyze_log
+
     if len(log.samples) == 0:
         raise DataError(f"{log.path}: holds no samples (the run ended before its first tick: "
                         f"{log.end_reason or 'no end recorded'})")
@@ -345,6 +406,11 @@ def _analysis(log: RunLog) -> Any:
 def _run_all(backend: str, out: str | None, seed: int, quiet: bool, overwrite: bool,
              bench: Path | None, config: str | None, controller: str | None) -> None:
     global _crash_dir
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from rrsea_bench.runner import Terminated, default_out_dir
+    from rrsea_bench.suite import run_all
+
     try:
         if config is not None:
             raise ConfigError("run all: --config does not apply (the suite runs high, medium and low)")
@@ -395,8 +461,12 @@ def analyze(log: Annotated[Path, typer.Argument(help="a run.mcap file")],
             out: Annotated[str | None, typer.Option(help="where to write metrics.json "
                                                     "(default: beside the log)")] = None,
             plots: Annotated[bool, typer.Option(help="redraw the run's plots too")] = True,
-            recover: Annotated[bool, typer.Option("--recover", help="skip corrupt chunks")] = False) -> None:
+            recover: Annotated[bool, typer.Option("--recover", help="skip corrupt chunks")] = False,
+            as_json: Annotated[bool, typer.Option("--json", help="print metrics.json, not a table")] = False,
+            ) -> None:
     """Recompute metrics.json (and the plots) of a run from its log alone."""
+    from rrsea_bench.plots import plot_run
+
     try:
         out_dir = output_path(out, "--out") or log.parent
         if out_dir.exists() and not out_dir.is_dir():
@@ -404,6 +474,9 @@ def analyze(log: Annotated[Path, typer.Argument(help="a run.mcap file")],
         refuse_inputs(out_dir / "metrics.json", [log], "--out")
         run_log = _read(log, recover)
         analysis = _analysis(run_log)
+        if (recorded := run_log.verdict) is not None and recorded.get("outcome") != analysis.outcome:
+            _warn(f"{log}: the run recorded {recorded.get('outcome')} at its end; recomputed from its "
+                  f"samples: {analysis.outcome} (has the analysis changed since?)")
         try:
             out_dir.mkdir(parents=True, exist_ok=True)
         except OSError as e:
@@ -416,8 +489,12 @@ def analyze(log: Annotated[Path, typer.Argument(help="a run.mcap file")],
             plot_run(run_log, analysis, out_dir)
         except OSError as e:
             _warn(f"plots not written in {out_dir} ({e.strerror or e})")
-    _print_metrics(analysis.to_dict())
-    console.print(f"[bold]{analysis.outcome}[/]  {escape(str(out_dir / 'metrics.json'))}", highlight=False)
+    if as_json:
+        _print_json(analysis.to_dict())
+    else:
+        _print_metrics(analysis.to_dict())
+        written = escape(str(out_dir / "metrics.json"))
+        console.print(f"[bold]{analysis.outcome}[/]  {written}", highlight=False)
     if analysis.outcome != "PASS":
         raise typer.Exit(EXIT_FAIL)
 
@@ -437,8 +514,12 @@ def protocols() -> None:
 
 @app.command()
 def inspect(log: Annotated[Path, typer.Argument(help="a run.mcap file")],
-            recover: Annotated[bool, typer.Option("--recover", help="skip corrupt chunks")] = False) -> None:
+            recover: Annotated[bool, typer.Option("--recover", help="skip corrupt chunks")] = False,
+            as_json: Annotated[bool, typer.Option("--json", help="print JSON instead of a table")] = False,
+            ) -> None:
     """Say what a run log holds."""
+    from rrsea_bench.runlog import read_log
+
     try:
         run_log, summary = read_log(log, recover=recover)
     except BenchError as e:
@@ -446,6 +527,16 @@ def inspect(log: Annotated[Path, typer.Argument(help="a run.mcap file")],
     if (warning := run_log.warning()) is not None:
         _warn(warning)
     end = run_log.event("end")
+    if as_json:
+        _print_json({
+            "path": str(log), "messages": summary.messages, "chunks": summary.chunks,
+            "duration_s": summary.duration_s,
+            "channels": [{"topic": t, "encoding": e, "schema": sch, "messages": n}
+                         for t, e, sch, n in summary.channels],
+            "metadata": summary.metadata,
+            "attachments": [{"name": name, "bytes": size} for name, size in summary.attachments],
+            "end": end, "verdict": run_log.verdict, "damage": run_log.warning()})
+        return
     console.print(f"[bold]{escape(str(log))}[/]  {summary.messages} messages over "
                   f"{summary.duration_s:.3f} s, {summary.chunks} chunks", highlight=False)
     table = Table("topic", "encoding", "schema", "messages", box=None)
@@ -470,6 +561,8 @@ def recover_cmd(log: Annotated[Path, typer.Argument(help="a damaged or unfinishe
                 output: Annotated[str, typer.Option("-o", "--output", help="the repaired copy to write")],
                 ) -> None:
     """Write a finished, indexed copy of a log cut short or with corrupt chunks."""
+    from rrsea_bench.recovery import recover_log
+
     try:
         out = output_path(output, "-o")
         assert out is not None
@@ -505,6 +598,7 @@ def _print_metrics(result: dict[str, object]) -> None:
 calib_app = typer.Typer(no_args_is_help=True, help="Fit the actuator model to measured data.")
 app.add_typer(calib_app, name="calib")
 app.add_typer(cli_runs.app, name="runs")
+app.add_typer(cli_bench.app, name="bench")
 app.command()(cli_design.design)
 app.command()(cli_design.sweep)
 
@@ -524,6 +618,7 @@ def calib_fit(
     unit: Annotated[str | None, typer.Option(help="the unit's serial (default: the log's --unit)")] = None,
 ) -> None:
     """Fit the spring model (stiffness, pre-tension, offset, encoder zero, sensor bias, hysteresis)."""
+    from rrsea_bench.analysis import params_from_log
     from rrsea_bench.calibration import data_from_csv, data_from_log, fit, write_calibration
 
     try:
@@ -578,6 +673,8 @@ def calib_fit_dynamics(
     recover: Annotated[bool, typer.Option("--recover", help="skip corrupt chunks of the log")] = False,
 ) -> None:
     """Fit inertia, viscous and Coulomb friction, torque constant and delay to an open-loop chirp."""
+    from rrsea_bench.analysis import params_from_log
+
     try:
         out = _calib_output(output, [log, Path(config) if config else None])
         run_log = _read(log, recover)
@@ -608,6 +705,9 @@ def twin(
                                             "encoder-error, serial-garbage, udp-loss, ...)")] = "none",
     fault_after: Annotated[float, typer.Option(help="seconds after the drive is first enabled")] = 1.0,
     torque_sensor: Annotated[bool, typer.Option(help="serve a Net F/T sensor")] = True,
+    realtime_priority: Annotated[int, typer.Option(min=0, max=99, help=(
+        "SCHED_FIFO priority of the twins' threads (0: normal): a real device has a processor "
+        "of its own, the twins share this machine with the loop"))] = 0,
 ) -> None:
     """Run the simulated actuator behind device twins (CAN over slcan on a pseudo-terminal,
     AksIM-2 encoders on pseudo-terminals, Net F/T on 127.0.0.1) until Ctrl-C."""
@@ -640,7 +740,8 @@ def twin(
                           soft_wrap=True)
 
         twins.serve(params, bench_file, motor=motor, fixture=fixture, fixture_options=options, seed=seed,
-                    faults=twins.faults_from(fault, fault_after), torque_sensor=torque_sensor, on_ready=ready)
+                    faults=twins.faults_from(fault, fault_after), torque_sensor=torque_sensor, on_ready=ready,
+                    realtime_priority=realtime_priority)
     except BenchError as e:
         raise _fail(str(e)) from None
     except OSError as e:
@@ -735,7 +836,7 @@ def main() -> None:
         err_console.print(f"[bold red]error:[/] {escape(e.format_message() + hint)}", highlight=False,
                           soft_wrap=True)
         sys.exit(EXIT_USAGE)
-    except (typer.Abort, KeyboardInterrupt, Terminated):
+    except (typer.Abort, KeyboardInterrupt, *_runner_class("Terminated")):
         err_console.print("[bold red]error:[/] interrupted", highlight=False)
         sys.exit(EXIT_ABORTED)
     except BenchError as e:  # anything a command did not catch itself
@@ -750,8 +851,16 @@ def main() -> None:
     sys.exit(code if isinstance(code, int) else 0)
 
 
+def _runner_class(name: str) -> tuple[type[BaseException], ...]:
+    """The runner's exception `name` (Terminated, AnalysisError) once a command has imported the
+    runner; before that none can have been raised, and importing it would cost the start-up."""
+    cls = getattr(sys.modules.get("rrsea_bench.runner"), name, None)
+    return (cls,) if cls is not None else ()
+
+
 def _terminated(signum: int, frame: object) -> None:
-    raise Terminated("SIGTERM")
+    # Before a command imports the runner (start-up), SIGTERM stops it as Ctrl-C does.
+    raise (_runner_class("Terminated") or (KeyboardInterrupt,))[0]("SIGTERM")
 
 
 def _write_traceback(e: BaseException) -> str:

@@ -26,6 +26,12 @@ class SetpointMode(enum.IntEnum):
     CURRENT = 3     # motor current in A, open loop
 
 
+# Plain ints and members looked up once: the commander compares and builds with them each tick.
+_TORQUE, _DEFLECTION, _CURRENT = (int(SetpointMode.TORQUE), int(SetpointMode.DEFLECTION),
+                                  int(SetpointMode.CURRENT))
+_CURRENT_MODE, _POSITION_MODE = DriveMode.CURRENT, DriveMode.POSITION
+
+
 class Differentiator:
     """ω_c·s/(s + ω_c), backward Euler: a derivative that rolls off above ω_c."""
 
@@ -150,18 +156,21 @@ class Commander:
         self.controller.velocity.restart(state.inner_angle_rad, v if v == v else 0.0)
 
     def command(self, mode: int, value: float, state: State) -> Command:
-        if mode == SetpointMode.TORQUE:
-            return Command(DriveMode.CURRENT, current_a=self.controller.update(value, state))
+        # Commands positionally (mode, current_a, velocity_rad_s, position_rad): once a tick.
+        controller = self.controller
+        if mode == _TORQUE:
+            return Command(_CURRENT_MODE, controller.update(value, state))
         # Keep the torque estimate and the velocity filter current in every mode.
-        self.controller.tau_model_nm = self.controller.model.torque_at(state.deflection_rad)
-        self.controller.velocity.update(state.inner_angle_rad)
-        if mode == SetpointMode.DEFLECTION:
+        inner = state.inner_angle_rad
+        controller.tau_model_nm = controller.model.torque_at(inner - state.outer_angle_rad)
+        controller.velocity.update(inner)
+        if mode == _DEFLECTION:
             if self._motor_offset_rad != self._motor_offset_rad:
                 # Motor and plate encoders have unrelated zeros; fix the relation once.
                 self._motor_offset_rad = (state.motor_angle_rad
                                           - self.belt_ratio * state.inner_angle_rad)
             target = self.belt_ratio * (state.outer_angle_rad + value) + self._motor_offset_rad
-            return Command(DriveMode.POSITION, position_rad=target)
-        if mode == SetpointMode.CURRENT:
-            return Command(DriveMode.CURRENT, current_a=value)
+            return Command(_POSITION_MODE, 0.0, 0.0, target)
+        if mode == _CURRENT:
+            return Command(_CURRENT_MODE, value)
         return Command(DriveMode.OFF)

@@ -50,8 +50,10 @@ class ControlLoop:
     def _run(self) -> None:
         backend, clock, commander, recorder = self.backend, self.clock, self.commander, self.recorder
         controller = commander.controller
-        values, phases, names = self.signal.value, self.signal.phase, self.signal.phase_names
-        n = values.size
+        # As Python lists: indexing a numpy array a tick costs more than the rest of the bookkeeping.
+        signal = self.signal
+        values, phases, names = signal.value.astype(float).tolist(), signal.phase.tolist(), signal.phase_names
+        n = len(values)
         mode = int(self.mode)
         torque_mode = self.mode == SetpointMode.TORQUE
         nan = math.nan
@@ -80,12 +82,12 @@ class ControlLoop:
             if missed > 0:
                 commander.resync(state)
             if phases[k] != phase:
-                phase = int(phases[k])
+                phase = phases[k]
                 recorder.event(t, "phase", index=phase, name=names[phase])
             if state.faults:
                 detail = f": {backend.fault_detail}" if backend.fault_detail else ""
                 raise RunAborted(f"device fault at t = {t:.3f} s: {Fault(state.faults)!r}{detail}")
-            setpoint = float(values[k])
+            setpoint = values[k]
             # What the backend really sent (clamped to its limits) is what the log holds.
             command = backend.write(commander.command(mode, setpoint, state))
             busy = clock.now() - t0 - t

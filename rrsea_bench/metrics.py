@@ -139,7 +139,8 @@ def step_response(t: ArrayLike, measured: ArrayLike, level: float, start: float 
                   band: float = 0.02) -> dict[str, float]:
     """One step from `start` to `level` at t[0]: rise 10-90 %, overshoot, settling, final value.
 
-    Final value = mean of the last 20 % of the window; settling = last entry into ±band·step.
+    Final value = mean of the last 20 % of the window; settling = last entry into ±band·step,
+    NaN if the last sample is still outside the band (it never settled, so no max limit passes).
     """
     t, y = np.asarray(t, dtype=float), np.asarray(measured, dtype=float)
     t = t - t[0]
@@ -147,7 +148,12 @@ def step_response(t: ArrayLike, measured: ArrayLike, level: float, start: float 
     x = (y - start) / step  # normalised: 0 before, 1 at the target
     final = float(np.mean(y[int(0.8 * y.size):]))
     outside = np.flatnonzero(np.abs(y - final) > band * abs(step))
-    settling = float(t[outside[-1] + 1]) if outside.size and outside[-1] + 1 < t.size else 0.0
+    if not outside.size:
+        settling = 0.0   # inside the band from the first sample
+    elif outside[-1] + 1 < t.size:
+        settling = float(t[outside[-1] + 1])
+    else:
+        settling = math.nan   # still outside at the end of the window: never settled
     peak = float(np.max(x))
     return {
         "rise_time_s": _first_crossing(t, x, 0.9) - _first_crossing(t, x, 0.1),

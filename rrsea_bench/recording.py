@@ -1,8 +1,10 @@
 """Writing run logs in MCAP: per-tick protobuf samples, JSON events, metadata and attachments.
 
 Channels: /sea/state (protobuf `rrsea.SeaState`, one message a tick, sequence = tick),
-/sea/events and /sea/config (JSON). log_time = the run's wall-clock start + sample time.
-The file is flushed periodically and finished on every exit path, so it is never unreadable.
+/sea/events and /sea/config (JSON), each topic's schema from log_schema. log_time = the run's
+wall-clock start + sample time. The file is flushed periodically and finished on every exit
+path, so it is never unreadable; the run's verdict, computed from the samples on disk, is
+appended as its last records (Recorder.end, then Recorder.finish).
 """
 
 from __future__ import annotations
@@ -11,11 +13,13 @@ import contextlib
 import errno
 import fcntl
 import json
+import logging
 import os
 import pickle
 import queue
 import select
 import signal
+import struct
 import subprocess
 import sys
 import threading
@@ -24,72 +28,106 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import IO, Any
 
-from google.protobuf import descriptor_pb2, descriptor_pool
-from google.protobuf.message_factory import GetMessageClass
-from mcap.records import Channel, Schema
+from mcap.opcode import Opcode
+from mcap.records import Channel, MessageIndex, Schema, Statistics
 from mcap.writer import CompressionType, Writer
 
 from rrsea_bench.errors import DataError, DiskFull
+from rrsea_bench.log_schema import (
+    CONFIG_SCHEMA_BYTES,
+    CONFIG_SCHEMA_NAME,
+    EVENT_SCHEMA_BYTES,
+    EVENT_SCHEMA_NAME,
+    STATE_FIELD_NAMES,
+    STATE_SCHEMA_NAME,
+    state_message_class,
+)
+
+log = logging.getLogger(__name__)
 
 STATE_TOPIC = "/sea/state"
 EVENTS_TOPIC = "/sea/events"
 CONFIG_TOPIC = "/sea/config"
-SCHEMA_NAME = "rrsea.SeaState"
+SCHEMA_NAME = STATE_SCHEMA_NAME
 
-_F = descriptor_pb2.FieldDescriptorProto
-# (name, protobuf type, meaning). Append only: field numbers are positions in this list.
-STATE_FIELDS: tuple[tuple[str, int, str], ...] = (
-    ("tick", _F.TYPE_UINT64, "tick number from 0"),
-    ("t_s", _F.TYPE_DOUBLE, "sample time since the run started, s"),
-    ("phase", _F.TYPE_INT32, "protocol phase index (names in the start event)"),
-    ("setpoint_mode", _F.TYPE_INT32, "SetpointMode: 0 off, 1 torque, 2 deflection, 3 current"),
-    ("setpoint", _F.TYPE_DOUBLE, "the protocol's reference in the mode's unit"),
-    ("tau_desired_nm", _F.TYPE_DOUBLE, "desired torque, NaN unless torque mode"),
-    ("tau_model_nm", _F.TYPE_DOUBLE, "spring model at the measured deflection"),
-    ("tau_sensor_nm", _F.TYPE_DOUBLE, "torque sensor, NaN where there is none"),
-    ("deflection_rad", _F.TYPE_DOUBLE, "β = θ - q"),
-    ("inner_angle_rad", _F.TYPE_DOUBLE, "θ, inner plate encoder"),
-    ("outer_angle_rad", _F.TYPE_DOUBLE, "q, outer plate encoder"),
-    ("motor_angle_rad", _F.TYPE_DOUBLE, "motor encoder"),
-    ("motor_velocity_rad_s", _F.TYPE_DOUBLE, "motor velocity from the drive"),
-    ("velocity_estimate_rad_s", _F.TYPE_DOUBLE, "θ̇ from the controller's differentiator"),
-    ("motor_current_a", _F.TYPE_DOUBLE, "measured motor current"),
-    ("command_mode", _F.TYPE_INT32, "DriveMode sent: 0 off, 1 current, 2 velocity, 3 position"),
-    ("current_command_a", _F.TYPE_DOUBLE, "current sent, in current mode"),
-    ("position_command_rad", _F.TYPE_DOUBLE, "motor position sent, in position mode"),
-    ("faults", _F.TYPE_UINT32, "Fault flags"),
-    ("lateness_s", _F.TYPE_DOUBLE, "how late the tick started against its deadline"),
-    ("busy_s", _F.TYPE_DOUBLE, "from the tick's start to its command written (0 on simulated time)"),
-)
-STATE_FIELD_NAMES = tuple(name for name, _, _ in STATE_FIELDS)
-
-
-def _state_message_class() -> Any:
-    fdp = descriptor_pb2.FileDescriptorProto(name="rrsea/sea_state.proto", package="rrsea",
-                                             syntax="proto3")
-    msg = fdp.message_type.add(name="SeaState")
-    for number, (name, ftype, _) in enumerate(STATE_FIELDS, start=1):
-        msg.field.add(name=name, number=number, type=ftype, label=_F.LABEL_OPTIONAL)
-    pool = descriptor_pool.DescriptorPool()
-    pool.Add(fdp)
-    descriptor = pool.FindMessageTypeByName(SCHEMA_NAME)
-    fds = descriptor_pb2.FileDescriptorSet(file=[fdp])
-    return GetMessageClass(descriptor), fds.SerializeToString()
-
-
-SeaState, _SCHEMA_BYTES = _state_message_class()
+# The schema of each topic lives in log_schema (and schema/sea_state.proto); the names stay here
+# for what reads and writes logs.
+SeaState, _SCHEMA_BYTES = state_message_class()
 
 
 # The ids the writer below always gives (schemas and channels in registration order): a
 # reader whose copy of the first chunk was lost can still decode the rest.
+# (Logs before the per-topic JSON schemas had config on schema 2 too; their own records say so.)
 KNOWN_SCHEMAS = {1: Schema(id=1, name=SCHEMA_NAME, encoding="protobuf", data=_SCHEMA_BYTES),
-                 2: Schema(id=2, name="rrsea.Event", encoding="jsonschema", data=b'{"type": "object"}')}
+                 2: Schema(id=2, name=EVENT_SCHEMA_NAME, encoding="jsonschema", data=EVENT_SCHEMA_BYTES),
+                 3: Schema(id=3, name=CONFIG_SCHEMA_NAME, encoding="jsonschema", data=CONFIG_SCHEMA_BYTES)}
 KNOWN_CHANNELS = {1: Channel(id=1, topic=STATE_TOPIC, message_encoding="protobuf", schema_id=1, metadata={}),
                   2: Channel(id=2, topic=EVENTS_TOPIC, message_encoding="json", schema_id=2, metadata={}),
-                  3: Channel(id=3, topic=CONFIG_TOPIC, message_encoding="json", schema_id=2, metadata={})}
+                  3: Channel(id=3, topic=CONFIG_TOPIC, message_encoding="json", schema_id=3, metadata={})}
 # A chunk is ended and fsync'ed once it spans this much sample time or wall time, so a crash
 # or power cut costs at most this much of what reached the writer (the README's bound).
 FLUSH_EVERY_S = 0.2
+
+
+class MessageAppender:
+    """Adds a batch of one channel's messages to a `mcap` Writer's open chunk in one write.
+
+    Writer.add_message costs ~10 µs a message in Python, most of the writer process's time.
+    This packs the same Message records and keeps the same chunk index and statistics, so the
+    file is byte for byte what add_message writes (tests/test_perf_paths.py checks it). It
+    reaches into the Writer's private chunk builder; where a `mcap` version lays that out
+    otherwise, or a batch would overflow the chunk, it falls back on add_message.
+    """
+
+    _HEADER = struct.Struct("<BQHIQQ")  # opcode, record length, channel id, sequence, log and publish time
+
+    def __init__(self, writer: Writer, channel_id: int) -> None:
+        self._writer = writer
+        self._channel_id = channel_id
+        self._builder = getattr(writer, "_Writer__chunk_builder", None)
+        self._stats = getattr(writer, "_Writer__statistics", None)
+        self._chunk_size = getattr(writer, "_Writer__chunk_size", 0)
+        # The private layout of mcap 1.x; any other and every message goes through add_message.
+        self.fast = (type(self._builder).__name__ == "ChunkBuilder" and isinstance(self._stats, Statistics)
+                     and all(hasattr(self._builder, a) for a in ("record_writer", "message_indices",
+                                                                 "num_messages", "count")))
+
+    def add(self, messages: list[tuple[int, int, bytes]]) -> None:
+        """(sequence, log_time, data) in order, each with log_time = publish_time."""
+        if not messages:
+            return
+        builder, channel = self._builder, self._channel_id
+        size = sum(len(data) for _, _, data in messages) + self._HEADER.size * len(messages)
+        if not self.fast or builder.count + size > self._chunk_size:
+            for sequence, log_time, data in messages:
+                self._writer.add_message(channel, log_time, data, log_time, sequence=sequence)
+            return
+        pack, opcode, header = self._HEADER.pack, Opcode.MESSAGE, self._HEADER.size - 9
+        index = builder.message_indices.get(channel)
+        if index is None:
+            index = builder.message_indices[channel] = MessageIndex(channel_id=channel, records=[])
+        offsets = index.records
+        offset = builder.count
+        parts = []
+        for sequence, log_time, data in messages:
+            offsets.append((log_time, offset))
+            parts.append(pack(opcode, header + len(data), channel, sequence, log_time, log_time))
+            parts.append(data)
+            offset += header + 9 + len(data)
+        builder.record_writer.write(b"".join(parts))
+        times = [log_time for _, log_time, _ in messages]
+        first, lo, hi = times[0], min(times), max(times)
+        stats = self._stats
+        # What add_message keeps, message by message: the chunk's and the file's time span and counts.
+        builder.message_start_time = first if builder.num_messages == 0 else builder.message_start_time
+        builder.message_start_time = min(builder.message_start_time, lo)
+        builder.message_end_time = max(builder.message_end_time, hi)
+        builder.num_messages += len(messages)
+        stats.message_start_time = first if stats.message_count == 0 else stats.message_start_time
+        stats.message_start_time = min(stats.message_start_time, lo)
+        stats.message_end_time = max(stats.message_end_time, hi)
+        stats.channel_message_counts[channel] += len(messages)
+        stats.message_count += len(messages)
 
 
 class McapSink:
@@ -103,16 +141,20 @@ class McapSink:
         w.start(profile="", library="rrsea-bench")
         self.start_ns = start_ns
         schema = w.register_schema(SCHEMA_NAME, "protobuf", _SCHEMA_BYTES)
-        json_schema = w.register_schema("rrsea.Event", "jsonschema", b'{"type": "object"}')
+        event_schema = w.register_schema(EVENT_SCHEMA_NAME, "jsonschema", EVENT_SCHEMA_BYTES)
+        config_schema = w.register_schema(CONFIG_SCHEMA_NAME, "jsonschema", CONFIG_SCHEMA_BYTES)
         self._state_channel = w.register_channel(STATE_TOPIC, "protobuf", schema)
-        self._events_channel = w.register_channel(EVENTS_TOPIC, "json", json_schema)
-        self._config_channel = w.register_channel(CONFIG_TOPIC, "json", json_schema)
+        self._events_channel = w.register_channel(EVENTS_TOPIC, "json", event_schema)
+        self._config_channel = w.register_channel(CONFIG_TOPIC, "json", config_schema)
         for name, data in metadata.items():
             w.add_metadata(name, data)
         for name, (media_type, data) in attachments.items():
             w.add_attachment(start_ns, start_ns, name, media_type, data)
         self.json(self._config_channel, 0.0, config)
+        self._message = SeaState()
+        self._messages = MessageAppender(w, self._state_channel)
         self.samples = 0
+        self.ended = False   # the end event is written: what follows is the verdict
         self.last_tick = -1
         self.last_t_s = 0.0
         self._flush_every_s = flush_every_s
@@ -121,18 +163,24 @@ class McapSink:
     def rows(self, rows: list[tuple[Any, ...]]) -> None:
         """Samples as tuples in STATE_FIELD_NAMES order; field 0 is the tick, 1 the time.
         A tick already written (a batch handed over twice) is skipped."""
-        add, channel, start_ns = self._writer.add_message, self._state_channel, self.start_ns
+        start_ns, message, names = self.start_ns, self._message, STATE_FIELD_NAMES
+        encode = message.SerializeToString
+        pending: list[tuple[int, int, bytes]] = []  # (sequence, log_time, data) not yet added
         for row in rows:
             if row[0] <= self.last_tick:
                 continue
-            log_time = start_ns + round(row[1] * 1e9)
-            data = SeaState(**dict(zip(STATE_FIELD_NAMES, row, strict=True))).SerializeToString()
-            add(channel, log_time, data, log_time, sequence=row[0])
+            # One message object, every field set each time: a third cheaper than one a row.
+            for name, value in zip(names, row, strict=True):
+                setattr(message, name, value)
+            pending.append((row[0], start_ns + round(row[1] * 1e9), encode()))
             self.last_tick = row[0]
             self.last_t_s = row[1]
             self.samples += 1
             if self.last_t_s >= self._flushed_t_s + self._flush_every_s:
+                self._messages.add(pending)
+                pending.clear()
                 self.flush()
+        self._messages.add(pending)
         if time.monotonic() >= self._next_flush:
             self.flush()
 
@@ -147,12 +195,22 @@ class McapSink:
     def event(self, payload: dict[str, Any]) -> None:
         if payload.get("kind") == "end":
             payload = {**payload, "samples": self.samples}  # what is in the file, counted here
+            self.ended = True
         self.json(self._events_channel, payload["t_s"], payload)
 
     def json(self, channel: int, t_s: float, payload: dict[str, Any]) -> None:
         log_time = self.start_ns + round(t_s * 1e9)
         self._writer.add_message(channel, log_time, json.dumps(payload, default=str).encode(),
                                  log_time)
+
+    def verdict(self, metadata: dict[str, dict[str, str]],
+                attachments: dict[str, tuple[str, bytes]]) -> None:
+        """The end-of-run records (outcome, metrics.json), after every sample and the end event."""
+        log_time = self.start_ns + round(self.last_t_s * 1e9)
+        for name, data in metadata.items():
+            self._writer.add_metadata(name, data)
+        for name, (media_type, data) in attachments.items():
+            self._writer.add_attachment(time.time_ns(), log_time, name, media_type, data)
 
     def finish(self) -> None:
         try:
@@ -172,8 +230,10 @@ def writer_main() -> None:
     """Body of the writer process: unpickle items from stdin into the MCAP file until EOF.
 
     The first item holds the sink's arguments. EOF without a "close" item means the run's
-    process died: the file is still finished, with that as its end. A failure is one line
-    on stdout ("error: ...") and a non-zero exit, never a traceback.
+    process died: the file is still finished, with that as its end (unless the end was
+    recorded: then only the verdict is missing). "sync" puts everything on disk and answers
+    "ended" on stdout. A failure is one line on stdout ("error: ...") and a non-zero exit,
+    never a traceback.
     """
     # Below the control loop: where the two share a core, the loop should get it first.
     with contextlib.suppress(OSError):
@@ -195,13 +255,20 @@ def writer_main() -> None:
             try:
                 kind, payload = pickle.load(stream)
             except (EOFError, pickle.UnpicklingError):  # the run died, perhaps mid-batch
-                sink.event({"kind": "end", "t_s": sink.last_t_s,
-                            "reason": "recorder lost the run's process (killed?)"})
+                if not sink.ended:
+                    sink.event({"kind": "end", "t_s": sink.last_t_s,
+                                "reason": "recorder lost the run's process (killed?)"})
                 break
             if kind == "rows":
                 sink.rows(payload)
             elif kind == "event":
                 sink.event(payload)
+            elif kind == "sync":
+                sink.flush()
+                out.write(b"ended\n")
+                out.flush()
+            elif kind == "verdict":
+                sink.verdict(*payload)
             elif kind == "close":
                 break
         sink.finish()
@@ -236,7 +303,8 @@ class Recorder:
     On a real-time loop a full queue drops the batch and counts it (the count is in the end
     event); on simulated time (`drop_when_full=False`) the loop waits for the writer instead,
     with a short queue, so a crash of the run loses little. `close(reason)` drains everything
-    and finishes the file.
+    and finishes the file; or `end(reason)` puts every sample and the end event on disk, and
+    `finish(verdict)` appends the run's verdict (computed from that data) and finishes it.
     """
 
     BATCH = 100
@@ -274,7 +342,9 @@ class Recorder:
         self._batch: list[tuple[Any, ...]] = []
         self.samples = 0
         self.dropped = 0
+        self.ended = False
         self.closed = False
+        self._said = b""   # what the writer said on stdout, not yet read as a line
 
     @property
     def pid(self) -> int:
@@ -286,7 +356,9 @@ class Recorder:
         should not share the CPU with the writer's start-up."""
         assert self._process.stdout is not None
         ready, _, _ = select.select([self._process.stdout], [], [], timeout_s)
-        line = self._process.stdout.readline() if ready else b""
+        if not ready:   # still starting (a busy machine): waiting for it to exit would hang
+            raise DataError(f"{self.path}: the recorder process did not start in {timeout_s:g} s")
+        line = self._process.stdout.readline()
         if line != b"ready\n":
             self._process.wait(timeout=10.0)
             raise self._failure(line, "did not start")
@@ -303,20 +375,64 @@ class Recorder:
 
     def close(self, reason: str, t_s: float = 0.0, **data: Any) -> None:
         """Record why the run ended and finish the file. Idempotent."""
-        if self.closed:
+        self.end(reason, t_s, **data)
+        self.finish()
+
+    def end(self, reason: str, t_s: float = 0.0, **data: Any) -> None:
+        """Record why the run ended; returns once every sample and the end event are on disk
+        (a reader can analyse the file), which stays open for `finish`. Idempotent."""
+        if self.ended or self.closed:
             return
-        self.closed = True
+        self.ended = True
         try:
             self._send_batch(block=True)
             self._put(("event", {"kind": "end", "t_s": t_s, "reason": reason,
                                  "samples": self.samples, "dropped_samples": self.dropped,
                                  **data}), block=True)
+            self._put(("sync", None), block=True)
+            self._await_line(b"ended")
+        except BaseException:
+            self.closed = True
+            self._stop_feeder()
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                self._process.wait(timeout=60.0)
+            raise
+
+    def finish(self, metadata: dict[str, dict[str, str]] | None = None,
+               attachments: dict[str, tuple[str, bytes]] | None = None) -> None:
+        """Append the end-of-run records (the verdict), if any, and finish the file. Idempotent."""
+        if self.closed:
+            return
+        self.closed = True
+        try:
+            if metadata or attachments:
+                self._put(("verdict", (metadata or {}, attachments or {})), block=True)
             self._put(("close", None), block=True)
         finally:
             self._stop_feeder()
             code = self._process.wait(timeout=60.0)
         if code != 0 or self._feed_error is not None:
             raise self._failure(None, "failed")
+
+    def _await_line(self, want: bytes, timeout_s: float = 60.0) -> None:
+        """Block until the writer says `want` on a line of its own (lines before it, such as
+        "ready", are passed over); its death or silence is a DataError with its reason."""
+        assert self._process.stdout is not None
+        fd = self._process.stdout.fileno()
+        deadline = time.monotonic() + timeout_s
+        while True:
+            *lines, rest = self._said.split(b"\n")
+            if want in lines:
+                self._said = b"\n".join([*lines[lines.index(want) + 1:], rest])
+                return
+            remaining = deadline - time.monotonic()
+            ready = remaining > 0 and select.select([fd], [], [], remaining)[0]
+            chunk = os.read(fd, 4096) if ready else b""
+            if not chunk:  # the writer exited (EOF) or said nothing in time
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    self._process.wait(timeout=10.0)
+                raise self._failure(None, "did not put the log on disk")
+            self._said += chunk
 
     def abandon(self) -> None:
         """The writer is gone or failing: stop feeding it, keep what is on disk."""
@@ -330,7 +446,7 @@ class Recorder:
         if line is None and self._process.stdout is not None and self._process.poll() is not None:
             with contextlib.suppress(OSError, ValueError):
                 line = self._process.stdout.read()
-        said = (line or b"").decode(errors="replace").strip().splitlines()
+        said = (self._said + (line or b"")).decode(errors="replace").strip().splitlines()
         said = [s.removeprefix("error: ") for s in said if s.startswith("error: ")]
         code = self._process.poll()
         if said and code == WRITER_DISK_FULL:
@@ -371,8 +487,7 @@ class Recorder:
         try:
             self.tap(rows)  # type: ignore[misc]
         except Exception as e:
-            print(f"warning: dashboard stopped ({type(e).__name__}: {e}); the log goes on",
-                  file=sys.stderr)
+            log.warning("dashboard stopped (%s: %s); the log goes on", type(e).__name__, e)
             self.tap = None
 
     def _send_batch(self, block: bool = False) -> None:

@@ -9,6 +9,7 @@ from typing import IO
 from mcap.writer import CompressionType, Writer
 
 from rrsea_bench.errors import DataError
+from rrsea_bench.log_schema import EVENT_SCHEMA_BYTES, EVENT_SCHEMA_NAME
 from rrsea_bench.recording import EVENTS_TOPIC, STATE_TOPIC
 from rrsea_bench.runfolder import atomic_file
 from rrsea_bench.runlog import Records, RunLog, channel_of, load_run, read_records
@@ -61,7 +62,7 @@ def _write_copy(f: IO[bytes], records: Records, log: RunLog, note: str) -> int:
         samples += channel is not None and channel.topic == STATE_TOPIC
     if log.event("end") is None:
         if events_channel is None:
-            schema = writer.register_schema("rrsea.Event", "jsonschema", b'{"type": "object"}')
+            schema = writer.register_schema(EVENT_SCHEMA_NAME, "jsonschema", EVENT_SCHEMA_BYTES)
             events_channel = writer.register_channel(EVENTS_TOPIC, "json", schema)
         t_s = float(log.samples["t_s"].iloc[-1]) if len(log.samples) else 0.0
         end = {"kind": "end", "t_s": t_s, "samples": samples,

@@ -11,21 +11,23 @@ import io
 import json
 import struct
 import zlib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
+import numpy as np
 import pandas as pd
 import zstandard
+from google.protobuf.descriptor import FieldDescriptor
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 from mcap.records import Attachment, Channel, Chunk, Message, Metadata, Schema
-from mcap.stream_reader import breakup_chunk
 from mcap_protobuf.decoder import DecoderFactory
 
 from rrsea_bench.errors import DataError
+from rrsea_bench.log_schema import METRICS_ATTACHMENT, VERDICT_METADATA
 from rrsea_bench.recording import (
     CONFIG_TOPIC,
     EVENTS_TOPIC,
@@ -88,6 +90,22 @@ class RunLog:
 
     def event(self, kind: str) -> dict[str, Any] | None:
         return next((e for e in self.events if e.get("kind") == kind), None)
+
+    @property
+    def verdict(self) -> dict[str, str] | None:
+        """The outcome, failures, unit, operator and station the run recorded at its end (None
+        for a log cut short, or written before logs carried it)."""
+        return self.metadata.get(VERDICT_METADATA)
+
+    def recorded_metrics(self) -> dict[str, Any] | None:
+        """The metrics.json attached at the run's end, as it was written beside the log."""
+        data = self.attachments.get(METRICS_ATTACHMENT)
+        if data is None:
+            return None
+        try:
+            return json.loads(data)
+        except ValueError:
+            raise DataError(f"{self.path}: its {METRICS_ATTACHMENT} attachment is not JSON") from None
 
     @property
     def complete(self) -> bool:
@@ -206,11 +224,11 @@ def _take(opcode: int, body: bytes, out: Records) -> None:
                 if chunk.compression == "zstd" else chunk.data)
         if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
             raise ValueError("CRC mismatch")
-        records = breakup_chunk(Chunk(compression="", data=data, message_end_time=0, message_start_time=0,
-                                      uncompressed_crc=0, uncompressed_size=len(data)))
+        records, messages = _chunk_records(data)
         out.chunks += 1
         for record in records:
             _add(record, out)
+        out.messages.extend(messages)
     elif opcode == Opcode.SCHEMA:
         _add(Schema.read(stream), out)
     elif opcode == Opcode.CHANNEL:
@@ -227,6 +245,36 @@ def _take(opcode: int, body: bytes, out: Records) -> None:
             raise ValueError(f"attachment {attachment.name!r}: CRC mismatch")
         out.attachments.append(attachment)
     # Indexes and anything else in the data section are not needed to read the run.
+
+
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # opcode, length, channel id, sequence, log time, publish time
+
+
+def _chunk_records(data: bytes) -> tuple[list[Schema | Channel], list[Message]]:
+    """The schemas and channels, and the messages, in a chunk's decompressed records, in order:
+    what mcap's breakup_chunk gives, with each message record unpacked in one call (reading
+    the records field by field was most of reading a log back)."""
+    records: list[Schema | Channel] = []
+    messages: list[Message] = []
+    header, message_head = _RECORD_HEADER.unpack_from, _MESSAGE_HEAD.unpack_from
+    pos, end = 0, len(data)
+    while pos < end:
+        opcode, length = header(data, pos)
+        body, stop = pos + _RECORD_HEADER.size, pos + _RECORD_HEADER.size + length
+        if stop > end:
+            raise ValueError(f"a record runs past the end of its chunk (at {pos})")
+        if opcode == Opcode.MESSAGE:
+            if length < 22:
+                raise ValueError(f"a message record of {length} bytes (at {pos})")
+            _, _, channel_id, sequence, log_time, publish_time = message_head(data, pos)
+            messages.append(Message(channel_id=channel_id, log_time=log_time, data=data[body + 22:stop],
+                                    publish_time=publish_time, sequence=sequence))
+        elif opcode == Opcode.CHANNEL:
+            records.append(Channel.read(ReadDataStream(io.BytesIO(data[body:stop]))))
+        elif opcode == Opcode.SCHEMA:
+            records.append(Schema.read(ReadDataStream(io.BytesIO(data[body:stop]))))
+        pos = stop
+    return records, messages
 
 
 def _add(record: Any, out: Records) -> None:
@@ -297,42 +345,56 @@ def read_log(path: str | Path, recover: bool = False) -> tuple[RunLog, LogSummar
     records, damage = read_records(path, recover)
     decoders = DecoderFactory()
     decode_state = None
-    columns: dict[str, list[Any]] = {name: [] for name in STATE_FIELD_NAMES}
+    states: list[Message] = []  # decoded together, column by column, below
     events: list[dict[str, Any]] = []
     config: dict[str, Any] | None = None
     counts: dict[int, int] = {}
-    times: list[int] = []
+    topics: dict[int, str | None] = {}
+    first_time, last_time = None, None
     for message in records.messages:
-        channel, schema = channel_of(records, message.channel_id)
-        if channel is None:
+        cid = message.channel_id
+        topic = topics.get(cid, "")
+        if topic == "":
+            channel, schema = channel_of(records, cid)
+            topic = topics[cid] = channel.topic if channel is not None else None
+        if topic is None:
             continue
-        counts[message.channel_id] = counts.get(message.channel_id, 0) + 1
-        times.append(message.log_time)
-        try:
-            if channel.topic == STATE_TOPIC:
+        counts[cid] = counts.get(cid, 0) + 1
+        t = message.log_time
+        if first_time is None or t < first_time:
+            first_time = t
+        if last_time is None or t > last_time:
+            last_time = t
+        if topic == STATE_TOPIC:
+            if decode_state is None:
+                channel, schema = channel_of(records, cid)
+                assert channel is not None
+                decode_state = decoders.decoder_for(channel.message_encoding, schema)
                 if decode_state is None:
-                    decode_state = decoders.decoder_for(channel.message_encoding, schema)
-                    if decode_state is None:
-                        raise DataError(f"{path}: not an rrsea-bench run log ({STATE_TOPIC} is "
-                                        f"{channel.message_encoding!r}, not protobuf)")
-                decoded = decode_state(message.data)
-                for name, values in columns.items():
-                    values.append(getattr(decoded, name))
-            elif channel.topic == EVENTS_TOPIC:
+                    raise DataError(f"{path}: not an rrsea-bench run log ({STATE_TOPIC} is "
+                                    f"{channel.message_encoding!r}, not protobuf)")
+            states.append(message)
+            continue
+        try:
+            if topic == EVENTS_TOPIC:
                 events.append(json.loads(message.data))
-            elif channel.topic == CONFIG_TOPIC:
+            elif topic == CONFIG_TOPIC:
                 config = json.loads(message.data)
-        except DataError:
-            raise
         except Exception as e:  # a message that decodes to nonsense: the log is not ours
-            raise DataError(f"{path}: message on {channel.topic} at log time {message.log_time} cannot "
+            if decode_state is not None:
+                _state_columns(path, states, decode_state)  # a sample before it that is nonsense comes first
+            raise DataError(f"{path}: message on {topic} at log time {message.log_time} cannot "
                             f"be decoded ({type(e).__name__})") from None
-    if config is None and not columns["tick"]:
+    columns: dict[str, Any] = ({name: [] for name in STATE_FIELD_NAMES} if decode_state is None
+                               else _state_columns(path, states, decode_state))
+    if config is None and not len(columns["tick"]):
         why = (f"nothing intact after byte {damage.cut_at_byte}"
                if damage and damage.cut_at_byte and not records.messages
                else f"no {CONFIG_TOPIC} or {STATE_TOPIC} messages: not rrsea-bench's")
         raise DataError(f"{path}: not a readable MCAP run log ({why})")
-    samples = pd.DataFrame(columns).set_index("tick", drop=False)
+    # Indexed by tick, and the tick a column too; the index unnamed, so that reset_index()
+    # (after a filter or a concat) does not clash with the column.
+    samples = pd.DataFrame(columns, index=pd.Index(columns["tick"], dtype="int64"))
     metadata = {m.name: dict(m.metadata) for m in records.metadata}
     attachments = {a.name: bytes(a.data) for a in records.attachments}
     run = RunLog(path, samples, events, config or {}, metadata, attachments, damage)
@@ -341,10 +403,87 @@ def read_log(path: str | Path, recover: bool = False) -> tuple[RunLog, LogSummar
         channel, schema = channel_of(records, cid)
         assert channel is not None
         channels.append((channel.topic, channel.message_encoding, schema.name if schema else "", counts[cid]))
-    duration = (max(times) - min(times)) / 1e9 if times else 0.0
+    duration = (last_time - first_time) / 1e9 if first_time is not None and last_time is not None else 0.0
     summary = LogSummary(path, len(records.messages), records.chunks, duration, channels, metadata,
                          [(a.name, len(a.data)) for a in records.attachments])
     return run, summary
+
+
+def _state_columns(path: Path, states: list[Message], decode: Callable[[bytes], Any]) -> dict[str, Any]:
+    """The samples column by column, in STATE_FIELD_NAMES order: decoded all at once from the
+    layout below where every message has it, else message by message (naming one that is nonsense)."""
+    if not states:
+        return {name: [] for name in STATE_FIELD_NAMES}
+    columns = _decode_layout(type(decode(b"")).DESCRIPTOR, [m.data for m in states])
+    if columns is not None and all(name in columns for name in STATE_FIELD_NAMES):
+        return {name: columns[name] for name in STATE_FIELD_NAMES}
+    out: dict[str, list[Any]] = {name: [] for name in STATE_FIELD_NAMES}
+    for message in states:
+        try:
+            decoded = decode(message.data)
+            for name, values in out.items():
+                values.append(getattr(decoded, name))
+        except Exception as e:  # a message that decodes to nonsense: the log is not ours
+            raise DataError(f"{path}: message on {STATE_TOPIC} at log time {message.log_time} cannot "
+                            f"be decoded ({type(e).__name__})") from None
+    return out
+
+
+# Scalar field types the layout decoder reads: (wire type, numpy type of the column).
+_F = FieldDescriptor
+_WIRE = {_F.TYPE_DOUBLE: (1, np.float64), _F.TYPE_INT32: (0, np.int64), _F.TYPE_INT64: (0, np.int64),
+         _F.TYPE_UINT32: (0, np.int64), _F.TYPE_UINT64: (0, np.int64), _F.TYPE_ENUM: (0, np.int64)}
+
+
+def _decode_layout(descriptor: Any, datas: list[bytes]) -> dict[str, np.ndarray] | None:
+    """Every message's fields at once with numpy, for the layout protobuf writes: each field
+    present at most once, in field-number order, a zero value left out (then 0 in its column).
+    None where a message is laid out otherwise (unknown fields, other types, a field twice)."""
+    fields = sorted(descriptor.fields, key=lambda f: f.number)
+    if any(f.type not in _WIRE or f.is_repeated or f.default_value != 0 for f in fields):
+        return None
+    n = len(datas)
+    end = np.cumsum(np.fromiter(map(len, datas), dtype=np.int64, count=n))
+    pos = np.concatenate(([0], end[:-1]))
+    buf = np.frombuffer(b"".join(datas) + bytes(16), dtype=np.uint8)  # reads a field past the last stay in
+    columns: dict[str, np.ndarray] = {}
+    for f in fields:
+        wire, dtype = _WIRE[f.type]
+        tag = _varint(f.number << 3 | wire)
+        has = pos < end
+        for j, byte in enumerate(tag):
+            has &= buf[np.minimum(pos + j, buf.size - 1)] == byte
+        at = pos[has] + len(tag)
+        if wire == 1:  # 8 bytes, little-endian
+            values = buf[at[:, None] + np.arange(8)].copy().view("<f8").ravel()
+            width = np.full(at.size, 8)
+        else:  # a varint of up to 10 bytes; int32 negatives are sign-extended to 64 bits
+            raw = np.zeros(at.size, dtype=np.uint64)
+            width = np.zeros(at.size, dtype=np.int64)
+            for j in range(10):
+                byte = buf[np.minimum(at + j, buf.size - 1)].astype(np.uint64)
+                going = width == 0
+                raw[going] |= (byte[going] & np.uint64(0x7F)) << np.uint64(7 * j)
+                width[going & (byte < 0x80)] = j + 1
+            if np.any(width == 0) or (f.type == _F.TYPE_UINT64 and np.any(raw >= np.uint64(2**63))):
+                return None
+            # As protobuf reads them: a 32-bit field is the varint's low 32 bits.
+            values = (raw.astype(np.uint32).view(np.int32) if f.type in (_F.TYPE_INT32, _F.TYPE_ENUM)
+                      else raw.astype(np.uint32) if f.type == _F.TYPE_UINT32 else raw.view(np.int64))
+        column = np.zeros(n, dtype=dtype)
+        column[has] = values
+        columns[f.name] = column
+        pos[has] = at + width
+    return columns if np.array_equal(pos, end) else None
+
+
+def _varint(n: int) -> bytes:
+    out = bytearray()
+    while n >= 0x80:
+        out.append(n & 0x7F | 0x80)
+        n >>= 7
+    out.append(n)
+    return bytes(out)
 
 
 def summarize(path: str | Path, recover: bool = False) -> LogSummary:
@@ -353,7 +492,8 @@ def summarize(path: str | Path, recover: bool = False) -> LogSummary:
 
 
 def load_run(path: str | Path, recover: bool = False) -> RunLog:
-    """Read a run's MCAP file back; /sea/state becomes a DataFrame indexed by tick."""
+    """Read a run's MCAP file back; /sea/state becomes a DataFrame indexed by tick (the index
+    unnamed, the tick also a column)."""
     return read_log(path, recover)[0]
 
 

@@ -6,6 +6,7 @@ import contextlib
 import dataclasses
 import datetime as dt
 import json
+import logging
 import signal
 import subprocess
 import threading
@@ -22,6 +23,7 @@ from rrsea_bench.analysis import ANALYSES, Analysis, analyze, params_from_log, t
 from rrsea_bench.control import Commander, SetpointMode, make_controller
 from rrsea_bench.errors import BenchError, ConfigError, DataError, RunAborted
 from rrsea_bench.hal import Backend, BackendOptions, create_backend
+from rrsea_bench.log_schema import METRICS_ATTACHMENT, VERDICT_METADATA
 from rrsea_bench.loop import ControlLoop, ProgressCallback
 from rrsea_bench.model import SpringModel
 from rrsea_bench.params import ActuatorParams
@@ -33,6 +35,8 @@ from rrsea_bench.runlog import RunLog, load_run
 
 if TYPE_CHECKING:  # the dashboard brings rerun: imported only by who makes one
     from rrsea_bench.dashboard import Dashboard
+
+logger = logging.getLogger(__name__)
 
 
 class Terminated(BaseException):
@@ -106,9 +110,10 @@ def _run(protocol: Protocol, params: ActuatorParams, backend: Backend, folder: R
     out_dir = folder.path
     backend_name = backend.name
     mcap_path = out_dir / "run.mcap"
+    record = record or RunRecord()
     recorder = Recorder(
         mcap_path,
-        metadata=_metadata(protocol, params, backend_name, seed, record or RunRecord()),
+        metadata=_metadata(protocol, params, backend_name, seed, record),
         attachments=_attachments(protocol, params),
         config={"protocol": dataclasses.asdict(protocol.spec), "excitation": protocol.excitation.describe(),
                 "params": params.to_dict(),
@@ -117,6 +122,8 @@ def _run(protocol: Protocol, params: ActuatorParams, backend: Backend, folder: R
         drop_when_full=backend.realtime,
         tap=dashboard.add if dashboard else None,
     )
+    logger.info("%s on %s: recording %s (writer process %d)", protocol.name, backend_name, mcap_path,
+                recorder.pid)
     dt_s = 1.0 / params.controller.loop_rate_hz
     controller = make_controller(params)
     reason = "completed"
@@ -151,29 +158,44 @@ def _run(protocol: Protocol, params: ActuatorParams, backend: Backend, folder: R
                 stop.hold()
                 _close_log(recorder, reason, loop, backend)
         except BenchError as e:
-            if not folder.started:
-                raise
-            _write_aborted(out_dir, reason, recorder)
-            if isinstance(e, RunAborted):
+            _write_aborted(out_dir, reason, recorder, record, folder.started)
+            if not folder.started or isinstance(e, RunAborted):
                 raise
             raise RunAborted(str(e)) from e
         except BaseException:
-            if folder.started:
-                _write_aborted(out_dir, reason, recorder)
+            _write_aborted(out_dir, reason, recorder, record, folder.started)
             raise
     wall_s = time.perf_counter() - wall0
-    log = load_run(mcap_path)
+    warnings = []
     try:
-        analysis = analyze(log)
-    except DataError as e:  # the run happened: its log is kept, and the reason beside it
+        # Every sample and the end event are on disk; the verdict is computed from them, as
+        # `analyze` would from a copy of the log, then appended as the log's last records.
+        log = load_run(mcap_path)
+        try:
+            analysis = analyze(log)
+        except DataError as e:  # the run happened: its log is kept, and the reason in and beside it
+            payload = {"outcome": "ERROR", "reason": str(e), "log": mcap_path.name}
+            with contextlib.suppress(BenchError):
+                recorder.finish(*verdict_records(payload, record))
+            with contextlib.suppress(BenchError):
+                _write_metrics(out_dir, payload)
+            raise AnalysisError(f"{mcap_path}: the run completed but its analysis cannot run: {e}") from None
+        payload = analysis.to_dict()
+        try:
+            recorder.finish(*verdict_records(payload, record))
+            log = _finished(log)
+            logger.info("%s: %s, analysed from %d samples; verdict and metrics.json appended", mcap_path,
+                        analysis.outcome, len(log.samples))
+        except DataError as e:  # a full disk, say: every sample is on disk all the same
+            warnings.append(f"{e}; the verdict is only in metrics.json (rrsea-bench recover "
+                            f"finishes the log)")
+    finally:
         with contextlib.suppress(BenchError):
-            _write_metrics(out_dir, {"outcome": "ERROR", "reason": str(e), "log": mcap_path.name})
-        raise AnalysisError(f"{mcap_path}: the run completed but its analysis cannot run: {e}") from None
+            recorder.finish()  # whatever stopped the analysis, the log is finished
     try:
-        _write_metrics(out_dir, analysis.to_dict())
+        _write_metrics(out_dir, payload)
     except OutputError as e:
         raise RunAborted(f"{e}; the log is whole in {mcap_path}") from None
-    warnings = []
     try:
         plots = plot_run(log, analysis, out_dir)
     except OSError as e:  # the log and the metrics are safe; a figure is not worth failing for
@@ -190,29 +212,66 @@ class AnalysisError(RunAborted):
 
 
 def _close_log(recorder: Recorder, reason: str, loop: ControlLoop | None, backend: Backend) -> None:
-    """Finish the log with the end event. A recorder that already failed (a full disk) has left
-    its chunks on disk: that failure is what the run reports, unless another came first."""
+    """End the log with the end event, every sample on disk (the verdict comes after). A
+    recorder that already failed (a full disk) has left its chunks on disk: that failure is
+    what the run reports, unless another came first."""
     last = backend.last_command
     try:
-        recorder.close(reason, t_s=loop.t_s if loop else 0.0, ticks=loop.tick if loop else 0,
-                       skipped_ticks=loop.skipped if loop else 0,
-                       last_command=dataclasses.asdict(last) if last else None)
+        recorder.end(reason, t_s=loop.t_s if loop else 0.0, ticks=loop.tick if loop else 0,
+                     skipped_ticks=loop.skipped if loop else 0,
+                     last_command=dataclasses.asdict(last) if last else None)
     except DataError:
         recorder.abandon()
         if reason == "completed":
             raise
 
 
+def metrics_text(payload: dict[str, Any]) -> str:
+    """metrics.json's text, the same in the run folder and attached to the log."""
+    return json.dumps(payload, indent=2, default=str) + "\n"
+
+
 def _write_metrics(out_dir: Path, payload: dict[str, Any]) -> None:
-    write_atomic(out_dir / "metrics.json", json.dumps(payload, indent=2, default=str) + "\n")
+    write_atomic(out_dir / "metrics.json", metrics_text(payload))
 
 
-def _write_aborted(out_dir: Path, reason: str, recorder: Recorder) -> None:
-    """metrics.json for a run that did not finish: what ended it and how much the log holds.
-    A disk too full for it leaves the reason in the log (or nowhere, if it is that full)."""
+def verdict_records(payload: dict[str, Any], record: RunRecord
+                    ) -> tuple[dict[str, dict[str, str]], dict[str, tuple[str, bytes]]]:
+    """The log's end-of-run records: the "verdict" metadata (outcome, why, who, which unit,
+    where) and metrics.json as an attachment, so a copy of the log alone says everything."""
+    failures = payload.get("failures") or ([payload["reason"]] if payload.get("reason") else [])
+    verdict = {"outcome": str(payload.get("outcome", "")),
+               "failures": "; ".join(str(f) for f in failures),
+               "end_reason": str(payload.get("end_reason") or payload.get("reason") or ""),
+               "protocol": str(payload.get("protocol", "")), "analysis": str(payload.get("analysis", "")),
+               "metrics_schema": str(payload.get("schema", "")),
+               **dataclasses.asdict(record),
+               "finished_utc": dt.datetime.now(dt.UTC).isoformat(timespec="seconds")}
+    return ({VERDICT_METADATA: verdict},
+            {METRICS_ATTACHMENT: ("application/json", metrics_text(payload).encode())})
+
+
+def _finished(log: RunLog) -> RunLog:
+    """The log as read before its verdict was appended, now that the file is finished: an
+    unfinished file that ended on a whole record was the open file, not damage."""
+    damage = log.damage
+    if damage is not None and not damage.corrupt and damage.cut_at_byte is None:
+        return dataclasses.replace(log, damage=None)
+    return log
+
+
+def _write_aborted(out_dir: Path, reason: str, recorder: Recorder, record: RunRecord,
+                   started: bool) -> None:
+    """For a run that did not finish, once the drive was activated: metrics.json and the log's
+    verdict say what ended it and how much the log holds. The log is finished in every case.
+    A disk too full for them leaves the reason in the end event (or nowhere, if it is that full)."""
+    payload = {"outcome": "ABORTED", "reason": reason, "samples": recorder.samples,
+               "dropped_samples": recorder.dropped, "log": "run.mcap"}
     with contextlib.suppress(BenchError):
-        _write_metrics(out_dir, {"outcome": "ABORTED", "reason": reason, "samples": recorder.samples,
-                                 "dropped_samples": recorder.dropped, "log": "run.mcap"})
+        recorder.finish(*(verdict_records(payload, record) if started else ()))
+    if started:
+        with contextlib.suppress(BenchError):
+            _write_metrics(out_dir, payload)
 
 
 def finish_dashboard(dashboard: Dashboard, log: RunLog, analysis: Analysis) -> None:

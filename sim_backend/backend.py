@@ -35,7 +35,8 @@ class SimClock(Clock):
         self._backend = backend
 
     def now(self) -> float:
-        return self._backend.time_s
+        b = self._backend
+        return b._steps * b.dt_s  # time_s, without the property: twice a tick
 
     def sleep_until(self, t_s: float) -> None:
         self._backend.advance_to(t_s)
@@ -56,7 +57,8 @@ class SimBackend(Backend):
         self.encoder_step_rad = 2.0 * math.pi / 2**p.sim.encoder_bits
         self.encoder_zero_rad = math.radians(p.sim.plant.encoder_zero_offset_deg)
         self.rng = np.random.default_rng(options.seed)
-        self._noise = np.empty(0)
+        self._noise: list[float] = []
+        self._sensor_bias_nm = p.sim.plant.torque_sensor_bias_nm
         self._noise_i = 0
         fixture = make_fixture(options.fixture, dict(options.fixture_options), p.sim.fixtures)
         self.plant = Plant(p, fixture)
@@ -78,12 +80,28 @@ class SimBackend(Backend):
         """Integrate the plant to t_s; a command acts from `loop_delay_samples` ticks after
         it was written."""
         plant, pending, dt = self.plant, self._pending, self.dt_s
-        for _ in range(round((t_s - self.time_s) / dt)):
-            while pending and pending[0][0] <= self.time_s:
+        left = round((t_s - self.time_s) / dt)
+        while left > 0:
+            while pending and pending[0][0] <= self._steps * dt:
                 self._active_command = pending.popleft()[1]
+            # Run the plant in one go up to the step at which the next command takes effect.
+            steps = left if not pending else min(left, self._steps_until(pending[0][0]))
             c = self._active_command
-            plant.step(dt, c.mode, c.current_a, c.velocity_rad_s, c.position_rad)
-            self._steps += 1
+            plant.run(steps, dt, c.mode, c.current_a, c.velocity_rad_s, c.position_rad)
+            self._steps += steps
+            left -= steps
+
+    def _steps_until(self, due_s: float) -> int:
+        """Steps from now to the first step s with due_s <= s·dt (the test advance_to makes), ≥ 1."""
+        dt, now = self.dt_s, self._steps
+        if due_s <= (now + 1) * dt:  # the usual case: a command acts within its first tick
+            return 1
+        s = max(now + 1, math.ceil(due_s / dt))
+        while s > now + 1 and due_s <= (s - 1) * dt:
+            s -= 1
+        while due_s > s * dt:
+            s += 1
+        return s - now
 
     @property
     def time_s(self) -> float:
@@ -98,27 +116,23 @@ class SimBackend(Backend):
         self._active_command = ZERO_CURRENT
 
     def _read(self) -> State:
-        plant = self.plant
+        plant, sim = self.plant, self.sim
         q = plant.fixture.q_rad
         sensor = plant.fixture.sensor_torque_nm(plant.spring_torque_nm)
         if sensor == sensor:  # a sensor is fitted: bias, noise, then its resolution
-            sensor += self.sim.plant.torque_sensor_bias_nm + self._gauss() * self.sim.torque_sensor_noise_nm
-            res = self.sim.torque_sensor_resolution_nm
+            sensor += self._sensor_bias_nm + self._gauss() * sim.torque_sensor_noise_nm
+            res = sim.torque_sensor_resolution_nm
             if res > 0.0:
                 sensor = round(sensor / res) * res
-        n = plant.n
-        return State(
-            t_s=self.time_s,
-            motor_angle_rad=n * plant.theta,
-            motor_velocity_rad_s=n * plant.theta_dot,
-            motor_current_a=plant.current_a + self._gauss() * self.sim.current_noise_a,
-            inner_angle_rad=self._encoder(plant.theta + self.encoder_zero_rad),
-            outer_angle_rad=self._encoder(q),
-            sensor_torque_nm=sensor,
-        )
+        n, step = plant.n, self.encoder_step_rad
+        theta = plant.theta
+        # Positional, in State's field order: the encoders as _encoder rounds them.
+        return State(self._steps * self.dt_s, n * theta, n * plant.theta_dot,
+                     plant.current_a + self._gauss() * sim.current_noise_a,
+                     round((theta + self.encoder_zero_rad) / step) * step, round(q / step) * step, sensor)
 
     def _write(self, command: Command) -> None:
-        self._pending.append((self.time_s + self.delay_s, command))
+        self._pending.append((self._steps * self.dt_s + self.delay_s, command))
 
     def _on_deactivate(self) -> None:
         # Deactivation is immediate, not delayed: the drive's enable line drops now.
@@ -128,16 +142,12 @@ class SimBackend(Backend):
     def settings(self) -> dict[str, Any]:
         return {"fixture": self.options.fixture, "seed": self.options.seed}
 
-    def _encoder(self, angle_rad: float) -> float:
-        step = self.encoder_step_rad
-        return round(angle_rad / step) * step
-
     def _gauss(self) -> float:
-        if self._noise_i >= self._noise.size:
-            self._noise = self.rng.standard_normal(_NOISE_BLOCK)
+        if self._noise_i >= len(self._noise):
+            self._noise = self.rng.standard_normal(_NOISE_BLOCK).tolist()  # floats index faster
             self._noise_i = 0
         self._noise_i += 1
-        return float(self._noise[self._noise_i - 1])
+        return self._noise[self._noise_i - 1]
 
 
 def _check_plant_step(params: ActuatorParams, plant: Plant, dt_s: float) -> None:

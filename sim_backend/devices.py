@@ -196,6 +196,9 @@ class InnfosDrive(_CanDrive):
         self.current_max_a = current_max_a
         self.powered = False
         self.mode = innfos.Mode.CURRENT
+        self.parameters = dict(INNFOS_PARAMETERS)   # what a parameter read answers (vendor units)
+        self.serial = bytes.fromhex("1A2B3C4D")
+        self.saved = False                          # a save (0x0D) since the last parameter write
 
     def handle(self, data: bytes) -> bytes | None:
         C = innfos.Cmd
@@ -230,7 +233,7 @@ class InnfosDrive(_CanDrive):
             return bytes([C.READ_MODE, int(self.mode)])
         if cmd == C.CLEAR_ERROR:
             return bytes([C.CLEAR_ERROR, 1])
-        return None
+        return self._parameter(data)
 
     def _setpoint(self, data: bytes) -> None:
         if not self.powered:
@@ -250,6 +253,45 @@ class InnfosDrive(_CanDrive):
         else:
             command = Command(DriveMode.POSITION, position_rad=value * 2.0 * math.pi)
         self.plant.set_command(command)
+
+
+    def _parameter(self, data: bytes) -> bytes | None:
+        """Parameter reads and writes, the serial number, the bus voltage and save, answered as
+        the vendor SDK expects; None for a command it does not know."""
+        cmd = data[0]
+        if cmd == innfos.READ_SERIAL:
+            return bytes([cmd]) + self.serial
+        if cmd == innfos.READ_VOLTAGE:
+            return bytes([cmd]) + innfos.to_iq(24.0, 10, 16).to_bytes(2, "big", signed=True)
+        if cmd == innfos.SAVE_PARAMETERS:
+            self.saved = True
+            return bytes([cmd, 1])
+        for name, param in innfos.PARAMS.items():
+            if cmd == param.read and len(data) == 1:
+                return innfos.encode_param_reply(param, self.parameters[name], self.current_max_a)
+            if cmd == param.write:
+                try:
+                    value = innfos.decode_param_value(param, data, self.current_max_a)
+                except ValueError:
+                    return bytes([cmd, 0])
+                self.parameters[name] = value
+                self.saved = False
+                return bytes([cmd, 1])
+        return None
+
+
+# What the twin INNFOS drive holds (vendor units; plausible for a QDD-NU80-6, not the maker's).
+INNFOS_PARAMETERS: dict[str, float] = {
+    "current_loop_p": 0.35, "current_loop_i": 0.02, "velocity_loop_p": 1.5, "velocity_loop_i": 0.01,
+    "position_loop_p": 12.0, "position_loop_i": 0.0,
+    "velocity_loop_output_low": -1.0, "velocity_loop_output_high": 1.0,
+    "position_loop_output_low": -0.5, "position_loop_output_high": 0.5,
+    "current_limit_a": 30.0, "velocity_limit_rpm": 3000.0,
+    "position_limit_high_rev": 64.0, "position_limit_low_rev": -64.0, "position_limit_enabled": 0.0,
+    "current_filter_bandwidth": 100.0, "velocity_filter_bandwidth": 50.0, "position_filter_bandwidth": 50.0,
+    "inverter_protect_temperature_c": 80.0, "inverter_recover_temperature_c": 60.0,
+    "motor_protect_temperature_c": 90.0, "motor_recover_temperature_c": 70.0,
+}
 
 
 class MitDrive(_CanDrive):

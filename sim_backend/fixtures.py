@@ -15,6 +15,7 @@ class Fixture(ABC):
 
     q_rad: float = 0.0
     q_dot_rad_s: float = 0.0
+    moves = True  # False: q stays 0 and step does nothing, so the plant need not call it
 
     @abstractmethod
     def step(self, t_s: float, dt_s: float, spring_torque_nm: float) -> None:
@@ -31,6 +32,8 @@ class LockedOutput(Fixture):
     def __init__(self, **options: Any) -> None:
         if options:
             raise ConfigError(f"fixture 'locked' takes no options (got {', '.join(options)})")
+
+    moves = False
 
     def step(self, t_s: float, dt_s: float, spring_torque_nm: float) -> None:
         pass

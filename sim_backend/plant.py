@@ -9,11 +9,14 @@ Integration is semi-implicit Euler, fixed step.
 from __future__ import annotations
 
 import math
+from collections import Counter
 
 from rrsea_bench.hal import DriveMode
 from rrsea_bench.model import SpringModel
 from rrsea_bench.params import ActuatorParams, SpringParams, simulated_spring
 from sim_backend.fixtures import Fixture
+
+_OFF, _CURRENT, _POSITION = int(DriveMode.OFF), int(DriveMode.CURRENT), int(DriveMode.POSITION)
 
 
 def true_spring(params: ActuatorParams) -> SpringParams:
@@ -46,56 +49,83 @@ class Plant:
         self.current_a = 0.0  # actual motor current
         self._vel_integral = 0.0
         self.spring_torque_nm = self.spring.torque_at(0.0)  # τ_s at the present state, kept current
+        sp = self.spring
+        r1, r2 = sp.inner_radius_m, sp.outer_radius_m
+        groups = tuple(Counter(sp.offsets_rad).items())
+        self._spring_constants = (sp.zero_offset_rad, groups, sp.rest_length_m, r1 * r1 + r2 * r2,
+                                  2.0 * r1 * r2, sp.stiffness_n_per_m * r1 * r2)
 
     def step(self, dt: float, mode: DriveMode, current_a: float, velocity_rad_s: float,
              position_rad: float) -> None:
         """Advance dt seconds under one drive command (motor-side units)."""
-        n = self.n
-        theta, theta_dot = self.theta, self.theta_dot
+        self.run(1, dt, mode, current_a, velocity_rad_s, position_rad)
+
+    def run(self, steps: int, dt: float, mode: int, current_a: float, velocity_rad_s: float,
+            position_rad: float) -> None:
+        """Advance `steps` steps of dt under one drive command: `step` that many times, with the
+        state in local variables meanwhile (the simulated bench spends most of its time here)."""
+        if steps <= 0:
+            return
+        n, limit, loops = self.n, self.current_limit_a, self.loops
+        fixture = self.fixture
+        moves = fixture.moves
+        q = fixture.q_rad
+        theta, theta_dot, tau_h, tau_s = self.theta, self.theta_dot, self.tau_h, self.spring_torque_nm
+        vel_integral, t_s = self._vel_integral, self.t_s
         coulomb = self.coulomb
-        if mode == DriveMode.CURRENT:
-            self._vel_integral = 0.0
-        elif mode == DriveMode.OFF:
-            self._vel_integral = 0.0
+        if mode == _OFF:
             current_a = 0.0
             coulomb = self.coulomb + self.unpowered_friction
-        else:
-            loops = self.loops
-            if mode == DriveMode.POSITION:
-                vmax = loops.max_velocity_rad_s
-                velocity_rad_s = loops.position_kp_per_s * (position_rad - n * theta)
-                velocity_rad_s = -vmax if velocity_rad_s < -vmax else min(vmax, velocity_rad_s)
-            e = velocity_rad_s - n * theta_dot
-            current_a = loops.velocity_kp_a_s_per_rad * e + self._vel_integral
-            if -self.current_limit_a < current_a < self.current_limit_a:
-                self._vel_integral += loops.velocity_ki_a_per_rad * e * dt
-        limit = self.current_limit_a
-        current_a = -limit if current_a < -limit else min(limit, current_a)
-        self.current_a = current_a
-
-        beta_old = theta - self.fixture.q_rad
-        tau_s = self.spring_torque_nm
-        # Friction implicitly: viscous by a backward step, Coulomb as stick-slip, so that
-        # neither chatters at zero velocity however large it is next to the inertia.
+        inertia, torque_per_amp = self.inertia, self.torque_per_amp
         j_eff = self.inertia + self.damping * dt
-        v_free = (self.inertia * theta_dot + (self.torque_per_amp * current_a - tau_s) * dt) / j_eff
         dv_coulomb = coulomb * dt / j_eff
-        if abs(v_free) <= dv_coulomb:
-            theta_dot = 0.0
-        else:
-            theta_dot = v_free - math.copysign(dv_coulomb, v_free)
-        theta += theta_dot * dt
-        self.theta, self.theta_dot = theta, theta_dot
-        self.fixture.step(self.t_s, dt, tau_s)
-        beta = theta - self.fixture.q_rad
-        if self.h_max > 0.0:
-            self._update_hysteresis(beta - beta_old)
-        self.spring_torque_nm = self.spring.torque_at(beta) + self.tau_h
-        self.t_s += dt
+        h_max, h_sigma = self.h_max, self.h_sigma
+        kp_pos, vmax = loops.position_kp_per_s, loops.max_velocity_rad_s
+        kp_vel, ki_vel = loops.velocity_kp_a_s_per_rad, loops.velocity_ki_a_per_rad
+        zero, groups, l0, c, d, k = self._spring_constants
+        driven, position = mode != _CURRENT and mode != _OFF, mode == _POSITION
+        sqrt, cos, sin, copysign = math.sqrt, math.cos, math.sin, math.copysign
+        current, velocity = current_a, velocity_rad_s
+        for _ in range(steps):
+            if not driven:
+                vel_integral = 0.0
+            else:
+                if position:
+                    velocity = kp_pos * (position_rad - n * theta)
+                    velocity = -vmax if velocity < -vmax else (velocity if velocity < vmax else vmax)
+                e = velocity - n * theta_dot
+                current = kp_vel * e + vel_integral
+                if -limit < current < limit:
+                    vel_integral += ki_vel * e * dt
+            current = -limit if current < -limit else (current if current < limit else limit)
 
-    def _update_hysteresis(self, d_beta: float) -> None:
-        # Dahl: dτ_h = σ·dβ·(1 - sgn(dβ)·τ_h/τ_max), bounded by τ_max.
-        h_max = self.h_max
-        signed = self.tau_h if d_beta > 0.0 else -self.tau_h
-        tau_h = self.tau_h + self.h_sigma * d_beta * (1.0 - signed / h_max)
-        self.tau_h = -h_max if tau_h < -h_max else min(h_max, tau_h)
+            beta_old = theta - q
+            # Friction implicitly: viscous by a backward step, Coulomb as stick-slip, so that
+            # neither chatters at zero velocity however large it is next to the inertia.
+            v_free = (inertia * theta_dot + (torque_per_amp * current - tau_s) * dt) / j_eff
+            if abs(v_free) <= dv_coulomb:
+                theta_dot = 0.0
+            else:
+                theta_dot = v_free - copysign(dv_coulomb, v_free)
+            theta += theta_dot * dt
+            if moves:
+                fixture.step(t_s, dt, tau_s)
+                q = fixture.q_rad
+            beta = theta - q
+            if h_max > 0.0:
+                # Dahl: dτ_h = σ·dβ·(1 - sgn(dβ)·τ_h/τ_max), bounded by τ_max.
+                d_beta = beta - beta_old
+                signed = tau_h if d_beta > 0.0 else -tau_h
+                tau_h = tau_h + h_sigma * d_beta * (1.0 - signed / h_max)
+                tau_h = -h_max if tau_h < -h_max else (tau_h if tau_h < h_max else h_max)
+            # τ_e,true(β): SpringModel.torque_at, operation for operation (tests/test_perf_paths.py).
+            b = beta - zero
+            total = 0.0
+            for phi, count in groups:
+                a = b + phi
+                total += count * (1.0 - l0 / sqrt(c - d * cos(a))) * sin(a)
+            tau_s = k * total + tau_h
+            t_s += dt
+        self.current_a = current
+        self.theta, self.theta_dot, self.tau_h, self.spring_torque_nm = theta, theta_dot, tau_h, tau_s
+        self._vel_integral, self.t_s = vel_integral, t_s

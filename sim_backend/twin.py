@@ -199,8 +199,15 @@ def faults_from(kind: str, after_s: float = math.inf) -> Faults:
 
 def serve(params: ActuatorParams, bench_path: Path, *, motor: str, fixture: str,
           fixture_options: dict[str, Any], seed: int, faults: Faults, torque_sensor: bool,
-          on_ready: Callable[[Bench], None]) -> None:
-    """Run a twin until SIGINT or SIGTERM; its bench file exists exactly while it runs."""
+          on_ready: Callable[[Bench], None], realtime_priority: int = 0) -> None:
+    """Run a twin until SIGINT or SIGTERM; its bench file exists exactly while it runs. With a
+    realtime priority, the twins' threads (created after it is set, so inheriting it) run SCHED_FIFO."""
+    if realtime_priority > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(realtime_priority))
+        except OSError as e:
+            raise ConfigError(f"--realtime-priority {realtime_priority}: refused ({e.strerror}; needs root, "
+                              "CAP_SYS_NICE or an rtprio limit)") from None
     twin = Twin(params, motor=motor, transport="slcan", fixture=fixture, fixture_options=fixture_options,
                 seed=seed, faults=faults, torque_sensor=torque_sensor)
     signals = {signal.SIGINT, signal.SIGTERM}

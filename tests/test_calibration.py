@@ -12,7 +12,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from rrsea_bench.calibration import FitResult, check_data, data_from_csv, data_from_log, fit
+from rrsea_bench.calibration import PARAMETERS, FitResult, check_data, data_from_csv, data_from_log, fit
 from rrsea_bench.errors import DataError
 from rrsea_bench.params import ActuatorParams, load_params, simulated_spring
 from rrsea_bench.protocol import load_protocol
@@ -73,16 +73,36 @@ def test_fit_recovers_the_true_parameters_inside_their_intervals(runs: dict[str,
     assert set(result.correlation) == set(result.values)
 
 
-@pytest.mark.xfail(strict=True, reason="holding a collinear parameter at a wrong nominal biases its partner, "
-                   "and the partner's ci95 (conditional on the held value) does not cover the truth: at low, "
-                   "pretension 0.74±0.17 mm (true 0.55), zero offset 0.025±0.001° (true 0.04°)")
 def test_intervals_of_the_free_parameters_cover_the_truth_when_a_partner_is_held(
         runs: dict[str, Path]) -> None:
+    """At low, stiffness and sensor bias are held at nominals 2 % and 0.02 N·m off; their partners
+    absorb that error (pre-tension 0.74 mm, true 0.55; zero offset 0.025°, true 0.04°). The old
+    intervals, conditional on the held values, were ±0.17 mm and ±0.001°: they missed."""
     result, params = fitted(runs["low"])
-    assert result.held
+    assert set(result.held) == {"stiffness_n_per_m", "sensor_bias_nm"}
     for name, true in truth(params).items():
-        if name not in result.held:
-            assert abs(result.values[name] - true) <= result.ci95[name], (name, result.values[name], true)
+        if name in result.held:   # held: nominal ± the tolerance the fit assumed for it
+            assert result.ci95[name] == PARAMETERS[name][2]
+        assert abs(result.values[name] - true) <= result.ci95[name], (name, result.values[name], true)
+        # still narrower than "not identifiable": the widening is not an unbounded interval
+        assert result.ci95[name] <= PARAMETERS[name][2], name
+
+
+def test_the_widening_is_what_the_held_value_moves_its_partner_by(runs: dict[str, Path]) -> None:
+    """Hold the stiffness at its true value instead: the pre-tension moves by the held parameter's
+    share of its interval scaled by the held error (400 of 2000 N/m), within 20 % (linearised
+    propagation; the held bias adds a little to the interval), and lands on the truth."""
+    data = data_from_log(load_run(runs["low"]))
+    params = load_params("low")
+    true = truth(params)
+    nominal = fit(data, params.spring)
+    informed = fit(data, dataclasses.replace(params.spring, stiffness_n_per_m=true["stiffness_n_per_m"]))
+    assert "stiffness_n_per_m" in informed.held
+    moved = nominal.values["pretension_m"] - informed.values["pretension_m"]
+    held_error = abs(true["stiffness_n_per_m"] - params.spring.stiffness_n_per_m)
+    predicted = nominal.ci95["pretension_m"] * held_error / PARAMETERS["stiffness_n_per_m"][2]
+    assert 0.8 * predicted <= abs(moved) <= predicted, (moved, predicted)
+    assert abs(informed.values["pretension_m"] - true["pretension_m"]) < 0.05 * abs(moved)
 
 
 def test_what_the_data_cannot_identify_is_named_and_held(runs: dict[str, Path]) -> None:

@@ -10,6 +10,7 @@ import dataclasses
 import itertools
 import json
 import math
+import os
 import re
 import signal
 import subprocess
@@ -134,6 +135,7 @@ def _never_powered(twin: Twin) -> bool:
     ({}, Faults(FaultKind.ENCODER_ERROR, after_s=0.0), r"encoder 'outer' .*error bit set"),
     ({}, Faults(FaultKind.DRIVE_FAULT, after_s=0.0), r"0x0004 .*LOCKED_ROTOR.* at start-up; the drive stays"),
     ({}, Faults(FaultKind.UDP_LOSS, after_s=0.0), r"torque sensor '127.0.0.1:\d+': no RDT records"),
+    ({"realtime.cpus": (4095,)}, None, r"bench.toml: realtime.cpus = \[4095\]: refused"),
 ])
 def test_a_failed_start_up_check_is_one_line_and_the_drive_stays_off(
         tmp_path: Path, bench_changes: dict[str, Any], faults: Faults | None, message: str) -> None:
@@ -260,14 +262,58 @@ def _sine_mismatch(run: TwinRun, sim: dict[str, float]) -> str:
     return ", ".join(wrong)
 
 
-def test_sine_tracking_on_the_in_process_twin_matches_the_simulator(tmp_path: Path) -> None:
-    """The twin run tracks as the simulator does. A run that does not, while its own log shows
+def _fifo_permitted() -> bool:
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+    except OSError:
+        return False
+    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    return True
+
+
+def test_lock_memory_locks_the_process_pages_until_undone() -> None:
+    """mlockall as the bench file's realtime.lock_memory asks, in a process of its own."""
+    script = (
+        "from rrsea_bench.errors import BackendError\n"
+        "from rrsea_bench.hw.realtime import RealtimeBench, apply\n"
+        "def locked_kb():\n"
+        "    line = next(x for x in open('/proc/self/status') if x.startswith('VmLck'))\n"
+        "    return int(line.split()[1])\n"
+        "try:\n"
+        "    undo = apply(RealtimeBench(lock_memory=True), 'bench.toml: realtime')\n"
+        "except BackendError as e:\n"
+        "    print('refused', e)\n"
+        "else:\n"
+        "    during = locked_kb()\n"
+        "    undo()\n"
+        "    print(during, locked_kb())\n")
+    said = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True).stdout
+    if said.startswith("refused"):
+        assert "realtime.lock_memory = true: mlockall refused" in said
+        pytest.skip(said.strip())
+    during_kb, after_kb = map(int, said.split())
+    assert during_kb > 10_000 and after_kb == 0
+
+
+REALTIME_BENCH = {"encoders.ask_ahead": True, "realtime.priority": 10,
+                  "realtime.cpus": tuple(sorted(os.sched_getaffinity(0)))}
+
+
+@pytest.mark.parametrize("bench_changes", [{}, REALTIME_BENCH], ids=["default", "realtime-ask-ahead"])
+def test_sine_tracking_on_the_in_process_twin_matches_the_simulator(tmp_path: Path,
+                                                                     bench_changes: dict[str, Any]) -> None:
+    """The twin run tracks as the simulator does, also with the encoders asked a tick ahead and
+    the loop's process SCHED_FIFO. A run that does not, while its own log shows
     the machine held the loop off (a loop skipping ticks tracks worse, or is stopped by a safety
     limit), is tried once more, then skipped saying so; one that does not on a steady loop fails."""
+    if "realtime.priority" in bench_changes and not _fifo_permitted():
+        pytest.skip("SCHED_FIFO is not permitted here (needs root or CAP_SYS_NICE)")
+    scheduled = os.sched_getscheduler(0), os.sched_getaffinity(0)
     sim = run_protocol(load_protocol(PEER_SINE_TRACKING), PARAMS, "sim", tmp_path / "sim").analysis.metrics
     for attempt in range(2):
         (folder := tmp_path / f"try{attempt}").mkdir()
-        run = run_on_twin(folder, protocol=PEER_SINE_TRACKING)
+        run = run_on_twin(folder, protocol=PEER_SINE_TRACKING, **bench_changes)
+        assert (os.sched_getscheduler(0), os.sched_getaffinity(0)) == scheduled  # undone at close
         wrong = _sine_mismatch(run, sim)
         busy = held_off(run.mcap) if wrong else ""
         if not wrong or not busy:
@@ -368,7 +414,9 @@ def test_sigterm_ramps_the_current_to_zero_then_powers_the_drive_off(tmp_path: P
         _, stderr = run.communicate(timeout=60)
         received = list(twin.drive.received)
     assert run.returncode == 3, stderr
-    assert stderr.count("\n") == 1 and "interrupted" in stderr
+    # One line of error; a warning the loaded machine may add (a held-off loop) is a line of its own.
+    errors = [line for line in stderr.splitlines() if not line.startswith("warning:")]
+    assert len(errors) == 1 and errors[0].startswith("error:") and "interrupted" in errors[0], stderr
     assert received[-1] == innfos.set_power(False)
     currents = current_setpoints(received)
     assert currents[-1] == 0.0
@@ -425,20 +473,33 @@ def test_the_readme_bench_file_is_a_valid_bench_file(tmp_path: Path) -> None:
     assert bench.motor.timeout_ms == 5.0
 
 
+def _kill_bus(backend: HardwareBackend) -> None:
+    if backend.motor.bus is not None:
+        backend.motor.bus.shutdown()
+
+
 def test_a_bus_that_dies_mid_run_is_reported_and_never_logged_as_a_safe_stop(tmp_path: Path) -> None:
     """The CAN bus goes away: the run aborts, the zero-current command cannot be sent, and the
     log says so instead of claiming it."""
     proto = load_protocol(HW_SHORT)
-    with Twin(PARAMS) as twin:
-        bench = tmp_path / "bench.toml"
-        twin.write_bench(bench)
-        backend = create_backend("hw", backend_options(proto, PARAMS, bench_path=bench))
-        assert isinstance(backend, HardwareBackend)
-        killer = threading.Timer(0.8, lambda: backend.motor.bus.shutdown() if backend.motor.bus else None)
-        killer.start()
-        with pytest.raises(BenchError, match="could not command zero current"):
-            run_protocol(proto, PARAMS, backend, tmp_path / "run")
-        killer.join()
-    end = load_run(tmp_path / "run" / "run.mcap").event("end")
+    for attempt in range(3):  # a run the machine held off may stop on a limit before the bus dies
+        folder = tmp_path / f"try{attempt}"
+        with Twin(PARAMS) as twin:
+            bench = tmp_path / "bench.toml"
+            twin.write_bench(bench)
+            backend = create_backend("hw", backend_options(proto, PARAMS, bench_path=bench))
+            assert isinstance(backend, HardwareBackend)
+            killer = threading.Timer(0.8, _kill_bus, args=(backend,))
+            killer.start()
+            with pytest.raises(BenchError) as raised:
+                run_protocol(proto, PARAMS, backend, folder / "run")
+            killer.join()
+        busy = held_off(folder / "run" / "run.mcap")
+        if "could not command zero current" in str(raised.value) or not busy:
+            break
+    else:
+        pytest.skip(f"the machine held the loop off in three tries ({busy}); the last: {raised.value}")
+    assert "could not command zero current" in str(raised.value), raised.value
+    end = load_run(folder / "run" / "run.mcap").event("end")
     assert end is not None and "could not command zero current" in end["reason"]
     assert end["last_command"]["current_a"] != 0.0

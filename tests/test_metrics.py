@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 from numpy.typing import NDArray
 from scipy import signal
 from spec_spring import spec_energy_j, spec_stiffness_nm_per_rad, spec_torque_nm
 
+from rrsea_bench.analysis import analyze
 from rrsea_bench.errors import DataError
 from rrsea_bench.metrics import (
     DEG,
@@ -33,7 +36,9 @@ from rrsea_bench.metrics import (
 )
 from rrsea_bench.model import SpringModel
 from rrsea_bench.params import load_params
-from rrsea_bench.protocol import Chirp
+from rrsea_bench.protocol import Chirp, load_protocol
+from rrsea_bench.runlog import load_run
+from rrsea_bench.runner import run_protocol
 
 FS = 1000.0
 
@@ -380,14 +385,26 @@ def test_step_response_band_edge_is_inside() -> None:
     assert step_response(t, y, 1.0, band=0.2)["settling_time_s"] == 5.0
 
 
-@pytest.mark.xfail(strict=True, reason="metrics.step_response reports settling_time_s = 0.0 for a "
-                   "response that never settles (its last sample outside the band), which then passes "
-                   "any max limit on settling time; it should be NaN")
 def test_step_response_that_never_settles_has_no_settling_time() -> None:
+    """Ringing ±50 % to the end of the window: no settling time (NaN), so no max limit passes.
+    The old code reported 0.0 here, "settled at once", which passed any settling-time limit."""
     t = np.arange(0, 2.0, 1e-3)
     y = 1.0 + 0.5 * np.sin(2 * np.pi * 5.0 * t + 0.3)   # rings ±50 % to the end of the window
     m = step_response(t, y, 1.0)
+    assert math.isnan(m["settling_time_s"])
     assert not Limit(max=1.0).passes(m["settling_time_s"])
+
+
+def test_step_response_settling_at_the_last_sample_or_never() -> None:
+    """Only the last sample decides between "settled at the last sample" and "never settled".
+    ±25 % band; final = mean of the last 4 of 20 samples: 1.15 (≤ 1.15 ± .25 holds 1.0, not 1.6),
+    then 1.3 (both 1.0 and 1.6 outside)."""
+    t = np.arange(20, dtype=float)
+    y = np.ones(20)
+    y[0], y[18] = 0.0, 1.6                                          # out at 18 s, back in at 19 s
+    assert step_response(t, y, 1.0, band=0.25)["settling_time_s"] == 19.0
+    y[19] = 1.6                                                     # still out at the end
+    assert math.isnan(step_response(t, y, 1.0, band=0.25)["settling_time_s"])
 
 
 def test_whole_periods_of_a_window_that_does_not_start_at_zero() -> None:
@@ -574,3 +591,27 @@ def test_collision_recovery_a_one_sample_hold_and_the_window_edge() -> None:
     e[2200] = 1.1
     e[2500] = 1.5
     assert collision_recovery(t, e, 2.0, 5.0)["impact_time_s"] == pytest.approx(2.5)
+
+
+def test_a_step_run_that_never_settles_fails_on_its_settling_time(tmp_path: Path) -> None:
+    """A real sim step run, its 6 N·m hold made to ring to the end: the verdict is FAIL on the
+    settling time, saying it is not a number, and metrics.json names it in `not_finite`."""
+    log = load_run(run_protocol(load_protocol("step"), load_params("high"), "sim", tmp_path).mcap_path)
+    clean = analyze(log)
+    assert clean.outcome == "PASS", clean.failures()
+    assert 0.0 < clean.metrics["settling_time_s_6nm"] <= 0.5
+    s = log.samples
+    hold = s.phase == 2
+    t = s.t_s[hold].to_numpy()
+    ringing = 6.0 + 1.0 * np.sin(2 * np.pi * 5.0 * (t - t[0]))   # ±17 % of the step, to the end
+    log.samples = s.assign(tau_model_nm=s.tau_model_nm.where(~hold, pd.Series(ringing, index=s.index[hold])))
+    ringed = analyze(log)
+    assert math.isnan(ringed.metrics["settling_time_s_6nm"])
+    assert ringed.outcome == "FAIL"
+    assert [f for f in ringed.failures() if f.startswith("settling_time_s_6nm")] == \
+        ["settling_time_s_6nm = nan, not ≤ 0.5"]
+    out = ringed.to_dict()
+    assert out["checks"]["settling_time_s_6nm"] == {"value": None, "min": None, "max": 0.5, "pass": False}
+    assert out["not_finite"]["settling_time_s_6nm"] == "nan (the data did not define it)"
+    # the 2 N·m step was left alone: it still settles, and its figures did not change
+    assert ringed.metrics["settling_time_s_2nm"] == clean.metrics["settling_time_s_2nm"]

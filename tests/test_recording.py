@@ -2,27 +2,46 @@
 
 from __future__ import annotations
 
+import contextlib
+import errno
+import fcntl
+import io
 import json
 import math
 import os
+import pickle
 import signal
 import subprocess
 import sys
 import threading
 import time
+import types
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer
 from mcap_protobuf.decoder import DecoderFactory
 
-from rrsea_bench.errors import BackendError, DataError, RunAborted
+from rrsea_bench.errors import BackendError, DataError, DiskFull, RunAborted
 from rrsea_bench.hal import BackendOptions, State
 from rrsea_bench.model import SpringModel
 from rrsea_bench.params import load_params
 from rrsea_bench.protocol import load_protocol
-from rrsea_bench.recording import STATE_FIELD_NAMES, Recorder
+from rrsea_bench.recording import (
+    KNOWN_CHANNELS,
+    KNOWN_SCHEMAS,
+    STATE_FIELD_NAMES,
+    WRITER_DISK_FULL,
+    WRITER_FAILED,
+    McapSink,
+    MessageAppender,
+    Recorder,
+    _writer_failed,
+    writer_main,
+)
 from rrsea_bench.runlog import load_run
 from rrsea_bench.runner import RunResult, backend_options, run_protocol
 from sim_backend.backend import SimBackend
@@ -309,3 +328,613 @@ def test_a_device_error_before_the_drive_is_on_leaves_no_aborted_metrics(
         run_protocol(protocol, params, NoStart(backend_options(protocol, params)), tmp_path / "run")
     assert not isinstance(e.value, RunAborted)
     assert not (tmp_path / "run" / "metrics.json").exists()
+
+
+# -- the writer's records, exactly: what a reader (and one of a damaged log) relies on -------------
+
+def _unfinished(path: Path) -> list[tuple[str, int, int]]:
+    """(topic, sequence, log_time) of every message on disk, read as a stream: the file may be
+    unfinished (no summary), so the records are read until they stop."""
+    from mcap.exceptions import McapError
+    from mcap.records import Channel, Message
+    from mcap.stream_reader import StreamReader
+
+    topics: dict[int, str] = {}
+    out = []
+    with open(path, "rb") as f:
+        try:
+            for record in StreamReader(f, skip_magic=False).records:
+                if isinstance(record, Channel):
+                    topics[record.id] = record.topic
+                elif isinstance(record, Message):
+                    out.append((topics[record.channel_id], record.sequence, record.log_time))
+        except (McapError, EOFError, ValueError):
+            pass   # the file ends mid-record: not finished
+    return out
+
+
+def _at(k: int, t_s: float) -> tuple[object, ...]:
+    """Tick k's sample, at time t_s."""
+    return (k, t_s, *_row(k)[2:])
+
+
+def test_the_sink_registers_the_schemas_and_channels_a_damaged_log_is_read_with(tmp_path: Path) -> None:
+    """A reader that lost the first chunk decodes with KNOWN_SCHEMAS / KNOWN_CHANNELS: the writer
+    must give exactly those ids, names, encodings and schema bytes; zstd chunks; config at t = 0."""
+    start_ns = 5_000_000_000
+    sink = McapSink(tmp_path / "s.mcap", metadata={}, attachments={}, config={"a": 1}, start_ns=start_ns)
+    sink.finish()
+    with open(tmp_path / "s.mcap", "rb") as f:
+        reader = make_reader(f)
+        header = reader.get_header()
+        summary = reader.get_summary()
+        config = [(m.log_time, m.publish_time, m.sequence) for _, _, m in reader.iter_messages()]
+    assert (header.profile, header.library) == ("", "rrsea-bench")
+    assert summary is not None
+    assert summary.schemas == KNOWN_SCHEMAS
+    assert summary.channels == KNOWN_CHANNELS
+    assert {c.compression for c in summary.chunk_indexes} == {"zstd"}
+    assert config == [(start_ns, start_ns, 0)]
+
+
+def test_the_sink_flushes_once_exactly_flush_every_s_of_sample_time_is_reached(tmp_path: Path) -> None:
+    """Samples 15 s apart, flush_every_s 30 (the wall-clock flush, same period, cannot act in the
+    test): the sample at exactly 30 s ends the chunk, itself included; the one after it waits."""
+    path = tmp_path / "s.mcap"
+    sink = McapSink(path, metadata={}, attachments={}, config={}, start_ns=0, flush_every_s=30.0)
+    sink.rows([_at(0, 0.0), _at(1, 15.0)])
+    assert [s for _, s, _ in _unfinished(path)] == [0]        # the config only
+    sink.rows([_at(k, 15.0 * k) for k in (2, 3)])   # 30 s, then 45 s
+    assert [(t, s) for t, s, _ in _unfinished(path)] == [("/sea/config", 0)] + [("/sea/state", k)
+                                                                               for k in range(3)]
+    sink.rows([_at(4, 60.0)])   # 30 s after the last flush: flushed again
+    assert [s for t, s, _ in _unfinished(path) if t == "/sea/state"] == [0, 1, 2, 3, 4]
+    sink.finish()
+
+
+def test_the_sink_flushes_by_wall_clock_when_sample_time_stands_still(tmp_path: Path) -> None:
+    """A real-time run's samples all at t = 0 (a stalled clock) still reach the disk: each
+    rows() call past flush_every_s of wall time ends the chunk (1 ns here: always past)."""
+    path = tmp_path / "s.mcap"
+    sink = McapSink(path, metadata={}, attachments={}, config={}, start_ns=0, flush_every_s=1e-9)
+    for k in range(3):
+        sink.rows([_at(k, 0.0)])
+        assert [s for t, s, _ in _unfinished(path) if t == "/sea/state"] == list(range(k + 1))
+    sink.finish()
+
+
+def test_the_sink_counts_the_samples_in_the_end_event_and_appends_the_verdict(tmp_path: Path) -> None:
+    """The end event's `samples` is the sink's own count, whatever the run claimed; JSON
+    payloads take any value as text; the verdict records come after, stamped at the last sample."""
+    path = tmp_path / "s.mcap"
+    start_ns = 7_000_000_000
+    sink = McapSink(path, metadata={}, attachments={}, config={}, start_ns=start_ns)
+    sink.rows([_row(k) for k in range(5)])       # t = 0 … 4 ms
+    assert not sink.ended
+    sink.event({"kind": "end", "t_s": 0.005, "reason": "completed", "samples": 999, "file": Path("a/b")})
+    assert sink.ended and sink.samples == 5
+    before = time.time_ns()
+    sink.verdict({"verdict": {"outcome": "PASS"}}, {"metrics.json": ("application/json", b"{}")})
+    after = time.time_ns()
+    sink.finish()
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        events = [(m.log_time, json.loads(m.data))
+                  for _, _, m in reader.iter_messages(topics=["/sea/events"])]
+        metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+        (attachment,) = list(reader.iter_attachments())
+    assert events == [(start_ns + 5_000_000, {"kind": "end", "t_s": 0.005, "reason": "completed",
+                                              "samples": 5, "file": "a/b"})]
+    assert metadata == {"verdict": {"outcome": "PASS"}}
+    assert (attachment.name, attachment.media_type, attachment.data) == \
+        ("metrics.json", "application/json", b"{}")
+    assert attachment.log_time == start_ns + 4_000_000   # the last sample's time
+    assert before <= attachment.create_time <= after
+
+
+# -- the writer process's protocol, run in this process (its hits count for mutation testing) -----
+
+class _Exit(Exception):
+    """os._exit, made catchable: the writer's failure exit code."""
+
+
+def _run_writer(monkeypatch: pytest.MonkeyPatch, path: Path, *items: tuple[str, Any],
+                cut: int = 0, sink_args: dict[str, Any] | None = None) -> tuple[bytes, int | None, list[int]]:
+    """Feed writer_main the pickles a Recorder sends (the last `cut` bytes cut off, as a run killed
+    mid-write leaves them): (what it said on stdout, its failure exit code or None, os.nice calls)."""
+    stream = pickle.dumps((path, sink_args or {"metadata": {}, "attachments": {}, "config": {},
+                                               "start_ns": 0}))
+    stream += b"".join(pickle.dumps(item) for item in items)
+    stdout, niced = io.BytesIO(), []
+    monkeypatch.setattr(sys, "stdin", types.SimpleNamespace(buffer=io.BytesIO(stream[:len(stream) - cut])))
+    monkeypatch.setattr(sys, "stdout", types.SimpleNamespace(buffer=stdout))
+    monkeypatch.setattr(os, "nice", niced.append)   # the test process keeps its priority
+
+    def exit_(code: int) -> None:
+        raise _Exit(code)
+
+    monkeypatch.setattr(os, "_exit", exit_)
+    handlers = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    code = None
+    try:
+        writer_main()
+        ignored = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    except _Exit as e:
+        code = e.args[0]
+        ignored = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    finally:
+        signal.signal(signal.SIGINT, handlers[0])
+        signal.signal(signal.SIGTERM, handlers[1])
+    assert ignored == (signal.SIG_IGN, signal.SIG_IGN)   # Ctrl-C meant for the run: not for it
+    return stdout.getvalue(), code, niced
+
+
+def test_the_writer_finishes_the_log_when_the_run_vanishes_mid_batch(
+        monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    """The run's process dies while a batch is half written: the writer still finishes the file,
+    with every whole batch and an end event saying so, at the last sample's time."""
+    path = tmp_path / "w.mcap"
+    said, code, niced = _run_writer(monkeypatch, path, ("rows", [_row(k) for k in range(150)]),
+                                    ("rows", [_row(k) for k in range(150, 300)]), cut=1)
+    assert (said, code, niced) == (b"ready\n", None, [10])
+    assert finished(path)
+    states, events, _ = plain_read(path)
+    assert [s[0] for s in states] == list(range(150))
+    assert events == [{"kind": "end", "t_s": 0.149, "reason": "recorder lost the run's process (killed?)",
+                       "samples": 150}]
+
+
+def test_the_writer_adds_no_second_end_when_the_run_dies_after_its_end(
+        monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    """The run recorded its end, synced, sent its verdict, then died before "close": nothing is
+    added, the file is finished; "sync" answered "ended" once everything was on disk."""
+    path = tmp_path / "w.mcap"
+    said, code, _ = _run_writer(monkeypatch, path, ("rows", [_row(k) for k in range(3)]),
+                                ("event", {"kind": "end", "t_s": 0.003, "reason": "completed"}),
+                                ("sync", None), ("verdict", ({"verdict": {"outcome": "PASS"}}, {})),
+                                ("unknown", None))
+    assert (said, code) == (b"ready\nended\n", None)
+    assert finished(path)
+    states, events, metadata = plain_read(path)
+    assert len(states) == 3
+    assert events == [{"kind": "end", "t_s": 0.003, "reason": "completed", "samples": 3}]
+    assert metadata == {"verdict": {"outcome": "PASS"}}
+
+
+def test_the_writer_stops_reading_at_close(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    path = tmp_path / "w.mcap"
+    said, code, _ = _run_writer(monkeypatch, path, ("rows", [_row(0)]), ("close", None),
+                                ("rows", [_row(1)]))
+    assert (said, code) == (b"ready\n", None)
+    assert finished(path)
+    states, events, _ = plain_read(path)
+    assert [s[0] for s in states] == [0] and events == []   # an orderly close: no invented end
+
+
+@pytest.mark.parametrize(("where", "said", "code"), [
+    ("missing/w.mcap", "error: {path}: cannot write (No such file or directory)\n", WRITER_FAILED),
+    ("/dev/full", "error: disk full: {path}: No space left on device; the log holds every sample up "
+                  "to the failure\n", WRITER_DISK_FULL),
+])
+def test_the_writer_that_cannot_open_its_file_says_why_in_one_line(
+        monkeypatch: pytest.MonkeyPatch, tmp_path: Path, where: str, said: str, code: int) -> None:
+    path = tmp_path / where
+    out, exit_code, _ = _run_writer(monkeypatch, path, ("close", None))
+    assert (out.decode(), exit_code) == (said.format(path=path), code)
+
+
+def test_the_writer_failing_mid_run_says_why_and_keeps_what_it_wrote(
+        monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    path = tmp_path / "w.mcap"
+    out, code, _ = _run_writer(monkeypatch, path, ("rows", [_row(k) for k in range(40)]), ("sync", None),
+                               ("rows", [("not a tick",) * len(STATE_FIELD_NAMES)]))
+    assert code == WRITER_FAILED
+    assert out.decode() == (f"ready\nended\nerror: {path}: the recorder process failed (TypeError: "
+                            "'<=' not supported between instances of 'str' and 'int')\n")
+    assert [s for t, s, _ in _unfinished(path) if t == "/sea/state"] == list(range(40))
+
+
+# -- the Recorder, against its real writer process ---------------------------------------------
+
+def _wait_gone(pid: int, timeout_s: float = 30.0) -> None:
+    """Until the process has exited (a zombie until its parent reaps it)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            if Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] in "ZX":
+                return
+        except FileNotFoundError:
+            return
+        assert time.monotonic() < deadline, f"process {pid} still running"
+        time.sleep(0.01)
+
+
+def test_the_writer_process_is_apart_from_the_run(tmp_path: Path) -> None:
+    """Own session (Ctrl-C at the terminal reaches only the run), 10 below the run's priority
+    (capped at 19), a one-page pipe (a killed writer takes at most a batch with it), and
+    interrupts sent to it change nothing."""
+    rec = Recorder(tmp_path / "r.mcap", metadata={}, attachments={}, config={}, drop_when_full=False)
+    rec.wait_ready()
+    try:
+        assert os.getsid(rec.pid) == rec.pid != os.getsid(0)
+        assert os.getpriority(os.PRIO_PROCESS, rec.pid) == min(19, os.getpriority(os.PRIO_PROCESS, 0) + 10)
+        fd = os.open(f"/proc/{rec.pid}/fd/0", os.O_RDONLY | os.O_NONBLOCK)
+        try:
+            assert fcntl.fcntl(fd, fcntl.F_GETPIPE_SZ) == 4096
+        finally:
+            os.close(fd)
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            os.kill(rec.pid, sig)
+        for k in range(250):
+            rec.state(_row(k))
+    finally:
+        rec.close("completed", t_s=0.25)
+    states, events, _ = plain_read(tmp_path / "r.mcap")
+    assert [s[0] for s in states] == list(range(250)) and events[-1]["reason"] == "completed"
+
+
+def test_the_recorder_hands_over_a_batch_once_it_is_full(tmp_path: Path) -> None:
+    rec = Recorder(tmp_path / "r.mcap", metadata={}, attachments={}, config={}, drop_when_full=False)
+    for k in range(Recorder.BATCH - 1):
+        rec.state(_row(k))
+    assert rec.samples == 0        # still being filled
+    rec.state(_row(Recorder.BATCH - 1))
+    assert rec.samples == Recorder.BATCH and rec.dropped == 0
+    rec.close("completed")
+
+
+def test_end_puts_every_sample_on_disk_before_the_verdict_and_both_are_idempotent(tmp_path: Path) -> None:
+    """end(): every sample and the end event readable before finish(); a second end() or close()
+    adds nothing; finish() with metadata alone, or attachments alone, still appends them."""
+    for i, verdict in enumerate(({"metadata": {"verdict": {"outcome": "FAIL"}}},
+                                 {"attachments": {"metrics.json": ("application/json", b"{}")}})):
+        path = tmp_path / f"r{i}.mcap"
+        rec = Recorder(path, metadata={}, attachments={}, config={}, drop_when_full=False)
+        for k in range(123):
+            rec.state(_row(k))
+        rec.end("completed", t_s=0.123, ticks=123)
+        on_disk = _unfinished(path)
+        assert [s for t, s, _ in on_disk if t == "/sea/state"] == list(range(123))
+        assert [t for t, _, _ in on_disk].count("/sea/events") == 1
+        rec.end("again")
+        rec.finish(**verdict)  # type: ignore[arg-type]
+        rec.close("and again")
+        rec.finish(metadata={"late": {"x": "1"}})
+        states, events, metadata = plain_read(path)
+        assert len(states) == 123
+        assert events == [{"kind": "end", "t_s": 0.123, "reason": "completed", "samples": 123,
+                           "dropped_samples": 0, "ticks": 123}]
+        with open(path, "rb") as f:
+            names = {a.name for a in make_reader(f).iter_attachments()}
+        assert (metadata, names) == ((verdict["metadata"], set()) if "metadata" in verdict
+                                     else ({}, {"metrics.json"}))
+
+
+@pytest.mark.parametrize(("where", "error", "message"), [
+    ("missing/r.mcap", DataError, "{path}: cannot write (No such file or directory)"),
+    ("/dev/full", DiskFull, "disk full: {path}: No space left on device; the log holds every sample "
+                            "up to the failure"),
+])
+def test_a_writer_that_cannot_open_its_file_is_one_line_from_the_recorder(
+        tmp_path: Path, where: str, error: type[DataError], message: str) -> None:
+    """Said at once by wait_ready, or by the first hand-over when nobody waited."""
+    path = tmp_path / where
+    rec = Recorder(path, metadata={}, attachments={}, config={})
+    with pytest.raises(error) as e:
+        rec.wait_ready()
+    assert str(e.value) == message.format(path=path) and type(e.value) is error
+    rec.abandon()
+    rec = Recorder(path, metadata={}, attachments={}, config={})
+    _wait_gone(rec.pid)
+    with pytest.raises(error) as e:
+        rec.close("completed")
+    assert str(e.value) == message.format(path=path) and type(e.value) is error
+
+
+def test_a_writer_that_died_silently_is_named_with_its_exit_code(tmp_path: Path) -> None:
+    rec = Recorder(tmp_path / "r.mcap", metadata={}, attachments={}, config={})
+    rec.wait_ready()
+    os.kill(rec.pid, signal.SIGKILL)
+    _wait_gone(rec.pid)
+    with pytest.raises(DataError) as e:
+        for k in range(Recorder.BATCH):
+            rec.state(_row(k))
+    assert str(e.value) == f"{tmp_path / 'r.mcap'}: the recorder process died (exit code -9)"
+    with pytest.raises(DataError, match=r"died \(exit code -9\)$"):
+        rec.close("completed")     # the batch it could not hand over is still there: said again
+    assert rec.closed
+    rec.close("completed")         # and then nothing more: no hang, no second error
+
+
+def test_the_writer_failing_mid_run_is_its_own_line_from_close(tmp_path: Path) -> None:
+    rec = Recorder(tmp_path / "r.mcap", metadata={}, attachments={}, config={})
+    rec.state(("not a tick",) * len(STATE_FIELD_NAMES))
+    with pytest.raises(DataError) as e:
+        rec.close("completed")
+    assert str(e.value) == (f"{tmp_path / 'r.mcap'}: the recorder process failed (TypeError: "
+                            "'<=' not supported between instances of 'str' and 'int')")
+
+
+def test_the_tap_sees_every_sample_once_and_a_failing_tap_is_switched_off(
+        tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    seen: list[int] = []
+    rec = Recorder(tmp_path / "a.mcap", metadata={}, attachments={}, config={}, drop_when_full=False,
+                   tap=lambda rows: seen.extend(int(r[0]) for r in rows))
+    for k in range(250):
+        rec.state(_row(k))
+        if k == 120:
+            rec.event(0.12, "phase", index=1)
+    rec.close("completed")
+    assert seen == list(range(250))
+    # the event hands over the batch it interrupts first: it lies between ticks 120 and 121
+    order = [(t, s) for t, s, _ in _unfinished(tmp_path / "a.mcap") if t != "/sea/config"]
+    assert order.index(("/sea/state", 120)) + 1 == order.index(("/sea/events", 0)) \
+        == order.index(("/sea/state", 121)) - 1
+
+    calls: list[int] = []
+
+    def broken(rows: list[tuple[Any, ...]]) -> None:
+        calls.append(len(rows))
+        raise RuntimeError("screen gone")
+
+    rec = Recorder(tmp_path / "b.mcap", metadata={}, attachments={}, config={}, drop_when_full=False,
+                   tap=broken)
+    for k in range(250):
+        rec.state(_row(k))
+    rec.close("completed")
+    assert calls == [100] and rec.tap is None
+    assert [(r.levelname, r.getMessage()) for r in caplog.records] == [  # logged, not printed
+        ("WARNING", "dashboard stopped (RuntimeError: screen gone); the log goes on")]
+    states, _, _ = plain_read(tmp_path / "b.mcap")
+    assert [s[0] for s in states] == list(range(250))
+
+
+def test_a_quota_exceeded_is_a_full_disk_too(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    out = io.BytesIO()
+
+    def exit_(code: int) -> None:
+        raise _Exit(code)
+
+    monkeypatch.setattr(os, "_exit", exit_)
+    with pytest.raises(_Exit) as e:
+        _writer_failed(out, tmp_path / "r.mcap", OSError(errno.EDQUOT, "Disk quota exceeded"))
+    assert e.value.args == (WRITER_DISK_FULL,)
+    assert out.getvalue().decode() == (f"error: disk full: {tmp_path / 'r.mcap'}: Disk quota exceeded; "
+                                       "the log holds every sample up to the failure\n")
+
+
+def test_the_last_batch_of_a_real_time_run_waits_for_room_at_the_end(tmp_path: Path) -> None:
+    """Real time drops a batch the full queue cannot take, but end() waits for room: the final
+    partial batch is never dropped. The writer is stopped until the queue has filled."""
+    rec = Recorder(tmp_path / "r.mcap", metadata={}, attachments={}, config={}, queue_batches=1,
+                   drop_when_full=True)
+    rec.wait_ready()
+    os.kill(rec.pid, signal.SIGSTOP)
+    k = 0
+    try:
+        while rec.dropped == 0:       # the pipe, then the one-batch queue, fill up
+            rec.state(_row(k))
+            k += 1
+        for j in range(k, k + 42):    # a partial batch after the last drop
+            rec.state(_row(j))
+        k += 42
+        threading.Timer(0.2, os.kill, (rec.pid, signal.SIGCONT)).start()
+        rec.end("completed", t_s=k * 1e-3)
+    finally:
+        os.kill(rec.pid, signal.SIGCONT)
+    rec.finish()
+    states, events, _ = plain_read(tmp_path / "r.mcap")
+    ticks = [s[0] for s in states]
+    assert ticks[-42:] == list(range(k - 42, k))
+    assert events[-1]["samples"] == len(ticks) == k - events[-1]["dropped_samples"]
+
+
+def test_a_writer_that_has_not_started_in_time_is_one_line_not_a_hang(tmp_path: Path) -> None:
+    """A writer held up past wait_ready's timeout (stopped here; a busy machine) is a DataError
+    at once. It used to wait 10 s more for the writer to exit, then raise TimeoutExpired."""
+    rec = Recorder(tmp_path / "r.mcap", metadata={}, attachments={}, config={})
+    os.kill(rec.pid, signal.SIGSTOP)
+    try:
+        try:
+            rec.wait_ready(timeout_s=0.05)
+        except DataError as e:   # (had it said "ready" before it was stopped, there is no error)
+            assert str(e) == f"{tmp_path / 'r.mcap'}: the recorder process did not start in 0.05 s"
+    finally:
+        os.kill(rec.pid, signal.SIGCONT)
+    rec.abandon()
+    rec.close("completed")   # abandoned: nothing more to do, nothing raised
+
+
+class _FillingDisk(io.FileIO):
+    """A file on a disk that is full after `room` bytes: writes past it fail with ENOSPC."""
+
+    room = 30_000
+
+    def write(self, data: Any) -> int:
+        if self.tell() + len(data) > self.room:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return super().write(data)
+
+
+def test_a_disk_filling_mid_run_is_one_line_and_keeps_every_chunk_before(
+        monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    """The write that does not fit fails, and so does closing the file (its buffer cannot go
+    out either): the writer still says "disk full" in one line with its exit code, no traceback,
+    and the chunks already on disk read back, ticks from 0 without a gap."""
+    from rrsea_bench import recording
+
+    monkeypatch.setattr(recording, "open", lambda p, mode: io.BufferedWriter(_FillingDisk(p, mode)),
+                        raising=False)
+    path = tmp_path / "w.mcap"
+    batches = [("rows", [_row(k) for k in range(b * 100, b * 100 + 100)]) for b in range(100)]
+    sink_args = {"metadata": {}, "attachments": {}, "config": {}, "start_ns": 0, "flush_every_s": 0.05}
+    out, code, _ = _run_writer(monkeypatch, path, *batches, ("close", None), sink_args=sink_args)
+    assert code == WRITER_DISK_FULL
+    assert out.decode() == (f"ready\nerror: disk full: {path}: No space left on device; the log holds "
+                            "every sample up to the failure\n")
+    ticks = [s for t, s, _ in _unfinished(path) if t == "/sea/state"]
+    assert ticks and ticks == list(range(len(ticks))) and len(ticks) < 10_000
+
+
+def test_a_file_size_limit_mid_run_is_one_line_from_the_writer_process(tmp_path: Path) -> None:
+    """The same through the real writer process and the kernel: RLIMIT_FSIZE makes its writes
+    fail (EFBIG) after 20 kB."""
+    import resource
+
+    def limited() -> None:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (20_000, 20_000))
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+
+    path = tmp_path / "w.mcap"
+    writer = "from rrsea_bench.recording import writer_main; writer_main()"
+    proc = subprocess.Popen([sys.executable, "-c", writer], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, preexec_fn=limited)
+    items = [(path, {"metadata": {}, "attachments": {}, "config": {}, "start_ns": 0}),
+             *(("rows", [_row(k) for k in range(b * 100, b * 100 + 100)]) for b in range(50)),
+             ("close", None)]
+    out, err = proc.communicate(b"".join(pickle.dumps(item) for item in items), timeout=60)
+    assert (proc.returncode, out, err) == (WRITER_FAILED, f"ready\nerror: {path}: cannot write (File too "
+                                                         "large)\n".encode(), b"")
+
+
+def test_a_row_of_the_wrong_length_is_refused_not_filled_from_the_last(tmp_path: Path) -> None:
+    """The sink reuses one message object: a row one field short must fail, not keep the field
+    it lacks from the row before."""
+    sink = McapSink(tmp_path / "s.mcap", metadata={}, attachments={}, config={}, start_ns=0)
+    with pytest.raises(ValueError, match="zip"):
+        sink.rows([_row(0), _row(1)[:-1]])
+    sink.abandon()
+
+
+def test_one_sample_and_one_event_in_a_chunk_both_reach_the_disk(tmp_path: Path) -> None:
+    """A chunk of one batched sample and one plain message: the chunk's message count is kept
+    as add_message keeps it (a chunk counted empty is not written)."""
+    path = tmp_path / "s.mcap"
+    sink = McapSink(path, metadata={}, attachments={}, config={}, start_ns=0, flush_every_s=30.0)
+    sink.rows([_row(0)])
+    sink.event({"kind": "phase", "t_s": 0.0, "index": 1})
+    sink.flush()
+    assert [t for t, _, _ in _unfinished(path)] == ["/sea/config", "/sea/state", "/sea/events"]
+    sink.finish()
+
+
+def test_log_times_are_exact_nanoseconds_far_into_a_run(tmp_path: Path) -> None:
+    """log_time = start + round(t·1e9) for every record, an hour in (where 1 ppb shows)."""
+    path = tmp_path / "s.mcap"
+    start_ns = 1_700_000_000_000_000_000
+    sink = McapSink(path, metadata={}, attachments={}, config={}, start_ns=start_ns)
+    sink.rows([_at(k, 3600.0 + k * 0.25) for k in range(4)])
+    sink.event({"kind": "end", "t_s": 3601.0, "reason": "completed"})
+    sink.verdict({"verdict": {"outcome": "PASS"}}, {"metrics.json": ("application/json", b"{}")})
+    sink.finish()
+    assert [(t, lt) for t, _, lt in _unfinished(path)] == [
+        ("/sea/config", start_ns), *(("/sea/state", start_ns + 3_600_000_000_000 + k * 250_000_000)
+                                     for k in range(4)), ("/sea/events", start_ns + 3_601_000_000_000)]
+    with open(path, "rb") as f:
+        (attachment,) = list(make_reader(f).iter_attachments())
+    assert attachment.log_time == start_ns + 3_600_750_000_000
+
+
+def test_a_writer_whose_run_is_gone_still_exits_with_its_code(monkeypatch: pytest.MonkeyPatch,
+                                                             tmp_path: Path) -> None:
+    """Its stdout is a pipe nobody reads any more: the error line cannot be said, the exit code is."""
+    class Gone(io.RawIOBase):
+        def write(self, data: Any) -> int:
+            raise BrokenPipeError(errno.EPIPE, "Broken pipe")
+
+    def exit_(code: int) -> None:
+        raise _Exit(code)
+
+    monkeypatch.setattr(os, "_exit", exit_)
+    with pytest.raises(_Exit) as e:
+        _writer_failed(Gone(), tmp_path / "r.mcap", OSError(errno.ENOSPC, "No space left on device"))
+    assert e.value.args == (WRITER_DISK_FULL,)
+
+
+# -- MessageAppender: the one-write path is taken exactly when the batch fits the chunk -----------
+
+def _appender(chunk_size: int) -> tuple[Writer, MessageAppender, list[int]]:
+    """A Writer on memory with one channel, its appender, and the sequences add_message got."""
+    w = Writer(io.BytesIO(), compression=CompressionType.NONE, chunk_size=chunk_size)
+    w.start(profile="", library="test")
+    channel = w.register_channel("/sea/state", "protobuf", w.register_schema("s", "protobuf", b""))
+    plain: list[int] = []
+    add_message = w.add_message
+
+    def counted(channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0) -> None:
+        plain.append(sequence)
+        add_message(channel_id, log_time, data, publish_time, sequence=sequence)
+
+    w.add_message = counted  # type: ignore[method-assign]
+    return w, MessageAppender(w, channel), plain
+
+
+def test_a_batch_that_fits_the_chunk_exactly_is_one_write_one_byte_more_is_message_by_message() -> None:
+    messages = [(k, 10**9 + k, bytes(10 + k)) for k in range(5)]
+    size = sum(31 + len(d) for _, _, d in messages)   # a Message record: 9 + 22 bytes of header
+    w, _, _ = _appender(1)
+    opened = w._Writer__chunk_builder.count  # type: ignore[attr-defined]   # schema, channel so far
+    for room, want in ((opened + size, []), (opened + size - 1, [0, 1, 2, 3, 4])):
+        w, appender, plain = _appender(room)
+        assert appender.fast
+        appender.add(messages)
+        assert plain == want, room
+        w.finish()
+
+
+def test_a_writer_laid_out_otherwise_gets_every_message_through_add_message() -> None:
+    """An mcap whose Writer has none of the private parts this reaches into: the plain path."""
+    got: list[tuple[int, int, bytes, int, int]] = []
+    other = types.SimpleNamespace(
+        add_message=lambda c, t, d, p, sequence=0: got.append((c, t, d, p, sequence)))
+    appender = MessageAppender(other, 7)  # type: ignore[arg-type]
+    assert not appender.fast
+    appender.add([(3, 100, b"a"), (4, 200, b"b")])
+    appender.add([])
+    assert got == [(7, 100, b"a", 100, 3), (7, 200, b"b", 200, 4)]
+
+
+def test_a_verdict_the_writer_cannot_write_is_its_one_line_and_the_run_stays_on_disk(tmp_path: Path) -> None:
+    """Metadata must be text: the writer fails on it after the end was on disk; finish() says
+    why in one line, and every sample and the end event still read back."""
+    path = tmp_path / "r.mcap"
+    rec = Recorder(path, metadata={}, attachments={}, config={}, drop_when_full=False)
+    for k in range(150):
+        rec.state(_row(k))
+    rec.end("completed", t_s=0.15, ticks=150)
+    with pytest.raises(DataError) as e:
+        rec.finish(metadata={"verdict": {"outcome": 1}})  # type: ignore[dict-item]
+    assert str(e.value) == (f"{path}: the recorder process failed (AttributeError: 'int' object has no "
+                            "attribute 'encode')")
+    on_disk = _unfinished(path)
+    assert [s for t, s, _ in on_disk if t == "/sea/state"] == list(range(150))
+    assert [t for t, _, _ in on_disk].count("/sea/events") == 1
+
+
+def test_close_records_the_time_and_the_data_it_is_given(tmp_path: Path) -> None:
+    rec = Recorder(tmp_path / "r.mcap", metadata={}, attachments={}, config={}, drop_when_full=False)
+    for k in range(7):
+        rec.state(_row(k))
+    rec.close("completed", t_s=0.007, ticks=7, last_command={"current_a": 0.0})
+    _, events, _ = plain_read(tmp_path / "r.mcap")
+    assert events == [{"kind": "end", "t_s": 0.007, "reason": "completed", "samples": 7, "dropped_samples": 0,
+                       "ticks": 7, "last_command": {"current_a": 0.0}}]
+
+
+def test_a_writer_dying_while_the_loop_waits_for_room_is_an_error_not_a_hang(tmp_path: Path) -> None:
+    """Simulated time waits for the writer; the writer stalls (stopped), the queue fills, then
+    it dies: the waiting hand-over notices within its 0.2 s polls and says so."""
+    rec = Recorder(tmp_path / "r.mcap", metadata={}, attachments={}, config={}, drop_when_full=False)
+    rec.wait_ready()
+    os.kill(rec.pid, signal.SIGSTOP)
+    timer = threading.Timer(0.3, os.kill, (rec.pid, signal.SIGKILL))
+    timer.start()
+    try:
+        with pytest.raises(DataError, match=r"the recorder process died \(exit code -9\)$"):
+            for k in range(10_000_000):
+                rec.state(_row(k))
+    finally:
+        timer.cancel()
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(rec.pid, signal.SIGKILL)
+    rec.abandon()

@@ -3,19 +3,32 @@ metrics.json strict JSON with units, integers and the reasons for every missing 
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import subprocess
+import sys
+import time
 from pathlib import Path
 
+import pandas as pd
 import pytest
+from google.protobuf import descriptor_pb2
+from mcap.reader import make_reader
 
 from rrsea_bench.analysis import METRICS_SCHEMA, Analysis, analyze
-from rrsea_bench.errors import ConfigError
+from rrsea_bench.errors import BackendError, ConfigError, DiskFull, RunAborted
+from rrsea_bench.hal import create_backend
+from rrsea_bench.log_schema import STATE_FIELDS
 from rrsea_bench.measurements import declared
 from rrsea_bench.params import load_params
 from rrsea_bench.protocol import builtin_protocols, load_protocol
+from rrsea_bench.recording import STATE_FIELD_NAMES, Recorder
+from rrsea_bench.recovery import recover_log
 from rrsea_bench.runlog import load_run
-from rrsea_bench.runner import RunResult, run_protocol
+from rrsea_bench.runner import RunRecord, RunResult, backend_options, run_protocol
+
+CLI = str(Path(sys.executable).with_name("rrsea-bench"))
 
 TRACKING = """
 name = "typo"
@@ -148,3 +161,173 @@ def test_the_collision_analysis_reads_its_release_time_from_the_analysis_table(t
     assert 1.0 < impact < 1.6
     log.config["protocol"]["fixture_options"] = {}   # as on a hardware log
     assert analyze(log).metrics["impact_time_s"] == impact
+
+
+# --- The log is the record: the verdict and metrics.json are the log's last records ------------
+
+def _run_recorded(tmp_path: Path, record: RunRecord) -> RunResult:
+    protocol = load_protocol(Path(__file__).parent / "data" / "tiny_quasi_static.toml")
+    return run_protocol(protocol, load_params("high"), "sim", tmp_path / "run", record=record)
+
+
+def test_the_log_ends_with_its_verdict_and_metrics_json_computed_from_its_samples(tmp_path: Path) -> None:
+    record = RunRecord(unit="SN-0042", operator="ada", station="bench-3", note="after rework")
+    result = _run_recorded(tmp_path, record)
+    log = load_run(result.mcap_path)
+    assert log.damage is None and log.complete
+    verdict = log.verdict
+    assert verdict is not None and verdict["outcome"] == result.analysis.outcome == "PASS"
+    assert (verdict["unit"], verdict["operator"], verdict["station"], verdict["note"]) == (
+        "SN-0042", "ada", "bench-3", "after rework")
+    assert log.attachments["metrics.json"] == (result.out_dir / "metrics.json").read_bytes()
+    assert log.recorded_metrics() == analyze(log).to_dict()   # the data in the log gives the verdict again
+    # Indexed like every other record (an MCAP tool finds them from the summary), and written
+    # after the last chunk of samples and the end event.
+    with open(result.mcap_path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    last_chunk = max(c.chunk_start_offset for c in summary.chunk_indexes)
+    (attached,) = [a for a in summary.attachment_indexes if a.name == "metrics.json"]
+    (meta,) = [m for m in summary.metadata_indexes if m.name == "verdict"]
+    assert attached.offset > last_chunk and meta.offset > last_chunk
+
+
+def test_a_failing_run_records_its_failures_in_the_log(tmp_path: Path) -> None:
+    path = tmp_path / "strict.toml"
+    text = (Path(__file__).parent / "data" / "tiny_quasi_static.toml").read_text()
+    path.write_text(text + "[limits]\nrms_error_pct_peak = { max = 1e-9 }\n")
+    result = run_protocol(load_protocol(path), load_params("high"), "sim", tmp_path / "run")
+    verdict = load_run(result.mcap_path).verdict
+    assert verdict is not None and verdict["outcome"] == "FAIL" == result.analysis.outcome
+    assert verdict["failures"].startswith("rms_error_pct_peak = ")
+
+
+def test_a_copy_of_the_log_alone_tells_the_outcome_unit_and_metrics(tmp_path: Path) -> None:
+    result = _run_recorded(tmp_path, RunRecord(unit="SN-7", operator="grace", station="bench-1"))
+    copy = tmp_path / "elsewhere" / "copied.mcap"
+    copy.parent.mkdir()
+    copy.write_bytes(result.mcap_path.read_bytes())
+    shown = subprocess.run([CLI, "inspect", str(copy)], capture_output=True, text=True, timeout=120)
+    assert shown.returncode == 0, shown.stderr
+    assert "metadata verdict: outcome=PASS" in shown.stdout and "unit=SN-7" in shown.stdout
+    assert "attachment metrics.json" in shown.stdout
+    again = subprocess.run([CLI, "analyze", str(copy), "--no-plots"], capture_output=True, text=True,
+                           timeout=120)
+    assert again.returncode == 0, again.stderr
+    recomputed = json.loads((copy.parent / "metrics.json").read_text())
+    assert recomputed["metrics"] == load_run(copy).recorded_metrics()["metrics"]
+
+
+def test_an_aborted_run_records_its_verdict_in_the_log(tmp_path: Path) -> None:
+    protocol = load_protocol(Path(__file__).parent / "data" / "tiny_quasi_static.toml")
+    backend = create_backend("sim", backend_options(protocol, load_params("high")))
+    real_read = backend.read
+
+    def read_then_fail() -> object:   # a device that stops answering half-way
+        state = real_read()
+        if state.t_s > 0.5:
+            raise BackendError("encoder: no answer (a test's unplugged cable)")
+        return state
+
+    backend.read = read_then_fail  # type: ignore[method-assign]
+    with pytest.raises(RunAborted, match="unplugged"):
+        run_protocol(protocol, load_params("high"), backend, tmp_path / "run",
+                     record=RunRecord(unit="SN-9"))
+    log = load_run(tmp_path / "run" / "run.mcap")
+    assert log.damage is None and log.end_reason is not None and "unplugged" in log.end_reason
+    assert log.verdict is not None and log.verdict["outcome"] == "ABORTED" and log.verdict["unit"] == "SN-9"
+    assert log.recorded_metrics() == json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert len(log.samples) > 400
+
+
+WRITER_DIES_AFTER_END = """
+import os, sys
+from pathlib import Path
+from rrsea_bench.recording import STATE_FIELD_NAMES, Recorder
+rec = Recorder(Path(sys.argv[1]), metadata={}, attachments={}, config={"c": 1}, drop_when_full=False)
+for tick in range(300):
+    rec.state(tuple([tick, tick * 1e-3] + [0] * (len(STATE_FIELD_NAMES) - 2)))
+rec.end("completed", t_s=0.299)
+print("ended", flush=True)
+os._exit(9)   # the run's process dies while its analysis runs: no verdict, no close
+"""
+
+
+def test_a_run_that_dies_after_its_end_leaves_a_finished_log_without_a_verdict(tmp_path: Path) -> None:
+    path = tmp_path / "r.mcap"
+    out = subprocess.run([sys.executable, "-c", WRITER_DIES_AFTER_END, str(path)], capture_output=True,
+                         text=True, timeout=120)
+    assert out.stdout.strip() == "ended", out.stderr
+    deadline = time.monotonic() + 60.0   # the writer process finishes the file on its own
+    while not path.read_bytes().endswith(b"\x89MCAP0\r\n") and time.monotonic() < deadline:
+        time.sleep(0.05)
+    log = load_run(path)
+    assert log.damage is None and len(log.samples) == 300
+    assert [e["reason"] for e in log.events if e["kind"] == "end"] == ["completed"]  # not a second end
+    assert log.verdict is None
+
+
+def test_the_end_is_on_disk_before_the_verdict_is_appended(tmp_path: Path) -> None:
+    """What the runner analyses: the open log, every sample and the end event in it."""
+    path = tmp_path / "r.mcap"
+    rec = Recorder(path, metadata={}, attachments={}, config={"c": 1}, drop_when_full=False)
+    for tick in range(250):
+        rec.state(tuple([tick, tick * 1e-3] + [0] * (len(STATE_FIELD_NAMES) - 2)))
+    rec.end("completed", t_s=0.249)
+    open_log = load_run(path)
+    assert len(open_log.samples) == 250 and open_log.end_reason == "completed"
+    damage = open_log.damage   # open, not cut: the file ends on a whole record
+    assert damage is not None and not damage.finished and damage.cut_at_byte is None
+    rec.finish({"verdict": {"outcome": "PASS"}}, {"metrics.json": ("application/json", b"{}\n")})
+    log = load_run(path)
+    assert log.damage is None and log.verdict == {"outcome": "PASS"}
+    assert log.attachments["metrics.json"] == b"{}\n"
+    assert log.samples.equals(open_log.samples)
+
+
+def test_samples_reset_index_after_a_filter_or_a_concat(quasi_static_run: RunResult) -> None:
+    samples = load_run(quasi_static_run.mcap_path).samples
+    flat = samples.reset_index()
+    assert list(flat["tick"]) == list(samples["tick"]) and "index" in flat
+    moving = samples[samples.phase >= 1]
+    assert moving.reset_index(drop=True).index[0] == 0 and moving.index[0] == moving["tick"].iloc[0]
+    both = pd.concat([moving, moving]).reset_index(drop=True)
+    assert len(both) == 2 * len(moving) and both.index.is_unique
+    assert samples.loc[5, "tick"] == 5   # still indexed by tick
+
+
+DOUBLE_FIELDS = [f.type == descriptor_pb2.FieldDescriptorProto.TYPE_DOUBLE for f in STATE_FIELDS]
+
+
+def test_a_verdict_the_full_disk_refuses_leaves_every_sample_and_the_end_readable(tmp_path: Path) -> None:
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    try:
+        subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(disk)], check=True,
+                       capture_output=True, timeout=10)
+    except (OSError, subprocess.CalledProcessError) as e:
+        pytest.skip(f"cannot mount a small tmpfs here ({e}); this needs a real full disk")
+    try:
+        path = disk / "r.mcap"
+        rec = Recorder(path, metadata={}, attachments={}, config={"c": 1}, drop_when_full=False)
+        for tick in range(2000):   # values that do not compress away: the samples take room
+            rec.state(tuple(tick if i == 0 else tick * 1e-3 if i == 1 else
+                            math.sin(tick * 0.37 + i) if double else 0
+                            for i, double in enumerate(DOUBLE_FIELDS)))
+        rec.end("completed", t_s=1.999)
+        # The disk fills up while the run is analysed.
+        with open(disk / "filler", "wb") as filler, contextlib.suppress(OSError):
+            while True:
+                filler.write(b"\0" * 65536)
+                filler.flush()
+        with pytest.raises(DiskFull, match="disk full: "):
+            rec.finish({"verdict": {"outcome": "PASS"}},
+                       {"metrics.json": ("application/json", bytes(range(256)) * 4096)})
+        log = load_run(path)
+        assert list(log.samples["tick"]) == list(range(2000)) and log.end_reason == "completed"
+        # The small verdict record may have fitted in the file's last page; the attachment did not.
+        assert "metrics.json" not in log.attachments and log.damage is not None   # unfinished, not lost
+        _, kept, _ = recover_log(path, tmp_path / "recovered.mcap")
+        assert kept == 2000 and load_run(tmp_path / "recovered.mcap").damage is None
+    finally:
+        subprocess.run(["umount", "-l", str(disk)], check=False, capture_output=True, timeout=10)

@@ -171,3 +171,122 @@ def decode_current_max(data: bytes) -> float:
     if len(data) < 3 or data[0] != Cmd.READ_CURRENT_MAX:
         raise ValueError(f"INNFOS Current_Max reply: got {data.hex()}")
     return from_iq(int.from_bytes(data[1:], "big", signed=True), 8)
+
+
+# -- parameters and identity (bench dump-config / restore-config / check) ----------------------
+# Command bytes and scalings from the vendor's STM32 SDK (mintasca INNFOS_CAN_SDK_STM32,
+# SCA/SCA_Protocol.h and .c): "class 2" values travel as an int16 in IQ8 (3-byte frames, the bus
+# voltage in IQ10), "class 3" as an int32 in IQ24 (5-byte frames), current and velocity values
+# normalised by Current_Max and 6000 rpm. A write is answered [command, 1] on success.
+
+READ_SERIAL = 0x02      # R5_ShakeHands: the reply carries the 4-byte serial number
+READ_VOLTAGE = 0x45     # R2_Voltage, IQ10 volts
+SAVE_PARAMETERS = 0x0D  # W4_Save: the parameters written so far survive a power cycle
+
+
+@dataclass(frozen=True)
+class Param:
+    """One drive parameter: its read and write commands and how its value travels."""
+
+    read: int
+    write: int
+    scale: str   # "iq8" (int16), "iq24" (int32), "current" / "velocity" (IQ24 normalised), "state" (1 byte)
+
+
+# Names carry the vendor's units: A, rpm, revolutions (rev), °C; gains are the drive's own.
+PARAMS: dict[str, Param] = {
+    "current_loop_p": Param(0x15, 0x0E, "iq24"),
+    "current_loop_i": Param(0x16, 0x0F, "iq24"),
+    "velocity_loop_p": Param(0x17, 0x10, "iq24"),
+    "velocity_loop_i": Param(0x18, 0x11, "iq24"),
+    "position_loop_p": Param(0x19, 0x12, "iq24"),
+    "position_loop_i": Param(0x1A, 0x13, "iq24"),
+    "velocity_loop_output_low": Param(0x36, 0x30, "iq24"),
+    "velocity_loop_output_high": Param(0x37, 0x31, "iq24"),
+    "position_loop_output_low": Param(0x38, 0x32, "iq24"),
+    "position_loop_output_high": Param(0x39, 0x33, "iq24"),
+    "current_limit_a": Param(0x59, 0x58, "current"),
+    "velocity_limit_rpm": Param(0x5B, 0x5A, "velocity"),
+    "position_limit_high_rev": Param(0x85, 0x83, "iq24"),
+    "position_limit_low_rev": Param(0x86, 0x84, "iq24"),
+    "position_limit_enabled": Param(0x8B, 0x8C, "state"),
+    "current_filter_bandwidth": Param(0x73, 0x72, "iq8"),
+    "velocity_filter_bandwidth": Param(0x77, 0x76, "iq8"),
+    "position_filter_bandwidth": Param(0x7B, 0x7A, "iq8"),
+    "inverter_protect_temperature_c": Param(0x62, 0x61, "iq8"),
+    "inverter_recover_temperature_c": Param(0x64, 0x63, "iq8"),
+    "motor_protect_temperature_c": Param(0x6C, 0x6B, "iq8"),
+    "motor_recover_temperature_c": Param(0x6E, 0x6D, "iq8"),
+}
+
+
+def _raw_from_value(param: Param, value: float, current_max_a: float) -> int:
+    if not math.isfinite(value):
+        raise ValueError(f"INNFOS parameter value {value} is not finite")
+    if param.scale == "current":
+        return to_iq(value / current_max_a, 24)
+    if param.scale == "velocity":
+        return to_iq(value / FULL_SCALE_RPM, 24)
+    if param.scale == "iq8":
+        return to_iq(value, 8, 16)
+    if param.scale == "state":
+        return 1 if value else 0
+    return to_iq(value, 24)
+
+
+def _value_from_raw(param: Param, raw: int, current_max_a: float) -> float:
+    if param.scale == "current":
+        return from_iq(raw, 24) * current_max_a
+    if param.scale == "velocity":
+        return from_iq(raw, 24) * FULL_SCALE_RPM
+    if param.scale == "iq8":
+        return from_iq(raw, 8)
+    if param.scale == "state":
+        return float(raw)
+    return from_iq(raw, 24)
+
+
+def _payload(param: Param, raw: int) -> bytes:
+    if param.scale == "state":
+        return bytes([raw & 0xFF])
+    size = 2 if param.scale == "iq8" else 4
+    return raw.to_bytes(size, "big", signed=True)
+
+
+def encode_param_write(param: Param, value: float, current_max_a: float) -> bytes:
+    """The write frame, as SCA_Write_1/2/3 build it. A non-finite value raises ValueError."""
+    return bytes([param.write]) + _payload(param, _raw_from_value(param, value, current_max_a))
+
+
+def encode_param_reply(param: Param, value: float, current_max_a: float) -> bytes:
+    """What a drive (or its twin) answers to the parameter's read command."""
+    return bytes([param.read]) + _payload(param, _raw_from_value(param, value, current_max_a))
+
+
+def decode_param_value(param: Param, data: bytes, current_max_a: float) -> float:
+    """The value of a read reply (or of a write frame's payload), in the parameter's unit."""
+    size = {"state": 1, "iq8": 2}.get(param.scale, 4)
+    if len(data) != 1 + size or data[0] not in (param.read, param.write):
+        raise ValueError(f"INNFOS parameter reply: expected {1 + size} bytes starting "
+                         f"0x{param.read:02X}, got {data.hex()}")
+    raw = data[1] if param.scale == "state" else int.from_bytes(data[1:], "big", signed=True)
+    return _value_from_raw(param, raw, current_max_a)
+
+
+def quantum(param: Param, current_max_a: float) -> float:
+    """The smallest step the parameter's encoding carries: what a read-back may differ by."""
+    return abs(_value_from_raw(param, 1, current_max_a)) if param.scale != "state" else 0.0
+
+
+def decode_serial(data: bytes) -> str:
+    """The serial number of the 0x02 reply (5 bytes), as hex."""
+    if len(data) != 5 or data[0] != READ_SERIAL:
+        raise ValueError(f"INNFOS serial reply: expected 5 bytes starting 0x02, got {data.hex()}")
+    return data[1:].hex().upper()
+
+
+def decode_voltage(data: bytes) -> float:
+    """The bus voltage reply (0x45): an int16 in IQ10 volts."""
+    if len(data) != 3 or data[0] != READ_VOLTAGE:
+        raise ValueError(f"INNFOS voltage reply: expected 3 bytes starting 0x45, got {data.hex()}")
+    return from_iq(int.from_bytes(data[1:], "big", signed=True), 10)

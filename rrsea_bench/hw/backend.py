@@ -2,7 +2,8 @@
 
 Each tick: requests to the encoders, then every answer collected until the bench's reply
 wait runs out (the drive was asked right after the last command, so its answer is usually
-in); a device not heard from within its timeout is a watchdog fault.
+in; with `encoders.ask_ahead` so were the encoders); a device not heard from within its
+timeout is a watchdog fault.
 configure runs the start-up checks with the drive off; deactivate ramps the current to zero
 (at once after a fault), then the drive is disabled and powered off.
 """
@@ -13,6 +14,7 @@ import contextlib
 import dataclasses
 import math
 import time
+from collections.abc import Callable
 from typing import Any
 
 from rrsea_bench.errors import BackendError
@@ -21,6 +23,7 @@ from rrsea_bench.hw.bench import Bench, load_bench
 from rrsea_bench.hw.encoders import AksimEncoder
 from rrsea_bench.hw.motors import DRIVERS, MotorDriver
 from rrsea_bench.hw.netft import NetFtSensor
+from rrsea_bench.hw.realtime import apply as apply_realtime
 from rrsea_bench.model import SpringModel
 from rrsea_bench.safety import FollowingWatchdog, SafetyLimits
 
@@ -51,12 +54,18 @@ class HardwareBackend(Backend):
         self.outer = AksimEncoder("outer", b.encoders.outer, wait_s)
         self.sensor = NetFtSensor(b.torque_sensor) if b.torque_sensor is not None else None
         self.reply_wait_s = wait_s
+        self.ask_ahead = b.encoders.ask_ahead
         self._stop_failed = False
+        self._undo_realtime: Callable[[], None] | None = None
 
     # -- lifecycle -------------------------------------------------------------------------
 
     def _on_configure(self) -> None:
         try:
+            # The calling thread is the loop's: scheduled as the bench asks before any device is
+            # touched, so that a system that refuses stops the run with the drive never enabled.
+            if self.bench.realtime.requested:
+                self._undo_realtime = apply_realtime(self.bench.realtime, f"{self.bench.source}: realtime")
             self.motor.open()
             self.inner.open()
             self.outer.open()
@@ -76,17 +85,21 @@ class HardwareBackend(Backend):
         self.inner.wait_for_reading(timeout)
         self.outer.wait_for_reading(timeout)
         self.motor.wait_for_state(timeout)
+        if self.ask_ahead:  # the first tick's readings
+            self.inner.request()
+            self.outer.request()
 
     def _read(self) -> State:
         motor, inner, outer, sensor = self.motor, self.inner, self.outer, self.sensor
         now = time.perf_counter()
         motor.request()  # unless the one sent after the last command is still out
-        inner.request()
-        outer.request()
+        if not self.ask_ahead:
+            inner.request()
+            outer.request()
         deadline = now + self.reply_wait_s
         motor.collect(deadline)
-        inner.collect()
-        outer.collect()
+        inner.collect(deadline)
+        outer.collect(deadline)
         if sensor is not None:
             sensor.poll()
         state = State(
@@ -108,6 +121,9 @@ class HardwareBackend(Backend):
     def _write(self, command: Command) -> None:
         self.motor.command(command)
         self.motor.request()  # the answer travels while the loop sleeps
+        if self.ask_ahead:
+            self.inner.request()
+            self.outer.request()
 
     def _safe_stop(self) -> None:
         """Ramp the current to zero over the bench's ramp time (at once after a fault); the
@@ -142,6 +158,9 @@ class HardwareBackend(Backend):
                 # left to tell the run.
                 with contextlib.suppress(Exception):
                     close()
+        if self._undo_realtime is not None:
+            self._undo_realtime()
+            self._undo_realtime = None
 
     # -- checks -----------------------------------------------------------------------------
 

@@ -13,6 +13,7 @@ from typing import Any
 
 from rrsea_bench.config import field, from_table, read_toml, to_toml
 from rrsea_bench.devices.mit import MitLimits
+from rrsea_bench.hw.realtime import RealtimeBench
 from rrsea_bench.metrics import TimingLimits
 
 
@@ -67,6 +68,9 @@ class EncoderBench:
 class EncodersBench:
     inner: EncoderBench
     outer: EncoderBench
+    ask_ahead: bool = field(False, doc="ask for the next reading right after the command, as for the drive: "
+                                       "no wait in the tick, angles sampled up to a tick earlier; for "
+                                       "links with a slow round trip (USB serial adapters, a pty)")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -110,6 +114,7 @@ class Bench:
     torque_sensor: TorqueSensorBench | None = None
     limits: LimitsBench
     timing: TimingLimits = field(TimingLimits(), doc="how well the loop must keep time to PASS")
+    realtime: RealtimeBench = field(RealtimeBench(), doc="how the loop's thread is scheduled")
     source: str = ""
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import os
+import select
 import time
 
 import serial
@@ -55,15 +56,25 @@ class AksimEncoder:
         except (serial.SerialException, OSError) as e:
             raise BackendError(f"{self.label}: write failed: {e}") from None
 
-    def collect(self) -> bool:
-        """Read this tick's reply (pyserial waits up to reply_wait); True if it was valid."""
+    def collect(self, deadline_s: float | None = None) -> bool:
+        """Read the reply to the last request, waiting until deadline_s (perf_counter; default
+        reply_wait from now); True if it was valid. The tick's devices share one deadline, so
+        late replies cost the tick that wait once, not once per device."""
         assert self.port is not None
+        if deadline_s is None:
+            deadline_s = time.perf_counter() + self.reply_wait_s
+        fd = self.port.fileno()
+        data = b""
         try:
-            data = self.port.read(aksim2.REPLY_BYTES)
-        except (serial.SerialException, OSError) as e:
+            while len(data) < aksim2.REPLY_BYTES:
+                left = deadline_s - time.perf_counter()
+                if not select.select([fd], [], [], max(0.0, left))[0]:
+                    break
+                data += os.read(fd, aksim2.REPLY_BYTES - len(data))
+        except OSError as e:
             raise BackendError(f"{self.label}: read failed: {e}") from None
-        if not data:
-            self.problem = "no reply"
+        if len(data) < aksim2.REPLY_BYTES:  # the rest, if it comes, is dropped at the next request
+            self.problem = "no reply" if not data else f"reply cut short at the deadline ({data.hex()})"
             return False
         try:
             reading = aksim2.decode_reply(data)

@@ -264,6 +264,82 @@ class InnfosDriver(MotorDriver):
         return True
 
 
+    # -- bench tools: identity, parameters, stop (not used by the loop) -------------------
+
+    def query(self, frame: bytes, reply_command: int, timeout_s: float, reply_bytes: int = 0) -> bytes:
+        """Send `frame`, return the first reply starting with `reply_command` (of `reply_bytes`
+        bytes, if given); other frames are taken in as usual. Unanswered: one line naming it."""
+        give_up = time.perf_counter() + timeout_s
+        self.send(frame)
+        while (left := give_up - time.perf_counter()) > 0.0:
+            msg = self._recv(left)
+            if msg is None:
+                break
+            data = bytes(msg.data)
+            if data and data[0] == reply_command and (not reply_bytes or len(data) == reply_bytes):
+                return data
+            self._handle(data)
+        raise BackendError(f"{self.label}: no answer to 0x{frame[0]:02X} within {timeout_s:g} s")
+
+    def read_identity(self, timeout_s: float) -> dict[str, object]:
+        """Serial number, Current_Max, bus voltage, power state, mode and error word (after start)."""
+        serial = innfos.decode_serial(self.query(bytes([innfos.READ_SERIAL]), innfos.READ_SERIAL,
+                                                 timeout_s, 5))
+        voltage = innfos.decode_voltage(self.query(bytes([innfos.READ_VOLTAGE]), innfos.READ_VOLTAGE,
+                                                   timeout_s, 3))
+        return {"model": "INNFOS SCA", "serial": serial, "current_max_a": self.current_max_a,
+                "bus_voltage_v": voltage, "powered": self.read_power(timeout_s),
+                "mode": innfos.Mode(self.query(innfos.read(innfos.Cmd.READ_MODE), innfos.Cmd.READ_MODE,
+                                               timeout_s, 2)[1]).name.lower(),
+                "error_word": self.error, "errors": innfos.describe_error(self.error),
+                "firmware": "not readable over CAN (the vendor SDK has no such command)"}
+
+    def read_power(self, timeout_s: float) -> bool:
+        """Whether the drive is powered on (enabled), as it says itself."""
+        return bool(self.query(innfos.read(innfos.Cmd.READ_POWER), innfos.Cmd.READ_POWER, timeout_s, 2)[1])
+
+    def read_parameters(self, timeout_s: float) -> dict[str, float]:
+        """Every parameter of innfos.PARAMS, in its vendor unit (Current_Max read by start)."""
+        out = {}
+        for name, param in innfos.PARAMS.items():
+            size = {"state": 2, "iq8": 3}.get(param.scale, 5)
+            reply = self.query(bytes([param.read]), param.read, timeout_s, size)
+            out[name] = innfos.decode_param_value(param, reply, self.current_max_a)
+        return out
+
+    def write_parameter(self, name: str, value: float, timeout_s: float) -> None:
+        """Write one parameter; the drive's refusal is one line naming it."""
+        param = innfos.PARAMS[name]
+        frame = innfos.encode_param_write(param, value, self.current_max_a)
+        if self.query(frame, param.write, timeout_s, 2)[1] != 1:
+            raise BackendError(f"{self.label}: the drive refused {name} = {value:g}")
+
+    def save_parameters(self, timeout_s: float) -> None:
+        """Make the parameters written survive a power cycle (the SDK's W4_Save)."""
+        if self.query(bytes([innfos.SAVE_PARAMETERS]), innfos.SAVE_PARAMETERS, timeout_s, 2)[1] != 1:
+            raise BackendError(f"{self.label}: the drive refused to save its parameters")
+
+    def force_off(self, timeout_s: float) -> str:
+        """Zero current, then power off, whatever state a program left the drive in; what it was.
+        Current_Max (which scales the zero-current frame) and the error word are read first."""
+        C = innfos.Cmd
+        self.current_max_a = innfos.decode_current_max(self.query(innfos.read(C.READ_CURRENT_MAX),
+                                                                  C.READ_CURRENT_MAX, timeout_s, 3))
+        error = self.query(innfos.read(C.READ_ERROR), C.READ_ERROR, timeout_s, 3)
+        self.error = int(innfos.decode_error(error))
+        was_powered = self.read_power(timeout_s)
+        if was_powered:
+            self.query(innfos.set_mode(innfos.Mode.CURRENT), innfos.Cmd.SET_MODE, timeout_s, 2)
+            self.send(innfos.set_current(0.0, self.current_max_a))
+        if not self.query(innfos.set_power(False), innfos.Cmd.SET_POWER, timeout_s, 2)[1]:
+            raise BackendError(f"{self.label}: power off refused by the drive")
+        self.powered = False
+        self.mode = DriveMode.OFF
+        if self.read_power(timeout_s):
+            raise BackendError(f"{self.label}: still powered after power off")
+        return "was powered on" if was_powered else "was already off"
+
+
 class MitDriver(MotorDriver):
     """MIT protocol: every frame is answered with the drive's state, so a command is its own
     state request. Replies come on the master id (bgkatz/motorcontrol's CAN_MASTER, 0 unless
@@ -358,6 +434,28 @@ class MitDriver(MotorDriver):
         self.current_a = reply.torque_nm / self.k_m
         self.error = reply.error or 0
         return True
+
+
+    # -- bench tools (not used by the loop) -----------------------------------------------
+
+    def read_identity(self, timeout_s: float) -> dict[str, object]:
+        """What the MIT protocol tells of a drive: where and how it replies, its error code."""
+        s = self.settings.mit
+        return {"model": "MIT protocol drive", "reply_id": s.master_id, "reply_dlc": s.reply_dlc,
+                "error_code": self.error if s.reply_dlc == 8 else None,
+                "firmware": "not readable over CAN (the MIT protocol has no such frame)"}
+
+    def force_off(self, timeout_s: float) -> str:
+        """A zero-torque frame, then exit motor mode, each answered: the drive is off either way
+        (outside motor mode the firmware answers a command frame without acting on it)."""
+        self.mode = DriveMode.OFF
+        self.request()
+        if not self.collect(time.perf_counter() + timeout_s):
+            raise BackendError(f"{self.label}: no answer to a zero-torque frame within {timeout_s:g} s")
+        self._send_frame(mit.EXIT_MOTOR_MODE)
+        if not self.collect(time.perf_counter() + timeout_s):
+            raise BackendError(f"{self.label}: no answer to exit motor mode within {timeout_s:g} s")
+        return "zero torque sent, motor mode exited"
 
 
 DRIVERS: dict[str, type[MotorDriver]] = {"innfos": InnfosDriver, "mit": MitDriver}

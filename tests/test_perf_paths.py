@@ -1,0 +1,156 @@
+"""The fast paths of issue 16 write and read exactly what the plain paths do."""
+
+from __future__ import annotations
+
+import io
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer
+
+from rrsea_bench.hal import DriveMode
+from rrsea_bench.params import load_params
+from rrsea_bench.recording import STATE_FIELD_NAMES, STATE_TOPIC, McapSink, MessageAppender, SeaState
+from rrsea_bench.runlog import _decode_layout, load_run
+from sim_backend.fixtures import make_fixture
+from sim_backend.plant import Plant
+
+STATE = STATE_TOPIC
+
+
+def _rows(n: int, start: int = 0) -> list[tuple[object, ...]]:
+    """Rows with the awkward values: zeros, -0.0, NaN, inf, negative ints, large ticks."""
+    out = []
+    for k in range(start, start + n):
+        x = math.sin(k * 0.37)
+        out.append((k, k * 1e-3, k % 3 - 1, k % 4, x, math.nan if k % 5 else x, -0.0 if k % 7 == 0 else x,
+                    math.inf if k == 3 else x * 2, 0.0, x, -x, 3 * x, x * x, -2 * x, x, k % 4,
+                    x if k % 2 else 0.0, 0.0 if k % 2 else x, k % 32, 1e-7 * k, 0.0))
+    return out
+
+
+def _encode(row: tuple[object, ...]) -> bytes:
+    return SeaState(**dict(zip(STATE_FIELD_NAMES, row, strict=True))).SerializeToString()
+
+
+def _write(fast: bool, chunk_size: int = 1024 * 1024) -> bytes:
+    out = io.BytesIO()
+    w = Writer(out, compression=CompressionType.ZSTD, chunk_size=chunk_size)
+    w.start(profile="", library="test")
+    channel = w.register_channel("/sea/state", "protobuf", w.register_schema("s", "protobuf", b""))
+    other = w.register_channel("/other", "json", w.register_schema("j", "jsonschema", b"{}"))
+    appender = MessageAppender(w, channel)
+    assert appender.fast  # the installed mcap is laid out as this module expects
+    for batch in range(6):
+        rows = _rows(37, start=batch * 37)
+        messages = [(int(r[0]), 10**9 + round(float(r[1]) * 1e9), _encode(r)) for r in rows]  # type: ignore[arg-type]
+        if fast:
+            appender.add(messages)
+        else:
+            for sequence, log_time, data in messages:
+                w.add_message(channel, log_time, data, log_time, sequence=sequence)
+        w.add_message(other, 10**9 + batch, b"{}", 10**9 + batch)  # out of time order on purpose
+        if batch % 2:
+            w.flush()
+    w.finish()
+    return out.getvalue()
+
+
+@pytest.mark.parametrize("chunk_size", [1024 * 1024, 3000])
+def test_batched_messages_make_the_same_file_byte_for_byte(chunk_size: int) -> None:
+    """A small chunk size makes batches overflow the chunk: those take add_message's path."""
+    assert _write(fast=True, chunk_size=chunk_size) == _write(fast=False, chunk_size=chunk_size)
+
+
+def test_the_sink_writes_every_row_readable_by_the_plain_mcap_reader(tmp_path: Path) -> None:
+    path = tmp_path / "run.mcap"
+    sink = McapSink(path, metadata={}, attachments={}, config={}, start_ns=10**9, flush_every_s=0.01)
+    rows = _rows(250)
+    sink.rows(rows[:120])
+    sink.rows(rows[100:])  # a batch handed over twice in part: the repeated ticks are skipped
+    sink.finish()
+    with path.open("rb") as f:
+        got = [(m.sequence, m.log_time, m.data) for _, _, m in make_reader(f).iter_messages(topics=[STATE])]
+    assert [g[0] for g in got] == list(range(250))
+    assert [g[2] for g in got] == [_encode(r) for r in rows]
+    assert [g[1] for g in got] == [10**9 + round(float(r[1]) * 1e9) for r in rows]  # type: ignore[arg-type]
+
+
+def test_a_log_reads_back_as_each_message_decodes_alone(tmp_path: Path) -> None:
+    """The column-wise decoder against protobuf's own, message by message, on awkward values."""
+    path = tmp_path / "run.mcap"
+    sink = McapSink(path, metadata={}, attachments={}, config={"protocol": {}}, start_ns=0,
+                    flush_every_s=0.05)
+    rows = _rows(400)
+    for i in range(0, len(rows), 100):
+        sink.rows(rows[i:i + 100])
+    sink.finish()
+    samples = load_run(path).samples
+    with path.open("rb") as f:
+        decoded = [SeaState.FromString(m.data) for _, _, m in make_reader(f).iter_messages(topics=[STATE])]
+    for name in STATE_FIELD_NAMES:
+        expected = np.array([getattr(d, name) for d in decoded])
+        got = samples[name].to_numpy()
+        assert got.dtype == expected.dtype, name
+        # Bit for bit: NaN where NaN, -0.0 where -0.0.
+        assert got.tobytes() == expected.tobytes(), name
+    assert list(samples.index) == list(range(400))
+
+
+def test_messages_laid_out_otherwise_are_decoded_one_by_one() -> None:
+    """A field twice (the last wins), a field out of order, an unknown field: not the layout the
+    fast decoder reads, so it declines and protobuf decodes them."""
+    plain = _encode(_rows(1, start=5)[0])
+    twice = plain + SeaState(t_s=9.5).SerializeToString()
+    reordered = SeaState(t_s=2.0).SerializeToString() + SeaState(tick=7).SerializeToString()
+    unknown = plain + b"\xf8\x07\x01"   # field 127, varint 1
+    for odd in (twice, reordered, unknown):
+        assert _decode_layout(SeaState.DESCRIPTOR, [plain, odd]) is None
+    columns = _decode_layout(SeaState.DESCRIPTOR, [plain, plain])
+    assert columns is not None and list(columns["tick"]) == [5, 5]
+    assert _decode_layout(SeaState.DESCRIPTOR, [b"", plain])["tick"].tolist() == [0, 5]  # type: ignore[index]
+
+
+@pytest.mark.parametrize("config", ["high", "low"])
+@pytest.mark.parametrize("fixture", ["locked", "handle"])
+def test_the_plant_run_in_one_go_is_the_plant_stepped_and_its_spring_the_model(config: str,
+                                                                               fixture: str) -> None:
+    """Plant.run(n) against n calls of step, through every drive mode and a moving output; the
+    spring torque it keeps is SpringModel.torque_at's, to the last bit, plus the hysteresis."""
+    params = load_params(config)
+    options = {"motion_amplitude_deg": 10.0, "motion_frequency_hz": 2.0} if fixture == "handle" else {}
+
+    def plant() -> Plant:
+        return Plant(params, make_fixture(fixture, dict(options), params.sim.fixtures))
+
+    stepped, run = plant(), plant()
+    dt = 1.0 / params.controller.loop_rate_hz / params.sim.substeps
+    commands = [(DriveMode.CURRENT, 3.0, 0.0, 0.0), (DriveMode.CURRENT, -50.0, 0.0, 0.0),
+                (DriveMode.POSITION, 0.0, 0.0, 0.4), (DriveMode.VELOCITY, 0.0, -2.0, 0.0),
+                (DriveMode.OFF, 0.0, 0.0, 0.0), (DriveMode.POSITION, 0.0, 0.0, -0.3)]
+    for i in range(60):
+        mode, current, velocity, position = commands[i % len(commands)]
+        steps = 1 + i % 7
+        for _ in range(steps):
+            stepped.step(dt, mode, current, velocity, position)
+        run.run(steps, dt, mode, current, velocity, position)
+        a, b = vars(stepped), vars(run)
+        assert {k: v for k, v in a.items() if isinstance(v, float)} == \
+            {k: v for k, v in b.items() if isinstance(v, float)}
+        beta = run.theta - run.fixture.q_rad
+        assert run.spring_torque_nm == run.spring.torque_at(beta) + run.tau_h
+    assert run.t_s > 0.0 and abs(run.theta) > 1e-4  # it went somewhere
+    assert (run.fixture.q_rad != 0.0) == (fixture == "handle")
+
+
+def test_short_negative_ints_and_large_ticks_read_as_protobuf_reads_them() -> None:
+    """An int32 -1 in 5 bytes (another encoder's way), as protobuf truncates it; a tick past 2⁶³
+    is not the layout decoder's (numpy has no room for it): protobuf decodes it."""
+    five_byte_minus_one = b"\x18\xff\xff\xff\xff\x0f"   # phase (field 3) = -1 in 32 bits
+    assert SeaState.FromString(five_byte_minus_one).phase == -1
+    columns = _decode_layout(SeaState.DESCRIPTOR, [five_byte_minus_one])
+    assert columns is not None and columns["phase"].tolist() == [-1]
+    assert _decode_layout(SeaState.DESCRIPTOR, [SeaState(tick=2**63 + 5).SerializeToString()]) is None
