@@ -478,6 +478,8 @@ def test_dump_and_restore_config_round_trip_through_the_drive(tmp_path: Path) ->
     (("[parameters]", "[parameters]\nbrake_gain = 3.0"), "unknown key 'parameters.brake_gain'"),
     (('serial = "1A2B3C4D"', 'serial = "00000001"'), "read from drive serial 00000001"),
     (("current_max_a = 33.0", "current_max_a = 40.0"), "Current_Max 40.0 A"),
+    (("motor_protect_temperature_c = ", "motor_protect_temperature_c = 200.0 #"),
+     "'parameters.motor_protect_temperature_c' = 200 is beyond what the drive's encoding carries"),
 ])
 def test_restore_config_refuses_a_file_for_another_drive_or_with_unknown_keys(
         tmp_path: Path, edit: tuple[str, str], message: str) -> None:

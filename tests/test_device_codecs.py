@@ -764,3 +764,18 @@ def test_aksim2_error_and_warning_together_clear_both_bits() -> None:
     assert int.from_bytes(frame[1:4], "big") & 0b11 == 0b00
     reading = aksim2.decode_reply(frame)
     assert reading.error and reading.warning
+
+
+@pytest.mark.parametrize("name", sorted(innfos.PARAMS))
+def test_a_parameters_value_range_is_what_its_frame_carries_unsaturated(name: str) -> None:
+    """restore-config refuses what lies beyond: a saturated frame would write another value."""
+    param = innfos.PARAMS[name]
+    lo, hi = innfos.value_range(param, SDK_CURRENT_MAX_A)
+    assert lo < hi
+    for end in (lo, hi):
+        frame = innfos.encode_param_write(param, end, SDK_CURRENT_MAX_A)
+        assert innfos.decode_param_value(param, frame, SDK_CURRENT_MAX_A) == pytest.approx(end, rel=1e-9)
+    if param.scale != "state":
+        step = innfos.quantum(param, SDK_CURRENT_MAX_A)
+        beyond = innfos.encode_param_write(param, hi + 4 * step, SDK_CURRENT_MAX_A)
+        assert innfos.decode_param_value(param, beyond, SDK_CURRENT_MAX_A) == pytest.approx(hi, rel=1e-9)

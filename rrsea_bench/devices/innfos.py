@@ -273,6 +273,15 @@ def decode_param_value(param: Param, data: bytes, current_max_a: float) -> float
     return _value_from_raw(param, raw, current_max_a)
 
 
+def value_range(param: Param, current_max_a: float) -> tuple[float, float]:
+    """The values the parameter's encoding carries; beyond them a frame would saturate."""
+    if param.scale == "state":
+        return 0.0, 1.0
+    top = (1 << (15 if param.scale == "iq8" else 31)) - 1
+    ends = (_value_from_raw(param, -top - 1, current_max_a), _value_from_raw(param, top, current_max_a))
+    return min(ends), max(ends)
+
+
 def quantum(param: Param, current_max_a: float) -> float:
     """The smallest step the parameter's encoding carries: what a read-back may differ by."""
     return abs(_value_from_raw(param, 1, current_max_a)) if param.scale != "state" else 0.0

@@ -625,6 +625,11 @@ def restore_config(bench_path: Path, params: ActuatorParams, file: Path, *, save
             raise ConfigError(f"{file}: Current_Max {drive['current_max_a']} A, this drive's is "
                               f"{motor.current_max_a:g} A: its current values would mean other currents")
         now = motor.read_parameters(timeout)
+        for name, value in wanted.items():  # every value checked before anything is written
+            lo, hi = innfos.value_range(innfos.PARAMS[name], motor.current_max_a)
+            if not lo <= float(value) <= hi:
+                raise ConfigError(f"{file}: 'parameters.{name}' = {value:g} is beyond what the drive's "
+                                  f"encoding carries ({lo:g} to {hi:g}); nothing was written")
         for name, value in wanted.items():
             param = innfos.PARAMS[name]
             tol = innfos.quantum(param, motor.current_max_a)
