@@ -351,8 +351,9 @@ def test_jog_never_enables_a_drive_that_failed_its_check_or_a_request_out_of_bou
 # -- zero -----------------------------------------------------------------------------------
 
 
-def test_zero_writes_the_offsets_keeping_comments_and_the_old_values(tmp_path: Path) -> None:
-    with Twin(PARAMS) as twin:
+@pytest.mark.parametrize("motor", ["innfos", "mit"])
+def test_zero_writes_the_offsets_keeping_comments_and_the_old_values(tmp_path: Path, motor: str) -> None:
+    with Twin(PARAMS, motor=motor) as twin:
         bench = tmp_path / "bench.toml"
         twin.write_bench(bench, **{"encoders.inner.offset_deg": 1.5, "encoders.outer.offset_deg": -0.7,
                                    "motor.angle_offset_rad": 0.25})
@@ -400,9 +401,10 @@ def test_zero_refuses_when_the_actuator_moves_and_writes_nothing(tmp_path: Path)
 # -- monitor --------------------------------------------------------------------------------
 
 
-def test_monitor_records_the_bench_with_the_drive_disabled(tmp_path: Path) -> None:
+@pytest.mark.parametrize("motor", ["innfos", "mit"])
+def test_monitor_records_the_bench_with_the_drive_disabled(tmp_path: Path, motor: str) -> None:
     moving = {"motion_amplitude_deg": 5.0, "motion_frequency_hz": 2.0, "fade_in_s": 0.01}
-    with Twin(PARAMS, fixture="handle", fixture_options=moving) as twin:
+    with Twin(PARAMS, motor=motor, fixture="handle", fixture_options=moving) as twin:
         bench = tmp_path / "bench.toml"
         twin.write_bench(bench)
         mcap = tmp_path / "monitor.mcap"
