@@ -111,21 +111,6 @@ def _fail(message: str, code: int = EXIT_USAGE) -> typer.Exit:
     return typer.Exit(code)
 
 
-def _print_json(payload: object) -> None:
-    """Strict JSON on stdout (a non-finite number is null): for scripts and other tools."""
-    typer.echo(json.dumps(_finite(payload), indent=2, ensure_ascii=False, allow_nan=False))
-
-
-def _finite(value: object) -> object:
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_finite(v) for v in value]
-    return value
-
-
 def _warn(message: str) -> None:
     err_console.print(f"[yellow]warning:[/] {escape(message)}", highlight=False, soft_wrap=True)
 
@@ -490,7 +475,7 @@ def analyze(log: Annotated[Path, typer.Argument(help="a run.mcap file")],
         except OSError as e:
             _warn(f"plots not written in {out_dir} ({e.strerror or e})")
     if as_json:
-        _print_json(analysis.to_dict())
+        cli_runs.print_json(analysis.to_dict())
     else:
         _print_metrics(analysis.to_dict())
         written = escape(str(out_dir / "metrics.json"))
@@ -528,7 +513,7 @@ def inspect(log: Annotated[Path, typer.Argument(help="a run.mcap file")],
         _warn(warning)
     end = run_log.event("end")
     if as_json:
-        _print_json({
+        cli_runs.print_json({
             "path": str(log), "messages": summary.messages, "chunks": summary.chunks,
             "duration_s": summary.duration_s,
             "channels": [{"topic": t, "encoding": e, "schema": sch, "messages": n}

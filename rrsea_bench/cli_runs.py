@@ -50,8 +50,19 @@ def _open(given: str | None, create: bool = False) -> Catalog:
     return Catalog(given, create=create)
 
 
-def _print_json(payload: Any) -> None:
-    typer.echo(json.dumps(payload, indent=2, ensure_ascii=False))
+def print_json(payload: object) -> None:
+    """Strict JSON on stdout (a non-finite number is null): for scripts and other tools."""
+    typer.echo(json.dumps(_finite(payload), indent=2, ensure_ascii=False, allow_nan=False))
+
+
+def _finite(value: object) -> object:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite(v) for v in value]
+    return value
 
 
 @app.command("import")
@@ -68,7 +79,7 @@ def import_(
     except BenchError as e:
         raise _fail(str(e)) from None
     if as_json:
-        _print_json({"catalog": name, "runs": report.runs, "calibrations": report.calibrations,
+        print_json({"catalog": name, "runs": report.runs, "calibrations": report.calibrations,
                      "skipped": report.skipped, "pruned": report.pruned})
         return
     for line in report.skipped:
@@ -107,7 +118,7 @@ def list_(
     except BenchError as e:
         raise _fail(str(e)) from None
     if as_json:
-        _print_json([e.to_dict() for e in found])
+        print_json([e.to_dict() for e in found])
         return
     table = Table("id", "started (UTC)", "protocol", "unit", "operator", "station", "outcome", "note",
                   title=f"{len(found)} runs in {name}")
@@ -135,7 +146,7 @@ def show(
     except BenchError as e:
         raise _fail(str(e)) from None
     if as_json:
-        _print_json(entry.to_dict())
+        print_json(entry.to_dict())
         return
     about = Table.grid(padding=(0, 2))
     for key, value in entry.to_dict().items():
@@ -169,7 +180,7 @@ def compare(
     except BenchError as e:
         raise _fail(str(e)) from None
     if as_json:
-        _print_json([e.to_dict() for e in entries])
+        print_json([e.to_dict() for e in entries])
         return
     names = list(dict.fromkeys(name for e in entries for name in e.metrics))
     table = Table("metric", "unit", *(f"#{e.id} {e.protocol or ''}\n{e.unit_serial or '—'}" for e in entries),
@@ -207,7 +218,7 @@ def trend(
     except BenchError as e:
         raise _fail(str(e)) from None
     if as_json:
-        _print_json([{"id": e.id, "started_utc": e.to_dict()["started_utc"], "unit_serial": e.unit_serial,
+        print_json([{"id": e.id, "started_utc": e.to_dict()["started_utc"], "unit_serial": e.unit_serial,
                       "value": m.value, "unit": m.unit, "passed": m.passed} for e, m in points])
         return
     serials = sorted({e.unit_serial or "(no unit)" for e, _ in points})

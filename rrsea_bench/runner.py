@@ -156,7 +156,7 @@ def _run(protocol: Protocol, params: ActuatorParams, backend: Backend, folder: R
                 raise
             finally:
                 stop.hold()
-                _close_log(recorder, reason, loop, backend)
+                close_log(recorder, reason, loop, backend)
         except BenchError as e:
             _write_aborted(out_dir, reason, recorder, record, folder.started)
             if not folder.started or isinstance(e, RunAborted):
@@ -211,15 +211,18 @@ class AnalysisError(RunAborted):
     """The run completed, but its analysis cannot run on the log (kept, with the reason)."""
 
 
-def _close_log(recorder: Recorder, reason: str, loop: ControlLoop | None, backend: Backend) -> None:
-    """End the log with the end event, every sample on disk (the verdict comes after). A
-    recorder that already failed (a full disk) has left its chunks on disk: that failure is
-    what the run reports, unless another came first."""
+def close_log(recorder: Recorder, reason: str, loop: ControlLoop | None, backend: Backend,
+              finish: bool = False) -> None:
+    """End the log with the end event, every sample on disk (the verdict comes after, or with
+    `finish` the file is finished at once). A recorder that already failed (a full disk) has
+    left its chunks on disk: that failure is what the run reports, unless another came first."""
     last = backend.last_command
     try:
         recorder.end(reason, t_s=loop.t_s if loop else 0.0, ticks=loop.tick if loop else 0,
                      skipped_ticks=loop.skipped if loop else 0,
                      last_command=dataclasses.asdict(last) if last else None)
+        if finish:
+            recorder.finish()
     except DataError:
         recorder.abandon()
         if reason == "completed":

@@ -20,7 +20,7 @@ from rrsea_bench.hw.tools import bench_recorder, open_bench, record_bench
 from rrsea_bench.loop import ControlLoop
 from rrsea_bench.params import ActuatorParams
 from rrsea_bench.protocol import Signal
-from rrsea_bench.runner import StopSignals
+from rrsea_bench.runner import StopSignals, close_log
 
 MAX_JOG_DEG = 30.0           # a jog is a short move; a longer one is a protocol
 MAX_JOG_S = 30.0
@@ -131,15 +131,7 @@ def jog(bench_path: Path, params: ActuatorParams, request: JogRequest, mcap: Pat
                 raise
             finally:
                 stop_signals.hold()
-                last = backend.last_command
-                try:
-                    recorder.close(reason, t_s=loop.t_s if loop else 0.0, ticks=loop.tick if loop else 0,
-                                   skipped_ticks=loop.skipped if loop else 0,
-                                   last_command=dataclasses.asdict(last) if last else None)
-                except BenchError:
-                    recorder.abandon()
-                    if reason == "completed":
-                        raise
+                close_log(recorder, reason, loop, backend, finish=True)
         except BenchError as e:
             if not enabled or isinstance(e, RunAborted):
                 raise
