@@ -20,6 +20,7 @@ import hashlib
 import io
 import json
 import math
+import time
 import tomllib
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
@@ -449,6 +450,21 @@ def record_run(run_dir: str | Path, catalog: str | Path | None = None, **overrid
     return None
 
 
+def _wal(dbapi: Any, cur: Any) -> None:
+    """WAL mode, waiting as a writer would: switching a new file to WAL needs it alone for a
+    moment, and SQLite answers "database is locked" at once, not after the busy timeout, while
+    another connection holds it (several runs opening a new catalogue together)."""
+    give_up = time.monotonic() + 60.0
+    while True:
+        try:
+            cur.execute("PRAGMA journal_mode = WAL")
+            return
+        except dbapi.OperationalError as e:
+            if "locked" not in str(e) or time.monotonic() > give_up:
+                raise
+            time.sleep(0.01)
+
+
 def _sqlite_engine(url: sa.URL, create: bool) -> Engine:
     path = Path(url.database or "")
     if not create and not path.is_file():
@@ -465,7 +481,7 @@ def _sqlite_engine(url: sa.URL, create: bool) -> Engine:
         dbapi.isolation_level = None
         cur = dbapi.cursor()
         cur.execute("PRAGMA busy_timeout = 60000")   # writers wait for each other, up to a minute
-        cur.execute("PRAGMA journal_mode = WAL")     # readers never block the writer, nor it them
+        _wal(dbapi, cur)                             # readers never block the writer, nor it them
         cur.execute("PRAGMA foreign_keys = ON")
         cur.close()
 
