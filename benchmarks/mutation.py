@@ -54,7 +54,8 @@ TARGETS: dict[str, Target] = {
     # The signal tests send SIGINT to the test process, which under mutmut is the tool's own; the
     # killed-run test starts the `rrsea-bench` script, which imports the work tree, not the mutant.
     "recording": Target(("rrsea_bench/recording.py",),
-                        ("tests/test_recording.py", "tests/test_oracles.py", "tests/test_perf_paths.py", "-k",
+                        ("tests/test_recording.py", "tests/test_oracles.py", "tests/test_perf_paths.py",
+                         "tests/test_run_processes.py", "-k",
                          "not deflection and not limit and not signal and not sigterm and not killed_run")),
     "devices": Target(("rrsea_bench/devices/*",), ("tests/test_device_codecs.py",)),
 }
@@ -93,15 +94,37 @@ def nest_data_packages(tree: Path) -> None:
         shutil.copytree(tree / name, tree / "rrsea_bench" / name, dirs_exist_ok=True)
 
 
+# A mutant that makes a test wait forever (a timeout turned into None, a poll that never ends) is
+# otherwise stopped only by mutmut's own limit, 15x the estimated time of all the function's tests:
+# minutes per mutant for the Recorder. No unmutated test takes a tenth of HANG_S, even at nice 15.
+HANG_S = 60
+HANG_GUARD = f'''"""Mutation runs: a test still running after {HANG_S} s is a hang; exit at once (killed)."""
+import faulthandler
+import sys
+
+import pytest
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    faulthandler.dump_traceback_later({HANG_S}, exit=True, file=sys.__stderr__)  # (sys.stderr: captured)
+    try:
+        yield
+    finally:
+        faulthandler.cancel_dump_traceback_later()
+'''
+
+
 def write_config(tree: Path, target: Target) -> None:
     """mutmut reads [tool.mutmut] from pyproject.toml first, else [mutmut] from setup.cfg."""
     tests = [t for t in target.tests if t.startswith("-") or not t.startswith("tests/")
              or (tree / t).exists()]  # a test file a commit does not have yet is left out
+    (tree / "mutmut_hang_guard.py").write_text(HANG_GUARD)   # copied beside the mutants, importable
     lines = ["[mutmut]", "source_paths = rrsea_bench", "only_mutate =",
              *(f"    {m}" for m in target.mutate),
-             "also_copy =", "    sim_backend",
+             "also_copy =", "    sim_backend", "    mutmut_hang_guard.py",
              "pytest_add_cli_args_test_selection =", *(f"    {t}" for t in tests),
-             "pytest_add_cli_args =", "    -p", "    no:cacheprovider", ""]
+             "pytest_add_cli_args =", "    -p", "    no:cacheprovider", "    -p", "    mutmut_hang_guard", ""]
     (tree / "setup.cfg").write_text("\n".join(lines))
 
 
@@ -109,8 +132,10 @@ def mutmut(tree: Path, *args: str, timeout_s: float | None = None) -> tuple[str,
     """Run mutmut in `tree` (its own process group, so a timeout stops all its forks): (output, finished)."""
     exe = Path(sys.executable).with_name("mutmut")
     with tempfile.TemporaryFile("w+") as out:
+        # Nice 15, not 15 more: started under `nice -n 15` it would otherwise run at 19, behind
+        # every nice-10 job of a shared machine (a run this stop crawled at a mutant a minute).
         proc = subprocess.Popen([str(exe), *args], cwd=tree, stdout=out, stderr=subprocess.STDOUT,
-                                start_new_session=True, preexec_fn=lambda: os.nice(15))
+                                start_new_session=True, preexec_fn=lambda: os.nice(max(0, 15 - os.nice(0))))
         try:
             proc.wait(timeout=timeout_s)
             finished = True

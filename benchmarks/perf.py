@@ -3,6 +3,7 @@ start-up and log read-back, each a median of --repeat runs, with ratios to an an
 the same round (the machine is shared: an absolute figure moves, a ratio moves less).
 
     python benchmarks/perf.py [--repeat 5] [--protocol quasi_static]
+    python benchmarks/perf.py --suite     # `run all` once: its runs, and the time outside them
 
 The anchor is a plain single-process Python loop written here from the paper's equations:
 cascade PI at the controller rate, the plant (eq. 9-10, semi-implicit Euler) at `substeps` times
@@ -122,7 +123,7 @@ def anchor_constants(protocol: str) -> dict[str, object]:
             "r1": spring.inner_radius_m, "r2": spring.outer_radius_m, "l0": spring.rest_length_m,
             "ks": spring.stiffness_n_per_m, "offsets": list(spring.offsets_rad),
             "inertia": d.reflected_inertia_kg_m2, "torque_per_amp": d.plate_torque_per_amp,
-            "damping": d.belt_ratio**2 * d.motor_damping_nms_per_rad + p.sim.viscous_friction_nms_per_rad,
+            "damping": d.belt_ratio**2 * d.motor_damping_nms_per_rad + p.friction.viscous_nms_per_rad,
             "current_limit": d.current_limit_a, "n": d.belt_ratio,
             "kpt": c.kpt, "kit": c.kit, "kpv": c.kpv, "kiv": c.kiv, "filter_hz": c.velocity_filter_hz,
             "amplitude_nm": 10.0, "period_s": 10.0}
@@ -146,14 +147,17 @@ def timed(cmd: list[str], expect: int = 0) -> tuple[float, float, str]:
     return took, cpu, done.stdout
 
 
-def our_loop(protocol: str, tmp: Path) -> tuple[float, float]:
-    """(simulated s, loop wall s) of a run in this process: the loop with its MCAP finished."""
+def our_loop(protocol: str, tmp: Path) -> tuple[float, float, float]:
+    """(simulated s, loop wall s, post-loop wall s) of a run in this process: the loop with its
+    MCAP finished, then the rest of run_protocol (recorder start, log read back, verdict appended,
+    metrics.json, plots; modules already imported after the first round)."""
     from rrsea_bench.params import load_params
     from rrsea_bench.protocol import load_protocol
     from rrsea_bench.runner import run_protocol
 
+    t0 = time.perf_counter()
     result = run_protocol(load_protocol(protocol), load_params("high"), "sim", tmp / "loop", seed=0)
-    return result.sim_s, result.wall_s
+    return result.sim_s, result.wall_s, time.perf_counter() - t0 - result.wall_s
 
 
 def one_minute_log(path: Path) -> None:
@@ -187,14 +191,35 @@ def read_back(path: Path) -> tuple[float, float]:
     return took, cpu
 
 
+def suite_phases() -> None:
+    """`run all` in this process (as the command runs it): the runs, in parallel, against the
+    time outside them (imports, then the summary: its figures and files)."""
+    t0 = time.perf_counter()
+    from rrsea_bench.suite import run_all
+
+    imported = time.perf_counter() - t0
+    with tempfile.TemporaryDirectory() as tmp:
+        suite = run_all(Path(tmp) / "all")
+    total = time.perf_counter() - t0
+    runs, outside = suite.phases_s["runs"], total - suite.phases_s["runs"]
+    print(f"run all: {suite.sim_s:.0f} s simulated, {total:.2f} s wall")
+    print(f"  {'runs s':<42} {runs:8.2f}")
+    print(f"  {'outside the runs s':<42} {outside:8.2f}  (imports {imported:.2f}, "
+          f"summary {suite.phases_s['summary']:.2f})")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=5)
     parser.add_argument("--protocol", default="quasi_static")
     parser.add_argument("--anchor", nargs=2, metavar=("OUT", "CONSTANTS"), help=argparse.SUPPRESS)
+    parser.add_argument("--suite", action="store_true", help="time `run all` once, in this process")
     args = parser.parse_args()
     if args.anchor:
         print(anchor_loop(Path(args.anchor[0]), json.loads(args.anchor[1])))
+        return
+    if args.suite:
+        suite_phases()
         return
 
     constants = json.dumps(anchor_constants(args.protocol))
@@ -215,9 +240,10 @@ def main() -> None:
             note("anchor process CPU s", anchor_cpu_s)
             note("anchor loop s", float(out))
             note("python -c pass s", timed([sys.executable, "-c", "pass"])[0])
-            sim_s, loop_s = our_loop(args.protocol, tmp / f"r{i}")
+            sim_s, loop_s, post_s = our_loop(args.protocol, tmp / f"r{i}")
             note("simulated s", sim_s)
             note("our loop s", loop_s)
+            note("our run outside the loop s (warm)", post_s)
             command_s, command_cpu_s, _ = timed([CLI, "run", args.protocol, "--backend", "sim", "-q",
                                                  "--out", str(tmp / f"c{i}"), "--catalog", "none"])
             note("our command s", command_s)

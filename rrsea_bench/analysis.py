@@ -66,8 +66,10 @@ class ChirpLevel:
         return frequency_response(self.command, self.torque_nm, self.fs_hz, self.period)
 
 
-def trusted_responses(log: RunLog, params: ActuatorParams
-                      ) -> list[tuple[str, NDArray[np.float64], NDArray[np.complex128]]]:
+Response = tuple[str, NDArray[np.float64], NDArray[np.complex128]]  # level name, f (Hz), H1
+
+
+def trusted_responses(log: RunLog, params: ActuatorParams) -> list[Response]:
     """Per bias level: (name, f, H1) on the excited, coherent frequencies only."""
     exc = _excitation(log)
     out = []
@@ -101,7 +103,14 @@ def chirp_levels(log: RunLog, params: ActuatorParams) -> list[ChirpLevel]:
 
 
 def _frequency_response(log: RunLog, params: ActuatorParams) -> dict[str, float]:
+    return _chirp(log, params)[0]
+
+
+def _chirp(log: RunLog, params: ActuatorParams) -> tuple[dict[str, float], list[Response]]:
+    """The metrics and, for the figures, the trusted responses (trusted_responses'), each level's
+    response computed once."""
     metrics: dict[str, float] = {}
+    responses: list[Response] = []
     exc = _excitation(log)
     model = SpringModel.from_params(params.spring)
     for level in chirp_levels(log, params):
@@ -111,7 +120,9 @@ def _frequency_response(log: RunLog, params: ActuatorParams) -> dict[str, float]
             metrics[f"{key}_{name}" if key != "bandwidth_hz" else f"bandwidth_{name}_hz"] = value
         stiffness = float(model.stiffness_nm_per_rad(level.deflection_rad))
         metrics[f"stiffness_{name}_nm_per_deg"] = stiffness * DEG
-    return metrics
+        keep = trusted(f, h, coh, exc["exact_f0_hz"], exc["exact_f1_hz"])
+        responses.append((name, f[keep], h[keep]))
+    return metrics, responses
 
 
 def _tracking(log: RunLog, params: ActuatorParams) -> dict[str, float]:
@@ -215,6 +226,13 @@ class Analysis:
     end_reason: str | None = None
     timing: dict[str, float] = field(default_factory=dict)  # real-time runs: how the loop kept time
     excitation: dict[str, Any] = field(default_factory=dict)  # as recorded: names the levels
+    # A chirp's trusted responses, as trusted_responses gives them: computed with the metrics, so
+    # that its figures (the run's, the suite's, the dashboard's) do not compute them again.
+    responses: list[Response] | None = None
+
+    def responses_of(self, log: RunLog) -> list[Response]:
+        """The trusted responses of this analysis' run (computed from `log` if not kept)."""
+        return self.responses if self.responses is not None else trusted_responses(log, params_from_log(log))
 
     @property
     def outcome(self) -> str:
@@ -269,7 +287,11 @@ def analyze(log: RunLog) -> Analysis:
     if name not in ANALYSES:
         raise DataError(f"{log.path}: no analysis named {name!r} (known: {', '.join(ANALYSES)})")
     params = params_from_log(log)
-    metrics = ANALYSES[name](log, params)
+    responses = None
+    if name == "frequency_response":
+        metrics, responses = _chirp(log, params)
+    else:
+        metrics = ANALYSES[name](log, params)
     excitation = log.config.get("excitation", {})
     undeclared = set(metrics) - set(declared(name, excitation))
     if undeclared:  # OpenHTF's rule: a measurement nobody declared is a bug, not a result
@@ -291,7 +313,8 @@ def analyze(log: RunLog) -> Analysis:
         value = judged.get(metric, math.nan)
         checks[metric] = {"value": value, "min": limit.min, "max": limit.max,
                           "pass": limit.passes(value)}
-    return Analysis(protocol.get("name", "?"), name, metrics, checks, log.end_reason, timing, excitation)
+    return Analysis(protocol.get("name", "?"), name, metrics, checks, log.end_reason, timing, excitation,
+                    responses)
 
 
 def run_timing(log: RunLog, params: ActuatorParams) -> dict[str, float]:

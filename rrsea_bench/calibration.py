@@ -26,7 +26,7 @@ from rrsea_bench.config import to_toml
 from rrsea_bench.errors import DataError
 from rrsea_bench.metrics import DEG, rms, trusted
 from rrsea_bench.model import SpringModel
-from rrsea_bench.params import ActuatorParams, SpringParams, file_table, same_unit
+from rrsea_bench.params import ActuatorParams, DriveParams, SpringParams, file_table, same_unit
 from rrsea_bench.runfolder import OutputError, write_atomic
 from rrsea_bench.runlog import RunLog
 
@@ -44,7 +44,6 @@ MIN_SAMPLES = 200
 MIN_RANGE_DEG = 2.0
 BIN_DEG = 0.25
 TRANSITION_DEG = 0.6     # after a reversal the hysteresis is still changing sides: left out
-MAX_CONDITION = 1e9
 
 
 @dataclass
@@ -133,78 +132,128 @@ def fit(data: CalibrationData, nominal: SpringParams,
     The residual scale behind the intervals is at least the torque sensor's resolution:
     averaging a quantised sensor in bins buys no accuracy below one count.
     """
-    beta_bins, tau_bins, dir_bins = _bins(data)
-    names = list(PARAMETERS)
-    p0 = np.array([_nominal_value(nominal, n) for n in names])
-    scale = np.array([PARAMETERS[n][1] for n in names])
-    tolerance = np.array([PARAMETERS[n][2] for n in names])
-    result = FitResult(values={}, ci95={}, nominal=dict(zip(names, p0.tolist(), strict=True)),
-                       samples=int(data.deflection_rad.size), bins=int(beta_bins.size))
+    problem = _SpringFit(data, nominal, sensor_resolution_nm)
+    names = problem.names
+    result = FitResult(values={}, ci95={}, nominal=dict(zip(names, problem.p0.tolist(), strict=True)),
+                       samples=int(data.deflection_rad.size), bins=int(problem.beta.size))
+    free = np.ones(len(names), dtype=bool)
+    estimate = problem.estimate(free)
+    # Hold the least identifiable parameter, one at a time, until every free one is identified.
+    while estimate.ratio.max() > 1.0 and free.sum() > 1:
+        worst, reason = problem.least_identified(estimate, free)
+        result.held[names[worst]] = reason
+        result.warnings.append(f"{names[worst]}: {reason}")
+        free[worst] = False
+        estimate = problem.estimate(free)
+    _report_intervals(result, problem, estimate, free)
+    _report_residuals(result, problem, estimate, data)
+    return result
 
-    def predict(p: NDArray[np.float64], beta: NDArray[np.float64],
+
+@dataclass
+class _Estimate:
+    """One pass of the spring fit with some parameters held, and its statistics (free ones)."""
+
+    fitted: NDArray[np.float64]      # every parameter; a held one at its nominal value
+    inliers: NDArray[np.bool_]       # the bins the robust pass kept
+    jac: NDArray[np.float64]         # d torque / d normalised free parameter, on the inliers
+    cov: NDArray[np.float64]         # of the normalised free parameters
+    sd: NDArray[np.float64]
+    half: NDArray[np.float64]        # 95 % half-widths, in the parameters' units
+    ratio: NDArray[np.float64]       # half / tolerance: above 1, the data cannot identify it
+
+
+class _SpringFit:
+    """The binned data, the calibration model and each parameter's scale and tolerance."""
+
+    def __init__(self, data: CalibrationData, nominal: SpringParams, sensor_resolution_nm: float) -> None:
+        self.source = data.source
+        self.beta, self.tau, self.direction = _bins(data)
+        self.nominal = nominal
+        self.names = list(PARAMETERS)
+        self.p0 = np.array([_nominal_value(nominal, n) for n in self.names])
+        self.scale = np.array([PARAMETERS[n][1] for n in self.names])
+        self.tolerance = np.array([PARAMETERS[n][2] for n in self.names])
+        self.resolution_nm = sensor_resolution_nm
+
+    def predict(self, p: NDArray[np.float64], beta: NDArray[np.float64],
                 d: NDArray[np.float64]) -> NDArray[np.float64]:
-        return _torque(nominal, dict(zip(names, p, strict=True)), beta, d)
+        return _torque(self.nominal, dict(zip(self.names, p, strict=True)), beta, d)
 
-    def solve(free: NDArray[np.bool_], mask: NDArray[np.bool_], start: NDArray[np.float64],
+    def predict_bins(self, p: NDArray[np.float64], mask: NDArray[np.bool_]) -> NDArray[np.float64]:
+        return self.predict(p, self.beta[mask], self.direction[mask])
+
+    def solve(self, free: NDArray[np.bool_], mask: NDArray[np.bool_], start: NDArray[np.float64],
               loss: str) -> NDArray[np.float64]:
+        """`start` with its free parameters fitted to the bins in `mask`."""
+        scale = self.scale
+
         def residual(x: NDArray[np.float64]) -> NDArray[np.float64]:
             p = start.copy()
             p[free] = start[free] + x * scale[free]
-            return predict(p, beta_bins[mask], dir_bins[mask]) - tau_bins[mask]
+            return self.predict_bins(p, mask) - self.tau[mask]
         sol = optimize.least_squares(residual, np.zeros(free.sum()), loss=loss, f_scale=0.05)
         p = start.copy()
         p[free] = start[free] + sol.x * scale[free]
         return p
 
-    free = np.ones(len(names), dtype=bool)
-    while True:
-        robust = solve(free, np.ones(beta_bins.size, dtype=bool), p0, "soft_l1")
-        residuals = predict(robust, beta_bins, dir_bins) - tau_bins
+    def estimate(self, free: NDArray[np.bool_]) -> _Estimate:
+        """Robust fit, outliers out, a plain refit on the inliers, and its 95 % intervals."""
+        robust = self.solve(free, np.ones(self.beta.size, dtype=bool), self.p0, "soft_l1")
+        residuals = self.predict(robust, self.beta, self.direction) - self.tau
         mad = 1.4826 * np.median(np.abs(residuals - np.median(residuals)))
         inliers = np.abs(residuals) <= max(3.0 * mad, 1e-6)
-        fitted = solve(free, inliers, robust, "linear")
-        jac = _jacobian(lambda p, m=inliers: predict(p, beta_bins[m], dir_bins[m]), fitted, scale, free)
+        fitted = self.solve(free, inliers, robust, "linear")
+        jac = _jacobian(lambda p: self.predict_bins(p, inliers), fitted, self.scale, free)
         n, k = int(inliers.sum()), int(free.sum())
         if n <= k + 2:
-            raise DataError(f"{data.source}: only {n} usable deflection bins for {k} parameters")
-        error = predict(fitted, beta_bins[inliers], dir_bins[inliers]) - tau_bins[inliers]
+            raise DataError(f"{self.source}: only {n} usable deflection bins for {k} parameters")
+        error = self.predict_bins(fitted, inliers) - self.tau[inliers]
         rss = float(np.sum(error**2))
         # Neighbouring bins share model error: count them as n·(1-ρ)/(1+ρ) independent ones.
-        inflation = _autocorrelation_inflation(error, beta_bins[inliers], dir_bins[inliers])
-        scale2 = max(rss / (n - k), sensor_resolution_nm**2)
-        cov = inflation * scale2 * np.linalg.pinv(jac.T @ jac)
+        inflation = _autocorrelation_inflation(error, self.beta[inliers], self.direction[inliers])
+        scale2 = max(rss / (n - k), self.resolution_nm**2)
+        cov = np.asarray(inflation * scale2 * np.linalg.pinv(jac.T @ jac), dtype=np.float64)
         sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
-        half = stats.t.ppf(0.975, n - k) * sd * scale[free]
+        half = stats.t.ppf(0.975, n - k) * sd * self.scale[free]
+        tolerance = self.tolerance[free]
         singular = np.linalg.matrix_rank(jac) < k
-        ratio = np.where(sd > 0, half / tolerance[free], np.inf) if singular else half / tolerance[free]
-        if ratio.max() <= 1.0 or k <= 1:
-            break
-        worst_local = int(np.argmax(ratio))
-        worst = int(np.flatnonzero(free)[worst_local])
+        ratio = np.where(sd > 0, half / tolerance, np.inf) if singular else half / tolerance
+        return _Estimate(fitted, inliers, jac, cov, sd, half, ratio)
+
+    def least_identified(self, e: _Estimate, free: NDArray[np.bool_]) -> tuple[int, str]:
+        """The free parameter with the widest interval for its tolerance, and why it is held."""
+        free_index = np.flatnonzero(free)
+        worst = int(np.argmax(e.ratio))
         with np.errstate(invalid="ignore", divide="ignore"):
-            corr = cov / np.outer(sd, sd)
-        row = np.abs(np.nan_to_num(corr[worst_local]))
-        row[worst_local] = 0.0
-        partner = (f" (collinear with {names[int(np.flatnonzero(free)[int(np.argmax(row))])]})"
+            corr = e.cov / np.outer(e.sd, e.sd)
+        row = np.abs(np.nan_to_num(corr[worst]))
+        row[worst] = 0.0
+        partner = (f" (collinear with {self.names[int(free_index[int(np.argmax(row))])]})"
                    if row.max() > 0.9 else "")
-        reason = (f"±{half[worst_local]:.3g} at 95 %: not identifiable from this data{partner}; "
+        reason = (f"±{e.half[worst]:.3g} at 95 %: not identifiable from this data{partner}; "
                   "held at its nominal value")
-        result.held[names[worst]] = reason
-        result.warnings.append(f"{names[worst]}: {reason}")
-        free[worst] = False
+        return int(free_index[worst]), reason
+
+
+def _report_intervals(result: FitResult, problem: _SpringFit, e: _Estimate, free: NDArray[np.bool_]) -> None:
+    """The fitted values, their intervals (widened by what holding the others assumed), the
+    condition number and the correlations, into `result`."""
+    names, scale, tolerance = problem.names, problem.scale, problem.tolerance
     free_names = [nm for nm, f in zip(names, free, strict=True) if f]
-    corr = cov / np.outer(sd, sd)
-    result.values = dict(zip(names, fitted.tolist(), strict=True))
+    corr = e.cov / np.outer(e.sd, e.sd)
+    result.values = dict(zip(names, e.fitted.tolist(), strict=True))
+    half = e.half
     if not free.all():
         # A held parameter is only known to its tolerance, and a collinear partner absorbs its
         # error: widen the free intervals by the held tolerances propagated through the fit.
-        held_jac = _jacobian(lambda p, m=inliers: predict(p, beta_bins[m], dir_bins[m]), fitted, scale, ~free)
-        shift = -np.linalg.pinv(jac.T @ jac) @ jac.T @ held_jac   # d free / d held, normalised
+        held_jac = _jacobian(lambda p: problem.predict_bins(p, e.inliers), e.fitted, scale, ~free)
+        shift = -np.linalg.pinv(e.jac.T @ e.jac) @ e.jac.T @ held_jac   # d free / d held, normalised
         spread = shift @ np.diag((tolerance[~free] / scale[~free]) ** 2) @ shift.T
         half = np.hypot(half, np.sqrt(np.maximum(np.diag(spread), 0.0)) * scale[free])
     result.ci95 = {nm: float(half[free_names.index(nm)]) if nm in free_names else PARAMETERS[nm][2]
                    for nm in names}   # held: nominal ± its tolerance, what the fit assumed
-    _, sv, _ = np.linalg.svd(jac, full_matrices=False)
+    _, sv, _ = np.linalg.svd(e.jac, full_matrices=False)
     result.condition_number = float(sv[0] / sv[-1]) if sv[-1] > 0 else math.inf
     result.correlation = {a: {b: float(corr[i, j]) for j, b in enumerate(free_names)}
                           for i, a in enumerate(free_names)}
@@ -213,13 +262,16 @@ def fit(data: CalibrationData, nominal: SpringParams,
             if abs(corr[i, j]) > 0.95:
                 result.warnings.append(f"{a} and {b} are strongly correlated ({corr[i, j]:+.2f}): "
                                        "the data pins their combination better than each alone")
-    result.inlier_bins = int(inliers.sum())
+
+
+def _report_residuals(result: FitResult, problem: _SpringFit, e: _Estimate, data: CalibrationData) -> None:
+    """How well the nominal and the fitted model explain every sample, into `result`."""
+    result.inlier_bins = int(e.inliers.sum())
     d_all = directions(data.deflection_rad).astype(float)
-    nominal_torque = SpringModel.from_params(nominal).torque_nm(data.deflection_rad)
+    nominal_torque = SpringModel.from_params(problem.nominal).torque_nm(data.deflection_rad)
     result.rms_before_nm = rms(nominal_torque - data.torque_nm)
-    result.rms_after_nm = rms(predict(fitted, data.deflection_rad, d_all) - data.torque_nm)
+    result.rms_after_nm = rms(problem.predict(e.fitted, data.deflection_rad, d_all) - data.torque_nm)
     result.peak_nm = float(np.max(np.abs(data.torque_nm)))
-    return result
 
 
 def _torque(nominal: SpringParams, values: dict[str, float], beta: NDArray[np.float64],
@@ -347,18 +399,16 @@ def fit_plot_path(out: Path) -> Path:
 
 
 def plot_fit(result: FitResult, nominal: SpringParams, data: CalibrationData, path: Path) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    """The fit's torque-deflection curves over the data, and the residuals before and after."""
+    from matplotlib.figure import Figure  # its own canvas: no process-wide backend switch
 
     beta, tau = data.deflection_rad, data.torque_nm
     d = directions(beta).astype(float)
     fitted = _torque(nominal, result.values, beta, d)
     nominal_tau = SpringModel.from_params(nominal).torque_nm(beta)
     step = max(1, beta.size // 5000)
-    fig, (ax, ax_r) = plt.subplots(2, 1, figsize=(7.5, 7), sharex=True,
-                                   gridspec_kw={"height_ratios": [3, 1.5]})
+    fig = Figure(figsize=(7.5, 7))
+    ax, ax_r = fig.subplots(2, 1, sharex=True, gridspec_kw={"height_ratios": [3, 1.5]})
     order = np.argsort(beta)
     ax.plot(beta[::step] / DEG, tau[::step], ".", ms=2, alpha=0.4, label="torque sensor")
     ax.plot(beta[order] / DEG, nominal_tau[order], "k--", lw=1.2, label="nominal model")
@@ -383,9 +433,7 @@ def plot_fit(result: FitResult, nominal: SpringParams, data: CalibrationData, pa
     try:
         fig.savefig(path, dpi=120)
     except OSError as e:
-        plt.close(fig)
         raise OutputError(path, e, "-o") from None
-    plt.close(fig)
     return path
 
 
@@ -430,7 +478,7 @@ def fit_dynamics(log: RunLog, params: ActuatorParams) -> DynamicsFit:
                         "open-loop current chirp (mode = current, analysis = frequency_response)")
     exc = log.config["excitation"]
     model = SpringModel.from_params(params.spring)
-    d, sim = params.drive, params.sim
+    d, friction = params.drive, params.friction
     levels, skipped = [], []
     for level in chirp_levels(log, params):
         # A linear model holds only where K_eq barely changes over the level's quasi-static
@@ -451,9 +499,9 @@ def fit_dynamics(log: RunLog, params: ActuatorParams) -> DynamicsFit:
                         f"({', '.join(skipped)}); use a smaller chirp amplitude or a higher bias")
     nominal = {"inertia_kg_m2": d.reflected_inertia_kg_m2,
                "viscous_nms_per_rad": d.belt_ratio**2 * d.motor_damping_nms_per_rad
-               + sim.viscous_friction_nms_per_rad,
-               "coulomb_nm": sim.coulomb_friction_nm, "torque_constant_nm_per_a": d.torque_constant_nm_per_a,
-               "delay_s": sim.loop_delay_samples / params.controller.loop_rate_hz}
+               + friction.viscous_nms_per_rad,
+               "coulomb_nm": friction.coulomb_nm, "torque_constant_nm_per_a": d.torque_constant_nm_per_a,
+               "delay_s": d.loop_delay_ticks / params.controller.loop_rate_hz}
     scale = np.array([1e-4, 0.01, 0.05, 0.05, 1e-3])
     p0 = np.array([nominal[k] for k in DYNAMICS])
 
@@ -478,16 +526,21 @@ def fit_dynamics(log: RunLog, params: ActuatorParams) -> DynamicsFit:
 
 
 def dynamics_params(result: DynamicsFit, base: ActuatorParams, source: str, name: str) -> dict[str, Any]:
-    """A full parameter file with the fitted drive dynamics in place."""
+    """A full parameter file with the fitted drive dynamics in place: inertia, torque constant
+    and delay in [drive] (the delay in whole ticks, as the loop runs), friction in [friction]."""
     v, d = result.values, base.drive
+    ticks = round(v["delay_s"] * base.controller.loop_rate_hz)
+    lo, hi = next(f.metadata["range"] for f in dataclasses.fields(DriveParams)
+                  if f.name == "loop_delay_ticks")
     drive = dataclasses.replace(
         d, torque_constant_nm_per_a=v["torque_constant_nm_per_a"],
-        motor_inertia_kg_m2=max(0.0, (v["inertia_kg_m2"] - d.structure_inertia_kg_m2) / d.belt_ratio**2))
-    sim = dataclasses.replace(
-        base.sim, coulomb_friction_nm=v["coulomb_nm"],
-        viscous_friction_nms_per_rad=max(0.0, v["viscous_nms_per_rad"]
-                                         - d.belt_ratio**2 * d.motor_damping_nms_per_rad))
-    table = file_table(dataclasses.replace(base, drive=drive, sim=sim), name,
+        motor_inertia_kg_m2=max(0.0, (v["inertia_kg_m2"] - d.structure_inertia_kg_m2) / d.belt_ratio**2),
+        loop_delay_ticks=int(min(max(ticks, lo), hi)))
+    friction = dataclasses.replace(
+        base.friction, coulomb_nm=v["coulomb_nm"],
+        viscous_nms_per_rad=max(0.0, v["viscous_nms_per_rad"]
+                                - d.belt_ratio**2 * d.motor_damping_nms_per_rad))
+    table = file_table(dataclasses.replace(base, drive=drive, friction=friction), name,
                        f"drive dynamics fitted from {source}")
     table["calibration"] = {**base.calibration, "dynamics": {
         "source": source, "fitted_utc": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),

@@ -25,7 +25,7 @@ import tomllib
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import sqlalchemy as sa
 from sqlalchemy import event
@@ -34,6 +34,9 @@ from sqlalchemy.engine import Connection, Engine
 
 from rrsea_bench.errors import BenchError, ConfigError, DataError
 from rrsea_bench.measurements import declared
+
+if TYPE_CHECKING:
+    from rrsea_bench.runlog import RunLog
 
 SCHEMA_VERSION = "1"
 DEFAULT_CATALOG = Path("runs") / "catalog.sqlite"
@@ -212,11 +215,12 @@ class Catalog:
     # -- writing ---------------------------------------------------------------------------------
 
     def index_run(self, run_dir: str | Path, *, unit: str | None = None, operator: str | None = None,
-                  station: str | None = None, note: str | None = None) -> int:
+                  station: str | None = None, note: str | None = None, log: RunLog | None = None) -> int:
         """Index one run (a folder holding run.mcap, or the log itself) and return its id.
         Re-indexing the same log (same path, same start) replaces its entry and keeps its id;
-        the overrides fill what the log's "record" metadata lacks."""
-        entry, found = read_run(run_dir)
+        the overrides fill what the log's "record" metadata lacks. `log`: that log, already
+        read (the runner's), so that it is not read again."""
+        entry, found = read_run(run_dir, log)
         given = {"unit_serial": unit, "operator": operator, "station": station, "note": note}
         entry.update({k: v for k, v in given.items() if v is not None})
         calibration = found.pop("calibration", None)
@@ -438,13 +442,14 @@ class Catalog:
             raise DataError(f"{self.name}: {reason}") from None
 
 
-def record_run(run_dir: str | Path, catalog: str | Path | None = None, **overrides: str | None) -> str | None:
-    """Index a run just made (for the runner and `run all`): None when indexed, else one line
-    to warn with. A catalogue that cannot be written never fails a run: the log holds it all,
-    and `runs import` indexes it later."""
+def record_run(run_dir: str | Path, catalog: str | Path | None = None, *, log: RunLog | None = None,
+               **overrides: str | None) -> str | None:
+    """Index a run just made (for the runner and `run all`; `log` is its log as the runner read
+    it back): None when indexed, else one line to warn with. A catalogue that cannot be written
+    never fails a run: the log holds it all, and `runs import` indexes it later."""
     try:
         with Catalog(catalog) as cat:
-            cat.index_run(run_dir, **overrides)
+            cat.index_run(run_dir, log=log, **overrides)
     except BenchError as e:
         return f"not in the catalogue: {e} (`rrsea-bench runs import` adds it later)"
     return None
@@ -501,17 +506,18 @@ def _insert_for(conn: Connection) -> Any:
 
 # -- reading a run folder --------------------------------------------------------------------------
 
-def read_run(run_dir: str | Path) -> tuple[dict[str, Any], dict[str, Any]]:
+def read_run(run_dir: str | Path, log: RunLog | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
     """A run's catalogue entry (runs columns) and what goes with it ({"metrics": [Metric],
-    "calibration": calibrations columns or None}), from its log and, where the log holds no
-    verdict, the metrics.json beside it."""
-    from rrsea_bench.runlog import read_log  # here: runlog is heavy, and only indexing needs it
-
+    "calibration": calibrations columns or None}), from its log (read here unless given) and,
+    where the log holds no verdict, the metrics.json beside it."""
     given = Path(run_dir)
     log_path = given / "run.mcap" if given.is_dir() else given
     if given.is_dir() and not log_path.is_file():
         raise DataError(f"{given}: no run.mcap in this folder")
-    log, summary = read_log(log_path, recover=True)
+    if log is None:
+        from rrsea_bench.runlog import load_run  # here: runlog is heavy, and only indexing needs it
+
+        log = load_run(log_path, recover=True)
     run_meta = log.metadata.get("run", {})
     record = log.metadata.get("record", {})
     started = _parse_time(run_meta.get("started_utc"), f"{log_path}: metadata run.started_utc")
@@ -526,7 +532,7 @@ def read_run(run_dir: str | Path) -> tuple[dict[str, Any], dict[str, Any]]:
     attached = {name: data for name, data in log.attachments.items() if name.startswith("calib/")}
     parameters_file = run_meta.get("parameters_file") or None
     sha = next((hashlib.sha256(d).hexdigest() for d in attached.values()), None)
-    state_messages = sum(n for topic, _, _, n in summary.channels if topic == "/sea/state")
+    state_messages = len(log.samples)  # one a message on /sea/state
     end = log.event("end") or {}
     entry: dict[str, Any] = {
         "path": str(log_path.absolute()),
@@ -592,7 +598,8 @@ def _metrics(payload: dict[str, Any], known: dict[str, Any]) -> list[Metric]:
         values.setdefault(name, check.get("value") if isinstance(check, dict) else None)
     out = []
     for name, value in values.items():
-        check = checks.get(name) if isinstance(checks.get(name), dict) else {}
+        given = checks.get(name)
+        check = given if isinstance(given, dict) else {}
         unit = units.get(name) or (known[name].unit if name in known else "")
         out.append(Metric(str(name), _float(value), str(unit), _float(check.get("min")),
                           _float(check.get("max")),

@@ -4,32 +4,36 @@ from __future__ import annotations
 
 import dataclasses
 import datetime as dt
-import importlib
 import json
 import logging
 import math
+import os
 import signal
 import sys
 import tempfile
 import traceback
+from collections.abc import Sequence
+from inspect import Parameter, Signature
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
+import typer.core
 from rich.console import Console
 from rich.markup import escape
-from rich.table import Table
 
-try:  # typer ≥ 0.22 carries its own copy of click
-    from typer._click import exceptions as click_errors
-except ImportError:  # pragma: no cover - older typer on click
-    from click import exceptions as click_errors  # type: ignore[no-redef]
-
-from rrsea_bench import __version__, cli_bench, cli_design, cli_runs
+import rrsea_bench  # its __version__ is read on use: importlib.metadata is not for every start
+from rrsea_bench import cli_bench, cli_design, cli_runs
 from rrsea_bench.errors import BackendError, BenchError, ConfigError, DataError, RunAborted
-from rrsea_bench.hal import available_backends, create_backend
-from rrsea_bench.params import builtin_configurations, load_params, with_controller
-from rrsea_bench.protocol import builtin_protocols, load_protocol
+from rrsea_bench.hal import (
+    COMMAND_GROUP,
+    BackendOptions,
+    BackendPlugin,
+    available_backends,
+    backend_plugin,
+    backend_plugins,
+    create_backend,
+)
 from rrsea_bench.runfolder import (
     RunFolder,
     check_writable_file,
@@ -42,13 +46,14 @@ from rrsea_bench.runfolder import (
 # What only some commands need (pandas, matplotlib, scipy, rerun come with it) is imported in
 # those commands: `--help`, `version`, `protocols` and a bad argument answer at once.
 if TYPE_CHECKING:
-    from rrsea_bench.dashboard import Dashboard, Viewer
-    from rrsea_bench.model import SpringModel
+    from rrsea_bench.live import LiveSpec, Viewer
+    from rrsea_bench.params import SpringParams
     from rrsea_bench.runlog import RunLog
 
-VIEWER_MODES = ("save", "serve", "spawn")  # dashboard.MODES, without importing rerun to check an option
+VIEWER_MODES = ("save", "serve", "spawn")  # live.MODES, without importing it to check an option
+DEFAULT_BACKEND = "sim"
+BACKEND_SETTINGS = "rrsea_bench.backend_settings"  # ctx.meta key: the chosen backend's options as given
 
-TWIN_MARK = "written by `rrsea-bench twin`"
 app = typer.Typer(add_completion=True, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Bench tests and data acquisition for rotary series elastic actuators.")
 console = Console()
@@ -65,7 +70,7 @@ _crash_dir: Path | None = None
 
 def _show_version(value: bool) -> None:
     if value:
-        console.print(__version__, highlight=False)
+        console.print(rrsea_bench.__version__, highlight=False)
         raise typer.Exit()
 
 
@@ -144,17 +149,99 @@ def _text_input(given: str | Path | None, option: str) -> None:
         raise ConfigError(f"{option}: cannot read {path} ({e.strerror})") from None
 
 
-@app.command()
+class BackendOptionsCommand(typer.core.TyperCommand):
+    """A command that takes the chosen backend's own options (`--backend NAME`, default sim),
+    as that backend's plug-in declares them; only the chosen plug-in is loaded."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.own_params = list(self.params)  # the command's own; a backend's are added per parse
+
+    # ctx: typer's base Context lives in its private vendored click; typer.Context is what arrives.
+    def parse_args(self, ctx: Any, args: list[str]) -> list[str]:
+        own = self.own_params
+        name = _chosen_backend(args, own)
+        try:
+            plugin = backend_plugin(name)
+        except BackendError:
+            if any(a in ("--help", "-h") for a in args):
+                plugin = None  # the help is still shown; running it says what is wrong
+            else:
+                raise
+        extra = _backend_params(name, plugin) if plugin is not None else []
+        clash = {p.name for p in extra} & {p.name for p in own}
+        if clash:
+            raise BackendError(f"backend {name}: its option {sorted(clash)[0]} is one of "
+                               f"`{ctx.info_name}`'s own")
+        self.params = [*own, *extra]
+        ctx.meta[BACKEND_SETTINGS] = {p.name: None for p in extra}
+        try:
+            return super().parse_args(ctx, args)
+        except typer.TyperException as e:  # the usage errors of typer's click derive from it
+            flag = getattr(e, "option_name", None)
+            if flag is not None and (owners := _backends_owning(flag, name)):
+                which = f"{', '.join(owners)} backend" + ("s" if len(owners) > 1 else "")
+                raise BackendError(f"{flag}: an option of the {which}, not of {name} "
+                                   f"(--backend {owners[0]} takes it)") from None
+            raise
+
+    def invoke(self, ctx: Any) -> Any:
+        settings = ctx.meta.get(BACKEND_SETTINGS, {})
+        for key in settings:
+            settings[key] = ctx.params.pop(key, None)
+        return super().invoke(ctx)
+
+
+def _chosen_backend(args: Sequence[str], params: Sequence[Any]) -> str:
+    """The --backend of a command line not yet parsed (the last, as the parser takes it), else
+    the option's default."""
+    chosen = next((p.default for p in params if p.name == "backend"), DEFAULT_BACKEND)
+    for i, arg in enumerate(args):
+        if arg == "--":
+            break
+        if arg == "--backend" and i + 1 < len(args):
+            chosen = args[i + 1]
+        elif arg.startswith("--backend="):
+            chosen = arg.partition("=")[2]
+    return chosen
+
+
+def _backend_params(name: str, plugin: BackendPlugin) -> list[Any]:
+    """The backend's declared options as typer makes options of a function's parameters."""
+    declared = [Parameter(
+        o.name, Parameter.KEYWORD_ONLY, default=None,
+        annotation=Annotated[o.type | None, typer.Option(
+            o.cli_flag, min=o.minimum, rich_help_panel=f"Options of the {name} backend",
+            help=o.help + (f" [default: {o.default}]" if o.default is not None else ""))])
+        for o in plugin.options]
+
+    def holder(**values: Any) -> None:
+        """Holds the backend's options."""
+
+    holder.__signature__ = Signature(declared)  # type: ignore[attr-defined]
+    holder.__annotations__ = {p.name: p.annotation for p in declared}
+    probe = typer.Typer(add_completion=False)
+    probe.command()(holder)
+    return list(typer.main.get_command(probe).params)
+
+
+def _backends_owning(flag: str, chosen: str) -> list[str]:
+    """The other backends that declare `flag` (every plug-in is loaded: only on this error's path)."""
+    return [other for other, plugin in backend_plugins().items()
+            if other != chosen and any(o.cli_flag == flag for o in plugin.options)]
+
+
+@app.command(cls=BackendOptionsCommand)
 def run(
+    ctx: typer.Context,
     protocol: Annotated[str, typer.Argument(help="protocol name (see `protocols`) or a .toml file")],
-    backend: Annotated[str, typer.Option(help="backend name: " + ", ".join(available_backends()))] = "sim",
+    backend: Annotated[str, typer.Option(help="sim | hw | an installed plug-in (`rrsea-bench backends`); "
+                                              "each brings its own options")] = DEFAULT_BACKEND,
     config: Annotated[str | None, typer.Option(help="high | medium | low | a parameter .toml file "
                                                     "(default high)")] = None,
     out: Annotated[str | None, typer.Option(help="run folder (default runs/<protocol>-<time>)")] = None,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="an existing run in --out is moved aside "
                                                                 "to OUT.old-<time>")] = False,
-    seed: Annotated[int, typer.Option(min=0, help="simulator seed")] = 0,
-    bench: Annotated[Path | None, typer.Option(help="bench file (hardware backends)")] = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="no progress bar")] = False,
     controller: Annotated[str | None, typer.Option(help="pi | scheduled (default: the file's)")] = None,
     rerun: Annotated[str | None, typer.Option(help="live dashboard: spawn | serve | save")] = None,
@@ -169,29 +256,38 @@ def run(
                                                      "(default catalog.sqlite beside the run folder; "
                                                      "'none': none)")] = None,
     junit: Annotated[Path | None, typer.Option(help="also write the verdict as JUnit XML here")] = None,
+    profile: Annotated[str | None, typer.Option(
+        help="with `all`: every protocol on the profile's configurations too (paper)")] = None,
 ) -> None:
     """Run one protocol (or `all`) and write run.mcap, metrics.json and plots to the run folder."""
     global _crash_dir
+    settings = {k: v for k, v in ctx.meta.get(BACKEND_SETTINGS, {}).items() if v is not None}
+    files = _backend_files(backend, settings)
     if protocol == "all":
-        _run_all(backend, out, seed, quiet, overwrite, bench, config, controller)
+        _run_all(backend, out, settings, quiet, overwrite, config, controller, profile)
         return
+    if profile is not None:
+        raise _fail(f"--profile: for `run all`; one protocol takes --config {profile}-high "
+                    "(or -medium, -low)")
     viewer = None
     folder: RunFolder | None = None
     try:
+        from rrsea_bench.params import load_params, with_controller
+        from rrsea_bench.protocol import load_protocol
+
         out_given = output_path(out, "--out")
         rrd_given = output_path(rerun_file, "--rerun-file")
-        for given, option in ((protocol, "protocol"), (config, "--config"), (bench, "--bench")):
+        for given, option in ((protocol, "protocol"), (config, "--config"), *files):
             _text_input(given, option)
         proto = load_protocol(protocol)
         params = with_controller(load_params(config or "high"), controller)
         # Here, once the protocol and parameters are read: a bad one is an answer at once.
         from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
-        from rrsea_bench.model import SpringModel
-        from rrsea_bench.runner import RunRecord, backend_options, default_out_dir, run_protocol
+        from rrsea_bench.runner import RunRecord, default_out_dir, run_protocol
 
         out_dir = out_given or default_out_dir(proto.name)
-        inputs = [proto.path, Path(params.source) if params.source else None, bench]
+        inputs = [proto.path, Path(params.source) if params.source else None, *(path for path, _ in files)]
         for name in ("run.mcap", "metrics.json"):
             refuse_inputs(out_dir / name, inputs, "--out", run_log_ok=True)
         rrd = rrd_given or out_dir / "run.rrd"
@@ -206,7 +302,8 @@ def run(
         if junit is not None:
             refuse_inputs(junit, [*inputs, out_dir / "run.mcap"], "--junit")
             check_writable_file(junit, "--junit")
-        drive = create_backend(backend, backend_options(proto, params, seed, bench))
+        drive = create_backend(backend, BackendOptions(params, proto.spec.fixture, proto.spec.fixture_options,
+                                                       settings))
         record = RunRecord(unit, operator, station or drive.settings().get("station", ""), note)
         if mismatch := record.mismatch(params):
             _warn(mismatch)
@@ -214,8 +311,7 @@ def run(
         _crash_dir = out_dir
         dashboard = None
         if rerun is not None:
-            dashboard, viewer = _dashboard(rerun, rrd, proto.spec.analysis,
-                                           SpringModel.from_params(params.spring))
+            dashboard, viewer = _dashboard(rerun, rrd, proto.spec.analysis, params.spring)
         with Progress(TextColumn("[bold]{task.description}"), BarColumn(),
                       TextColumn("{task.percentage:>3.0f}%"), TimeRemainingColumn(),
                       console=err_console, disable=quiet, transient=True) as bar:
@@ -223,7 +319,8 @@ def run(
             task = bar.add_task(escape(label), total=1.0)
             result = run_protocol(proto, params, drive, out_dir, dashboard=dashboard, folder=folder,
                                   progress=lambda k, n: bar.update(task, completed=k / n), record=record)
-    except (KeyboardInterrupt, BenchError, *_runner_class("Terminated")) as e:
+    except _stopped(BenchError) as e:
+        _ignore_stop_signals()  # the run has ended: a late Ctrl-C or SIGTERM must not cut the report short
         if viewer:  # a served web viewer is a process of its own: never leave it behind
             viewer.close()
         started = folder is not None and folder.started
@@ -258,8 +355,8 @@ def run(
 
     if catalog != "none":
         where = catalog if catalog is not None else result.out_dir.parent / "catalog.sqlite"
-        if warning := record_run(result.out_dir, where):
-            _warn(warning)
+        if not_recorded := record_run(result.out_dir, where, log=result.log):
+            _warn(not_recorded)
     if junit is not None:
         verdict = from_metrics(result.analysis.to_dict(), name=proto.name, time_s=result.wall_s,
                                properties={**dataclasses.asdict(record), "log": str(result.mcap_path)})
@@ -286,16 +383,23 @@ def run(
         raise typer.Exit(EXIT_FAIL)
 
 
+def _backend_files(backend: str, settings: dict[str, Any]) -> list[tuple[Path, str]]:
+    """The files among a backend's settings (a bench file), with their flags: inputs of the run."""
+    if not settings:
+        return []
+    options = {o.name: o for o in backend_plugin(backend).options}
+    return [(Path(value), options[name].cli_flag) for name, value in settings.items()
+            if name in options and options[name].type is Path]
+
+
 def _dashboard(mode: str, rrd: Path, analysis: str,
-               model: SpringModel) -> tuple[Dashboard | None, Viewer | None]:
-    """The dashboard for --rerun MODE; without a display, spawn says so and the run goes on."""
-    import rerun as rr
+               spring: SpringParams) -> tuple[LiveSpec | None, Viewer | None]:
+    """The live dashboard for --rerun MODE, streamed by the recorder's writer process (Rerun stays
+    out of the loop's process); without a display, spawn says so and the run goes on."""
+    from rrsea_bench.live import LiveSpec, start_viewer
 
-    from rrsea_bench.dashboard import Dashboard, open_viewer
-
-    rec = rr.RecordingStream("rrsea_bench")
     try:
-        viewer = open_viewer(rec, mode, rrd)
+        viewer = start_viewer(mode, rrd)
     except BackendError as e:
         if mode != "spawn":
             raise
@@ -303,7 +407,7 @@ def _dashboard(mode: str, rrd: Path, analysis: str,
         return None, None
     if mode == "serve":
         err_console.print(f"dashboard: {viewer.address}", highlight=False, soft_wrap=True)
-    return Dashboard(rec, analysis, model), viewer
+    return LiveSpec.of(viewer, analysis, spring), viewer
 
 
 def _keep_serving(viewer: Viewer, seconds: float | None) -> None:
@@ -388,10 +492,11 @@ def _analysis(log: RunLog) -> Any:
                         ) from None
 
 
-def _run_all(backend: str, out: str | None, seed: int, quiet: bool, overwrite: bool,
-             bench: Path | None, config: str | None, controller: str | None) -> None:
+def _run_all(backend: str, out: str | None, settings: dict[str, Any], quiet: bool, overwrite: bool,
+             config: str | None, controller: str | None, profile: str | None = None) -> None:
     global _crash_dir
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+    from rich.table import Table
 
     from rrsea_bench.runner import Terminated, default_out_dir
     from rrsea_bench.suite import run_all
@@ -401,7 +506,18 @@ def _run_all(backend: str, out: str | None, seed: int, quiet: bool, overwrite: b
             raise ConfigError("run all: --config does not apply (the suite runs high, medium and low)")
         if controller is not None:
             raise ConfigError("run all: --controller does not apply (the suite runs pi and scheduled)")
+        # The suite passes on a seed and a bench file, the options of today's two backends.
+        seed, bench = settings.pop("seed", 0), settings.pop("bench_path", None)
+        if settings:
+            raise ConfigError(f"run all: --{next(iter(settings)).replace('_', '-')} is not passed on by the "
+                              f"suite (only a seed and a bench file are)")
         _text_input(bench, "--bench")
+        from rrsea_bench.params import PROFILES
+
+        if profile is not None and profile not in PROFILES:
+            raise ConfigError(f"--profile: '{profile}' is not one of: {', '.join(PROFILES)}")
+        if profile is not None and backend != "sim":
+            raise ConfigError(f"--profile: a profile is of the simulator, not of the {backend} backend")
         out_dir = output_path(out, "--out") or default_out_dir("all")
     except BenchError as e:
         raise _fail(str(e)) from None
@@ -416,18 +532,22 @@ def _run_all(backend: str, out: str | None, seed: int, quiet: bool, overwrite: b
                 bar.update(task, description=escape(label), completed=done, total=total)
 
             suite = run_all(out_dir, backend=backend, seed=seed, progress=progress, bench_path=bench,
-                            overwrite=overwrite)
+                            overwrite=overwrite, profile=profile or "")
     except (KeyboardInterrupt, Terminated):
         raise _fail(f"interrupted; finished runs are in {out_dir}", EXIT_ABORTED) from None
     except RunAborted as e:
         raise _fail(f"run aborted: {e}; logs in {out_dir}", EXIT_ABORTED) from None
     except BenchError as e:
         raise _fail(str(e)) from None
-    table = Table("paper's figure", "config", "paper", "ours", "ratio", box=None)
+    extra = (f"{profile} profile", "ratio", "profile was") if profile else ()
+    table = Table("paper's figure", "config", "paper", "ours", "ratio", *extra, box=None)
     for row in suite.comparison:
         ratio = f"{row['ratio']:.2f}" + (" [yellow]>2x[/]" if row["beyond_factor_2"] else "")
+        flag = " [yellow]>2x[/]" if row.get("profile_beyond_factor_2") else ""
+        cells = [f"{row['profile']:.3g} {row['unit']}", f"{row['profile_ratio']:.2f}{flag}",
+                 row["profile_role"]] if profile else []
         table.add_row(escape(f"{row['protocol']}: {row['what']}"), row["config"],
-                      f"{row['paper']:g} {row['unit']}", f"{row['ours']:.3g} {row['unit']}", ratio)
+                      f"{row['paper']:g} {row['unit']}", f"{row['ours']:.3g} {row['unit']}", ratio, *cells)
     console.print(table)
     for t in suite.trends:
         mark = "[green]holds[/]" if t["holds"] else "[red]does not hold[/]"
@@ -487,6 +607,11 @@ def analyze(log: Annotated[Path, typer.Argument(help="a run.mcap file")],
 @app.command()
 def protocols() -> None:
     """List the built-in protocols."""
+    from rich.table import Table
+
+    from rrsea_bench.params import builtin_configurations
+    from rrsea_bench.protocol import builtin_protocols, load_protocol
+
     table = Table("protocol", "fixture", "mode", "duration", "description", box=None)
     for name in builtin_protocols():
         p = load_protocol(name)
@@ -498,11 +623,27 @@ def protocols() -> None:
 
 
 @app.command()
+def backends() -> None:
+    """List the installed backends and the options each brings to `run`."""
+    from rich.table import Table
+
+    table = Table("backend", "option", "type", "default", "", box=None)
+    for name, plugin in backend_plugins().items():  # one that does not load: a warning line
+        table.add_row(f"[bold]{escape(name)}[/]", "", "", "", escape(plugin.description))
+        for o in plugin.options:
+            table.add_row("", o.cli_flag, o.type.__name__, "" if o.default is None else str(o.default),
+                          escape(o.help))
+    console.print(table)
+
+
+@app.command()
 def inspect(log: Annotated[Path, typer.Argument(help="a run.mcap file")],
             recover: Annotated[bool, typer.Option("--recover", help="skip corrupt chunks")] = False,
             as_json: Annotated[bool, typer.Option("--json", help="print JSON instead of a table")] = False,
             ) -> None:
     """Say what a run log holds."""
+    from rich.table import Table
+
     from rrsea_bench.runlog import read_log
 
     try:
@@ -562,6 +703,8 @@ def recover_cmd(log: Annotated[Path, typer.Argument(help="a damaged or unfinishe
 
 
 def _print_metrics(result: dict[str, object]) -> None:
+    from rich.table import Table
+
     table = Table("metric", "value", "limit", "", box=None)
     checks = result.get("checks", {})
     assert isinstance(checks, dict)
@@ -603,8 +746,11 @@ def calib_fit(
     unit: Annotated[str | None, typer.Option(help="the unit's serial (default: the log's --unit)")] = None,
 ) -> None:
     """Fit the spring model (stiffness, pre-tension, offset, encoder zero, sensor bias, hysteresis)."""
+    from rich.table import Table
+
     from rrsea_bench.analysis import params_from_log
     from rrsea_bench.calibration import data_from_csv, data_from_log, fit, write_calibration
+    from rrsea_bench.params import load_params
 
     try:
         out = _calib_output(output, [data, Path(config)])
@@ -619,7 +765,7 @@ def calib_fit(
                                      torque=torque_column, counts_per_rev=counts_per_rev)
         else:
             raise _fail(f"--format: '{fmt}' is not one of: mcap, csv")
-        result = fit(measured, base.spring)
+        result = fit(measured, base.spring, sensor_resolution_nm=base.sensors.torque_sensor_resolution_nm)
         written = write_calibration(result, base, measured, out, unit or "")
     except BenchError as e:
         raise _fail(str(e)) from None
@@ -658,7 +804,10 @@ def calib_fit_dynamics(
     recover: Annotated[bool, typer.Option("--recover", help="skip corrupt chunks of the log")] = False,
 ) -> None:
     """Fit inertia, viscous and Coulomb friction, torque constant and delay to an open-loop chirp."""
+    from rich.table import Table
+
     from rrsea_bench.analysis import params_from_log
+    from rrsea_bench.params import load_params
 
     try:
         out = _calib_output(output, [log, Path(config) if config else None])
@@ -676,61 +825,6 @@ def calib_fit_dynamics(
     console.print(table)
     console.print(f"RMS log error {result.rms_log_error:.3f} over {result.points} points; wrote {written}",
                   highlight=False)
-
-
-@app.command()
-def twin(
-    write_bench: Annotated[str, typer.Option(help="write the bench file that reaches the twins here")],
-    motor: Annotated[str, typer.Option(help="innfos | mit")] = "innfos",
-    config: Annotated[str, typer.Option(help="high | medium | low | a parameter .toml file")] = "high",
-    protocol: Annotated[str | None, typer.Option(help="take the fixture from this protocol "
-                                                      "(default: locked output)")] = None,
-    seed: Annotated[int, typer.Option(min=0, help="simulator seed")] = 0,
-    fault: Annotated[str, typer.Option(help="inject a fault (can-drop, can-late, drive-fault, motor-silent, "
-                                            "encoder-error, serial-garbage, udp-loss, ...)")] = "none",
-    fault_after: Annotated[float, typer.Option(help="seconds after the drive is first enabled")] = 1.0,
-    torque_sensor: Annotated[bool, typer.Option(help="serve a Net F/T sensor")] = True,
-    realtime_priority: Annotated[int, typer.Option(min=0, max=99, help=(
-        "SCHED_FIFO priority of the twins' threads (0: normal): a real device has a processor "
-        "of its own, the twins share this machine with the loop"))] = 0,
-) -> None:
-    """Run the simulated actuator behind device twins (CAN over slcan on a pseudo-terminal,
-    AksIM-2 encoders on pseudo-terminals, Net F/T on 127.0.0.1) until Ctrl-C."""
-    try:
-        twins = importlib.import_module("sim_backend.twin")
-    except ImportError as e:
-        raise _fail(f"twin: the sim_backend package is not installed ({e})") from None
-    if motor not in ("innfos", "mit"):
-        raise _fail(f"--motor: unknown motor '{motor}' (innfos, mit)")
-    try:
-        bench_file = output_path(write_bench, "--write-bench")
-        assert bench_file is not None
-        refuse_inputs(bench_file, [Path(config), Path(protocol) if protocol else None], "--write-bench")
-        if bench_file.is_file() and TWIN_MARK not in bench_file.read_text(errors="replace")[:400]:
-            raise ConfigError(f"--write-bench: {bench_file} exists and is not a twin's bench file; the twin "
-                              f"removes its file when it stops")
-        check_writable_file(bench_file, "--write-bench")
-        params = load_params(config)
-        fixture, options = "locked", {}
-        if protocol is not None:
-            spec = load_protocol(protocol).spec
-            fixture, options = spec.fixture, dict(spec.fixture_options)
-
-        def ready(bench: Any) -> None:
-            m = bench.motor
-            console.print(f"twin up: {m.protocol} drive on {m.interface} {m.channel}, encoders "
-                          f"{bench.encoders.inner.port} {bench.encoders.outer.port}"
-                          + (f", Net F/T 127.0.0.1:{bench.torque_sensor.port}" if bench.torque_sensor else "")
-                          + escape(f"; bench file {bench_file}. Ctrl-C stops it."), highlight=False,
-                          soft_wrap=True)
-
-        twins.serve(params, bench_file, motor=motor, fixture=fixture, fixture_options=options, seed=seed,
-                    faults=twins.faults_from(fault, fault_after), torque_sensor=torque_sensor, on_ready=ready,
-                    realtime_priority=realtime_priority)
-    except BenchError as e:
-        raise _fail(str(e)) from None
-    except OSError as e:
-        raise _fail(f"--write-bench: cannot write {write_bench} ({e.strerror})") from None
 
 
 @app.command()
@@ -757,7 +851,10 @@ def tune(
 ) -> None:
     """Find torque-controller gains on the linearised loop for a target closed-loop bandwidth
     with stated margins, check them on the simulator, and write them into a parameter file."""
+    from rich.table import Table
+
     from rrsea_bench import tuning  # scipy's signal tools: only this command needs them
+    from rrsea_bench.params import load_params
     if controller not in ("pi", "scheduled"):
         raise _fail(f"--controller: '{controller}' is not one of: pi, scheduled")
     try:
@@ -805,23 +902,69 @@ def tune(
 @app.command()
 def version() -> None:
     """Print the version."""
-    console.print(__version__)
+    console.print(rrsea_bench.__version__)
+
+
+def _command_names(target: typer.Typer) -> set[str]:
+    """The names a Typer app answers to (typer names a command after its function, _ as -)."""
+    names = {info.name or getattr(info.callback, "__name__", "") for info in target.registered_commands}
+    names |= {group.name for group in target.registered_groups if group.name}
+    return {name.lower().replace("_", "-") for name in names}
+
+
+def _core_command(argv: Sequence[str]) -> bool:
+    """Whether argv names one of the core's own commands (so no plug-in command is looked for)."""
+    first = next((a for a in argv if not a.startswith("-")), None)
+    return first is not None and first in _command_names(app)
+
+
+def add_plugin_commands(target: typer.Typer | None = None) -> None:
+    """The commands of installed plug-ins (entry-point group rrsea_bench.commands: a function
+    with typer annotations, or a Typer app); one that does not load is a warning line."""
+    from importlib.metadata import entry_points
+
+    target = target or app
+    have = _command_names(target)
+    for ep in sorted(entry_points(group=COMMAND_GROUP), key=lambda ep: ep.name):
+        if ep.name in have:
+            continue
+        try:
+            command = ep.load()
+        except Exception as e:  # any error of a plug-in's import: the other commands still work
+            _warn(f"command plug-in '{ep.name}' ({ep.value}) does not load: {type(e).__name__}: "
+                  f"{e}".splitlines()[0])
+            continue
+        if isinstance(command, typer.Typer):
+            target.add_typer(command, name=ep.name)
+        else:
+            target.command(ep.name)(command)
 
 
 def main() -> None:
     """Entry point: every error is one line on stderr and its exit code (see EXIT_*)."""
     signal.signal(signal.SIGTERM, _terminated)  # outside a run too: one line and exit 3, not -15
     try:
+        _main()
+    finally:
+        _ignore_stop_signals()  # the exit code is decided: a signal now would turn it into -15
+
+
+def _main() -> None:
+    try:
+        if not _core_command(sys.argv[1:]) or "_RRSEA_BENCH_COMPLETE" in os.environ:
+            add_plugin_commands()  # the help and shell completion list them, and a plug-in's own name
         code = app(standalone_mode=False)
-    except click_errors.NoArgsIsHelpError as e:
-        err_console.print(e.ctx.get_help() if e.ctx else str(e))
+    except typer.TyperException as e:  # typer's own click raises its usage errors as these
+        ctx = getattr(e, "ctx", None)
+        message = e.format_message().strip()
+        if not message or "\n" in message:  # no arguments: the help (no_args_is_help), shown already by
+            err_console.print(message)        # typer's rich help, else in the message
+        else:
+            hint = f" (see '{ctx.command_path} --help')" if ctx is not None else ""
+            err_console.print(f"[bold red]error:[/] {escape(message + hint)}", highlight=False,
+                              soft_wrap=True)
         sys.exit(EXIT_USAGE)
-    except click_errors.UsageError as e:
-        hint = f" (see '{e.ctx.command_path} --help')" if e.ctx else ""
-        err_console.print(f"[bold red]error:[/] {escape(e.format_message() + hint)}", highlight=False,
-                          soft_wrap=True)
-        sys.exit(EXIT_USAGE)
-    except (typer.Abort, KeyboardInterrupt, *_runner_class("Terminated")):
+    except _stopped(typer.Abort):
         err_console.print("[bold red]error:[/] interrupted", highlight=False)
         sys.exit(EXIT_ABORTED)
     except BenchError as e:  # anything a command did not catch itself
@@ -843,6 +986,16 @@ def _runner_class(name: str) -> tuple[type[BaseException], ...]:
     return (cls,) if cls is not None else ()
 
 
+def _stopped(*more: type[BaseException]) -> tuple[type[BaseException], ...]:
+    """What stops a command from outside (Ctrl-C, SIGTERM once the runner is loaded), and `more`."""
+    return (KeyboardInterrupt, *more, *_runner_class("Terminated"))
+
+
+def _ignore_stop_signals() -> None:
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_IGN)
+
+
 def _terminated(signum: int, frame: object) -> None:
     # Before a command imports the runner (start-up), SIGTERM stops it as Ctrl-C does.
     raise (_runner_class("Terminated") or (KeyboardInterrupt,))[0]("SIGTERM")
@@ -851,7 +1004,8 @@ def _terminated(signum: int, frame: object) -> None:
 def _write_traceback(e: BaseException) -> str:
     """The traceback in a file: the run folder if there is one, else the temporary folder."""
     stamp = dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-    text = f"rrsea-bench {__version__}: {' '.join(sys.argv)}\n" + "".join(traceback.format_exception(e))
+    text = (f"rrsea-bench {rrsea_bench.__version__}: {' '.join(sys.argv)}\n"
+            + "".join(traceback.format_exception(e)))
     for folder in ([_crash_dir] if _crash_dir is not None and _crash_dir.is_dir() else []) + [
             Path(tempfile.gettempdir())]:
         path = folder / f"traceback-{stamp}.txt"

@@ -17,17 +17,17 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 from rich.console import Console
-from rich.live import Live
 from rich.markup import escape
-from rich.table import Table
 
 from rrsea_bench.errors import BenchError, RunAborted
-from rrsea_bench.params import ActuatorParams, load_params
 from rrsea_bench.runfolder import check_writable_file, output_path, refuse_inputs
 
-if TYPE_CHECKING:  # rerun (the dashboard) and the drivers are imported by the commands that use them
+if TYPE_CHECKING:  # rerun (the dashboard), the drivers, numpy are imported by the commands that use them
+    from rich.table import Table
+
     from rrsea_bench.dashboard import Dashboard, Viewer
     from rrsea_bench.hw.tools import Reading
+    from rrsea_bench.params import ActuatorParams
 
 console = Console()
 err_console = Console(stderr=True)
@@ -51,6 +51,8 @@ def _fail(message: str, code: int = EXIT_USAGE) -> typer.Exit:
 
 
 def _params(config: str, bench: Path) -> ActuatorParams:
+    from rrsea_bench.params import load_params
+
     if bench.is_dir():
         raise _fail(f"--bench: {bench} is a folder, not a file")
     return load_params(config)
@@ -73,6 +75,8 @@ def check(
 ) -> None:
     """Every device found and answering, its identity, error words, readings at rest and round
     trips (median, p99), PASS or FAIL; the drive is never enabled."""
+    from rich.table import Table
+
     from rrsea_bench.hw.tools import check as run_check
 
     try:
@@ -153,6 +157,8 @@ def jog(
 
 
 def _reading_table(r: Reading) -> Table:
+    from rich.table import Table
+
     s = r.state
     table = Table("", "value", box=None, title="bench monitor (drive disabled) · Ctrl-C ends it")
     deg = math.degrees
@@ -187,6 +193,8 @@ def monitor(
 ) -> None:
     """Live readings with the drive disabled: angles, deflection, spring torque by the model
     and by the sensor, the drive's state."""
+    from rich.live import Live
+
     from rrsea_bench.hw.tools import monitor as run_monitor
 
     viewer: Viewer | None = None

@@ -5,16 +5,16 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from rich.console import Console
 from rich.markup import escape
-from rich.table import Table
 
-from rrsea_bench import design as ds
 from rrsea_bench.errors import BenchError
-from rrsea_bench.params import load_params
+
+if TYPE_CHECKING:  # the design grid (numpy) is imported when `design` runs, not at start-up
+    from rrsea_bench import design as ds
 
 console = Console()
 err_console = Console(stderr=True)
@@ -32,6 +32,11 @@ def _fail(message: str, code: int = EXIT_USAGE) -> typer.Exit:
     return typer.Exit(code)
 
 
+# design.RANKINGS's keys, told here without importing the grid (tests/test_startup.py holds them equal).
+RANK_HELP = ("k0: softest at rest first | torque: largest peak torque first | "
+             "springs: fewest springs first | fit: closest to the --stiffness-at targets first")
+
+
 def design(
     config: Annotated[str, typer.Option(help="base parameter file or high | medium | low: its springs, "
                                         "drive and controller; the design sets configuration, pairs, φ, Δl")]
@@ -45,7 +50,7 @@ def design(
                                                            "(repeatable)")] = None,
     stiffness_tolerance: Annotated[float, typer.Option(min=0.0, help="relative, for --stiffness-at")] = 0.10,
     pairs_max: Annotated[int | None, typer.Option(min=1, max=6, help="at most this many pairs")] = None,
-    rank: Annotated[str, typer.Option(help="; ".join(f"{k}: {v}" for k, v in ds.RANKINGS.items()))] = "k0",
+    rank: Annotated[str, typer.Option(help=RANK_HELP)] = "k0",
     offset_max: Annotated[float, typer.Option(min=0.0, max=60.0, help="largest φ of the grid (°)")] = 30.0,
     offset_steps: Annotated[int, typer.Option(min=1, help="φ values of the grid")] = 61,
     pretension_steps: Annotated[int, typer.Option(min=1, help="Δl values of the grid")] = 100,
@@ -54,6 +59,11 @@ def design(
     figures: Annotated[Path | None, typer.Option(help="folder for the design-space figures")] = None,
 ) -> None:
     """The spring element's design space (paper Fig. 4) and the designs that meet a specification."""
+    from rich.table import Table
+
+    from rrsea_bench import design as ds
+    from rrsea_bench.params import load_params
+
     try:
         base = load_params(config)
         spring = base.spring
@@ -110,6 +120,8 @@ def design(
 
 
 def _row(table: ds.DesignTable, i: int) -> ds.DesignTable:
+    from rrsea_bench import design as ds
+
     return ds.DesignTable(table.grid.take([i]), table.valid[[i]], table.working_space_rad[[i]],
                           table.peak_torque_nm[[i]], table.stiffness_rest_nm_per_rad[[i]],
                           table.stiffness_max_nm_per_rad[[i]])

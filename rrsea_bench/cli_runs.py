@@ -16,14 +16,13 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 from rich.console import Console
 from rich.markup import escape
-from rich.table import Table
 
 from rrsea_bench.errors import BenchError, ConfigError, DataError
-from rrsea_bench.junit import CheckResult, RunVerdict, write_junit
 from rrsea_bench.runfolder import check_writable_file, output_path, refuse_inputs, write_atomic
 
-if TYPE_CHECKING:  # the catalogue (SQLAlchemy) is imported when a `runs` command runs, not before
+if TYPE_CHECKING:  # the catalogue (SQLAlchemy), JUnit XML, tables: imported when a `runs` command runs
     from rrsea_bench.catalog import Catalog, Metric, RunEntry
+    from rrsea_bench.junit import RunVerdict
 
 console = Console()
 err_console = Console(stderr=True)
@@ -104,6 +103,10 @@ def list_(
     junit: JunitOption = None,
 ) -> None:
     """Runs in the catalogue, newest first, filtered by unit, protocol, outcome and date."""
+    from rich.table import Table
+
+    from rrsea_bench.junit import write_junit
+
     try:
         junit_path = _output(junit, "--junit")
         from rrsea_bench.catalog import parse_since
@@ -122,10 +125,10 @@ def list_(
         return
     table = Table("id", "started (UTC)", "protocol", "unit", "operator", "station", "outcome", "note",
                   title=f"{len(found)} runs in {name}")
-    for e in found:
-        table.add_row(str(e.id), _when(e), escape(e.protocol or ""), escape(e.unit_serial or ""),
-                      escape(e.operator or ""), escape(e.station or ""), _outcome(e.outcome),
-                      escape(e.note or ""))
+    for run in found:
+        table.add_row(str(run.id), _when(run), escape(run.protocol or ""), escape(run.unit_serial or ""),
+                      escape(run.operator or ""), escape(run.station or ""), _outcome(run.outcome),
+                      escape(run.note or ""))
     console.print(table)
 
 
@@ -137,6 +140,10 @@ def show(
     junit: JunitOption = None,
 ) -> None:
     """One run: where, when, on which unit, by whom; its metrics with units and limits."""
+    from rich.table import Table
+
+    from rrsea_bench.junit import write_junit
+
     try:
         junit_path = _output(junit, "--junit")
         with _open(catalog) as cat:
@@ -168,6 +175,8 @@ def compare(
     as_json: JsonOption = False,
 ) -> None:
     """Runs' metrics side by side, and their traces overlaid in one figure."""
+    from rich.table import Table
+
     try:
         if len(run_ids) < 2:
             raise ConfigError("compare: give two or more run ids")
@@ -188,8 +197,8 @@ def compare(
     for name in names:
         unit = next((e.metrics[name].unit for e in entries if name in e.metrics), "")
         cells = []
-        for e in entries:
-            m = e.metrics.get(name)
+        for entry in entries:
+            m = entry.metrics.get(name)
             cell = "" if m is None else _value(m.value)
             cells.append(f"[red]{cell}[/]" if m is not None and m.passed is False else cell)
         table.add_row(escape(name), escape(unit), *cells)
@@ -250,6 +259,8 @@ def export(
 
 def verdict_of(entry: RunEntry) -> RunVerdict:
     """A catalogued run as JUnit reports it: the run, and each metric that had a limit."""
+    from rrsea_bench.junit import CheckResult, RunVerdict
+
     checks = [CheckResult(m.name, m.value, bool(m.passed), m.unit, m.limit_min, m.limit_max)
               for m in entry.metrics.values() if m.passed is not None]
     failed = [c.describe() for c in checks if not c.passed]

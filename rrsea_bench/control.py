@@ -7,7 +7,6 @@ Current saturates at the drive's limit; both integrators stop while it pushes fu
 
 from __future__ import annotations
 
-import enum
 import math
 
 import numpy as np
@@ -15,16 +14,7 @@ import numpy as np
 from rrsea_bench.hal import Command, DriveMode, State
 from rrsea_bench.model import SpringModel
 from rrsea_bench.params import ActuatorParams, CascadeGains, DriveParams, ScheduleParams
-
-
-class SetpointMode(enum.IntEnum):
-    """What a protocol's reference means."""
-
-    OFF = 0         # drive disabled
-    TORQUE = 1      # τ_d in N·m, through the cascade PI
-    DEFLECTION = 2  # β_d in rad, through the driver's position loop
-    CURRENT = 3     # motor current in A, open loop
-
+from rrsea_bench.setpoint import SetpointMode  # also from here: what protocols mean, to the controller
 
 # Plain ints and members looked up once: the commander compares and builds with them each tick.
 _TORQUE, _DEFLECTION, _CURRENT = (int(SetpointMode.TORQUE), int(SetpointMode.DEFLECTION),
@@ -32,13 +22,18 @@ _TORQUE, _DEFLECTION, _CURRENT = (int(SetpointMode.TORQUE), int(SetpointMode.DEF
 _CURRENT_MODE, _POSITION_MODE = DriveMode.CURRENT, DriveMode.POSITION
 
 
+def differentiator_coefficients(cutoff_hz: float, dt_s: float) -> tuple[float, float]:
+    """(a, b) of ω_c·s/(s + ω_c) by backward Euler: v_k = a·v_{k-1} + b·(x_k - x_{k-1}), i.e.
+    b·(z - 1)/(z - a). The controller runs it and the linearised loop (linear.py) models it."""
+    wc_dt = 2.0 * math.pi * cutoff_hz * dt_s
+    return 1.0 / (1.0 + wc_dt), wc_dt / (1.0 + wc_dt) / dt_s
+
+
 class Differentiator:
     """ω_c·s/(s + ω_c), backward Euler: a derivative that rolls off above ω_c."""
 
     def __init__(self, cutoff_hz: float, dt_s: float) -> None:
-        wc_dt = 2.0 * math.pi * cutoff_hz * dt_s
-        self._a = 1.0 / (1.0 + wc_dt)
-        self._b = wc_dt / (1.0 + wc_dt) / dt_s
+        self._a, self._b = differentiator_coefficients(cutoff_hz, dt_s)
         self._x = math.nan
         self.value = 0.0
 

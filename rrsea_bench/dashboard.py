@@ -1,23 +1,11 @@
-"""Rerun dashboards: live from the recorder's batches, or from a recorded run.
+"""Rerun dashboards: live during a run (fed by `live.LiveStream`), or from a recorded run.
 
-Samples arrive in blocks (the recorder's 100-tick batches, off the control loop's thread)
-and go out with `send_columns`. A blueprint per analysis lays the views out. `serve` runs
-Rerun's own server bound to 127.0.0.1 as a child process and streams into it.
+Samples go out in blocks with `send_columns`; a blueprint per analysis lays the views out.
 """
 
 from __future__ import annotations
 
-import contextlib
 import math
-import os
-import shutil
-import signal
-import socket
-import subprocess
-import sys
-import time
-import urllib.parse
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -25,10 +13,10 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from rrsea_bench.errors import BackendError
+from rrsea_bench.live import Viewer, start_viewer
+from rrsea_bench.log_schema import STATE_FIELD_NAMES
 from rrsea_bench.metrics import DEG
 from rrsea_bench.model import SpringModel
-from rrsea_bench.recording import STATE_FIELD_NAMES
 
 COLUMN = {name: i for i, name in enumerate(STATE_FIELD_NAMES)}
 TIMELINE = "time"
@@ -44,7 +32,6 @@ SERIES: dict[str, tuple[str, float]] = {
     "/motor/current_command_a": ("current_command_a", 1.0),
     "/protocol/phase": ("phase", 1.0),
 }
-MODES = ("save", "serve", "spawn")
 
 
 def blueprint(analysis: str) -> rrb.Blueprint:
@@ -57,8 +44,8 @@ def blueprint(analysis: str) -> rrb.Blueprint:
         rrb.Horizontal(rrb.TimeSeriesView(origin="/motor", name="motor: velocity, current"),
                        rrb.TimeSeriesView(origin="/protocol", name="protocol phase")),
     )
-    side = [rrb.Spatial2DView(origin="/torque_deflection", name="torque (N·m) vs deflection (°)",
-                              time_ranges=all_time)]
+    side: list[rrb.View] = [rrb.Spatial2DView(origin="/torque_deflection",
+                                              name="torque (N·m) vs deflection (°)", time_ranges=all_time)]
     if analysis == "frequency_response":
         side.insert(0, rrb.Spatial2DView(origin="/frequency_response",
                                          name="|H|/G0 (dB) vs log10 frequency (Hz)"))
@@ -67,88 +54,21 @@ def blueprint(analysis: str) -> rrb.Blueprint:
                          collapse_panels=True)
 
 
-@dataclass
-class Viewer:
-    """Where the dashboard goes, and how to reach it."""
-
-    mode: str
-    address: str = ""
-    process: subprocess.Popen[bytes] | None = None
-
-    def wait(self, seconds: float | None) -> None:
-        """Keep serving: `seconds`, or until Ctrl-C."""
-        try:
-            if seconds is None:
-                while self.process is None or self.process.poll() is None:
-                    time.sleep(0.5)
-            else:
-                time.sleep(seconds)
-        except KeyboardInterrupt:
-            pass
-
-    def close(self) -> None:
-        """Stop the server's whole process group: `rerun` on PATH may be a Python wrapper whose
-        child is the real server, and terminating the wrapper alone would orphan it."""
-        if self.process is None:
-            return
-        for sig, grace_s in ((signal.SIGTERM, 10.0), (signal.SIGKILL, 5.0)):
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(self.process.pid, sig)
-            try:
-                self.process.wait(timeout=grace_s)
-                break
-            except subprocess.TimeoutExpired:
-                continue
-
-
 def open_viewer(rec: rr.RecordingStream, mode: str, path: Path | None = None) -> Viewer:
     """Attach a recording to a file, a served web viewer on 127.0.0.1, or a native viewer."""
+    viewer = start_viewer(mode, path)
+    attach(rec, viewer.mode, viewer.target)
+    return viewer
+
+
+def attach(rec: rr.RecordingStream, mode: str, target: str) -> None:
+    """Send a recording where `start_viewer` said (in whichever process streams it)."""
     if mode == "save":
-        assert path is not None
-        path.parent.mkdir(parents=True, exist_ok=True)
-        rec.save(str(path))
-        return Viewer(mode, str(path))
-    if mode == "spawn":
-        if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY")
-                                                     or os.environ.get("WAYLAND_DISPLAY")):
-            raise BackendError("--rerun spawn: no display here; use --rerun serve (a web viewer on "
-                               "127.0.0.1) or --rerun save")
+        rec.save(target)
+    elif mode == "spawn":
         rec.spawn()
-        return Viewer(mode, "native viewer")
-    if mode == "serve":
-        exe = shutil.which("rerun", path=str(Path(sys.executable).parent)) or shutil.which("rerun")
-        if exe is None:
-            raise BackendError("--rerun serve: the `rerun` command of rerun-sdk is not installed")
-        grpc_port, web_port = _free_port(), _free_port()
-        # Rerun's SDK servers bind 0.0.0.0; its CLI takes --bind, so it serves for us.
-        process = subprocess.Popen([exe, "--serve-web", "--bind", "127.0.0.1", "--port", str(grpc_port),
-                                    "--web-viewer-port", str(web_port)],
-                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                                   start_new_session=True)
-        _wait_listening(grpc_port, process)
-        grpc = f"rerun+http://127.0.0.1:{grpc_port}/proxy"
-        rec.connect_grpc(grpc)
-        address = f"http://127.0.0.1:{web_port}/?url={urllib.parse.quote(grpc, safe='')}"
-        return Viewer(mode, address, process)
-    raise BackendError(f"--rerun: '{mode}' is not one of: {', '.join(MODES)}")
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _wait_listening(port: int, process: subprocess.Popen[bytes], timeout_s: float = 20.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if process.poll() is not None:
-            raise BackendError(f"--rerun serve: the rerun server exited (code {process.returncode})")
-        with socket.socket() as s:
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                return
-        time.sleep(0.1)
-    raise BackendError(f"--rerun serve: the rerun server did not listen on 127.0.0.1:{port}")
+    else:
+        rec.connect_grpc(target)
 
 
 class Dashboard:

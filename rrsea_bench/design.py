@@ -13,6 +13,7 @@ import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -20,6 +21,9 @@ from numpy.typing import ArrayLike, NDArray
 from rrsea_bench.config import to_toml
 from rrsea_bench.errors import ConfigError
 from rrsea_bench.params import ActuatorParams, SpringParams, file_table, load_params
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 DEG = math.pi / 180.0
 MIN_PRETENSION_M = 0.0005  # the paper's minimum in every configuration: never a slack element
@@ -41,7 +45,7 @@ class DesignGrid:
     def __len__(self) -> int:
         return int(self.configuration.size)
 
-    def take(self, index: ArrayLike) -> DesignGrid:
+    def take(self, index: slice | list[int] | NDArray[np.intp]) -> DesignGrid:
         return DesignGrid(*(np.asarray(a)[index] for a in dataclasses.astuple(self)))
 
 
@@ -374,10 +378,10 @@ def space_figure(table: DesignTable, path: Path, found: Found | None = None, spe
     return _save(fig, path)
 
 
-def _save(fig: object, path: Path) -> Path:
+def _save(fig: Figure, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()  # type: ignore[attr-defined]
-    fig.savefig(path, dpi=110)  # type: ignore[attr-defined]
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
     return path
 
 

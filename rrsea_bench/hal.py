@@ -1,5 +1,9 @@
 """Hardware abstraction: typed state and command, the backend lifecycle, the backend registry.
 
+Backends are plug-ins (entry-point group `rrsea_bench.backends`, after python-can's interface
+table and moteus's transport factories): each declares its own options (`BackendOption`), which
+the command line offers when that backend is chosen; only the chosen one is imported.
+
 Lifecycle (after ros2_control): configure (devices open, read allowed) → activate (drive
 enabled) → read/write every tick → deactivate (zero current, drive disabled) → close.
 `with backend:` configures and activates, and always deactivates and closes.
@@ -10,23 +14,29 @@ checked on each read, and a non-finite command never reaches its `_write`.
 from __future__ import annotations
 
 import enum
+import importlib
+import logging
 import math
 from abc import ABC, abstractmethod
-from dataclasses import dataclass, field
-from importlib.metadata import entry_points
-from pathlib import Path
+from collections.abc import Mapping
+from dataclasses import dataclass
 from types import TracebackType
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, ClassVar
 
 from rrsea_bench.clock import Clock, RealTimeClock
 from rrsea_bench.errors import BackendError, RunAborted
-from rrsea_bench.params import ActuatorParams
 
-if TYPE_CHECKING:  # safety.py builds on State and Command
+if TYPE_CHECKING:  # safety.py builds on State and Command; params (numpy) is not needed to name it
+    from importlib.metadata import EntryPoint
+
     from rrsea_bench.model import SpringModel
+    from rrsea_bench.params import ActuatorParams
     from rrsea_bench.safety import FollowingWatchdog, SafetyLimits
 
 ENTRY_POINT_GROUP = "rrsea_bench.backends"
+COMMAND_GROUP = "rrsea_bench.commands"   # plug-in commands of the CLI (the device twins: `twin`)
+
+log = logging.getLogger(__name__)
 
 
 class DriveMode(enum.IntEnum):
@@ -89,15 +99,66 @@ def non_finite_field(command: Command) -> str:
                 if not math.isfinite(getattr(command, name)))
 
 
-@dataclass
-class BackendOptions:
-    """What the core tells a backend when creating it."""
+@dataclass(frozen=True)
+class BackendOption:
+    """One setting a backend takes: `name` in BackendOptions.settings, `flag` on the command line."""
 
-    params: ActuatorParams
-    fixture: str = "locked"
-    fixture_options: dict[str, Any] = field(default_factory=dict)
-    seed: int = 0
-    bench_path: Path | None = None
+    name: str
+    type: type[Any]
+    help: str
+    default: Any = None        # None: unset unless given
+    flag: str = ""             # default "--" + name with dashes
+    minimum: float | None = None
+
+    @property
+    def cli_flag(self) -> str:
+        return self.flag or "--" + self.name.replace("_", "-")
+
+    def convert(self, value: Any, backend: str) -> Any:
+        """The value as this option's type; a wrong one is a one-line error naming the option."""
+        try:
+            converted: Any = value if isinstance(value, self.type) else self.type(value)
+        except (TypeError, ValueError):
+            raise BackendError(f"{self.cli_flag}: {value!r} is not a {self.type.__name__} "
+                               f"(backend {backend})") from None
+        if self.minimum is not None and converted < self.minimum:
+            raise BackendError(f"{self.cli_flag}: {converted} is below {self.minimum:g} (backend {backend})")
+        return converted
+
+
+class BackendOptions:
+    """What the core tells a backend when creating it: the actuator, the fixture the protocol
+    puts on its output, and the backend's own settings, by the names of its OPTIONS
+    (`BackendOptions(params, seed=3)`: any other keyword is a setting)."""
+
+    def __init__(self, params: ActuatorParams, fixture: str = "locked",
+                 fixture_options: Mapping[str, Any] | None = None,
+                 settings: Mapping[str, Any] | None = None, **more_settings: Any) -> None:
+        self.params = params
+        self.fixture = fixture
+        self.fixture_options: dict[str, Any] = dict(fixture_options or {})
+        self.settings: dict[str, Any] = {**(settings or {}), **more_settings}
+
+    def __repr__(self) -> str:
+        return f"BackendOptions(fixture={self.fixture!r}, settings={self.settings!r})"
+
+
+def resolve_options(declared: tuple[BackendOption, ...], given: Mapping[str, Any],
+                    backend: str) -> dict[str, Any]:
+    """Every declared option's value: given (converted) or its default. A setting the backend
+    does not declare is refused, naming it; None means not given."""
+    by_name = {o.name: o for o in declared}
+    values = {o.name: o.default for o in declared}
+    for name, value in given.items():
+        if value is None:
+            continue
+        option = by_name.get(name)
+        if option is None:
+            flag = "--" + name.replace("_", "-")
+            takes = ", ".join(o.cli_flag for o in declared) or "none"
+            raise BackendError(f"{flag}: not an option of the {backend} backend (its options: {takes})")
+        values[name] = option.convert(value, backend)
+    return values
 
 
 class Lifecycle(enum.Enum):
@@ -112,9 +173,11 @@ class Backend(ABC):
 
     name: str = "?"
     realtime: bool = True  # False where the backend runs on simulated time
+    OPTIONS: ClassVar[tuple[BackendOption, ...]] = ()  # its own settings, offered by the CLI
 
     def __init__(self, options: BackendOptions) -> None:
         self.options = options
+        self.option_values = resolve_options(type(self).OPTIONS, options.settings, self.name)
         self.lifecycle = Lifecycle.UNCONFIGURED
         self.last_command: Command | None = None  # what was really sent (clamped), not what was asked
         self.fault_detail = ""  # what the first fault means, named by device or limit
@@ -259,19 +322,74 @@ class Backend(ABC):
         pass
 
 
+class BackendPlugin:
+    """What the registry knows of a backend before importing it: where its class is, its options.
+    An entry point names one of these (cheap to load: the CLI reads the options of the chosen
+    backend at start-up), or a Backend subclass directly."""
+
+    def __init__(self, target: str | type[Backend], options: tuple[BackendOption, ...] | None = None,
+                 description: str = "") -> None:
+        self.target = target   # "package.module:Class", imported by load()
+        self.options = options if options is not None else getattr(target, "OPTIONS", ())
+        self.description = description
+
+    def load(self) -> type[Backend]:
+        target = self.target
+        if isinstance(target, str):
+            module, _, attr = target.partition(":")
+            target = getattr(importlib.import_module(module), attr)
+        if not (isinstance(target, type) and issubclass(target, Backend)):
+            raise BackendError(f"--backend: {self.target!r} is not a Backend subclass")
+        return target
+
+
+def _entry_points(group: str) -> list[EntryPoint]:
+    from importlib.metadata import entry_points  # here: it reads every installed package's metadata
+
+    return sorted(entry_points(group=group), key=lambda ep: ep.name)
+
+
 def available_backends() -> list[str]:
-    return sorted(ep.name for ep in entry_points(group=ENTRY_POINT_GROUP))
+    """The installed backends' names, none of them imported."""
+    return [ep.name for ep in _entry_points(ENTRY_POINT_GROUP)]
+
+
+def load_plugin(ep: EntryPoint) -> BackendPlugin:
+    """An entry point's plug-in; one that does not import is a one-line BackendError."""
+    try:
+        obj = ep.load()
+    except Exception as e:  # a broken plug-in is any error of its import, not only ImportError
+        raise BackendError(f"backend plug-in '{ep.name}' ({ep.value}) does not load: "
+                           f"{type(e).__name__}: {e}".splitlines()[0]) from None
+    if isinstance(obj, BackendPlugin):
+        return obj
+    if isinstance(obj, type) and issubclass(obj, Backend):
+        return BackendPlugin(obj, description=(obj.__doc__ or "").strip().split("\n")[0])
+    raise BackendError(f"--backend: entry point '{ep.name}' is not a Backend subclass")
+
+
+def backend_plugin(name: str) -> BackendPlugin:
+    """Backend `name`'s plug-in, loading that entry point only."""
+    matches = [ep for ep in _entry_points(ENTRY_POINT_GROUP) if ep.name == name]
+    if not matches:
+        known = ", ".join(available_backends()) or "none installed"
+        raise BackendError(f"--backend: unknown backend '{name}' (available: {known})")
+    return load_plugin(matches[0])
+
+
+def backend_plugins() -> dict[str, BackendPlugin]:
+    """Every backend that loads; one that does not is a warning line, and the others still work."""
+    found = {}
+    for ep in _entry_points(ENTRY_POINT_GROUP):
+        try:
+            found[ep.name] = load_plugin(ep)
+        except BackendError as e:
+            log.warning("%s; the other backends are unaffected", e)
+    return found
 
 
 def create_backend(name: str, options: BackendOptions) -> Backend:
     """Find backend `name` in the entry-point group and create it."""
-    matches = [ep for ep in entry_points(group=ENTRY_POINT_GROUP) if ep.name == name]
-    if not matches:
-        known = ", ".join(available_backends()) or "none installed"
-        raise BackendError(f"--backend: unknown backend '{name}' (available: {known})")
-    cls = matches[0].load()
-    if not (isinstance(cls, type) and issubclass(cls, Backend)):
-        raise BackendError(f"--backend: entry point '{name}' is not a Backend subclass")
-    backend = cls(options)
+    backend = backend_plugin(name).load()(options)
     backend.name = name
     return backend

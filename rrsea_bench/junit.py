@@ -92,8 +92,9 @@ def junit_tree(results: Iterable[RunVerdict], name: str = "rrsea-bench") -> ET.E
 
 def write_junit(results: Iterable[RunVerdict], path: Path, name: str = "rrsea-bench") -> Path:
     """Write the JUnit XML file whole or not at all (a temporary file, then renamed)."""
-    tree = junit_tree(results, name)
-    data = ET.tostring(tree.getroot(), encoding="utf-8", xml_declaration=True) + b"\n"
+    root = junit_tree(results, name).getroot()
+    assert root is not None  # junit_tree always has its <testsuites>
+    data = ET.tostring(root, encoding="utf-8", xml_declaration=True) + b"\n"
     return write_atomic(path, data, "--junit")
 
 

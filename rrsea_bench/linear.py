@@ -15,14 +15,14 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import linalg, signal
+from scipy import signal
 
+from rrsea_bench.control import differentiator_coefficients
 from rrsea_bench.metrics import log_crossing
 from rrsea_bench.params import ActuatorParams, CascadeGains
 
 F_MIN_HZ = 0.1       # the low end of every grid: there |T| is the loop's DC gain
 GRID_POINTS = 2000   # dense enough to find a lightly damped resonance's peak
-MAX_GAIN_MARGIN = 100.0
 FRICTION_HZ = 1.0    # friction's reversals put most of their tracking error near the motion's rate
 
 
@@ -58,12 +58,11 @@ class LoopModel:
         d = params.drive
         self.gains = gains or params.controller
         self.dt_s = 1.0 / params.controller.loop_rate_hz
-        self.delay_ticks = params.sim.loop_delay_samples
+        self.delay_ticks = params.drive.loop_delay_ticks
         self.inertia = d.reflected_inertia_kg_m2
-        self.damping = params.sim.viscous_friction_nms_per_rad + d.belt_ratio**2 * d.motor_damping_nms_per_rad
-        wc_dt = 2.0 * math.pi * self.gains.velocity_filter_hz * self.dt_s
-        self._diff_pole = 1.0 / (1.0 + wc_dt)
-        self._diff_gain = wc_dt / (1.0 + wc_dt) / self.dt_s
+        self.damping = params.friction.viscous_nms_per_rad + d.belt_ratio**2 * d.motor_damping_nms_per_rad
+        self._diff_pole, self._diff_gain = differentiator_coefficients(self.gains.velocity_filter_hz,
+                                                                       self.dt_s)
 
     def grid_hz(self, points: int = GRID_POINTS) -> NDArray[np.float64]:
         """Log-spaced frequencies up to just below Nyquist."""
@@ -72,12 +71,8 @@ class LoopModel:
     def _plant(self, k: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """θ per plate torque through the zero-order hold, N(z) / D(z), without the delay."""
         j, b = self.inertia, self.damping
-        a = np.array([[0.0, 1.0, 0.0], [-k / j, -b / j, 1.0 / j], [0.0, 0.0, 0.0]])
-        m = linalg.expm(a * self.dt_s)
-        ad, bd = m[:2, :2], m[:2, 2]
-        num = np.array([bd[0], ad[0, 1] * bd[1] - ad[1, 1] * bd[0]])
-        den = np.array([1.0, -np.trace(ad), np.linalg.det(ad)])
-        return num, den
+        num, den, _ = signal.cont2discrete(([1.0 / j], [1.0, b / j, k / j]), self.dt_s, method="zoh")
+        return np.trim_zeros(np.ravel(num), "f"), np.asarray(den, dtype=float)
 
     def _polys(self, k: float, scale: float
                ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
@@ -107,7 +102,7 @@ class LoopModel:
 
     def poles(self, k: float, scale: float = 1.0, loop_gain: float = 1.0) -> NDArray[np.complex128]:
         """The closed loop's poles in z, with every gain × loop_gain."""
-        return np.roots(self._characteristic(k, scale, loop_gain)[0])
+        return np.roots(self._characteristic(k, scale, loop_gain)[0]).astype(complex)
 
     def stable(self, k: float, scale: float = 1.0, loop_gain: float = 1.0) -> bool:
         """All closed-loop poles inside the unit circle, with every gain × loop_gain."""
@@ -177,14 +172,24 @@ def _step_overshoot_pct(char: NDArray[np.float64], numerator: NDArray[np.float64
 
 def _gain_margin_db(loop: NDArray[np.complex128]) -> float:
     """How far every gain may grow, the loop being stable as it is: a pole reaches the unit
-    circle only where L is real and negative, at gain 1/|L| (so the nearest such place > 1)."""
-    crossings = np.flatnonzero(np.diff(np.sign(loop.imag)) != 0)
-    gains = [1.0 / abs(loop[i]) for i in crossings if loop[i].real < 0.0 and abs(loop[i]) < 1.0]
-    return 20.0 * math.log10(min(gains)) if gains else 20.0 * math.log10(MAX_GAIN_MARGIN)
+    circle only where L is real and negative, at gain 1/|L| (so the nearest such place > 1).
+    Each crossing is placed between its grid points, on the phase, with log |L| interpolated
+    there; none: no limit (inf)."""
+    log_mag, phase = np.log(np.abs(loop)), np.unwrap(np.angle(loop))
+    lo, hi = np.minimum(phase[:-1], phase[1:]), np.maximum(phase[:-1], phase[1:])
+    odd_pi = (2.0 * np.ceil((lo / math.pi - 1.0) / 2.0) + 1.0) * math.pi  # the first (2n+1)π ≥ lo
+    i = np.flatnonzero((odd_pi <= hi) & (hi > lo))
+    frac = (odd_pi[i] - phase[i]) / (phase[i + 1] - phase[i])
+    magnitude = np.exp(log_mag[i] + frac * (log_mag[i + 1] - log_mag[i]))
+    gains = 1.0 / magnitude[magnitude < 1.0]
+    return 20.0 * math.log10(float(np.min(gains))) if gains.size else math.inf
 
 
 def _phase_margin_deg(loop: NDArray[np.complex128]) -> float:
-    """The least phase left at any crossing of |L| = 1 (a resonance can cross several times)."""
-    crossings = np.flatnonzero(np.diff(np.sign(np.abs(loop) - 1.0)) != 0)
-    margins = [180.0 - abs(math.degrees(float(np.angle(loop[i])))) for i in crossings]
-    return min(margins) if margins else 180.0
+    """The least phase left at any crossing of |L| = 1 (a resonance can cross several times),
+    each placed between its grid points on log |L|; no crossing: 180°."""
+    log_mag, phase = np.log(np.abs(loop)), np.unwrap(np.angle(loop))
+    i = np.flatnonzero(np.diff(np.sign(log_mag)) != 0)
+    lag = phase[i] + log_mag[i] / (log_mag[i] - log_mag[i + 1]) * (phase[i + 1] - phase[i])
+    wrapped = np.remainder(lag + math.pi, 2.0 * math.pi) - math.pi  # to (-180°, 180°]
+    return float(np.min(180.0 - np.abs(np.degrees(wrapped)))) if i.size else 180.0

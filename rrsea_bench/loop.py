@@ -11,7 +11,7 @@ from rrsea_bench.control import Commander, SetpointMode
 from rrsea_bench.errors import RunAborted
 from rrsea_bench.hal import Backend, Fault
 from rrsea_bench.protocol import Signal
-from rrsea_bench.recording import Recorder
+from rrsea_bench.recording import InProcessRecorder, Recorder
 
 ProgressCallback = Callable[[int, int], None]
 
@@ -20,7 +20,7 @@ class ControlLoop:
     """Runs one protocol signal through a backend; `tick` and `t_s` say how far it got."""
 
     def __init__(self, backend: Backend, clock: Clock, commander: Commander, signal: Signal,
-                 mode: SetpointMode, recorder: Recorder, dt_s: float,
+                 mode: SetpointMode, recorder: Recorder | InProcessRecorder, dt_s: float,
                  progress: ProgressCallback | None = None) -> None:
         self.backend = backend
         self.clock = clock

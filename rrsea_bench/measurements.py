@@ -97,6 +97,8 @@ DECLARED: dict[str, tuple[Measurement, ...]] = {
         *_ENERGY,
     ),
 }
+# The analyses there are (analysis.ANALYSES runs them), named without importing numpy.
+ANALYSIS_NAMES: tuple[str, ...] = tuple(DECLARED)
 
 # What an analysis needs to know of the run that the samples do not say, from a protocol's
 # [analysis] table: key → (least, largest) value. Seconds are from the start of the run.

@@ -10,22 +10,10 @@ from numpy.typing import ArrayLike, NDArray
 
 from rrsea_bench.config import field
 from rrsea_bench.errors import DataError
+from rrsea_bench.limits import Limit  # also from here: the band a metric is judged by
 from rrsea_bench.model import SpringModel
 
 DEG = math.pi / 180.0
-
-
-@dataclass(frozen=True, kw_only=True)
-class Limit:
-    """A pass/fail band on one metric; either bound may be absent."""
-
-    min: float | None = field(None)
-    max: float | None = field(None)
-
-    def passes(self, value: float) -> bool:
-        if not math.isfinite(value):
-            return False
-        return (self.min is None or value >= self.min) and (self.max is None or value <= self.max)
 
 
 def rms(x: ArrayLike) -> float:
@@ -142,21 +130,22 @@ def step_response(t: ArrayLike, measured: ArrayLike, level: float, start: float 
     Final value = mean of the last 20 % of the window; settling = last entry into ±band·step,
     NaN if the last sample is still outside the band (it never settled, so no max limit passes).
     """
-    t, y = np.asarray(t, dtype=float), np.asarray(measured, dtype=float)
-    t = t - t[0]
+    y = np.asarray(measured, dtype=float)
+    t_s = np.asarray(t, dtype=float)
+    t_s = t_s - t_s[0]
     step = level - start
     x = (y - start) / step  # normalised: 0 before, 1 at the target
     final = float(np.mean(y[int(0.8 * y.size):]))
     outside = np.flatnonzero(np.abs(y - final) > band * abs(step))
     if not outside.size:
         settling = 0.0   # inside the band from the first sample
-    elif outside[-1] + 1 < t.size:
-        settling = float(t[outside[-1] + 1])
+    elif outside[-1] + 1 < t_s.size:
+        settling = float(t_s[outside[-1] + 1])
     else:
         settling = math.nan   # still outside at the end of the window: never settled
     peak = float(np.max(x))
     return {
-        "rise_time_s": _first_crossing(t, x, 0.9) - _first_crossing(t, x, 0.1),
+        "rise_time_s": _first_crossing(t_s, x, 0.9) - _first_crossing(t_s, x, 0.1),
         "overshoot_pct": 100.0 * max(0.0, (peak * step + start - final) / step),
         "settling_time_s": settling,
         "final_nm": final,

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from collections import Counter
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -35,14 +35,18 @@ class SpringModel:
 
     @classmethod
     def from_params(cls, p: SpringParams) -> SpringModel:
-        return cls(p.stiffness_n_per_m, p.rest_length_m, p.inner_radius_m, p.outer_radius_m,
-                   p.offsets_rad, p.max_extension_m, math.radians(p.zero_offset_deg))
+        """The model of a spring table; equal tables give the one model, so that the controller
+        and the safety supervisor, which judge the same β every tick, share `torque_at`'s memo."""
+        model = cls(p.stiffness_n_per_m, p.rest_length_m, p.inner_radius_m, p.outer_radius_m,
+                    p.offsets_rad, p.max_extension_m, math.radians(p.zero_offset_deg))
+        return _interned(model)
 
     def __post_init__(self) -> None:
         if self.outer_radius_m - self.inner_radius_m <= self.rest_length_m:
             raise ConfigError("spring: r2 - r1 must exceed l0 (a slack element has K_eq = 0)")
         # Unique offsets with multiplicity: the per-tick scalar path evaluates each once.
         object.__setattr__(self, "_groups", tuple(Counter(self.offsets_rad).items()))
+        object.__setattr__(self, "_memo", (math.nan, math.nan))  # (β, τ_e) of the last torque_at
 
     # -- vectorised over β ---------------------------------------------------------------
 
@@ -81,15 +85,21 @@ class SpringModel:
 
     def torque_at(self, beta_rad: float) -> float:
         """τ_e(β) for one deflection, without numpy overhead."""
+        memo = self._memo  # type: ignore[attr-defined]
+        if beta_rad == memo[0]:
+            return memo[1]
         r1, r2, l0 = self.inner_radius_m, self.outer_radius_m, self.rest_length_m
         c = r1 * r1 + r2 * r2
         d = 2.0 * r1 * r2
         total = 0.0
+        memo_beta = beta_rad
         beta_rad -= self.zero_offset_rad
         for phi, count in self._groups:  # type: ignore[attr-defined]
             a = beta_rad + phi
             total += count * (1.0 - l0 / math.sqrt(c - d * math.cos(a))) * math.sin(a)
-        return self.stiffness_n_per_m * r1 * r2 * total
+        tau = self.stiffness_n_per_m * r1 * r2 * total
+        object.__setattr__(self, "_memo", (memo_beta, tau))
+        return tau
 
     # -- working space and inverse -------------------------------------------------------
 
@@ -157,3 +167,10 @@ class SpringModel:
         lo, hi = self.deflection_limits_rad()
         betas = np.linspace(lo, hi, _INVERSE_TABLE_POINTS)
         return betas, self.torque_nm(betas)
+
+
+@lru_cache(maxsize=32)
+def _interned(model: SpringModel) -> SpringModel:
+    """The first of the equal models seen lately (a fit that makes thousands keeps a few)."""
+    return model
+

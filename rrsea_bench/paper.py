@@ -44,6 +44,24 @@ FIGURES: tuple[PaperFigure, ...] = (
     PaperFigure("phri_assistive", "rms_deflection_error_deg", "low", 0.104, "°", "assistive RMS deflection"),
 )
 
+# The figures the `paper` profile's unknown parameters were fitted to (calib/paper.toml,
+# benchmarks/identify_paper.py); every other figure above it predicts, unfitted.
+PROFILE_FITTED: frozenset[tuple[str, str, str]] = frozenset({
+    ("chirp_open_loop", "bandwidth_low_hz", "min"),
+    ("chirp_closed_loop", "bandwidth_low_hz", "min"),
+    ("phri_transparent", "rms_torque_error_nm", "high"),
+    ("phri_transparent", "rms_torque_error_nm", "low"),
+    ("phri_transparent", "rms_deflection_error_deg", "high"),
+    ("phri_transparent", "rms_deflection_error_deg", "low"),
+    ("phri_transparent", "max_abs_torque_error_nm", "high"),
+})
+
+
+def role_in_profile(protocol: str, metric: str, config: str) -> str:
+    """"fitted" if the paper profile was fitted to this figure, else "predicted"."""
+    return "fitted" if (protocol, metric, config) in PROFILE_FITTED else "predicted"
+
+
 # Peer actuators the paper compares with (its discussion).
 PEERS: tuple[tuple[str, str], ...] = (
     ("clutched rotary SEA, 397 N·m/rad (Zhang 2019)", "sine tracking RMS 0.307 N·m"),

@@ -1,24 +1,31 @@
-"""Actuator parameters: the spring element, drive chain, controller gains, simulator assumptions.
+"""Actuator parameters: the spring element, drive chain, friction, sensors, controller gains,
+and apart from them in [sim] what exists only in the simulator.
 
 A parameter file is TOML (see calib/rrseans_prototype.toml). A named configuration
 (`high`, `medium`, `low`) is the prototype file with one [configurations.NAME] table applied.
+A file in the layout before issue 14 (friction, hysteresis, sensors, delay and the drive's
+loops in [sim]) loads as the same actuator, with one warning naming the moved keys.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import itertools
+import logging
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
-
-import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from typing import TYPE_CHECKING, Any
 
 from rrsea_bench.config import data_dir, field, from_table, read_toml
 from rrsea_bench.errors import ConfigError
 
+if TYPE_CHECKING:  # numpy on use: reading a parameter file (a bad one named at start-up) needs none
+    import numpy as np
+    from numpy.typing import ArrayLike, NDArray
+
 PROTOTYPE = "rrseans_prototype"
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -35,6 +42,8 @@ class SpringParams:
     max_extension_m: float = field(range=(1e-4, 0.1), doc="largest spring extension l - l0")
     zero_offset_deg: float = field(0.0, range=(-10.0, 10.0),
                                    doc="measured β at which the element is relaxed (encoder zeros)")
+    hysteresis_nm: float = field(range=(0.0, 5.0), doc="half-width of the loading/unloading loop")
+    hysteresis_stiffness_nm_per_rad: float = field(range=(1.0, 1e6), doc="Dahl σ: how fast it closes")
 
     @property
     def outer_radius_m(self) -> float:
@@ -53,6 +62,16 @@ class SpringParams:
 
 
 @dataclass(frozen=True, kw_only=True)
+class DriveLoopParams:
+    """The motor driver's own position and velocity loops (motor side), used in those modes."""
+
+    position_kp_per_s: float = field(range=(0.0, 1e4))
+    velocity_kp_a_s_per_rad: float = field(range=(0.0, 100.0))
+    velocity_ki_a_per_rad: float = field(range=(0.0, 1e5))
+    max_velocity_rad_s: float = field(range=(0.1, 1000.0))
+
+
+@dataclass(frozen=True, kw_only=True)
 class DriveParams:
     """Motor and belt, paper eq. 9-10 (referred as stated in each field)."""
 
@@ -62,6 +81,23 @@ class DriveParams:
     torque_constant_nm_per_a: float = field(range=(1e-3, 10.0), doc="k_m at the motor output")
     belt_ratio: float = field(range=(0.1, 20.0), doc="motor angle / inner plate angle")
     current_limit_a: float = field(range=(0.1, 200.0), doc="drive current saturation")
+    loop_delay_ticks: int = field(range=(0, 10), doc="control ticks from reading the sensors to the "
+                                                     "current acting")
+    loops: DriveLoopParams = field(doc="the drive's own position and velocity loops")
+    # Issue 18, each 0 (off) by default: what Table I leaves out (sim_backend/effects.py cites ranges).
+    current_loop_bandwidth_hz: float = field(0.0, range=(0.0, 1e5),
+                                             doc="the drive's current loop as a first-order lag; 0: ideal")
+    transport_delay_s: float = field(0.0, range=(0.0, 0.05),
+                                     doc="a command's way into the drive (bus, firmware) beyond the ticks")
+    rotor_inertia_kg_m2: float = field(0.0, range=(0.0, 1e-2),
+                                       doc="the QDD's rotor, seen through reducer_ratio², beyond J_m")
+    reducer_ratio: float = field(6.0, range=(1.0, 100.0), doc="the QDD's embedded gear (INNFOS: 6:1)")
+    cogging_nm: float = field(0.0, range=(0.0, 5.0), doc="cogging amplitude at the motor output")
+    cogging_cycles_per_rev: float = field(1512.0, range=(1.0, 1e5),
+                                          doc="per motor-output turn: LCM(slots, poles) × reducer_ratio")
+    torque_ripple_fraction: float = field(0.0, range=(0.0, 0.5), doc="of the motor's torque, peak")
+    ripple_cycles_per_rev: float = field(756.0, range=(1.0, 1e5),
+                                         doc="per motor-output turn: 6 × pole pairs × reducer_ratio")
 
     @property
     def reflected_inertia_kg_m2(self) -> float:
@@ -72,6 +108,38 @@ class DriveParams:
     def plate_torque_per_amp(self) -> float:
         """n·k_m: N·m at the inner plate per ampere."""
         return self.belt_ratio * self.torque_constant_nm_per_a
+
+
+@dataclass(frozen=True, kw_only=True)
+class BeltParams:
+    """The 2:1 synchronous belt between motor and inner plate, referred to the inner plate (issue 18)."""
+
+    stiffness_nm_per_rad: float = field(0.0, range=(0.0, 1e6), doc="torsional, at the inner plate; 0: rigid")
+    backlash_deg: float = field(0.0, range=(0.0, 5.0),
+                                doc="dead band's full width at the inner plate (teeth, the QDD's gear)")
+
+    def __post_init__(self) -> None:
+        if self.backlash_deg and not self.stiffness_nm_per_rad:
+            raise ConfigError("'belt.backlash_deg' needs 'belt.stiffness_nm_per_rad' (> 0): a dead band "
+                              "ends where the belt takes up the load")
+
+
+@dataclass(frozen=True, kw_only=True)
+class FrictionParams:
+    """The drive chain's friction at the inner plate (belt, gear, bearings): `calib fit-dynamics`
+    fits the powered part from an open-loop chirp."""
+
+    coulomb_nm: float = field(range=(0.0, 10.0), doc="Coulomb friction, drive on")
+    unpowered_nm: float = field(range=(0.0, 20.0), doc="extra drag with the drive off")
+    viscous_nms_per_rad: float = field(range=(0.0, 10.0), doc="beyond the motor's own b_m")
+
+
+@dataclass(frozen=True, kw_only=True)
+class SensorParams:
+    """What the actuator's own sensors resolve."""
+
+    encoder_bits: int = field(range=(8, 32), doc="plate encoders, counts per turn = 2^bits")
+    torque_sensor_resolution_nm: float = field(range=(0.0, 1.0), doc="one count of the torque sensor")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -106,11 +174,13 @@ class ScheduleParams:
         if n == 0 or len(self.kpt) != n or len(self.kit) != n:
             raise ConfigError("[controller.scheduled]: stiffness_nm_per_deg, kpt and kit must be "
                               "lists of the same, non-zero length")
-        if any(np.diff(self.stiffness_nm_per_deg) <= 0.0):
+        if any(b <= a for a, b in itertools.pairwise(self.stiffness_nm_per_deg)):
             raise ConfigError("[controller.scheduled]: stiffness_nm_per_deg must be ascending")
 
     def outer_gains(self, stiffness_nm_per_rad: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """(kpt, kit) at each stiffness: log-log interpolation, held at the table's ends."""
+        import numpy as np
+
         x = np.log(np.asarray(stiffness_nm_per_rad, dtype=float) * math.pi / 180.0)
         nodes = np.log(self.stiffness_nm_per_deg)
         return (np.exp(np.interp(x, nodes, np.log(self.kpt))),
@@ -134,16 +204,6 @@ class ControllerParams(CascadeGains):
 
 
 @dataclass(frozen=True, kw_only=True)
-class DriveLoopParams:
-    """The motor driver's own position and velocity loops (motor side), used in those modes."""
-
-    position_kp_per_s: float = field(range=(0.0, 1e4))
-    velocity_kp_a_s_per_rad: float = field(range=(0.0, 100.0))
-    velocity_ki_a_per_rad: float = field(range=(0.0, 1e5))
-    max_velocity_rad_s: float = field(range=(0.1, 1000.0))
-
-
-@dataclass(frozen=True, kw_only=True)
 class PlantDeviation:
     """How the simulated unit differs from its drawing, as a real unit does."""
 
@@ -164,24 +224,24 @@ class FixtureParams:
     stop_offset_deg: float = field(range=(0.5, 90.0), doc="hard stop, from where the handle is let go")
     contact_stiffness_nm_per_rad: float = field(range=(1.0, 1e6))
     contact_damping_nms_per_rad: float = field(range=(0.0, 1e3))
+    # Issue 18, each off by default (sim_backend/human.py cites ranges).
+    handle_stiffness_nm_per_rad: float = field(0.0, range=(0.0, 1e5),
+                                               doc="handle mount and grip, in series with the arm; 0: rigid")
+    tremor_deg: float = field(0.0, range=(0.0, 5.0), doc="RMS of the person's physiological tremor; 0: none")
+    tremor_frequency_hz: float = field(10.0, range=(4.0, 20.0), doc="its centre, 8-12 Hz physiologically")
+    motion_variability: float = field(0.0, range=(0.0, 0.5),
+                                      doc="σ of each cycle's amplitude and period, a fraction; 0: one sine")
+    person_seed: int = field(0, range=(0, 2**31 - 1), doc="the simulated person's random stream")
 
 
 @dataclass(frozen=True, kw_only=True)
 class SimParams:
-    """Assumptions of the simulator that the paper does not give."""
+    """What exists only in the simulator: its integration, noise models, the simulated unit's
+    deviations from the drawing and the simulated bench's fixtures."""
 
     substeps: int = field(range=(1, 100), doc="plant integration steps per control tick")
-    coulomb_friction_nm: float = field(range=(0.0, 10.0), doc="at the inner plate")
-    unpowered_friction_nm: float = field(range=(0.0, 20.0), doc="extra drag with the drive off")
-    viscous_friction_nms_per_rad: float = field(range=(0.0, 10.0), doc="at the inner plate")
-    hysteresis_nm: float = field(range=(0.0, 5.0), doc="half-width of the spring loop")
-    hysteresis_stiffness_nm_per_rad: float = field(range=(1.0, 1e6), doc="Dahl σ")
-    encoder_bits: int = field(range=(8, 32))
-    torque_sensor_resolution_nm: float = field(range=(0.0, 1.0))
     torque_sensor_noise_nm: float = field(range=(0.0, 1.0))
     current_noise_a: float = field(range=(0.0, 10.0))
-    loop_delay_samples: int = field(range=(0, 10))
-    drive: DriveLoopParams = field()
     plant: PlantDeviation = field()
     fixtures: FixtureParams = field()
 
@@ -220,8 +280,11 @@ class ActuatorParams:
     description: str = field("")
     spring: SpringParams = field()
     drive: DriveParams = field()
+    friction: FrictionParams = field()
+    sensors: SensorParams = field()
     controller: ControllerParams = field()
-    sim: SimParams = field()
+    sim: SimParams = field(doc="the simulator's own: what a hardware backend ignores")
+    belt: BeltParams = field(BeltParams(), doc="the belt stage's compliance; rigid by default")
     safety: SafetyParams = field(SafetyParams())
     configurations: dict[str, ConfigurationOverride] = field({})
     calibration: dict[str, Any] = field({}, doc="how a fitted file was fitted (written by calib fit)")
@@ -307,9 +370,33 @@ def load_params(config: str | Path | None = None) -> ActuatorParams:
         return _load_file(path)
     base = _load_file(builtin_calib_dir() / f"{PROTOTYPE}.toml")
     if str(config) not in base.configurations:
+        profile, _, name = str(config).partition("-")
+        if profile in PROFILES and name in base.configurations:
+            return apply_configuration(load_profile(profile), name)
         names = ", ".join(sorted(base.configurations))
-        raise ConfigError(f"--config: unknown configuration '{config}' (named: {names}, or a .toml file)")
+        raise ConfigError(f"--config: unknown configuration '{config}' (named: {names}, each also as "
+                          f"{'|'.join(PROFILES)}-NAME, or a .toml file)")
     return apply_configuration(base, str(config))
+
+
+# Profiles: calib/<profile>.toml laid over the prototype, its configurations named <profile>-<name>.
+PROFILES = ("paper",)
+
+
+def load_profile(profile: str) -> ActuatorParams:
+    """The prototype with calib/<profile>.toml's tables laid over it, key by key (issue 18)."""
+    path = builtin_calib_dir() / f"{profile}.toml"
+    table = _laid_over(read_toml(builtin_calib_dir() / f"{PROTOTYPE}.toml"), read_toml(path))
+    params = from_table(ActuatorParams, moved_to_new_layout(table, str(path))[0], str(path))
+    return dataclasses.replace(params, source=str(path))
+
+
+def _laid_over(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in top.items():
+        both = isinstance(value, dict) and isinstance(out.get(key), dict)
+        out[key] = _laid_over(out[key], value) if both else value
+    return out
 
 
 def apply_configuration(params: ActuatorParams, name: str) -> ActuatorParams:
@@ -325,9 +412,47 @@ _RETIRED_CONTROLLER_KEYS = ("reference_stiffness_nm_per_deg", "min_gain_scale", 
                             "gain_scale_rate_per_s")
 
 
+# Keys that [sim] held before issue 14, where the actuator's plant knowledge now lives: the
+# hardware has friction, hysteresis, sensors, a delay and drive loops too.
+MOVED_KEYS = {
+    "sim.coulomb_friction_nm": "friction.coulomb_nm",
+    "sim.unpowered_friction_nm": "friction.unpowered_nm",
+    "sim.viscous_friction_nms_per_rad": "friction.viscous_nms_per_rad",
+    "sim.hysteresis_nm": "spring.hysteresis_nm",
+    "sim.hysteresis_stiffness_nm_per_rad": "spring.hysteresis_stiffness_nm_per_rad",
+    "sim.encoder_bits": "sensors.encoder_bits",
+    "sim.torque_sensor_resolution_nm": "sensors.torque_sensor_resolution_nm",
+    "sim.loop_delay_samples": "drive.loop_delay_ticks",
+    "sim.drive": "drive.loops",
+}
+
+
+def moved_to_new_layout(table: dict[str, Any], source: str, where: str = ""
+                        ) -> tuple[dict[str, Any], list[str]]:
+    """`table` (not changed) with the old layout's keys where they live now, and those it moved.
+    A value given in both places is a one-line error naming the file and both keys."""
+    out = dict(table)
+    moved = []
+    for old, new in MOVED_KEYS.items():
+        (old_table, old_key), (new_table, new_key) = old.split("."), new.split(".")
+        src, dst = out.get(old_table), out.get(new_table, {})
+        if not isinstance(src, dict) or old_key not in src or not isinstance(dst, dict):
+            continue  # nothing to move, or a table that is not one: from_table says so
+        if new_key in dst:
+            prefix = f"{where}." if where else ""
+            raise ConfigError(f"{source}: '{prefix}{old}' and '{prefix}{new}' are one value given twice; "
+                              f"keep '{prefix}{new}'")
+        out[old_table] = {k: v for k, v in src.items() if k != old_key}
+        out[new_table] = {**dst, new_key: src[old_key]}
+        moved.append(old)
+    return out, moved
+
+
 def recorded_params(table: dict[str, Any], source: str) -> ActuatorParams:
     """The parameters a run recorded, as strictly checked as a file; a log from an older
-    version gets the built-in scheduled controller it could not have recorded."""
+    version gets the built-in scheduled controller it could not have recorded, and its [sim]
+    keys read where they now live (a record is not edited, so no warning)."""
+    table, _ = moved_to_new_layout(table, source, "params")
     controller = dict(table.get("controller", {}))
     if "scheduled" not in controller:
         for key in _RETIRED_CONTROLLER_KEYS:
@@ -338,6 +463,9 @@ def recorded_params(table: dict[str, Any], source: str) -> ActuatorParams:
 
 
 def _load_file(path: Path) -> ActuatorParams:
-    table = read_toml(path)
+    table, moved = moved_to_new_layout(read_toml(path), str(path))
+    if moved:
+        log.warning("%s: keys of the old [sim] layout, read as the same values where they now live: %s "
+                    "(move them to silence this)", path, ", ".join(f"{k} → {MOVED_KEYS[k]}" for k in moved))
     params = from_table(ActuatorParams, table, str(path))
     return dataclasses.replace(params, source=str(path))

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 from matplotlib.figure import Figure  # drawn on its own Agg canvas: no global backend
 
-from rrsea_bench.analysis import Analysis, params_from_log, trusted_responses
+from rrsea_bench.analysis import Analysis, params_from_log
 from rrsea_bench.metrics import DEG
 from rrsea_bench.model import SpringModel
 from rrsea_bench.runlog import RunLog
@@ -72,7 +72,7 @@ def bode(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path]:
     """Magnitude and phase per torque level, coherent and excited frequencies only."""
     fig = Figure(figsize=(7.5, 7))
     ax_m, ax_p = fig.subplots(2, 1, sharex=True)
-    for name, f, h in trusted_responses(log, params_from_log(log)):
+    for name, f, h in analysis.responses_of(log):
         g0 = analysis.metrics.get(f"low_frequency_gain_{name}", 1.0)
         bw = analysis.metrics.get(f"bandwidth_{name}_hz", float("nan"))
         line, = ax_m.semilogx(f, 20 * np.log10(np.abs(h) / g0),

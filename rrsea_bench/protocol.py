@@ -13,16 +13,19 @@ import difflib
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, ClassVar
-
-import numpy as np
-from numpy.typing import NDArray
+from typing import TYPE_CHECKING, Any, ClassVar
 
 from rrsea_bench.config import data_dir, field, from_table, read_toml
-from rrsea_bench.control import SetpointMode
 from rrsea_bench.errors import ConfigError
+from rrsea_bench.limits import Limit
 from rrsea_bench.measurements import ANALYSIS_NEEDS, declared
-from rrsea_bench.metrics import Limit
+from rrsea_bench.setpoint import SetpointMode
+
+# numpy is imported by the methods that compute a signal: reading, listing and checking protocol
+# files (`rrsea-bench protocols`, a bad file named on the command line) need none of it.
+if TYPE_CHECKING:
+    import numpy as np
+    from numpy.typing import NDArray
 
 MODES = {"off": SetpointMode.OFF, "torque": SetpointMode.TORQUE,
          "deflection": SetpointMode.DEFLECTION, "current": SetpointMode.CURRENT}
@@ -71,6 +74,8 @@ class Triangle(Excitation):
         return self.period_s * self.cycles
 
     def samples(self, t: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.int32]]:
+        import numpy as np
+
         x = (t / self.period_s + 0.25) % 1.0  # phase so that t = 0 starts at 0 going up
         tri = 4.0 * np.abs(x - 0.5) - 1.0
         return -self.amplitude * tri, np.zeros(t.size, dtype=np.int32)
@@ -93,6 +98,8 @@ class Sine(Excitation):
         return self.bias
 
     def samples(self, t: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.int32]]:
+        import numpy as np
+
         value = self.bias + self.amplitude * np.sin(2.0 * np.pi * self.frequency_hz * t)
         return value, np.zeros(t.size, dtype=np.int32)
 
@@ -112,6 +119,8 @@ class Constant(Excitation):
         return self.value
 
     def samples(self, t: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.int32]]:
+        import numpy as np
+
         return np.full(t.size, self.value), np.zeros(t.size, dtype=np.int32)
 
 
@@ -131,6 +140,8 @@ class Steps(Excitation):
         return 2.0 * self.hold_s * len(self.levels)
 
     def samples(self, t: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.int32]]:
+        import numpy as np
+
         segment = np.minimum((t // self.hold_s).astype(int), 2 * len(self.levels) - 1)
         levels = np.asarray(self.levels, dtype=float)
         value = np.where(segment % 2 == 0, levels[segment // 2], 0.0)
@@ -190,11 +201,15 @@ class Chirp(Excitation):
 
     def unit_chirp(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
         """The periodic chirp of unit amplitude at times t from the start of a period train."""
+        import numpy as np
+
         rate = math.log(self.f1_hz / self.f0_hz) / self.period_s
         tau = np.mod(t, self.period_s)
         return np.sin(2.0 * np.pi * self.exact_f0_hz() * (np.exp(rate * tau) - 1.0) / rate)
 
     def samples(self, t: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.int32]]:
+        import numpy as np
+
         level = np.minimum((t // self.level_s()).astype(int), len(self.biases) - 1)
         local = t - level * self.level_s() - self.lead_s
         chirp = np.where(local >= 0.0, self.unit_chirp(np.maximum(local, 0.0)), 0.0)
@@ -249,8 +264,10 @@ class Protocol:
 
     def signal(self, dt_s: float) -> Signal:
         """The reference on the tick grid: settle phase (0), then the excitation's phases."""
+        import numpy as np
+
         n = round(self.duration_s() / dt_s)
-        t = np.arange(n) * dt_s
+        t = np.arange(n, dtype=np.float64) * dt_s
         value = np.full(n, self.excitation.initial())
         phase = np.zeros(n, dtype=np.int32)
         running = t >= self.spec.settle_s - 0.5 * dt_s

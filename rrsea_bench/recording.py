@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import fcntl
+import importlib
 import json
 import logging
 import os
@@ -84,8 +85,8 @@ class MessageAppender:
     def __init__(self, writer: Writer, channel_id: int) -> None:
         self._writer = writer
         self._channel_id = channel_id
-        self._builder = getattr(writer, "_Writer__chunk_builder", None)
-        self._stats = getattr(writer, "_Writer__statistics", None)
+        self._builder: Any = getattr(writer, "_Writer__chunk_builder", None)  # checked below, by layout
+        self._stats: Any = getattr(writer, "_Writer__statistics", None)
         self._chunk_size = getattr(writer, "_Writer__chunk_size", 0)
         # The private layout of mcap 1.x; any other and every message goes through add_message.
         self.fast = (type(self._builder).__name__ == "ChunkBuilder" and isinstance(self._stats, Statistics)
@@ -148,8 +149,8 @@ class McapSink:
         self._config_channel = w.register_channel(CONFIG_TOPIC, "json", config_schema)
         for name, data in metadata.items():
             w.add_metadata(name, data)
-        for name, (media_type, data) in attachments.items():
-            w.add_attachment(start_ns, start_ns, name, media_type, data)
+        for name, (media_type, content) in attachments.items():
+            w.add_attachment(start_ns, start_ns, name, media_type, content)
         self.json(self._config_channel, 0.0, config)
         self._message = SeaState()
         self._messages = MessageAppender(w, self._state_channel)
@@ -179,18 +180,24 @@ class McapSink:
             if self.last_t_s >= self._flushed_t_s + self._flush_every_s:
                 self._messages.add(pending)
                 pending.clear()
-                self.flush()
+                self._end_chunk()
         self._messages.add(pending)
         if time.monotonic() >= self._next_flush:
             self.flush()
 
     def flush(self) -> None:
-        """End the chunk in progress and put it on the disk (a chunk without messages is not
-        written, so an idle writer costs nothing)."""
-        self._writer.flush()
+        """End the chunk in progress and put the file on the disk (a chunk without messages is
+        not written, so an idle writer costs nothing)."""
+        self._end_chunk()
         os.fsync(self._stream.fileno())
-        self._flushed_t_s = self.last_t_s
         self._next_flush = time.monotonic() + self._flush_every_s
+
+    def _end_chunk(self) -> None:
+        """Hand the chunk in progress to the OS: a killed writer then loses none of it. The disk
+        gets it at the next fsync, at most flush_every_s of wall time later; on simulated time an
+        fsync per flush_every_s of samples would cost a disk round trip every few ms."""
+        self._writer.flush()
+        self._flushed_t_s = self.last_t_s
 
     def event(self, payload: dict[str, Any]) -> None:
         if payload.get("kind") == "end":
@@ -209,8 +216,8 @@ class McapSink:
         log_time = self.start_ns + round(self.last_t_s * 1e9)
         for name, data in metadata.items():
             self._writer.add_metadata(name, data)
-        for name, (media_type, data) in attachments.items():
-            self._writer.add_attachment(time.time_ns(), log_time, name, media_type, data)
+        for name, (media_type, content) in attachments.items():
+            self._writer.add_attachment(time.time_ns(), log_time, name, media_type, content)
 
     def finish(self) -> None:
         try:
@@ -233,7 +240,7 @@ def writer_main() -> None:
     process died: the file is still finished, with that as its end (unless the end was
     recorded: then only the verdict is missing). "sync" puts everything on disk and answers
     "ended" on stdout. A failure is one line on stdout ("error: ...") and a non-zero exit,
-    never a traceback.
+    never a traceback. A follower (a live dashboard) gets every batch too, and "follow_up".
     """
     # Below the control loop: where the two share a core, the loop should get it first.
     with contextlib.suppress(OSError):
@@ -241,13 +248,16 @@ def writer_main() -> None:
     # The run's process decides when to stop; a signal meant for it must not end the writer.
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, signal.SIG_IGN)
+    # Its warnings (a dashboard that stopped) reach the run's terminal as the CLI's do.
+    logging.basicConfig(level=logging.WARNING, format="warning: %(message)s")
     out = sys.stdout.buffer
     stream = sys.stdin.buffer
-    path, sink_args = pickle.load(stream)
+    path, sink_args, *follower_spec = pickle.load(stream)  # a follower is optional
     try:
         sink = McapSink(path, **sink_args)
     except OSError as e:
         _writer_failed(out, path, e)
+    follower = _Follower(follower_spec[0] if follower_spec else None)
     out.write(b"ready\n")
     out.flush()
     try:
@@ -261,6 +271,9 @@ def writer_main() -> None:
                 break
             if kind == "rows":
                 sink.rows(payload)
+                follower.call("add", payload)
+            elif kind == "follow_up":
+                follower.call("finish", payload)
             elif kind == "event":
                 sink.event(payload)
             elif kind == "sync":
@@ -275,16 +288,47 @@ def writer_main() -> None:
     except BaseException as e:
         sink.abandon()
         _writer_failed(out, path, e)
+    finally:
+        follower.call("close")
+
+
+def _failure_line(path: Path, e: BaseException) -> tuple[str, int]:
+    """What a failure to write the log means, in one line, and the writer's exit code for it."""
+    if isinstance(e, OSError) and e.errno in (errno.ENOSPC, errno.EDQUOT):
+        return (f"disk full: {path}: {e.strerror}; the log holds every sample up to the failure",
+                WRITER_DISK_FULL)
+    if isinstance(e, OSError):
+        return f"{path}: cannot write ({e.strerror})", WRITER_FAILED
+    return f"{path}: the recorder process failed ({type(e).__name__}: {e})", WRITER_FAILED
+
+
+class _Follower:
+    """What else the writer feeds: made from ("module:factory", argument) in this process, so
+    that its work (a Rerun stream) stays off the control loop's process. Its failure is one
+    warning on stderr; the log goes on without it."""
+
+    def __init__(self, spec: tuple[str, Any] | None) -> None:
+        self._target: Any = None
+        if spec is not None:
+            name, argument = spec
+            module, _, factory = name.partition(":")
+            self._guard("start", lambda: setattr(
+                self, "_target", getattr(importlib.import_module(module), factory)(argument)))
+
+    def call(self, method: str, *args: Any) -> None:
+        if self._target is not None:
+            self._guard(method, lambda: getattr(self._target, method)(*args))
+
+    def _guard(self, what: str, action: Callable[[], None]) -> None:
+        try:
+            action()
+        except Exception as e:
+            self._target = None
+            log.warning("dashboard stopped at %s (%s: %s); the log goes on", what, type(e).__name__, e)
 
 
 def _writer_failed(out: IO[bytes], path: Path, e: BaseException) -> None:
-    if isinstance(e, OSError) and e.errno in (errno.ENOSPC, errno.EDQUOT):
-        line = f"disk full: {path}: {e.strerror}; the log holds every sample up to the failure"
-        code = WRITER_DISK_FULL
-    elif isinstance(e, OSError):
-        line, code = f"{path}: cannot write ({e.strerror})", WRITER_FAILED
-    else:
-        line, code = f"{path}: the recorder process failed ({type(e).__name__}: {e})", WRITER_FAILED
+    line, code = _failure_line(path, e)
     with contextlib.suppress(OSError):
         out.write(f"error: {line}\n".encode())
         out.flush()
@@ -313,8 +357,11 @@ class Recorder:
     def __init__(self, path: Path, *, metadata: dict[str, dict[str, str]],
                  attachments: dict[str, tuple[str, bytes]], config: dict[str, Any],
                  queue_batches: int | None = None, drop_when_full: bool = True,
-                 tap: Callable[[list[tuple[Any, ...]]], None] | None = None) -> None:
-        """`tap`, if given, also gets every batch of samples, on the feeder thread (a dashboard)."""
+                 tap: Callable[[list[tuple[Any, ...]]], None] | None = None,
+                 follower: tuple[str, Any] | None = None) -> None:
+        """`tap`, if given, also gets every batch of samples, on the feeder thread; `follower`
+        ("module:factory", argument) is made in the writer process and gets them there (a live
+        dashboard: its `add(rows)`, `finish(payload)` via `follow_up`, `close()`)."""
         self.path = path
         self.tap = tap
         self.drop_when_full = drop_when_full
@@ -326,6 +373,7 @@ class Recorder:
         self._process = subprocess.Popen(
             [sys.executable, "-c", "from rrsea_bench.recording import writer_main; writer_main()"],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, start_new_session=True)
+        assert self._process.stdin is not None  # stdin=PIPE
         self._pipe = self._process.stdin
         # A pipe of one page: samples wait in the queue (counted), not unseen in a 64 kB buffer,
         # so a writer killed mid-run takes at most a batch in flight with it.
@@ -333,7 +381,7 @@ class Recorder:
             fcntl.fcntl(self._pipe.fileno(), fcntl.F_SETPIPE_SZ, 4096)
         sink_args = {"metadata": metadata, "attachments": attachments, "config": config,
                      "start_ns": self.start_ns}
-        self._pipe.write(pickle.dumps((path, sink_args)))
+        self._pipe.write(pickle.dumps((path, sink_args, follower)))
         self._pipe.flush()  # the writer opens the file, and says so, as soon as it has these
         self._queue: queue.Queue[tuple[str, Any] | None] = queue.Queue(maxsize=queue_batches)
         self._feed_error: BaseException | None = None
@@ -398,6 +446,11 @@ class Recorder:
                 self._process.wait(timeout=60.0)
             raise
 
+    def follow_up(self, payload: Any) -> None:
+        """Hand the follower the run's analysis (after `end`, before `finish`)."""
+        if not self.closed:
+            self._put(("follow_up", payload), block=True)
+
     def finish(self, metadata: dict[str, dict[str, str]] | None = None,
                attachments: dict[str, tuple[str, bytes]] | None = None) -> None:
         """Append the end-of-run records (the verdict), if any, and finish the file. Idempotent."""
@@ -426,9 +479,12 @@ class Recorder:
                 self._said = b"\n".join([*lines[lines.index(want) + 1:], rest])
                 return
             remaining = deadline - time.monotonic()
-            ready = remaining > 0 and select.select([fd], [], [], remaining)[0]
-            chunk = os.read(fd, 4096) if ready else b""
-            if not chunk:  # the writer exited (EOF) or said nothing in time
+            if remaining <= 0 or not select.select([fd], [], [], remaining)[0]:
+                # Alive but silent: waiting for it to exit as well would only add to the wait.
+                raise DataError(f"{self.path}: the recorder process did not put the log on disk "
+                                f"(no answer in {timeout_s:g} s)")
+            chunk = os.read(fd, 4096)
+            if not chunk:  # the writer exited (EOF): its exit code and last line say why
                 with contextlib.suppress(subprocess.TimeoutExpired):
                     self._process.wait(timeout=10.0)
                 raise self._failure(None, "did not put the log on disk")
@@ -516,3 +572,93 @@ class Recorder:
                     return False
                 if time.monotonic() > deadline:
                     raise DataError(f"{self.path}: the recorder stopped taking samples") from None
+
+
+class InProcessRecorder:
+    """The Recorder's interface, writing the MCAP in the run's own process, tick batch by tick
+    batch. For simulated runs under a sweep engine, which gives each run one core: a writer
+    process per run would double the processes on the machine's cores and halve what a second
+    worker adds. The file is the same, chunk for chunk; a killed run leaves it unfinished
+    (`recover` finishes it), where a writer process would have finished it."""
+
+    BATCH = Recorder.BATCH
+
+    def __init__(self, path: Path, *, metadata: dict[str, dict[str, str]],
+                 attachments: dict[str, tuple[str, bytes]], config: dict[str, Any],
+                 follower: tuple[str, Any] | None = None) -> None:
+        self.path = path
+        self.start_ns = time.time_ns()
+        self._sink = self._guard(lambda: McapSink(path, metadata=metadata, attachments=attachments,
+                                                  config=config, start_ns=self.start_ns))
+        self._follower = _Follower(follower)
+        self._batch: list[tuple[Any, ...]] = []
+        self.samples = 0
+        self.dropped = 0  # never: the loop waits for the disk
+        self.ended = False
+        self.closed = False
+
+    @property
+    def pid(self) -> int:
+        return os.getpid()
+
+    def wait_ready(self, timeout_s: float = 30.0) -> None:
+        """Ready once made."""
+
+    def state(self, row: tuple[Any, ...]) -> None:
+        self._batch.append(row)
+        if len(self._batch) >= self.BATCH:
+            self._send_batch()
+
+    def event(self, t_s: float, kind: str, **data: Any) -> None:
+        self._send_batch()
+        self._guard(lambda: self._sink.event({"kind": kind, "t_s": t_s, **data}))
+
+    def close(self, reason: str, t_s: float = 0.0, **data: Any) -> None:
+        self.end(reason, t_s, **data)
+        self.finish()
+
+    def end(self, reason: str, t_s: float = 0.0, **data: Any) -> None:
+        """Every sample and the end event on disk, the file open for `finish`. Idempotent."""
+        if self.ended or self.closed:
+            return
+        self.ended = True
+        self._send_batch()
+        self._guard(lambda: self._sink.event({"kind": "end", "t_s": t_s, "reason": reason,
+                                              "samples": self.samples, "dropped_samples": 0, **data}))
+        self._guard(self._sink.flush)
+
+    def follow_up(self, payload: Any) -> None:
+        self._follower.call("finish", payload)
+
+    def finish(self, metadata: dict[str, dict[str, str]] | None = None,
+               attachments: dict[str, tuple[str, bytes]] | None = None) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        try:
+            if metadata or attachments:
+                self._guard(lambda: self._sink.verdict(metadata or {}, attachments or {}))
+            self._guard(self._sink.finish)
+        finally:
+            self._follower.call("close")
+
+    def abandon(self) -> None:
+        self.closed = True
+        self._sink.abandon()
+        self._follower.call("close")
+
+    def _send_batch(self) -> None:
+        if self._batch:
+            batch, self._batch = self._batch, []
+            self._guard(lambda: self._sink.rows(batch))
+            self.samples += len(batch)
+            self._follower.call("add", batch)
+
+    def _guard(self, action: Callable[[], Any]) -> Any:
+        """A failed write is the writer process's one line (DiskFull for a full disk)."""
+        try:
+            return action()
+        except OSError as e:
+            line, code = _failure_line(self.path, e)
+            raise (DiskFull if code == WRITER_DISK_FULL else DataError)(line) from None
+

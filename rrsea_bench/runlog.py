@@ -13,6 +13,7 @@ import struct
 import zlib
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import IO, Any
 
@@ -134,15 +135,81 @@ class LogSummary:
 
 
 @dataclass
+class MessageBlock:
+    """Message records laid end to end (a chunk's decompressed records, or one record alone) and
+    where each starts: their fields are read column-wise from there, not message by message."""
+
+    data: bytes
+    starts: np.ndarray  # int64: the offset of each message record's opcode byte in `data`
+
+
+@dataclass
 class Records:
-    """Every intact record of a log's data section, in file order."""
+    """Every intact record of a log's data section, in file order (messages as blocks of records)."""
 
     schemas: dict[int, Schema] = field(default_factory=dict)
     channels: dict[int, Channel] = field(default_factory=dict)
-    messages: list[Message] = field(default_factory=list)
+    blocks: list[MessageBlock] = field(default_factory=list)
     metadata: list[Metadata] = field(default_factory=list)
     attachments: list[Attachment] = field(default_factory=list)
     chunks: int = 0
+
+    @cached_property
+    def table(self) -> MessageTable:
+        return MessageTable.of(self.blocks)
+
+    @cached_property
+    def messages(self) -> list[Message]:
+        """The messages as mcap's Message records (for a copy of the log; reading it needs none)."""
+        t = self.table
+        return [Message(channel_id=int(c), log_time=int(lt), data=t.data(i), publish_time=int(pt),
+                        sequence=int(q))
+                for i, (c, lt, pt, q) in enumerate(zip(t.channel_id, t.log_time, t.publish_time,
+                                                        t.sequence, strict=True))]
+
+
+# Where a message record's fields are, from its opcode byte: opcode (1), record length (8),
+# channel id (2), sequence (4), log time (8), publish time (8), then the message's data.
+_CHANNEL_AT, _SEQUENCE_AT, _LOG_TIME_AT, _PUBLISH_TIME_AT, _DATA_AT = 9, 11, 15, 23, 31
+_PAD = bytes(32)  # after the records: a read of a field that runs past the last stays in the buffer
+
+
+@dataclass
+class MessageTable:
+    """Every message of a log column by column: its header fields, and where its data is in `raw`."""
+
+    raw: bytes                 # the blocks end to end, then _PAD
+    channel_id: np.ndarray     # int64
+    sequence: np.ndarray       # int64
+    log_time: np.ndarray       # uint64 ns, as recorded
+    publish_time: np.ndarray   # uint64 ns
+    start: np.ndarray          # the data of message i is raw[start[i]:end[i]]
+    end: np.ndarray
+
+    @classmethod
+    def of(cls, blocks: list[MessageBlock]) -> MessageTable:
+        raw = b"".join(b.data for b in blocks) + _PAD
+        base = np.cumsum([0] + [len(b.data) for b in blocks[:-1]], dtype=np.int64)
+        at = (np.concatenate([b.starts + o for b, o in zip(blocks, base, strict=True)]) if blocks
+              else np.zeros(0, dtype=np.int64))
+        length = _view(raw, "<u8")[at + 1].astype(np.int64)
+        return cls(raw, _view(raw, "<u2")[at + _CHANNEL_AT].astype(np.int64),
+                   _view(raw, "<u4")[at + _SEQUENCE_AT].astype(np.int64),
+                   _view(raw, "<u8")[at + _LOG_TIME_AT], _view(raw, "<u8")[at + _PUBLISH_TIME_AT],
+                   at + _DATA_AT, at + _RECORD_HEADER.size + length)
+
+    def __len__(self) -> int:
+        return int(self.start.size)
+
+    def data(self, i: int) -> bytes:
+        return self.raw[self.start[i]:self.end[i]]
+
+
+def _view(raw: bytes, dtype: str) -> np.ndarray:
+    """`raw` read as `dtype` at every byte offset (unaligned, little-endian): view[i] is the
+    value whose first byte is raw[i]. Indexing it gathers a column in one call."""
+    size = np.dtype(dtype).itemsize
+    return np.ndarray(shape=(max(0, len(raw) - size + 1),), dtype=dtype, buffer=raw, strides=(1,))
 
 
 def read_records(path: str | Path, recover: bool = False) -> tuple[Records, Damage | None]:
@@ -224,17 +291,21 @@ def _take(opcode: int, body: bytes, out: Records) -> None:
                 if chunk.compression == "zstd" else chunk.data)
         if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
             raise ValueError("CRC mismatch")
-        records, messages = _chunk_records(data)
+        records, starts = _chunk_records(data)
         out.chunks += 1
         for record in records:
             _add(record, out)
-        out.messages.extend(messages)
+        if starts.size:
+            out.blocks.append(MessageBlock(data, starts))
     elif opcode == Opcode.SCHEMA:
         _add(Schema.read(stream), out)
     elif opcode == Opcode.CHANNEL:
         _add(Channel.read(stream), out)
     elif opcode == Opcode.MESSAGE:
-        _add(Message.read(stream, len(body)), out)
+        if len(body) < _DATA_AT - _RECORD_HEADER.size:
+            raise ValueError(f"a message record of {len(body)} bytes")
+        out.blocks.append(MessageBlock(_RECORD_HEADER.pack(opcode, len(body)) + body,
+                                       np.zeros(1, dtype=np.int64)))
     elif opcode == Opcode.METADATA:
         out.metadata.append(Metadata.read(stream))
     elif opcode == Opcode.ATTACHMENT:
@@ -247,34 +318,34 @@ def _take(opcode: int, body: bytes, out: Records) -> None:
     # Indexes and anything else in the data section are not needed to read the run.
 
 
-_MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # opcode, length, channel id, sequence, log time, publish time
+_MESSAGE = int(Opcode.MESSAGE)
+_CHANNEL = int(Opcode.CHANNEL)
+_SCHEMA = int(Opcode.SCHEMA)
 
 
-def _chunk_records(data: bytes) -> tuple[list[Schema | Channel], list[Message]]:
-    """The schemas and channels, and the messages, in a chunk's decompressed records, in order:
-    what mcap's breakup_chunk gives, with each message record unpacked in one call (reading
-    the records field by field was most of reading a log back)."""
+def _chunk_records(data: bytes) -> tuple[list[Schema | Channel], np.ndarray]:
+    """The schemas and channels in a chunk's decompressed records, in order, and where each
+    message record starts (its fields are read later, column-wise: making a Python object per
+    message was most of reading a log back)."""
     records: list[Schema | Channel] = []
-    messages: list[Message] = []
-    header, message_head = _RECORD_HEADER.unpack_from, _MESSAGE_HEAD.unpack_from
+    starts: list[int] = []
+    header, add = _RECORD_HEADER.unpack_from, starts.append
     pos, end = 0, len(data)
     while pos < end:
         opcode, length = header(data, pos)
-        body, stop = pos + _RECORD_HEADER.size, pos + _RECORD_HEADER.size + length
+        stop = pos + 9 + length
         if stop > end:
             raise ValueError(f"a record runs past the end of its chunk (at {pos})")
-        if opcode == Opcode.MESSAGE:
+        if opcode == _MESSAGE:
             if length < 22:
                 raise ValueError(f"a message record of {length} bytes (at {pos})")
-            _, _, channel_id, sequence, log_time, publish_time = message_head(data, pos)
-            messages.append(Message(channel_id=channel_id, log_time=log_time, data=data[body + 22:stop],
-                                    publish_time=publish_time, sequence=sequence))
-        elif opcode == Opcode.CHANNEL:
-            records.append(Channel.read(ReadDataStream(io.BytesIO(data[body:stop]))))
-        elif opcode == Opcode.SCHEMA:
-            records.append(Schema.read(ReadDataStream(io.BytesIO(data[body:stop]))))
+            add(pos)
+        elif opcode == _CHANNEL:
+            records.append(Channel.read(ReadDataStream(io.BytesIO(data[pos + 9:stop]))))
+        elif opcode == _SCHEMA:
+            records.append(Schema.read(ReadDataStream(io.BytesIO(data[pos + 9:stop]))))
         pos = stop
-    return records, messages
+    return records, np.array(starts, dtype=np.int64)
 
 
 def _add(record: Any, out: Records) -> None:
@@ -282,8 +353,6 @@ def _add(record: Any, out: Records) -> None:
         out.schemas[record.id] = record
     elif isinstance(record, Channel):
         out.channels[record.id] = record
-    elif isinstance(record, Message):
-        out.messages.append(record)
 
 
 _OPCODES = {int(v) for k, v in vars(Opcode).items() if k.isupper()}
@@ -343,53 +412,46 @@ def read_log(path: str | Path, recover: bool = False) -> tuple[RunLog, LogSummar
     """The run and a summary of the file, in one pass; a foreign MCAP is a DataError."""
     path = Path(path)
     records, damage = read_records(path, recover)
-    decoders = DecoderFactory()
-    decode_state = None
-    states: list[Message] = []  # decoded together, column by column, below
+    table = records.table
+    topics: dict[int, str | None] = {}
+    for cid in np.unique(table.channel_id).tolist():
+        channel, _ = channel_of(records, cid)
+        topics[cid] = channel.topic if channel is not None else None
+    # A message on a channel nobody registered is counted in the file, not read.
+    known = np.isin(table.channel_id, [c for c, t in topics.items() if t is not None])
+    is_state = np.isin(table.channel_id, [c for c, t in topics.items() if t == STATE_TOPIC])
+    states = np.flatnonzero(is_state)
+
+    def state_decoder() -> Callable[[bytes], Any]:
+        # The first sample's channel says how the samples are encoded.
+        channel, schema = channel_of(records, int(table.channel_id[states[0]]))
+        assert channel is not None
+        decode = DecoderFactory().decoder_for(channel.message_encoding, schema)
+        if decode is None:
+            raise DataError(f"{path}: not an rrsea-bench run log ({STATE_TOPIC} is "
+                            f"{channel.message_encoding!r}, not protobuf)")
+        return decode
+
     events: list[dict[str, Any]] = []
     config: dict[str, Any] | None = None
-    counts: dict[int, int] = {}
-    topics: dict[int, str | None] = {}
-    first_time, last_time = None, None
-    for message in records.messages:
-        cid = message.channel_id
-        topic = topics.get(cid, "")
-        if topic == "":
-            channel, schema = channel_of(records, cid)
-            topic = topics[cid] = channel.topic if channel is not None else None
-        if topic is None:
-            continue
-        counts[cid] = counts.get(cid, 0) + 1
-        t = message.log_time
-        if first_time is None or t < first_time:
-            first_time = t
-        if last_time is None or t > last_time:
-            last_time = t
-        if topic == STATE_TOPIC:
-            if decode_state is None:
-                channel, schema = channel_of(records, cid)
-                assert channel is not None
-                decode_state = decoders.decoder_for(channel.message_encoding, schema)
-                if decode_state is None:
-                    raise DataError(f"{path}: not an rrsea-bench run log ({STATE_TOPIC} is "
-                                    f"{channel.message_encoding!r}, not protobuf)")
-            states.append(message)
-            continue
+    for i in np.flatnonzero(known & ~is_state).tolist():   # the events and the config: a few
+        topic = topics[int(table.channel_id[i])]
         try:
             if topic == EVENTS_TOPIC:
-                events.append(json.loads(message.data))
+                events.append(json.loads(table.data(i)))
             elif topic == CONFIG_TOPIC:
-                config = json.loads(message.data)
+                config = json.loads(table.data(i))
         except Exception as e:  # a message that decodes to nonsense: the log is not ours
-            if decode_state is not None:
-                _state_columns(path, states, decode_state)  # a sample before it that is nonsense comes first
-            raise DataError(f"{path}: message on {topic} at log time {message.log_time} cannot "
+            before = states[states < i]
+            if before.size:  # a sample before it that is nonsense comes first
+                _state_columns(path, table, before, state_decoder())
+            raise DataError(f"{path}: message on {topic} at log time {int(table.log_time[i])} cannot "
                             f"be decoded ({type(e).__name__})") from None
-    columns: dict[str, Any] = ({name: [] for name in STATE_FIELD_NAMES} if decode_state is None
-                               else _state_columns(path, states, decode_state))
+    columns: dict[str, Any] = (_state_columns(path, table, states, state_decoder()) if states.size
+                               else {name: [] for name in STATE_FIELD_NAMES})
     if config is None and not len(columns["tick"]):
         why = (f"nothing intact after byte {damage.cut_at_byte}"
-               if damage and damage.cut_at_byte and not records.messages
+               if damage and damage.cut_at_byte and not len(table)
                else f"no {CONFIG_TOPIC} or {STATE_TOPIC} messages: not rrsea-bench's")
         raise DataError(f"{path}: not a readable MCAP run log ({why})")
     # Indexed by tick, and the tick a column too; the index unnamed, so that reset_index()
@@ -399,33 +461,36 @@ def read_log(path: str | Path, recover: bool = False) -> tuple[RunLog, LogSummar
     attachments = {a.name: bytes(a.data) for a in records.attachments}
     run = RunLog(path, samples, events, config or {}, metadata, attachments, damage)
     channels = []
-    for cid in sorted(counts):
+    ids, counts = np.unique(table.channel_id[known], return_counts=True)
+    for cid, count in zip(ids.tolist(), counts.tolist(), strict=True):
         channel, schema = channel_of(records, cid)
         assert channel is not None
-        channels.append((channel.topic, channel.message_encoding, schema.name if schema else "", counts[cid]))
-    duration = (last_time - first_time) / 1e9 if first_time is not None and last_time is not None else 0.0
-    summary = LogSummary(path, len(records.messages), records.chunks, duration, channels, metadata,
+        channels.append((channel.topic, channel.message_encoding, schema.name if schema else "", count))
+    times = table.log_time[known]
+    duration = (int(times.max()) - int(times.min())) / 1e9 if times.size else 0.0
+    summary = LogSummary(path, len(table), records.chunks, duration, channels, metadata,
                          [(a.name, len(a.data)) for a in records.attachments])
     return run, summary
 
 
-def _state_columns(path: Path, states: list[Message], decode: Callable[[bytes], Any]) -> dict[str, Any]:
+def _state_columns(path: Path, table: MessageTable, states: np.ndarray,
+                   decode: Callable[[bytes], Any]) -> dict[str, Any]:
     """The samples column by column, in STATE_FIELD_NAMES order: decoded all at once from the
     layout below where every message has it, else message by message (naming one that is nonsense)."""
-    if not states:
+    if not states.size:
         return {name: [] for name in STATE_FIELD_NAMES}
-    columns = _decode_layout(type(decode(b"")).DESCRIPTOR, [m.data for m in states])
+    columns = _decode_columns(type(decode(b"")).DESCRIPTOR, table.raw, table.start[states], table.end[states])
     if columns is not None and all(name in columns for name in STATE_FIELD_NAMES):
         return {name: columns[name] for name in STATE_FIELD_NAMES}
     out: dict[str, list[Any]] = {name: [] for name in STATE_FIELD_NAMES}
-    for message in states:
+    for i in states.tolist():
         try:
-            decoded = decode(message.data)
+            decoded = decode(table.data(i))
             for name, values in out.items():
                 values.append(getattr(decoded, name))
         except Exception as e:  # a message that decodes to nonsense: the log is not ours
-            raise DataError(f"{path}: message on {STATE_TOPIC} at log time {message.log_time} cannot "
-                            f"be decoded ({type(e).__name__})") from None
+            raise DataError(f"{path}: message on {STATE_TOPIC} at log time {int(table.log_time[i])} "
+                            f"cannot be decoded ({type(e).__name__})") from None
     return out
 
 
@@ -433,48 +498,84 @@ def _state_columns(path: Path, states: list[Message], decode: Callable[[bytes], 
 _F = FieldDescriptor
 _WIRE = {_F.TYPE_DOUBLE: (1, np.float64), _F.TYPE_INT32: (0, np.int64), _F.TYPE_INT64: (0, np.int64),
          _F.TYPE_UINT32: (0, np.int64), _F.TYPE_UINT64: (0, np.int64), _F.TYPE_ENUM: (0, np.int64)}
+_STOP_BITS = np.uint64(0x8080808080808080)   # each byte's continuation bit, in a little-endian word
+_LOW7 = np.uint64(0x7F)
 
 
 def _decode_layout(descriptor: Any, datas: list[bytes]) -> dict[str, np.ndarray] | None:
-    """Every message's fields at once with numpy, for the layout protobuf writes: each field
-    present at most once, in field-number order, a zero value left out (then 0 in its column).
-    None where a message is laid out otherwise (unknown fields, other types, a field twice)."""
+    """_decode_columns of messages given one by one."""
+    end = np.cumsum(np.fromiter(map(len, datas), dtype=np.int64, count=len(datas)))
+    return _decode_columns(descriptor, b"".join(datas) + _PAD, end - np.fromiter(map(len, datas), np.int64),
+                           end)
+
+
+def _decode_columns(descriptor: Any, raw: bytes, start: np.ndarray, end: np.ndarray
+                    ) -> dict[str, np.ndarray] | None:
+    """Every message's fields at once with numpy, message i being raw[start[i]:end[i]] (raw ending
+    in _PAD), for the layout protobuf writes: each field present at most once, in field-number
+    order, a zero value left out (then 0 in its column). None where a message is laid out
+    otherwise (unknown fields, other types, a field twice)."""
     fields = sorted(descriptor.fields, key=lambda f: f.number)
-    if any(f.type not in _WIRE or f.is_repeated or f.default_value != 0 for f in fields):
+    if any(f.type not in _WIRE or f.is_repeated or f.default_value != 0 or f.number >= 2048 for f in fields):
         return None
-    n = len(datas)
-    end = np.cumsum(np.fromiter(map(len, datas), dtype=np.int64, count=n))
-    pos = np.concatenate(([0], end[:-1]))
-    buf = np.frombuffer(b"".join(datas) + bytes(16), dtype=np.uint8)  # reads a field past the last stay in
+    n = start.size
+    pos = start.astype(np.int64)   # a copy: where each message's next field starts
+    # A read is only made where pos < end, and a field (tag ≤ 2 bytes, value ≤ 10) moves pos by
+    # at most 12: every byte read lies before end + 12 + 8, inside raw's padding.
+    u8, u16, u64, f8 = (np.frombuffer(raw, dtype=np.uint8), _view(raw, "<u2"), _view(raw, "<u8"),
+                        _view(raw, "<f8"))
     columns: dict[str, np.ndarray] = {}
     for f in fields:
         wire, dtype = _WIRE[f.type]
         tag = _varint(f.number << 3 | wire)
-        has = pos < end
-        for j, byte in enumerate(tag):
-            has &= buf[np.minimum(pos + j, buf.size - 1)] == byte
+        has = np.flatnonzero((pos < end) & ((u8[pos] == tag[0]) if len(tag) == 1 else
+                                            (u16[pos] == int.from_bytes(tag, "little"))))
         at = pos[has] + len(tag)
+        width: int | np.ndarray   # 8 bytes, or each varint's own
         if wire == 1:  # 8 bytes, little-endian
-            values = buf[at[:, None] + np.arange(8)].copy().view("<f8").ravel()
-            width = np.full(at.size, 8)
-        else:  # a varint of up to 10 bytes; int32 negatives are sign-extended to 64 bits
-            raw = np.zeros(at.size, dtype=np.uint64)
-            width = np.zeros(at.size, dtype=np.int64)
-            for j in range(10):
-                byte = buf[np.minimum(at + j, buf.size - 1)].astype(np.uint64)
-                going = width == 0
-                raw[going] |= (byte[going] & np.uint64(0x7F)) << np.uint64(7 * j)
-                width[going & (byte < 0x80)] = j + 1
-            if np.any(width == 0) or (f.type == _F.TYPE_UINT64 and np.any(raw >= np.uint64(2**63))):
+            values, width = f8[at], 8
+        else:
+            raw_value, width = _varints(u8, u64, at)
+            if raw_value is None or (f.type == _F.TYPE_UINT64 and np.any(raw_value >= np.uint64(2**63))):
                 return None
             # As protobuf reads them: a 32-bit field is the varint's low 32 bits.
-            values = (raw.astype(np.uint32).view(np.int32) if f.type in (_F.TYPE_INT32, _F.TYPE_ENUM)
-                      else raw.astype(np.uint32) if f.type == _F.TYPE_UINT32 else raw.view(np.int64))
+            values = (raw_value.astype(np.uint32).view(np.int32) if f.type in (_F.TYPE_INT32, _F.TYPE_ENUM)
+                      else raw_value.astype(np.uint32) if f.type == _F.TYPE_UINT32
+                      else raw_value.view(np.int64))
         column = np.zeros(n, dtype=dtype)
         column[has] = values
         columns[f.name] = column
         pos[has] = at + width
     return columns if np.array_equal(pos, end) else None
+
+
+def _varints(u8: np.ndarray, u64: np.ndarray, at: np.ndarray) -> tuple[np.ndarray | None, np.ndarray]:
+    """The varints starting at `at` (values as uint64, widths in bytes); None if one runs past
+    10 bytes. Up to 8 bytes from one little-endian word; the rare longer ones (a negative int)
+    byte by byte."""
+    word = u64[at]
+    stops = ~word & _STOP_BITS                 # the bytes that end a varint
+    lowest = stops & (~stops + np.uint64(1))   # the first of them; 0 if all eight continue
+    longer = lowest == 0
+    # Its bit is 8·w − 1 for a varint of w bytes (a power of two: exact in float64).
+    width = ((np.log2(np.where(longer, np.uint64(1), lowest)).astype(np.int64) + 1) // 8)
+    width[longer] = 8
+    kept = np.where(width == 8, word, word & ((np.uint64(1) << (width * 8).astype(np.uint64)) - np.uint64(1)))
+    value = np.zeros(at.size, dtype=np.uint64)
+    for j in range(8):
+        value |= ((kept >> np.uint64(8 * j)) & _LOW7) << np.uint64(7 * j)
+    if longer.any():
+        idx = np.flatnonzero(longer)
+        going = np.ones(idx.size, dtype=bool)
+        for j in (8, 9):
+            byte = u8[at[idx] + j].astype(np.uint64)
+            value[idx[going]] |= (byte[going] & _LOW7) << np.uint64(7 * j)
+            done = going & (byte < 0x80)
+            width[idx[done]] = j + 1
+            going &= ~done
+        if going.any():
+            return None, width
+    return value, width
 
 
 def _varint(n: int) -> bytes:

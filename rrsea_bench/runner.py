@@ -19,22 +19,23 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from rrsea_bench import __version__
-from rrsea_bench.analysis import ANALYSES, Analysis, analyze, params_from_log, trusted_responses
 from rrsea_bench.control import Commander, SetpointMode, make_controller
 from rrsea_bench.errors import BenchError, ConfigError, DataError, RunAborted
 from rrsea_bench.hal import Backend, BackendOptions, create_backend
 from rrsea_bench.log_schema import METRICS_ATTACHMENT, VERDICT_METADATA
 from rrsea_bench.loop import ControlLoop, ProgressCallback
+from rrsea_bench.measurements import ANALYSIS_NAMES
 from rrsea_bench.model import SpringModel
 from rrsea_bench.params import ActuatorParams
-from rrsea_bench.plots import plot_run
 from rrsea_bench.protocol import Protocol, Signal
-from rrsea_bench.recording import Recorder
+from rrsea_bench.recording import InProcessRecorder, Recorder
 from rrsea_bench.runfolder import OutputError, RunFolder, safe_name, write_atomic
-from rrsea_bench.runlog import RunLog, load_run
 
 if TYPE_CHECKING:  # the dashboard brings rerun: imported only by who makes one
+    from rrsea_bench.analysis import Analysis
     from rrsea_bench.dashboard import Dashboard
+    from rrsea_bench.live import LiveSpec
+    from rrsea_bench.runlog import RunLog
 
 logger = logging.getLogger(__name__)
 
@@ -54,6 +55,9 @@ class RunResult:
     wall_s: float
     sim_s: float
     warnings: list[str] = field(default_factory=list)
+    # The log as read back for the verdict (its verdict and metrics.json records added once they
+    # were appended): what the metrics, plots and catalogue entry are made from, not a re-read.
+    log: RunLog | None = None
 
     @property
     def real_time_factor(self) -> float:
@@ -80,8 +84,9 @@ def reference_signal(protocol: Protocol, params: ActuatorParams) -> Signal:
 def run_protocol(protocol: Protocol, params: ActuatorParams, backend: str | Backend, out_dir: Path,
                  *, seed: int = 0, bench_path: Path | None = None,
                  progress: ProgressCallback | None = None,
-                 dashboard: Dashboard | None = None, overwrite: bool = False,
-                 folder: RunFolder | None = None, record: RunRecord | None = None) -> RunResult:
+                 dashboard: LiveSpec | None = None, overwrite: bool = False,
+                 folder: RunFolder | None = None, record: RunRecord | None = None,
+                 log_in_process: bool = False) -> RunResult:
     """Run `protocol` on a backend (a registered name, or an instance made with
     `backend_options`); write run.mcap, metrics.json and plots into out_dir.
 
@@ -90,38 +95,45 @@ def run_protocol(protocol: Protocol, params: ActuatorParams, backend: str | Back
     was activated comes out as RunAborted, with an ABORTED metrics.json beside the log.
     `folder`, if given, is an opened RunFolder for out_dir (the caller locks it); otherwise
     one is opened here (see runfolder: an existing run is refused unless `overwrite`).
+    `log_in_process` writes the log in this process, not a writer process: for simulated runs
+    side by side on an engine that gives each one core (a sweep, `run all`).
     """
     spec = protocol.spec
-    if spec.analysis not in ANALYSES:
+    if spec.analysis not in ANALYSIS_NAMES:
         raise ConfigError(f"{protocol.path}: 'analysis' = {spec.analysis!r} is not one of: "
-                          f"{', '.join(ANALYSES)}")
+                          f"{', '.join(ANALYSIS_NAMES)}")
     reference = reference_signal(protocol, params)
     if isinstance(backend, str):
         backend = create_backend(backend, backend_options(protocol, params, seed, bench_path))
+    if log_in_process and backend.realtime:
+        raise ConfigError(f"{backend.name}: a real-time backend's log is written by a process of its own")
     if folder is not None:
-        return _run(protocol, params, backend, folder, reference, seed, progress, dashboard, record)
+        return _run(protocol, params, backend, folder, reference, seed, progress, dashboard, record,
+                    log_in_process)
     with RunFolder(out_dir, overwrite=overwrite) as own:
-        return _run(protocol, params, backend, own, reference, seed, progress, dashboard, record)
+        return _run(protocol, params, backend, own, reference, seed, progress, dashboard, record,
+                    log_in_process)
 
 
 def _run(protocol: Protocol, params: ActuatorParams, backend: Backend, folder: RunFolder,
          reference: Signal, seed: int, progress: ProgressCallback | None,
-         dashboard: Dashboard | None, record: RunRecord | None) -> RunResult:
+         dashboard: LiveSpec | None, record: RunRecord | None, log_in_process: bool = False) -> RunResult:
     out_dir = folder.path
     backend_name = backend.name
+    seed = int(backend.settings().get("seed", seed))  # a backend made by its caller knows its own
     mcap_path = out_dir / "run.mcap"
     record = record or RunRecord()
-    recorder = Recorder(
-        mcap_path,
-        metadata=_metadata(protocol, params, backend_name, seed, record),
-        attachments=_attachments(protocol, params),
-        config={"protocol": dataclasses.asdict(protocol.spec), "excitation": protocol.excitation.describe(),
-                "params": params.to_dict(),
-                "backend": backend_name, "realtime": backend.realtime, "seed": seed,
-                "backend_settings": backend.settings(), "version": __version__},
-        drop_when_full=backend.realtime,
-        tap=dashboard.add if dashboard else None,
-    )
+    log_args: dict[str, Any] = {
+        "metadata": _metadata(protocol, params, backend_name, seed, record),
+        "attachments": _attachments(protocol, params),
+        "config": {"protocol": dataclasses.asdict(protocol.spec),
+                   "excitation": protocol.excitation.describe(), "params": params.to_dict(),
+                   "backend": backend_name, "realtime": backend.realtime, "seed": seed,
+                   "backend_settings": backend.settings(), "version": __version__},
+        "follower": dashboard.follower() if dashboard else None,  # streamed by the writer process
+    }
+    recorder = (InProcessRecorder(mcap_path, **log_args) if log_in_process
+                else Recorder(mcap_path, drop_when_full=backend.realtime, **log_args))
     logger.info("%s on %s: recording %s (writer process %d)", protocol.name, backend_name, mcap_path,
                 recorder.pid)
     dt_s = 1.0 / params.controller.loop_rate_hz
@@ -132,8 +144,10 @@ def _run(protocol: Protocol, params: ActuatorParams, backend: Backend, folder: R
     with StopSignals() as stop:
         try:
             try:
-                if backend.realtime:
+                if backend.realtime or dashboard is not None:
+                    # Not to share the CPU with the writer's start-up (and its Rerun import).
                     recorder.wait_ready()
+                    wall0 = time.perf_counter()
                 backend.configure()
                 try:
                     backend.activate()
@@ -167,6 +181,11 @@ def _run(protocol: Protocol, params: ActuatorParams, backend: Backend, folder: R
             raise
     wall_s = time.perf_counter() - wall0
     warnings = []
+    # Imported here, once the loop is over: importing the runner (jog, a sweep's client) loads
+    # neither pandas nor matplotlib, and the loop starts without waiting for them.
+    from rrsea_bench.analysis import analyze
+    from rrsea_bench.runlog import load_run
+
     try:
         # Every sample and the end event are on disk; the verdict is computed from them, as
         # `analyze` would from a copy of the log, then appended as the log's last records.
@@ -181,9 +200,13 @@ def _run(protocol: Protocol, params: ActuatorParams, backend: Backend, folder: R
                 _write_metrics(out_dir, payload)
             raise AnalysisError(f"{mcap_path}: the run completed but its analysis cannot run: {e}") from None
         payload = analysis.to_dict()
+        if dashboard is not None:
+            with contextlib.suppress(BenchError):  # the dashboard's failure is a warning, never the run's
+                recorder.follow_up(dashboard_payload(log, analysis))
         try:
-            recorder.finish(*verdict_records(payload, record))
-            log = _finished(log)
+            appended = verdict_records(payload, record)
+            recorder.finish(*appended)
+            log = _finished(log, *appended)
             logger.info("%s: %s, analysed from %d samples; verdict and metrics.json appended", mcap_path,
                         analysis.outcome, len(log.samples))
         except DataError as e:  # a full disk, say: every sample is on disk all the same
@@ -196,22 +219,22 @@ def _run(protocol: Protocol, params: ActuatorParams, backend: Backend, folder: R
         _write_metrics(out_dir, payload)
     except OutputError as e:
         raise RunAborted(f"{e}; the log is whole in {mcap_path}") from None
+    from rrsea_bench.plots import plot_run
+
     try:
         plots = plot_run(log, analysis, out_dir)
     except OSError as e:  # the log and the metrics are safe; a figure is not worth failing for
         plots = []
         warnings.append(f"plots not written in {out_dir} ({e.strerror or e})")
-    if dashboard is not None:
-        finish_dashboard(dashboard, log, analysis)
     return RunResult(out_dir, mcap_path, analysis, plots, wall_s, loop.tick * dt_s if loop else 0.0,
-                     warnings)
+                     warnings, log)
 
 
 class AnalysisError(RunAborted):
     """The run completed, but its analysis cannot run on the log (kept, with the reason)."""
 
 
-def close_log(recorder: Recorder, reason: str, loop: ControlLoop | None, backend: Backend,
+def close_log(recorder: Recorder | InProcessRecorder, reason: str, loop: ControlLoop | None, backend: Backend,
               finish: bool = False) -> None:
     """End the log with the end event, every sample on disk (the verdict comes after, or with
     `finish` the file is finished at once). A recorder that already failed (a full disk) has
@@ -254,16 +277,20 @@ def verdict_records(payload: dict[str, Any], record: RunRecord
             {METRICS_ATTACHMENT: ("application/json", metrics_text(payload).encode())})
 
 
-def _finished(log: RunLog) -> RunLog:
-    """The log as read before its verdict was appended, now that the file is finished: an
-    unfinished file that ended on a whole record was the open file, not damage."""
+def _finished(log: RunLog, metadata: dict[str, dict[str, str]],
+              attachments: dict[str, tuple[str, bytes]]) -> RunLog:
+    """The log as read before its verdict was appended, now that the file is finished with these
+    records: what reading it again would give. An unfinished file that ended on a whole record
+    was the open file, not damage."""
     damage = log.damage
     if damage is not None and not damage.corrupt and damage.cut_at_byte is None:
-        return dataclasses.replace(log, damage=None)
-    return log
+        damage = None
+    return dataclasses.replace(log, damage=damage, metadata={**log.metadata, **metadata},
+                               attachments={**log.attachments,
+                                            **{name: data for name, (_, data) in attachments.items()}})
 
 
-def _write_aborted(out_dir: Path, reason: str, recorder: Recorder, record: RunRecord,
+def _write_aborted(out_dir: Path, reason: str, recorder: Recorder | InProcessRecorder, record: RunRecord,
                    started: bool) -> None:
     """For a run that did not finish, once the drive was activated: metrics.json and the log's
     verdict say what ended it and how much the log holds. The log is finished in every case.
@@ -279,18 +306,25 @@ def _write_aborted(out_dir: Path, reason: str, recorder: Recorder, record: RunRe
 
 def finish_dashboard(dashboard: Dashboard, log: RunLog, analysis: Analysis) -> None:
     """The analysis on the dashboard: metrics, and for a chirp its frequency responses."""
+    dashboard.finish(*dashboard_payload(log, analysis))
+
+
+def dashboard_payload(log: RunLog, analysis: Analysis) -> tuple[dict[str, float], str, list[Any]]:
+    """What a dashboard shows of a finished run: metrics, outcome, a chirp's responses."""
     responses = []
     if analysis.analysis == "frequency_response":
-        responses = trusted_responses(log, params_from_log(log))
-    dashboard.finish(analysis.metrics, analysis.outcome, responses)
+        responses = analysis.responses_of(log)
+    return analysis.metrics, analysis.outcome, responses
 
 
 def backend_options(protocol: Protocol, params: ActuatorParams, seed: int = 0,
                     bench_path: Path | None = None) -> BackendOptions:
     """What a backend needs to run `protocol`: parameters, fixture, seed, bench file."""
+    # The backends' own settings; None is not given (each backend takes only its own: a seed of 0
+    # is the simulator's default, so not given either).
     return BackendOptions(params=params, fixture=protocol.spec.fixture,
-                          fixture_options=dict(protocol.spec.fixture_options), seed=seed,
-                          bench_path=bench_path)
+                          fixture_options=dict(protocol.spec.fixture_options),
+                          settings={"seed": seed or None, "bench_path": bench_path})
 
 
 class StopSignals:

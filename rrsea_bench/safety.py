@@ -12,14 +12,21 @@ from rrsea_bench.model import SpringModel
 
 
 class LimitSettings(Protocol):
-    """What a parameter file's [safety] table and a bench file's [limits] table both give."""
+    """What a parameter file's [safety] table and a bench file's [limits] table both give
+    (read-only: both are frozen dataclasses)."""
 
-    current_a: float
-    torque_nm: float
-    deflection_fraction: float
-    velocity_rad_s: float
-    following_error_deg: float
-    following_time_ms: float
+    @property
+    def current_a(self) -> float: ...
+    @property
+    def torque_nm(self) -> float: ...
+    @property
+    def deflection_fraction(self) -> float: ...
+    @property
+    def velocity_rad_s(self) -> float: ...
+    @property
+    def following_error_deg(self) -> float: ...
+    @property
+    def following_time_ms(self) -> float: ...
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,5 @@
-"""Figures of the whole suite, as a reader of the paper would recognise them."""
+"""Figures of the whole suite, as a reader of the paper would recognise them, drawn from the runs'
+results: each run's log as its runner read it back, and its analysis (no log read again)."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure  # drawn on its own Agg canvas: no global backend
 
-from rrsea_bench.analysis import analysis_needs, analyze, params_from_log, trusted_responses
+from rrsea_bench.analysis import analysis_needs, params_from_log
 from rrsea_bench.metrics import DEG
 from rrsea_bench.model import SpringModel
 from rrsea_bench.paper import FIGURES
@@ -21,24 +22,32 @@ Runs = dict[tuple[str, str], RunResult]
 
 
 def summary_figures(runs: Runs, out_dir: Path) -> list[Path]:
-    logs = {key: load_run(r.mcap_path) for key, r in runs.items()}
     makers = (torque_deflection, bode, steps, collision, phri_bars)
-    return [path for make in makers if (path := make(logs, out_dir)) is not None]
+    return [path for make in makers if (path := make(runs, out_dir)) is not None]
 
 
 def _save(fig: Figure, path: Path) -> Path:
     return save_figure(fig, path, dpi=110)
 
 
-def _each_config(logs: dict[tuple[str, str], RunLog], protocol: str) -> list[tuple[str, RunLog]]:
-    """(configuration, log) of `protocol` for every configuration that ran it."""
-    return [(config, logs[(protocol, config)]) for config in CONFIGS if (protocol, config) in logs]
+def _each_config(runs: Runs, protocol: str) -> list[tuple[str, RunResult]]:
+    """(configuration, result) of `protocol` for every configuration that ran it."""
+    return [(config, runs[(protocol, config)]) for config in CONFIGS if (protocol, config) in runs]
 
 
-def torque_deflection(logs: dict[tuple[str, str], RunLog], out_dir: Path) -> Path | None:
+def _log(result: RunResult) -> RunLog:
+    """The run's log as its runner read it back (read here only for a result that holds none)."""
+    return result.log if result.log is not None else load_run(result.mcap_path)
+
+
+def _each_log(runs: Runs, protocol: str) -> list[tuple[str, RunLog]]:
+    return [(config, _log(result)) for config, result in _each_config(runs, protocol)]
+
+
+def torque_deflection(runs: Runs, out_dir: Path) -> Path | None:
     fig = Figure(figsize=(7, 5))
     ax = fig.subplots()
-    for config, log in _each_config(logs, "quasi_static"):
+    for config, log in _each_log(runs, "quasi_static"):
         s = log.samples[log.samples.phase >= 1]
         beta, tau = s.deflection_rad.to_numpy(), s.tau_sensor_nm.to_numpy()
         model = SpringModel.from_params(params_from_log(log).spring)
@@ -54,13 +63,14 @@ def torque_deflection(logs: dict[tuple[str, str], RunLog], out_dir: Path) -> Pat
     return _save(fig, out_dir / "torque_deflection.png")
 
 
-def bode(logs: dict[tuple[str, str], RunLog], out_dir: Path) -> Path | None:
+def bode(runs: Runs, out_dir: Path) -> Path | None:
     fig = Figure(figsize=(11, 7))
     axes = fig.subplots(2, 2, sharex=True)
     for col, (protocol, title) in enumerate((("chirp_open_loop", "open loop: current → torque"),
                                              ("chirp_closed_loop", "closed loop: τ_d → torque"))):
-        for config, log in _each_config(logs, protocol):
-            for name, f, h in trusted_responses(log, params_from_log(log)):
+        for config, result in _each_config(runs, protocol):
+            kept = result.analysis.responses  # computed with the metrics, in the run's process
+            for name, f, h in kept if kept is not None else result.analysis.responses_of(_log(result)):
                 g0 = np.mean(np.abs(h[:3]))
                 style = "-" if name == "low" else "--"
                 axes[0, col].semilogx(f, 20 * np.log10(np.abs(h) / g0), style,
@@ -78,10 +88,10 @@ def bode(logs: dict[tuple[str, str], RunLog], out_dir: Path) -> Path | None:
     return _save(fig, out_dir / "bode.png")
 
 
-def steps(logs: dict[tuple[str, str], RunLog], out_dir: Path) -> Path | None:
+def steps(runs: Runs, out_dir: Path) -> Path | None:
     fig = Figure(figsize=(11, 4))
     axes = fig.subplots(1, 2, sharey=False)
-    for config, log in _each_config(logs, "step"):
+    for config, log in _each_log(runs, "step"):
         exc = log.config["excitation"]
         for i, level in enumerate(exc["levels"][:2]):
             s = log.samples[log.samples.phase == i + 1]
@@ -98,10 +108,10 @@ def steps(logs: dict[tuple[str, str], RunLog], out_dir: Path) -> Path | None:
     return _save(fig, out_dir / "steps.png")
 
 
-def collision(logs: dict[tuple[str, str], RunLog], out_dir: Path) -> Path | None:
+def collision(runs: Runs, out_dir: Path) -> Path | None:
     fig = Figure(figsize=(7, 4))
     ax = fig.subplots()
-    for config, log in _each_config(logs, "collision"):
+    for config, log in _each_log(runs, "collision"):
         release = analysis_needs(log, "release_s")
         s = log.samples
         t = s.t_s.to_numpy() - release
@@ -116,10 +126,10 @@ def collision(logs: dict[tuple[str, str], RunLog], out_dir: Path) -> Path | None
     return _save(fig, out_dir / "collision.png")
 
 
-def phri_bars(logs: dict[tuple[str, str], RunLog], out_dir: Path) -> Path | None:
+def phri_bars(runs: Runs, out_dir: Path) -> Path | None:
     modes = ("phri_passive", "phri_transparent", "phri_assistive")
-    metrics = {(m, c): analyze(logs[(m, c)]).metrics for m in modes for c in CONFIGS
-               if (m, c) in logs}
+    # The metrics each run's analysis computed from its log: analysing it again gives the same.
+    metrics = {(m, c): runs[(m, c)].analysis.metrics for m in modes for c in CONFIGS if (m, c) in runs}
     if not metrics:
         return None
     paper = {(f.protocol, f.config, f.metric): f.value for f in FIGURES}
@@ -140,3 +150,4 @@ def phri_bars(logs: dict[tuple[str, str], RunLog], out_dir: Path) -> Path | None
     axes[0].legend(fontsize=8)
     fig.suptitle("pHRI modes: RMS torque and deflection errors (paper Fig. 9d/e)")
     return _save(fig, out_dir / "phri.png")
+

@@ -25,7 +25,7 @@ import socket
 import tempfile
 import time
 import zlib
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Generator, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
@@ -36,7 +36,7 @@ import numpy as np
 
 from rrsea_bench.config import from_table, read_toml, to_toml
 from rrsea_bench.errors import BenchError, ConfigError
-from rrsea_bench.params import ActuatorParams, file_table, load_params, with_controller
+from rrsea_bench.params import MOVED_KEYS, ActuatorParams, file_table, load_params, with_controller
 from rrsea_bench.protocol import load_protocol
 from rrsea_bench.runfolder import safe_name
 
@@ -167,7 +167,10 @@ def _leaf(table: dict[str, Any], key: str, src: str, section: str) -> Any:
     node: Any = table
     for part in key.split("."):
         if not isinstance(node, dict) or part not in node:
-            raise ConfigError(f"{src}: [{section}] '{key}' is not a field of the parameter file")
+            moved = [new + key[len(old):] for old, new in MOVED_KEYS.items()
+                     if key == old or key.startswith(old + ".")]
+            now = f" (it is '{moved[0]}' now: plant knowledge left [sim])" if moved else ""
+            raise ConfigError(f"{src}: [{section}] '{key}' is not a field of the parameter file{now}")
         node = node[part]
     if isinstance(node, dict | list | tuple):
         raise ConfigError(f"{src}: [{section}] '{key}' is a table or list, not a single value")
@@ -320,7 +323,9 @@ def run_task(task: Task) -> PointResult:
     with tempfile.TemporaryDirectory(prefix="rrsea-sweep-") as tmp:
         out = Path(tmp) / "run"
         try:
-            result = run_protocol(load_protocol(task.protocol), task.params, "sim", out, seed=task.seed)
+            # One core per point: the log is written in the point's own process.
+            result = run_protocol(load_protocol(task.protocol), task.params, "sim", out, seed=task.seed,
+                                  log_in_process=True)
             a = result.analysis
             row |= {"outcome": a.outcome, "failures": "; ".join(a.failures()), "sim_s": result.sim_s}
             row |= {f"metric.{k}": float(v) for k, v in a.metrics.items()}
@@ -349,7 +354,7 @@ Outcome = tuple[Task, PointResult]
 class Engine(Protocol):
     workers: int
 
-    def run(self, todo: list[Task]) -> Iterator[Outcome]:
+    def run(self, todo: list[Task]) -> Generator[Outcome, None, None]:
         """Run every task, yield each as it ends (in any order); a task whose worker died is rerun."""
         ...
 
@@ -378,7 +383,7 @@ class LocalEngine:
             # forkserver: a clean worker, not a fork of a client that may hold threads and locks;
             # the server imports the run's code once, so a worker (or its replacement) starts in ms.
             ctx = mp.get_context("forkserver")
-            ctx.set_forkserver_preload(["rrsea_bench.runner", "rrsea_bench.sweep"])
+            ctx.set_forkserver_preload(["rrsea_bench.runner", "rrsea_bench.plots", "rrsea_bench.sweep"])
             pool = ProcessPoolExecutor(1, mp_context=ctx, initializer=_warm)
             self._pools[i] = pool
         return pool
@@ -387,7 +392,7 @@ class LocalEngine:
         """The worker processes now alive (for tests and the benchmark)."""
         return [pid for p in self._pools if p is not None for pid in p._processes]
 
-    def run(self, todo: list[Task]) -> Iterator[Outcome]:
+    def run(self, todo: list[Task]) -> Generator[Outcome, None, None]:
         queue = list(reversed(todo))
         attempts: dict[str, int] = {}
         running: dict[Future[PointResult], tuple[int, Task]] = {}
@@ -441,7 +446,7 @@ class DaskEngine:
             raise ConfigError("--engine dask needs Dask distributed: pip install 'rrsea-bench[cluster]'") \
                 from None
         try:
-            self.client = (address if hasattr(address, "submit")
+            self.client = (address if isinstance(address, Client)   # a Client given, or an address
                            else Client(address, timeout=f"{timeout_s}s"))
         except (OSError, TimeoutError, ValueError) as e:
             raise ConfigError(f"--address {address}: cannot reach a Dask scheduler: {e}") from None
@@ -449,7 +454,7 @@ class DaskEngine:
         self.workers = max(1, sum(w.get("nthreads", 1)
                                   for w in self.client.scheduler_info()["workers"].values()))
 
-    def run(self, todo: list[Task]) -> Iterator[Outcome]:
+    def run(self, todo: list[Task]) -> Generator[Outcome, None, None]:
         from distributed import as_completed
         from distributed.scheduler import KilledWorker
 
@@ -458,7 +463,7 @@ class DaskEngine:
 
         def submit(task: Task, key: str) -> Any:
             f = self.client.submit(run_task, task, key=key, pure=False)
-            outstanding[f.key] = (f, task)
+            outstanding[key] = (f, task)  # f.key is key
             return f
 
         pending = as_completed([submit(t, f"rrsea-{token}-{t.key}") for t in todo])
@@ -636,11 +641,12 @@ class RunJob:
     bench_path: Path | None = None
 
 
-def _run_job(job: RunJob) -> Any:
+def _run_job(job: RunJob, side_by_side: bool = False) -> Any:
+    """Side by side with other runs, each has one core: its log is written in its own process."""
     from rrsea_bench.runner import run_protocol
 
     return run_protocol(load_protocol(job.protocol), job.params, job.backend, job.out_dir, seed=job.seed,
-                        bench_path=job.bench_path)
+                        bench_path=job.bench_path, log_in_process=side_by_side)
 
 
 def run_jobs(jobs: list[RunJob], workers: int | None = None,
@@ -663,17 +669,17 @@ def run_jobs(jobs: list[RunJob], workers: int | None = None,
         from distributed import Client, as_completed
 
         with Client(address, timeout="10s") as client:
-            futures = {client.submit(_run_job, j, pure=False): n for n, j in enumerate(jobs)}
+            futures = {client.submit(_run_job, j, True, pure=False): n for n, j in enumerate(jobs)}
             for done, fut in enumerate(as_completed(futures), 1):
                 results[futures[fut]] = fut.result()
                 if progress:
                     progress(labels[futures[fut]], done, len(jobs))
         return results
     ctx = mp.get_context("forkserver")
-    ctx.set_forkserver_preload(["rrsea_bench.runner", "rrsea_bench.sweep"])
+    ctx.set_forkserver_preload(["rrsea_bench.runner", "rrsea_bench.plots", "rrsea_bench.sweep"])
     with ProcessPoolExecutor(max(1, workers or os.cpu_count() or 1), mp_context=ctx,
                              initializer=_warm) as pool:
-        pending = {pool.submit(_run_job, j): n for n, j in enumerate(jobs)}
+        pending = {pool.submit(_run_job, j, True): n for n, j in enumerate(jobs)}
         try:
             for done, fut in enumerate(_as_done(pending), 1):
                 results[pending[fut]] = fut.result()

@@ -21,6 +21,7 @@ from rrsea_bench.params import ActuatorParams
 from rrsea_bench.safety import FollowingWatchdog, SafetyLimits
 from sim_backend.fixtures import make_fixture
 from sim_backend.plant import Plant
+from sim_backend.plugin import OPTIONS
 
 _NOISE_BLOCK = 4096
 # Semi-implicit Euler is stable to ω·dt = 2; well below that it is also accurate (0.5: the
@@ -47,6 +48,7 @@ class SimBackend(Backend):
 
     name = "sim"
     realtime = False
+    OPTIONS = OPTIONS
 
     def __init__(self, options: BackendOptions) -> None:
         super().__init__(options)
@@ -54,11 +56,12 @@ class SimBackend(Backend):
         self.sim = p.sim
         self.tick_s = 1.0 / p.controller.loop_rate_hz
         self.dt_s = self.tick_s / p.sim.substeps
-        self.encoder_step_rad = 2.0 * math.pi / 2**p.sim.encoder_bits
+        self.encoder_step_rad = 2.0 * math.pi / 2**p.sensors.encoder_bits
         self.encoder_zero_rad = math.radians(p.sim.plant.encoder_zero_offset_deg)
-        self.rng = np.random.default_rng(options.seed)
+        self.rng = np.random.default_rng(self.option_values["seed"])
         self._noise: list[float] = []
         self._sensor_bias_nm = p.sim.plant.torque_sensor_bias_nm
+        self._sensor_resolution_nm = p.sensors.torque_sensor_resolution_nm
         self._noise_i = 0
         fixture = make_fixture(options.fixture, dict(options.fixture_options), p.sim.fixtures)
         self.plant = Plant(p, fixture)
@@ -69,7 +72,7 @@ class SimBackend(Backend):
         self.following = FollowingWatchdog.from_settings(p.safety)
         # (time it takes effect, command); half a plant step of slack absorbs rounding.
         self._pending: deque[tuple[float, Command]] = deque()
-        self.delay_s = p.sim.loop_delay_samples * self.tick_s - 0.5 * self.dt_s
+        self.delay_s = p.drive.loop_delay_ticks * self.tick_s - 0.5 * self.dt_s
         self._active_command = ZERO_CURRENT
         self._steps = 0
 
@@ -77,7 +80,7 @@ class SimBackend(Backend):
         return SimClock(self)
 
     def advance_to(self, t_s: float) -> None:
-        """Integrate the plant to t_s; a command acts from `loop_delay_samples` ticks after
+        """Integrate the plant to t_s; a command acts from `drive.loop_delay_ticks` ticks after
         it was written."""
         plant, pending, dt = self.plant, self._pending, self.dt_s
         left = round((t_s - self.time_s) / dt)
@@ -121,7 +124,7 @@ class SimBackend(Backend):
         sensor = plant.fixture.sensor_torque_nm(plant.spring_torque_nm)
         if sensor == sensor:  # a sensor is fitted: bias, noise, then its resolution
             sensor += self._sensor_bias_nm + self._gauss() * sim.torque_sensor_noise_nm
-            res = sim.torque_sensor_resolution_nm
+            res = self._sensor_resolution_nm
             if res > 0.0:
                 sensor = round(sensor / res) * res
         n, step = plant.n, self.encoder_step_rad
@@ -140,7 +143,7 @@ class SimBackend(Backend):
         self._active_command = Command(DriveMode.OFF)
 
     def settings(self) -> dict[str, Any]:
-        return {"fixture": self.options.fixture, "seed": self.options.seed}
+        return {"fixture": self.options.fixture, "seed": self.option_values["seed"]}
 
     def _gauss(self) -> float:
         if self._noise_i >= len(self._noise):

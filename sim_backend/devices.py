@@ -372,7 +372,7 @@ class SlcanAdapterBus(can.BusABC):
             self._buffer += chunk
             *lines, rest = self._buffer.split(b"\r")
             self._buffer = bytearray(rest)
-            self._lines.extend(lines)
+            self._lines.extend(map(bytes, lines))
 
     def _command(self, line: bytes) -> can.Message | None:
         if not line:
@@ -469,7 +469,7 @@ class NetFtServer(DeviceTwin):
         self.plant, self.faults = plant, faults
         self.counts_per_torque = counts_per_torque
         self.raw_offset_nm = raw_offset_nm   # what the gauges read unloaded, before a bias
-        self.resolution_nm = plant.params.sim.torque_sensor_resolution_nm
+        self.resolution_nm = plant.params.sensors.torque_sensor_resolution_nm
         self.period_s = period_s
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", 0))

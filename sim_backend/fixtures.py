@@ -8,6 +8,7 @@ from typing import Any
 
 from rrsea_bench.errors import ConfigError
 from rrsea_bench.params import FixtureParams
+from sim_backend.human import SeriesHandle, VoluntaryMotion
 
 
 class Fixture(ABC):
@@ -56,6 +57,15 @@ class Handle(Fixture):
         self.omega = 2.0 * math.pi * motion_frequency_hz
         self.fade_in_s = fade_in_s
         self.hand_torque_nm = 0.0
+        # Issue 18's person and handle (sim_backend/human.py); None: the clean sine, a rigid handle.
+        self.motion: VoluntaryMotion | None = None
+        if params.motion_variability or params.tremor_deg:
+            self.motion = VoluntaryMotion(self.amplitude_rad, motion_frequency_hz, fade_in_s,
+                                          params.motion_variability, math.radians(params.tremor_deg),
+                                          params.tremor_frequency_hz, params.person_seed)
+        self.series: SeriesHandle | None = None
+        if params.handle_stiffness_nm_per_rad:
+            self.series = SeriesHandle(params.handle_stiffness_nm_per_rad, self.k_arm, self.b_arm)
 
     def person(self, t_s: float) -> tuple[float, float]:
         """The person's intended angle and velocity: a sine faded in over fade_in_s."""
@@ -69,8 +79,11 @@ class Handle(Fixture):
         return a * ramp * s, a * (ramp_dot * s + ramp * self.omega * c)
 
     def step(self, t_s: float, dt_s: float, spring_torque_nm: float) -> None:
-        x, x_dot = self.person(t_s)
-        self.hand_torque_nm = self.k_arm * (x - self.q_rad) + self.b_arm * (x_dot - self.q_dot_rad_s)
+        x, x_dot = self.person(t_s) if self.motion is None else self.motion.step(t_s, dt_s)
+        if self.series is None:
+            self.hand_torque_nm = self.k_arm * (x - self.q_rad) + self.b_arm * (x_dot - self.q_dot_rad_s)
+        else:
+            self.hand_torque_nm = self.series.torque_nm(dt_s, self.q_rad, x, x_dot)
         self._move(dt_s, spring_torque_nm + self.hand_torque_nm)
 
     def _move(self, dt_s: float, torque_nm: float) -> None:

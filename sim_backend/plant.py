@@ -3,7 +3,9 @@
 Inner plate: J·θ̈ = n·k_m·i - τ_s - b·θ̇ - F_c·sgn(θ̇) (stick-slip),  J = J_s + n²·J_m,
 τ_s = τ_e,true(θ - q) + τ_h, with τ_h a Dahl hysteresis of the spring's hitch friction.
 The motor driver's own position and velocity loops run at the plant rate.
-Integration is semi-implicit Euler, fixed step.
+Integration is semi-implicit Euler, fixed step. What Table I leaves out (current-loop lag,
+transport delay, the rotor's inertia, belt compliance and backlash, cogging, ripple: issue 18,
+sim_backend/effects.py) runs in a loop of its own when a parameter file turns any of it on.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from collections import Counter
 from rrsea_bench.hal import DriveMode
 from rrsea_bench.model import SpringModel
 from rrsea_bench.params import ActuatorParams, SpringParams, simulated_spring
+from sim_backend.effects import DriveEffects, FirstOrderLag, TransportDelay, periodic_torque
 from sim_backend.fixtures import Fixture
 
 _OFF, _CURRENT, _POSITION = int(DriveMode.OFF), int(DriveMode.CURRENT), int(DriveMode.POSITION)
@@ -28,19 +31,19 @@ class Plant:
     """Motor, belt, spring element and the fixture on the output."""
 
     def __init__(self, params: ActuatorParams, fixture: Fixture) -> None:
-        d, sim = params.drive, params.sim
+        d, friction = params.drive, params.friction
         self.spring = SpringModel.from_params(true_spring(params))
         self.fixture = fixture
         self.n = d.belt_ratio
         self.inertia = d.reflected_inertia_kg_m2
         self.torque_per_amp = d.plate_torque_per_amp
         self.current_limit_a = d.current_limit_a
-        self.damping = self.n**2 * d.motor_damping_nms_per_rad + sim.viscous_friction_nms_per_rad
-        self.coulomb = sim.coulomb_friction_nm
-        self.unpowered_friction = sim.unpowered_friction_nm
-        self.h_max = sim.hysteresis_nm
-        self.h_sigma = sim.hysteresis_stiffness_nm_per_rad
-        self.loops = sim.drive
+        self.damping = self.n**2 * d.motor_damping_nms_per_rad + friction.viscous_nms_per_rad
+        self.coulomb = friction.coulomb_nm
+        self.unpowered_friction = friction.unpowered_nm
+        self.h_max = params.spring.hysteresis_nm
+        self.h_sigma = params.spring.hysteresis_stiffness_nm_per_rad
+        self.loops = d.loops
         self.motor_torque_constant = d.torque_constant_nm_per_a
         self.t_s = 0.0
         self.theta = 0.0      # inner plate, rad
@@ -54,6 +57,12 @@ class Plant:
         groups = tuple(Counter(sp.offsets_rad).items())
         self._spring_constants = (sp.zero_offset_rad, groups, sp.rest_length_m, r1 * r1 + r2 * r2,
                                   2.0 * r1 * r2, sp.stiffness_n_per_m * r1 * r2)
+        # Issue 18's drive-chain effects (sim_backend/effects.py): None keeps the loop below as it was.
+        self.effects = DriveEffects.from_params(params)
+        self.theta_a = 0.0    # the belt's motor end, referred to the inner plate (= θ with a rigid belt)
+        self._lag: FirstOrderLag | None = None
+        self._delay: TransportDelay[tuple[float, float, float]] | None = None
+        self._effects_dt = 0.0
 
     def step(self, dt: float, mode: DriveMode, current_a: float, velocity_rad_s: float,
              position_rad: float) -> None:
@@ -65,6 +74,9 @@ class Plant:
         """Advance `steps` steps of dt under one drive command: `step` that many times, with the
         state in local variables meanwhile (the simulated bench spends most of its time here)."""
         if steps <= 0:
+            return
+        if self.effects is not None:
+            self._run_effects(steps, dt, mode, current_a, velocity_rad_s, position_rad)
             return
         n, limit, loops = self.n, self.current_limit_a, self.loops
         fixture = self.fixture
@@ -129,3 +141,72 @@ class Plant:
         self.current_a = current
         self.theta, self.theta_dot, self.tau_h, self.spring_torque_nm = theta, theta_dot, tau_h, tau_s
         self._vel_integral, self.t_s = vel_integral, t_s
+
+    def _run_effects(self, steps: int, dt: float, mode: int, current_a: float, velocity_rad_s: float,
+                     position_rad: float) -> None:
+        """`run` with issue 18's effects: the command delayed, the current lagging, cogging and
+        ripple in the motor angle, the rotor's inertia, the belt's compliance and backlash."""
+        fx = self.effects
+        assert fx is not None
+        if self._effects_dt != dt:  # the backend's plant step is fixed: build these once
+            self._effects_dt = dt
+            self._lag = FirstOrderLag(fx.current_loop_hz, dt) if fx.current_loop_hz else None
+            self._delay = TransportDelay(fx.transport_delay_s, dt, (0.0, 0.0, 0.0))
+        lag, delay, belt = self._lag, self._delay, fx.belt
+        assert delay is not None
+        n, limit, loops, fixture, spring = self.n, self.current_limit_a, self.loops, self.fixture, self.spring
+        coulomb = self.coulomb + (self.unpowered_friction if mode == _OFF else 0.0)
+        j_eff = fx.inertia_kg_m2 + self.damping * dt
+        dv_coulomb = coulomb * dt / j_eff
+        driven, position = mode != _CURRENT and mode != _OFF, mode == _POSITION
+        theta, theta_a, omega, tau_h, tau_s = self.theta, self.theta_a, self.theta_dot, self.tau_h, \
+            self.spring_torque_nm
+        q = fixture.q_rad
+        current = self.current_a
+        for _ in range(steps):
+            i_cmd, velocity, target = delay.step((current_a, velocity_rad_s, position_rad))
+            if mode == _OFF:
+                ref, self._vel_integral = 0.0, 0.0
+            elif driven:
+                if position:
+                    vmax = loops.max_velocity_rad_s
+                    velocity = max(-vmax, min(vmax, loops.position_kp_per_s * (target - n * theta_a)))
+                e = velocity - n * omega
+                ref = loops.velocity_kp_a_s_per_rad * e + self._vel_integral
+                if -limit < ref < limit:
+                    self._vel_integral += loops.velocity_ki_a_per_rad * e * dt
+            else:
+                ref, self._vel_integral = i_cmd, 0.0
+            ref = max(-limit, min(limit, ref))
+            current = lag.step(ref) if lag is not None else ref
+            if mode == _OFF and lag is not None:
+                lag.y = current = 0.0  # a disabled drive's bridge is open: no current to decay
+            angle_m = n * theta_a  # the motor output's angle
+            torque = self.torque_per_amp * current
+            if fx.ripple_fraction:
+                torque *= 1.0 + fx.ripple_fraction * math.sin(fx.ripple_cycles_per_rev * angle_m)
+            if fx.cogging_nm:  # acts powered or not: the magnets pull on the stator teeth
+                torque += n * periodic_torque(angle_m, fx.cogging_nm, fx.cogging_cycles_per_rev)
+            # The motor end: friction as in `run` (viscous implicitly, Coulomb as stick-slip).
+            v_free = (fx.inertia_kg_m2 * omega + (torque - tau_s) * dt) / j_eff
+            omega = 0.0 if abs(v_free) <= dv_coulomb else v_free - math.copysign(dv_coulomb, v_free)
+            theta_a += omega * dt
+            beta_old = theta - q
+            if fixture.moves:
+                fixture.step(self.t_s, dt, tau_s)
+                q = fixture.q_rad
+            if belt is None:
+                theta = theta_a
+            else:
+                theta = q + belt.deflection(theta_a - q, spring.torque_at, tau_h, beta_old)
+            beta = theta - q
+            if self.h_max > 0.0:  # Dahl, as in `run`
+                d_beta = beta - beta_old
+                signed = tau_h if d_beta > 0.0 else -tau_h
+                tau_h = tau_h + self.h_sigma * d_beta * (1.0 - signed / self.h_max)
+                tau_h = max(-self.h_max, min(self.h_max, tau_h))
+            tau_s = spring.torque_at(beta) + tau_h
+            self.t_s += dt
+        self.current_a = current
+        self.theta, self.theta_a, self.theta_dot, self.tau_h, self.spring_torque_nm = \
+            theta, theta_a, omega, tau_h, tau_s

@@ -86,7 +86,7 @@ class Twin:
         else:
             self.drive = MitDrive(bus, self.plant, MOTOR_ID, self.faults, master_id=mit_master_id,
                                   reply_dlc=mit_reply_dlc)
-        self.encoders = AksimEncoders(self.plant, self.faults, params.sim.encoder_bits)
+        self.encoders = AksimEncoders(self.plant, self.faults, params.sensors.encoder_bits)
         self.sensor = NetFtServer(self.plant, self.faults) if torque_sensor else None
         twins: list[DeviceTwin] = [self.encoders] + ([self.sensor] if self.sensor else [])
         self._drive_stop = threading.Event()
@@ -164,7 +164,7 @@ class Twin:
                                        timeout_ms=2.0 * timeout_ms)
         limits = LimitsBench(current_a=p.drive.current_limit_a,
                              torque_nm=1.05 * max(abs(t) for t in model.torque_limits_nm()),
-                             velocity_rad_s=4.0 * p.sim.drive.max_velocity_rad_s)
+                             velocity_rad_s=4.0 * p.drive.loops.max_velocity_rad_s)
         bench = Bench(name=f"twin-{self.motor}-{self.transport}", motor=motor, encoders=encoders,
                       torque_sensor=sensor, limits=limits)
         return _replace_nested(bench, changes)

@@ -312,9 +312,9 @@ def test_a_protocol_name_cannot_leave_runs(tmp_path: Path) -> None:
 def test_an_unexpected_error_is_one_line_exit_4_and_a_traceback_file(tmp_path: Path) -> None:
     """A bug (here: a protocol loader that raises RuntimeError) is no traceback on the screen."""
     code = (
-        "import sys, rrsea_bench.cli as cli\n"
+        "import sys, rrsea_bench.cli as cli, rrsea_bench.protocol as protocol\n"
         "def broken(name):\n    raise RuntimeError('a bug')\n"
-        "cli.load_protocol = broken\nsys.argv = ['rrsea-bench', 'run', 'step']\ncli.main()\n"
+        "protocol.load_protocol = broken\nsys.argv = ['rrsea-bench', 'run', 'step']\ncli.main()\n"
     )
     result = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, timeout=120

@@ -28,7 +28,7 @@ def truth(params: ActuatorParams) -> dict[str, float]:
     return {"stiffness_n_per_m": spring.stiffness_n_per_m, "pretension_m": spring.pretension_m,
             "offset_deg": spring.offset_deg, "zero_offset_deg": params.sim.plant.encoder_zero_offset_deg,
             "sensor_bias_nm": params.sim.plant.torque_sensor_bias_nm,
-            "hysteresis_nm": params.sim.hysteresis_nm}
+            "hysteresis_nm": params.spring.hysteresis_nm}
 
 
 @pytest.fixture(scope="module")

@@ -238,6 +238,30 @@ def test_reindexing_replaces_the_entry_and_overrides_fill_gaps(lab: Path, tmp_pa
     assert warning is not None and "is a folder" in warning and "runs import" in warning
 
 
+def test_a_run_is_indexed_from_its_read_back_as_from_its_file(tmp_path: Path) -> None:
+    """The runner's read-back (its verdict and metrics.json added once appended) makes the entry
+    that reading the finished file makes: `run` need not read its log a second time."""
+    from rrsea_bench.catalog import read_run
+
+    step = tmp_path / "step_short.toml"
+    step.write_text(SHORT_STEP)
+    result = run_protocol(load_protocol(str(step)), load_params("high"), "sim", tmp_path / "run", seed=3)
+    assert result.log is not None and result.log.verdict is not None and result.log.damage is None
+    from_memory, found_memory = read_run(result.out_dir, result.log)
+    from_file, found_file = read_run(result.out_dir)
+    for entry in (from_memory, from_file):
+        entry.pop("indexed_utc")
+    assert from_memory == from_file and from_file["outcome"] == result.analysis.outcome
+    assert found_memory == found_file and found_file["metrics"]
+    again = load_run(result.mcap_path)
+    assert result.log.attachments == again.attachments and result.log.metadata == again.metadata
+    assert result.log.samples.equals(again.samples) and result.log.events == again.events
+    assert record_run(result.out_dir, tmp_path / "c.sqlite", log=result.log) is None
+    with Catalog(tmp_path / "c.sqlite") as cat:
+        indexed = cat.get(cat.find()[0].id)
+        assert indexed.samples == len(result.log.samples) and indexed.outcome == result.analysis.outcome
+
+
 def index_together(catalog: Path, folders: list[Path], barrier: Any) -> None:
     """One writer process: read its runs, wait for the others, then all index at once."""
     from rrsea_bench.catalog import read_run

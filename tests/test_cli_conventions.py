@@ -85,3 +85,21 @@ def test_inspect_and_analyze_print_strict_json_for_other_tools(tmp_path: Path) -
 
 def _refuse(constant: str) -> float:
     raise AssertionError(f"not strict JSON: {constant}")
+
+
+def test_no_private_module_of_another_package_is_imported() -> None:
+    """A library's `_private` modules change without notice (typer's vendored `_click` did): only
+    their public API is used, in the core and in the simulator."""
+    ours = {"rrsea_bench", "sim_backend"}
+    offenders = []
+    for path in sorted([*PACKAGE.rglob("*.py"), *(PACKAGE.parent / "sim_backend").rglob("*.py")]):
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.Import):
+                modules = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module != "__future__":
+                modules = [str(node.module)] + [f"{node.module}.{a.name}" for a in node.names]
+            else:
+                continue
+            offenders += [f"{path.name}:{node.lineno} {m}" for m in modules if m.split(".")[0] not in ours
+                          and any(part.startswith("_") for part in m.split("."))]
+    assert offenders == []

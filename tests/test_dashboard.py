@@ -115,6 +115,6 @@ def _processes_with(fragment: str) -> list[int]:
 
 def test_the_cli_checks_the_dashboard_modes_the_dashboard_has() -> None:
     """The CLI validates --rerun without importing rerun at start-up: the same modes."""
-    from rrsea_bench import cli, dashboard
+    from rrsea_bench import cli, live
 
-    assert tuple(dashboard.MODES) == cli.VIEWER_MODES
+    assert tuple(live.MODES) == cli.VIEWER_MODES

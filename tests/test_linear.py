@@ -21,9 +21,10 @@ def frictionless(p: ActuatorParams) -> ActuatorParams:
     """The simulated unit as the linear model sees it: no friction, hysteresis, noise or deviation."""
     plant = dataclasses.replace(p.sim.plant, stiffness_scale=1.0, pretension_error_m=0.0,
                                 offset_error_deg=0.0, encoder_zero_offset_deg=0.0, torque_sensor_bias_nm=0.0)
-    sim = dataclasses.replace(p.sim, coulomb_friction_nm=0.0, hysteresis_nm=0.0, current_noise_a=0.0,
-                              torque_sensor_noise_nm=0.0, torque_sensor_resolution_nm=0.0, plant=plant)
-    return dataclasses.replace(p, sim=sim)
+    sim = dataclasses.replace(p.sim, current_noise_a=0.0, torque_sensor_noise_nm=0.0, plant=plant)
+    return dataclasses.replace(p, sim=sim, friction=dataclasses.replace(p.friction, coulomb_nm=0.0),
+                               spring=dataclasses.replace(p.spring, hysteresis_nm=0.0),
+                               sensors=dataclasses.replace(p.sensors, torque_sensor_resolution_nm=0.0))
 
 
 def high_frequency_rms(x: np.ndarray, above_hz: float, fs_hz: float = 1000.0) -> float:
@@ -57,7 +58,8 @@ def test_the_gain_margin_is_where_the_poles_leave_the_unit_circle() -> None:
     loop = LoopModel(p)
     for k in (0.16 / DEG, 0.5 / DEG):
         gm = 10.0 ** (loop.figures(k).gain_margin_db / 20.0)
-        assert loop.stable(k, 1.0, gm * 0.98) and not loop.stable(k, 1.0, gm * 1.02)
+        # Read between grid points (linear.py), the margin is where the poles leave, to 0.2 %.
+        assert loop.stable(k, 1.0, gm * 0.998) and not loop.stable(k, 1.0, gm * 1.002)
 
 
 def test_bandwidth_scale_reaches_the_asked_bandwidth() -> None:

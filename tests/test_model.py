@@ -18,7 +18,8 @@ from rrsea_bench.params import SpringParams, load_params
 
 DEG = math.pi / 180.0
 CONF1 = SpringParams(configuration=1, pairs=6, stiffness_n_per_m=20000.0, rest_length_m=0.0285,
-                     inner_radius_m=0.0245, pretension_m=0.0005, max_extension_m=0.0065)
+                     inner_radius_m=0.0245, pretension_m=0.0005, max_extension_m=0.0065,
+                     hysteresis_nm=0.1, hysteresis_stiffness_nm_per_rad=40.0)
 
 
 def model(**changes: object) -> SpringModel:

@@ -154,3 +154,105 @@ def test_short_negative_ints_and_large_ticks_read_as_protobuf_reads_them() -> No
     columns = _decode_layout(SeaState.DESCRIPTOR, [five_byte_minus_one])
     assert columns is not None and columns["phase"].tolist() == [-1]
     assert _decode_layout(SeaState.DESCRIPTOR, [SeaState(tick=2**63 + 5).SerializeToString()]) is None
+
+
+def test_long_varints_read_as_protobuf_reads_them() -> None:
+    """Varints of every width the word-at-a-time decoder splits on (1-8 bytes from one word, 9
+    and 10 byte by byte); one of 11 bytes is not protobuf's layout: the decoder declines it."""
+    ticks = [0, 1, 127, 128, 2**14, 2**21 - 1, 2**49, 2**56 - 1, 2**56, 2**62 + 3, 2**63 - 1]
+    datas = [SeaState(tick=t, phase=p).SerializeToString()
+             for t, p in zip(ticks, [-1, 1, -2**31, 2**31 - 1, 0, -7, 3, 0, -1, 5, 9], strict=True)]
+    columns = _decode_layout(SeaState.DESCRIPTOR, datas)
+    assert columns is not None
+    assert columns["tick"].tolist() == ticks
+    assert columns["phase"].tolist() == [SeaState.FromString(d).phase for d in datas]
+    eleven = b"\x08" + b"\xff" * 10 + b"\x01"   # tick as an 11-byte varint
+    assert _decode_layout(SeaState.DESCRIPTOR, [datas[0], eleven]) is None
+
+
+def test_messages_outside_chunks_read_as_those_inside(tmp_path: Path) -> None:
+    """An unchunked MCAP (message records straight in the data section) reads back as the same
+    log does chunked; read_records' messages are the plain mcap reader's, field by field."""
+    from rrsea_bench.runlog import read_records
+
+    logs = {}
+    for chunked in (True, False):
+        path = tmp_path / f"{chunked}.mcap"
+        with path.open("wb") as f:
+            w = Writer(f, compression=CompressionType.ZSTD, use_chunking=chunked)
+            w.start(profile="", library="test")
+            state = w.register_channel(STATE, "protobuf", w.register_schema(SeaState.DESCRIPTOR.full_name,
+                                                                            "protobuf", _schema_bytes()))
+            config = w.register_channel("/sea/config", "json", w.register_schema("c", "jsonschema", b"{}"))
+            w.add_message(config, 5, b'{"protocol": {}}', 6, sequence=9)
+            for k, row in enumerate(_rows(120)):
+                w.add_message(state, 10**9 + k, _encode(row), 7 + k, sequence=k)
+            w.finish()
+        logs[chunked] = load_run(path)
+        records, damage = read_records(path)
+        assert damage is None
+        with path.open("rb") as f:
+            plain = [(c.id, m.log_time, m.publish_time, m.sequence, m.data)
+                     for _, c, m in make_reader(f).iter_messages(log_time_order=False)]
+        ours = [(m.channel_id, m.log_time, m.publish_time, m.sequence, m.data) for m in records.messages]
+        assert ours == plain
+    assert logs[True].samples.equals(logs[False].samples) and len(logs[False].samples) == 120
+    assert logs[False].config == {"protocol": {}}
+
+
+def _schema_bytes() -> bytes:
+    from rrsea_bench.recording import KNOWN_SCHEMAS
+
+    return KNOWN_SCHEMAS[1].data
+
+
+def test_the_runner_loads_neither_pandas_nor_matplotlib_before_its_loop_ends() -> None:
+    """What a run needs after its loop (the read-back's pandas, the plots' matplotlib, the
+    chirps' scipy) is imported then, not before the loop: importing the runner loads none."""
+    import subprocess
+    import sys
+
+    code = "import sys, rrsea_bench.runner; print(sorted({m.split('.')[0] for m in sys.modules} & " \
+           "{'pandas', 'matplotlib', 'scipy', 'sqlalchemy'}))"
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert done.stdout.strip() == "[]"
+
+
+SHORT_CHIRP = """
+name = "chirp_short"
+fixture = "locked"
+mode = "current"
+settle_s = 0.1
+analysis = "frequency_response"
+[excitation]
+kind = "chirp"
+f0_hz = 2.0
+f1_hz = 60.0
+period_s = 1.0
+periods = 3
+amplitude = 0.6
+biases = [1.2, 9.0]
+lead_s = 0.2
+"""
+
+
+def test_a_chirps_responses_are_computed_once_and_are_trusted_responses(tmp_path: Path) -> None:
+    """The analysis keeps the responses its metrics came from, for the run's figure, the suite's
+    and the dashboard: the same arrays trusted_responses computes from the log."""
+    from rrsea_bench.analysis import ANALYSES, analyze, params_from_log, trusted_responses
+    from rrsea_bench.measurements import ANALYSIS_NAMES
+    from rrsea_bench.protocol import load_protocol
+    from rrsea_bench.runner import run_protocol
+
+    assert tuple(ANALYSES) == ANALYSIS_NAMES  # what the runner checks a protocol's analysis against
+    chirp = tmp_path / "chirp_short.toml"
+    chirp.write_text(SHORT_CHIRP)
+    result = run_protocol(load_protocol(str(chirp)), load_params("high"), "sim", tmp_path / "run")
+    assert result.log is not None and result.analysis.responses is not None
+    expected = trusted_responses(result.log, params_from_log(result.log))
+    names = [name for name, _, _ in result.analysis.responses]
+    assert names == [name for name, _, _ in expected] == ["low", "high"]
+    for (_, f, h), (_, f_ref, h_ref) in zip(result.analysis.responses, expected, strict=True):
+        assert f.size > 10 and np.array_equal(f, f_ref) and np.array_equal(h, h_ref)
+    assert analyze(load_run(result.mcap_path)).metrics == result.analysis.metrics
+    assert [p.name for p in result.plots] == ["bode.png"]

@@ -7,6 +7,7 @@ import errno
 import fcntl
 import io
 import json
+import logging
 import math
 import os
 import pickle
@@ -17,7 +18,7 @@ import threading
 import time
 import types
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import pytest
@@ -36,6 +37,7 @@ from rrsea_bench.recording import (
     STATE_FIELD_NAMES,
     WRITER_DISK_FULL,
     WRITER_FAILED,
+    InProcessRecorder,
     McapSink,
     MessageAppender,
     Recorder,
@@ -197,6 +199,7 @@ def test_a_real_time_recorder_drops_and_counts_when_the_writer_falls_behind(tmp_
     rec.close("completed")
     states, events, _ = plain_read(tmp_path / "r.mcap")
     end = events[-1]
+    assert end["t_s"] == 0.0   # closed without a time: stamped at the run's start
     assert end["dropped_samples"] > 0
     assert end["samples"] + end["dropped_samples"] == 50_000
     assert len(states) == end["samples"]
@@ -439,11 +442,13 @@ class _Exit(Exception):
 
 
 def _run_writer(monkeypatch: pytest.MonkeyPatch, path: Path, *items: tuple[str, Any],
-                cut: int = 0, sink_args: dict[str, Any] | None = None) -> tuple[bytes, int | None, list[int]]:
+                cut: int = 0, sink_args: dict[str, Any] | None = None,
+                follower: tuple[str, Any] | None = None) -> tuple[bytes, int | None, list[int]]:
     """Feed writer_main the pickles a Recorder sends (the last `cut` bytes cut off, as a run killed
     mid-write leaves them): (what it said on stdout, its failure exit code or None, os.nice calls)."""
-    stream = pickle.dumps((path, sink_args or {"metadata": {}, "attachments": {}, "config": {},
-                                               "start_ns": 0}))
+    sink_args = sink_args or {"metadata": {}, "attachments": {}, "config": {}, "start_ns": 0}
+    # The Recorder always sends a follower (None for none); the writer takes its absence too.
+    stream = pickle.dumps((path, sink_args) if follower is None else (path, sink_args, follower))
     stream += b"".join(pickle.dumps(item) for item in items)
     stdout, niced = io.BytesIO(), []
     monkeypatch.setattr(sys, "stdin", types.SimpleNamespace(buffer=io.BytesIO(stream[:len(stream) - cut])))
@@ -501,11 +506,13 @@ def test_the_writer_adds_no_second_end_when_the_run_dies_after_its_end(
     assert metadata == {"verdict": {"outcome": "PASS"}}
 
 
-def test_the_writer_stops_reading_at_close(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+def test_the_writer_stops_reading_at_close(monkeypatch: pytest.MonkeyPatch, tmp_path: Path,
+                                          caplog: pytest.LogCaptureFixture) -> None:
     path = tmp_path / "w.mcap"
     said, code, _ = _run_writer(monkeypatch, path, ("rows", [_row(0)]), ("close", None),
                                 ("rows", [_row(1)]))
     assert (said, code) == (b"ready\n", None)
+    assert _warnings(caplog) == []   # no dashboard: nothing said about one
     assert finished(path)
     states, events, _ = plain_read(path)
     assert [s[0] for s in states] == [0] and events == []   # an orderly close: no invented end
@@ -532,6 +539,182 @@ def test_the_writer_failing_mid_run_says_why_and_keeps_what_it_wrote(
     assert out.decode() == (f"ready\nended\nerror: {path}: the recorder process failed (TypeError: "
                             "'<=' not supported between instances of 'str' and 'int')\n")
     assert [s for t, s, _ in _unfinished(path) if t == "/sea/state"] == list(range(40))
+
+
+def _warnings(caplog: pytest.LogCaptureFixture) -> list[str]:
+    """What the recorder logged at WARNING or above (the writer process prints these on stderr)."""
+    return [r.getMessage() for r in caplog.records
+            if r.name == "rrsea_bench.recording" and r.levelno >= logging.WARNING]
+
+
+class _Following:
+    """A follower (a live dashboard) as the writer makes it from ("module:factory", argument): what
+    it was given, in order. `fail_at` makes one of its methods raise."""
+
+    calls: ClassVar[list[tuple[str, Any]]] = []
+    fail_at: ClassVar[str] = ""
+
+    def __init__(self, argument: Any) -> None:
+        self._say("start", argument)
+
+    def _say(self, what: str, payload: Any) -> None:
+        self.calls.append((what, payload))
+        if what == self.fail_at:
+            raise RuntimeError("viewer gone")
+
+    def add(self, rows: list[tuple[Any, ...]]) -> None:
+        self._say("add", [row[0] for row in rows])
+
+    def finish(self, payload: Any) -> None:
+        self._say("finish", payload)
+
+    def close(self) -> None:
+        self._say("close", None)
+
+
+FOLLOWER = (f"{__name__}:_Following", "spec")   # this module, imported by name as the writer would
+
+
+@pytest.fixture
+def following(monkeypatch: pytest.MonkeyPatch) -> type[_Following]:
+    monkeypatch.setattr(_Following, "calls", [])
+    return _Following
+
+
+def test_the_writer_hands_its_follower_every_batch_then_the_analysis_then_the_close(
+        monkeypatch: pytest.MonkeyPatch, tmp_path: Path, following: type[_Following],
+        caplog: pytest.LogCaptureFixture) -> None:
+    path = tmp_path / "w.mcap"
+    end = {"kind": "end", "t_s": 0.004, "reason": "completed"}
+    said, code, _ = _run_writer(monkeypatch, path, ("rows", [_row(k) for k in range(3)]), ("rows", [_row(3)]),
+                                ("event", end), ("sync", None), ("follow_up", {"outcome": "PASS"}),
+                                ("close", None), follower=FOLLOWER)
+    assert (said, code) == (b"ready\nended\n", None)
+    assert following.calls == [("start", "spec"), ("add", [0, 1, 2]), ("add", [3]),
+                               ("finish", {"outcome": "PASS"}), ("close", None)]
+    assert _warnings(caplog) == []
+    states, events, _ = plain_read(path)
+    assert len(states) == 4 and events[-1]["reason"] == "completed"
+
+
+@pytest.mark.parametrize("fail_at", ["start", "add", "finish"])
+def test_a_failing_follower_is_one_warning_and_is_never_called_again(
+        monkeypatch: pytest.MonkeyPatch, tmp_path: Path, following: type[_Following],
+        caplog: pytest.LogCaptureFixture, fail_at: str) -> None:
+    """The dashboard fails (made, given a batch, given the analysis): one warning on stderr naming
+    where; nothing more is handed to it, not even the close; the log is whole."""
+    monkeypatch.setattr(following, "fail_at", fail_at)
+    path = tmp_path / "w.mcap"
+    said, code, _ = _run_writer(monkeypatch, path, *(("rows", [_row(k)]) for k in range(3)),
+                                ("follow_up", {"outcome": "PASS"}), ("close", None), follower=FOLLOWER)
+    assert (said, code) == (b"ready\n", None)
+    assert _warnings(caplog) == [f"dashboard stopped at {fail_at} (RuntimeError: viewer gone); "
+                                 "the log goes on"]
+    assert following.calls[-1][0] == fail_at and ("close", None) not in following.calls
+    states, _, _ = plain_read(path)
+    assert [s[0] for s in states] == [0, 1, 2]
+
+
+def test_the_writer_says_a_stopped_dashboard_on_stderr_in_one_warning_line(
+        monkeypatch: pytest.MonkeyPatch, tmp_path: Path, capsys: pytest.CaptureFixture[str],
+        following: type[_Following]) -> None:
+    """Its own process has no logging set up: the writer sets it up so that the warning reaches
+    the run's terminal as one `warning: ...` line, as the CLI's own warnings do."""
+    monkeypatch.setattr(logging.root, "handlers", [])   # as in a fresh process (restored after)
+    monkeypatch.setattr(following, "fail_at", "add")
+    _run_writer(monkeypatch, tmp_path / "w.mcap", ("rows", [_row(0)]), ("close", None), follower=FOLLOWER)
+    assert capsys.readouterr().err == ("warning: dashboard stopped at add (RuntimeError: viewer gone); "
+                                       "the log goes on\n")
+
+
+def test_the_writer_process_feeds_its_follower_the_batches_then_the_analysis_then_the_close(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A live dashboard made in the writer process from its "module:factory" name (a journal file
+    here, so this process can see what that one did): every batch, follow_up's analysis, the
+    close; a follow_up after the file is finished is not sent."""
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(Path(__file__).parent),
+                                                      os.environ.get("PYTHONPATH", "")]))
+    journal = tmp_path / "journal"
+    rec = Recorder(tmp_path / "r.mcap", metadata={}, attachments={}, config={}, drop_when_full=False,
+                   follower=("journal_follower:Journal", str(journal)))
+    for k in range(150):
+        rec.state(_row(k))
+    rec.end("completed", t_s=0.15)
+    # The analysis waits for room like any hand-over: the writer held up (stopped for 0.5 s),
+    # each payload bigger than the pipe, the third finds the queue full.
+    os.kill(rec.pid, signal.SIGSTOP)
+    threading.Timer(0.5, os.kill, (rec.pid, signal.SIGCONT)).start()
+    for i in range(3):
+        rec.follow_up({"outcome": "PASS", "index": i, "plot": "x" * 20_000})
+    rec.finish()
+    rec.follow_up({"outcome": "late"})
+    calls = [json.loads(line) for line in journal.read_text().splitlines()]
+    assert [(what, payload["index"] if what == "finish" else payload) for what, payload in calls] == [
+        ("start", None), ("add", list(range(100))), ("add", list(range(100, 150))),
+        ("finish", 0), ("finish", 1), ("finish", 2), ("close", None)]
+
+
+def test_the_in_process_recorder_writes_and_feeds_its_follower_as_the_writer_process_does(
+        tmp_path: Path, following: type[_Following]) -> None:
+    """The same log and the same follower calls, in the run's own process (a sweep's point)."""
+    path = tmp_path / "r.mcap"
+    rec = InProcessRecorder(path, metadata={}, attachments={}, config={}, follower=FOLLOWER)
+    assert rec.pid == os.getpid() and rec.dropped == 0
+    rec.wait_ready()
+    for k in range(150):
+        rec.state(_row(k))
+    rec.end("completed")          # without a time: stamped at the run's start
+    rec.follow_up({"outcome": "PASS"})
+    rec.close("again")            # finishes the file; the end stays the first one
+    rec.close("and again")
+    assert rec.samples == 150
+    assert following.calls == [("start", "spec"), ("add", list(range(100))), ("add", list(range(100, 150))),
+                               ("finish", {"outcome": "PASS"}), ("close", None)]
+    states, events, _ = plain_read(path)
+    assert [s[0] for s in states] == list(range(150))
+    assert events == [{"kind": "end", "t_s": 0.0, "reason": "completed", "samples": 150,
+                       "dropped_samples": 0}]
+
+
+@pytest.mark.parametrize(("where", "error", "message"), [
+    ("missing/r.mcap", DataError, "{path}: cannot write (No such file or directory)"),
+    ("/dev/full", DiskFull, "disk full: {path}: No space left on device; the log holds every sample "
+                            "up to the failure"),
+])
+def test_the_in_process_recorder_that_cannot_open_its_file_is_the_writer_process_line(
+        tmp_path: Path, caplog: pytest.LogCaptureFixture, where: str, error: type[DataError],
+        message: str) -> None:
+    """The same one line and the same class (a full disk is DiskFull, anything else not), and
+    nothing said of a dashboard there is none of."""
+    path = tmp_path / where
+    with pytest.raises(error) as e:
+        InProcessRecorder(path, metadata={}, attachments={}, config={})
+    assert (type(e.value), str(e.value)) == (error, message.format(path=path))
+    for i, times in enumerate(({}, {"t_s": 0.001})):   # closed without a time, then with one
+        rec = InProcessRecorder(tmp_path / f"r{i}.mcap", metadata={}, attachments={}, config={})
+        rec.state(_row(0))
+        rec.close("completed", **times, ticks=1)
+        _, events, _ = plain_read(tmp_path / f"r{i}.mcap")
+        assert events == [{"kind": "end", "t_s": times.get("t_s", 0.0), "reason": "completed", "samples": 1,
+                           "dropped_samples": 0, "ticks": 1}]
+    assert _warnings(caplog) == []
+
+
+def test_an_abandoned_in_process_recorder_keeps_what_is_on_disk_and_closes_its_follower(
+        tmp_path: Path, following: type[_Following]) -> None:
+    """Closed as it is after a failure: the chunks ended so far read back (at least the one that
+    ended at 0.2 s of samples, FLUSH_EVERY_S), nothing more is written, the dashboard is closed."""
+    path = tmp_path / "r.mcap"
+    rec = InProcessRecorder(path, metadata={}, attachments={}, config={}, follower=FOLLOWER)
+    for k in range(300):
+        rec.state(_row(k))
+    rec.event(0.3, "phase", index=1)   # hands over the last batch first
+    rec.abandon()
+    rec.close("completed")             # abandoned: nothing more is written
+    assert rec.closed and following.calls[-1] == ("close", None)
+    assert not finished(path)
+    ticks = [s for t, s, _ in _unfinished(path) if t == "/sea/state"]
+    assert ticks == list(range(len(ticks))) and len(ticks) >= 201
 
 
 # -- the Recorder, against its real writer process ---------------------------------------------
@@ -580,7 +763,12 @@ def test_the_recorder_hands_over_a_batch_once_it_is_full(tmp_path: Path) -> None
     assert rec.samples == 0        # still being filled
     rec.state(_row(Recorder.BATCH - 1))
     assert rec.samples == Recorder.BATCH and rec.dropped == 0
-    rec.close("completed")
+    rec.end("completed")       # without a time: stamped at the run's start
+    rec.finish()
+    states, events, _ = plain_read(tmp_path / "r.mcap")
+    assert len(states) == Recorder.BATCH
+    assert events == [{"kind": "end", "t_s": 0.0, "reason": "completed", "samples": Recorder.BATCH,
+                       "dropped_samples": 0}]
 
 
 def test_end_puts_every_sample_on_disk_before_the_verdict_and_both_are_idempotent(tmp_path: Path) -> None:
@@ -703,30 +891,237 @@ def test_a_quota_exceeded_is_a_full_disk_too(monkeypatch: pytest.MonkeyPatch, tm
                                        "the log holds every sample up to the failure\n")
 
 
+def _hand_the_feeder_one_batch(rec: Recorder) -> None:
+    """Ticks 0-99, with the writer stopped: the feeder takes the batch and is then stuck writing
+    it into the one-page pipe (a batch is ~16 kB), so what is queued after it stays queued."""
+    assert len(pickle.dumps(("rows", [_row(k) for k in range(Recorder.BATCH)]),
+                            protocol=pickle.HIGHEST_PROTOCOL)) > 4096
+    for k in range(Recorder.BATCH):
+        rec.state(_row(k))
+    _wait_until(rec._queue.empty, "the feeder never took the batch")
+
+
+def _wait_until(condition: Any, what: str, timeout_s: float = 30.0, poll_s: float = 0.001) -> None:
+    """Poll `condition()` until it holds (a busy machine only makes this longer)."""
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        assert time.monotonic() < deadline, what
+        time.sleep(poll_s)
+
+
 def test_the_last_batch_of_a_real_time_run_waits_for_room_at_the_end(tmp_path: Path) -> None:
     """Real time drops a batch the full queue cannot take, but end() waits for room: the final
-    partial batch is never dropped. The writer is stopped until the queue has filled."""
+    partial batch is never dropped. The writer is stopped, the one-batch queue full, until end()
+    has begun. (Filled without waiting for the feeder, the queue had room again by end().)"""
     rec = Recorder(tmp_path / "r.mcap", metadata={}, attachments={}, config={}, queue_batches=1,
                    drop_when_full=True)
     rec.wait_ready()
     os.kill(rec.pid, signal.SIGSTOP)
-    k = 0
+    resumer = threading.Thread(target=lambda: (_wait_until(lambda: rec.ended, "end() never began"),
+                                               os.kill(rec.pid, signal.SIGCONT)))
     try:
-        while rec.dropped == 0:       # the pipe, then the one-batch queue, fill up
+        _hand_the_feeder_one_batch(rec)     # ticks 0-99
+        for k in range(100, 300):           # 100-199 queued (the queue is full), 200-299 dropped
             rec.state(_row(k))
-            k += 1
-        for j in range(k, k + 42):    # a partial batch after the last drop
-            rec.state(_row(j))
-        k += 42
-        threading.Timer(0.2, os.kill, (rec.pid, signal.SIGCONT)).start()
-        rec.end("completed", t_s=k * 1e-3)
+        assert (rec.samples, rec.dropped) == (200, 100)
+        for k in range(300, 342):           # a partial batch, still with the recorder
+            rec.state(_row(k))
+        assert rec._queue.full()
+        resumer.start()
+        rec.end("completed", t_s=0.342)
     finally:
         os.kill(rec.pid, signal.SIGCONT)
+        if resumer.is_alive():
+            resumer.join()
     rec.finish()
     states, events, _ = plain_read(tmp_path / "r.mcap")
-    ticks = [s[0] for s in states]
-    assert ticks[-42:] == list(range(k - 42, k))
-    assert events[-1]["samples"] == len(ticks) == k - events[-1]["dropped_samples"]
+    assert [s[0] for s in states] == [*range(200), *range(300, 342)]
+    assert (events[-1]["samples"], events[-1]["dropped_samples"]) == (242, 100)
+
+
+def test_a_real_time_recorder_queues_200_batches_before_it_drops_one(tmp_path: Path) -> None:
+    """20 s at 1 kHz ride out a stalled writer (stopped here): 200 batches queued, one more
+    with the feeder; the next one is the first dropped, and counted."""
+    path = tmp_path / "r.mcap"
+    rec = Recorder(path, metadata={}, attachments={}, config={})
+    rec.wait_ready()
+    os.kill(rec.pid, signal.SIGSTOP)
+    try:
+        _hand_the_feeder_one_batch(rec)
+        k = Recorder.BATCH
+        while rec.dropped == 0:
+            rec.state(_row(k))
+            k += 1
+    finally:
+        os.kill(rec.pid, signal.SIGCONT)
+    assert (rec.samples, rec.dropped, k) == (201 * Recorder.BATCH, Recorder.BATCH, 202 * Recorder.BATCH)
+    rec.close("completed", t_s=k * 1e-3)
+    on_disk = _unfinished(path)
+    assert [s for t, s, _ in on_disk if t == "/sea/state"] == list(range(201 * Recorder.BATCH))
+
+
+def test_a_writer_killed_before_it_is_ready_is_named_with_its_file_and_exit_code(tmp_path: Path) -> None:
+    """Killed while still starting, it said nothing: wait_ready names the file and the exit code."""
+    path = tmp_path / "r.mcap"
+    rec = Recorder(path, metadata={}, attachments={}, config={})
+    os.kill(rec.pid, signal.SIGKILL)   # long before its imports are done and it could say "ready"
+    try:
+        rec.wait_ready()
+    except DataError as e:
+        assert str(e) == f"{path}: the recorder process did not start (exit code -9)"
+    else:
+        pytest.skip("the writer was ready before it could be killed (this test was held off)")
+    finally:
+        rec.abandon()
+
+
+def test_a_writer_killed_before_it_confirms_the_end_is_one_line_with_its_file_and_exit_code(
+        tmp_path: Path) -> None:
+    """end() has queued the end and its sync and waits for "ended"; the writer (stopped, so it
+    read none of it) is killed: the wait ends at its EOF, naming the file and the exit code."""
+    path = tmp_path / "r.mcap"
+    rec = Recorder(path, metadata={}, attachments={}, config={})
+    rec.wait_ready()
+    os.kill(rec.pid, signal.SIGSTOP)
+
+    def kill_once_the_sync_is_queued() -> None:
+        with contextlib.suppress(AssertionError):   # (then end() has failed otherwise: said below)
+            _wait_until(lambda: list(rec._queue.queue)[-1:] == [("sync", None)], "no sync queued")
+        os.kill(rec.pid, signal.SIGKILL)
+
+    killer = threading.Thread(target=kill_once_the_sync_is_queued)
+    _hand_the_feeder_one_batch(rec)     # the feeder is stuck: the rest stays in the queue
+    killer.start()
+    try:
+        with pytest.raises(DataError) as e:
+            rec.end("completed")
+    finally:
+        killer.join()
+    assert str(e.value) == f"{path}: the recorder process did not put the log on disk (exit code -9)"
+    assert rec.closed
+    rec.close("completed")   # and nothing more
+
+
+def test_a_writer_killed_while_it_finishes_the_file_is_one_line_with_its_file_and_exit_code(
+        tmp_path: Path) -> None:
+    """finish() has handed over the close and waits for the writer to exit; the writer (stopped
+    once every sample and the end were on disk) is killed instead: named, with its exit code."""
+    path = tmp_path / "r.mcap"
+    rec = Recorder(path, metadata={}, attachments={}, config={}, drop_when_full=False)
+    for k in range(10):
+        rec.state(_row(k))
+    rec.end("completed", t_s=0.01)
+    os.kill(rec.pid, signal.SIGSTOP)
+
+    def kill_once_the_feeder_is_done() -> None:   # it ends after the close is in the pipe
+        with contextlib.suppress(AssertionError):
+            _wait_until(lambda: not rec._feeder.is_alive(), "the feeder never ended")
+        os.kill(rec.pid, signal.SIGKILL)
+
+    killer = threading.Thread(target=kill_once_the_feeder_is_done)
+    killer.start()
+    try:
+        with pytest.raises(DataError) as e:
+            rec.finish()
+    finally:
+        killer.join()
+    assert str(e.value) == f"{path}: the recorder process failed (exit code -9)"
+    on_disk = _unfinished(path)   # every sample and the end, as end() promised
+    assert [s for t, s, _ in on_disk if t == "/sea/state"] == list(range(10))
+
+
+def test_the_verdict_waits_for_room_like_every_hand_over(tmp_path: Path) -> None:
+    """The writer held up (stopped for 0.5 s) with the queue full (two analyses for a dashboard,
+    each bigger than the pipe) when finish() hands over the verdict: it waits, it is not dropped."""
+    path = tmp_path / "r.mcap"
+    rec = Recorder(path, metadata={}, attachments={}, config={}, drop_when_full=False)
+    rec.state(_row(0))
+    rec.end("completed", t_s=0.001)
+    os.kill(rec.pid, signal.SIGSTOP)
+    threading.Timer(0.5, os.kill, (rec.pid, signal.SIGCONT)).start()
+    for i in range(2):   # the feeder stuck with the first, the one-item queue full with the second
+        rec.follow_up({"index": i, "plot": "x" * 20_000})
+    rec.finish(metadata={"verdict": {"outcome": "PASS"}})
+    _, _, metadata = plain_read(path)
+    assert metadata == {"verdict": {"outcome": "PASS"}}
+
+
+def test_a_silent_writer_is_one_line_after_the_timeout_not_a_longer_hang(tmp_path: Path) -> None:
+    """A writer alive but silent (here an idle one, never asked) gives up after the timeout with
+    one line naming the file; it used to wait 10 s more for an exit that was not coming. The
+    recorder is still usable after. A guard kills the writer should the wait never end."""
+    path = tmp_path / "r.mcap"
+    rec = Recorder(path, metadata={}, attachments={}, config={}, drop_when_full=False)
+    rec.wait_ready()
+    guard = threading.Timer(10.0, os.kill, (rec.pid, signal.SIGKILL))
+    guard.start()
+    t0 = time.monotonic()
+    try:
+        with pytest.raises(DataError) as e:
+            rec._await_line(b"ended", timeout_s=0.3)
+        waited_s = time.monotonic() - t0
+    finally:
+        guard.cancel()
+    assert str(e.value) == f"{path}: the recorder process did not put the log on disk (no answer in 0.3 s)"
+    assert waited_s >= 0.29   # the whole timeout, not less (more is a busy machine)
+    for k in range(5):
+        rec.state(_row(k))
+    rec.close("completed", t_s=0.005)
+    states, events, _ = plain_read(path)
+    assert len(states) == 5 and events[-1]["reason"] == "completed"
+
+
+def test_a_run_that_exits_without_closing_its_recorder_still_exits_and_the_log_is_finished(
+        tmp_path: Path) -> None:
+    """A script whose recorder is never closed (it failed first): its process still exits (the
+    feeder thread does not hold it), and the writer finishes the log saying the run was lost.
+    The script imports rrsea_bench from where this test did (under mutmut, the mutant)."""
+    from rrsea_bench import recording
+
+    path = tmp_path / "r.mcap"
+    script = ("import sys\n"
+              "from pathlib import Path\n"
+              "from rrsea_bench.recording import Recorder\n"
+              "rec = Recorder(Path(sys.argv[1]), metadata={}, attachments={}, config={},"
+              " drop_when_full=False)\n"
+              "rec.wait_ready()\n"
+              "for row in eval(sys.argv[2]):\n"
+              "    rec.state(row)\n"
+              "sys.exit('the run failed before it closed its log')\n")
+    rows = repr([_row(k) for k in range(150)])
+    proc = subprocess.run([sys.executable, "-c", script, str(path), rows], capture_output=True,
+                          cwd=Path(recording.__file__).parents[1], timeout=60)
+    assert (proc.returncode, proc.stderr) == (1, b"the run failed before it closed its log\n")
+    _wait_until(lambda: finished(path), "the writer never finished the log", poll_s=0.05)
+    states, events, _ = plain_read(path)
+    assert [s[0] for s in states] == list(range(len(states)))   # what reached it, from tick 0
+    assert events[-1]["reason"] == "recorder lost the run's process (killed?)"
+
+
+def test_abandoning_a_held_up_writer_waits_for_room_to_stop_it_and_the_log_is_finished(
+        tmp_path: Path) -> None:
+    """abandon() while the writer is held up (stopped for 0.5 s here) and the queue full: the
+    stop waits for room instead of giving up, and the writer finishes the file with every batch
+    handed over."""
+    path = tmp_path / "r.mcap"
+    rec = Recorder(path, metadata={}, attachments={}, config={}, drop_when_full=False)
+    rec.wait_ready()
+    os.kill(rec.pid, signal.SIGSTOP)
+    try:
+        _hand_the_feeder_one_batch(rec)
+        for k in range(100, 200):     # queued: the one-batch queue is full
+            rec.state(_row(k))
+        threading.Timer(0.5, os.kill, (rec.pid, signal.SIGCONT)).start()
+        rec.abandon()
+    finally:
+        with contextlib.suppress(ProcessLookupError):   # (gone once abandon() has waited for it)
+            os.kill(rec.pid, signal.SIGCONT)
+    _wait_gone(rec.pid)
+    assert finished(path)
+    states, events, _ = plain_read(path)
+    assert [s[0] for s in states] == list(range(200))
+    assert events == [{"kind": "end", "t_s": 0.199, "reason": "recorder lost the run's process (killed?)",
+                       "samples": 200}]
 
 
 def test_a_writer_that_has_not_started_in_time_is_one_line_not_a_hang(tmp_path: Path) -> None:
@@ -894,6 +1289,27 @@ def test_a_writer_laid_out_otherwise_gets_every_message_through_add_message() ->
     assert got == [(7, 100, b"a", 100, 3), (7, 200, b"b", 200, 4)]
 
 
+def test_a_writer_laid_out_otherwise_in_one_part_only_gets_the_plain_path_too() -> None:
+    """A later mcap may change one private part only: each of the three checks alone (the chunk
+    builder's class, the statistics' class, the builder's parts) sends messages through add_message."""
+    from mcap._chunk_builder import ChunkBuilder
+
+    class OtherBuilder(ChunkBuilder):   # every part there, another class
+        pass
+
+    class PartlyBuilder:                # the class name (below), not every part: no `count`
+        def __init__(self) -> None:
+            self.record_writer, self.message_indices, self.num_messages = None, {}, 0
+
+    PartlyBuilder.__name__ = "ChunkBuilder"
+    for part, value in (("chunk_builder", OtherBuilder()), ("statistics", None),
+                        ("chunk_builder", PartlyBuilder())):
+        w, appender, _ = _appender(1 << 20)
+        assert appender.fast                       # as mcap 1.x lays it out
+        setattr(w, f"_Writer__{part}", value)
+        assert not MessageAppender(w, 1).fast, (part, value)
+
+
 def test_a_verdict_the_writer_cannot_write_is_its_one_line_and_the_run_stays_on_disk(tmp_path: Path) -> None:
     """Metadata must be text: the writer fails on it after the end was on disk; finish() says
     why in one line, and every sample and the end event still read back."""
@@ -937,4 +1353,6 @@ def test_a_writer_dying_while_the_loop_waits_for_room_is_an_error_not_a_hang(tmp
         timer.cancel()
         with contextlib.suppress(ProcessLookupError):
             os.kill(rec.pid, signal.SIGKILL)
+    # Simulated time keeps a crash's loss small: one batch queued, one with the feeder, no more.
+    assert rec.samples <= 2 * Recorder.BATCH
     rec.abandon()

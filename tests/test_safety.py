@@ -232,8 +232,8 @@ def test_the_following_watchdog_trips_only_after_its_time() -> None:
 
 def _stuck_drive(params: ActuatorParams) -> ActuatorParams:
     """A drive whose position loop does nothing: it never moves to its setpoint."""
-    drive = dataclasses.replace(params.sim.drive, position_kp_per_s=0.0)
-    return dataclasses.replace(params, sim=dataclasses.replace(params.sim, drive=drive))
+    loops = dataclasses.replace(params.drive.loops, position_kp_per_s=0.0)
+    return dataclasses.replace(params, drive=dataclasses.replace(params.drive, loops=loops))
 
 
 def test_a_drive_that_ignores_position_setpoints_aborts_the_run_on_sim(tmp_path: Path) -> None:

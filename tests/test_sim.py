@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -47,7 +48,8 @@ def test_a_command_acts_one_tick_after_it_is_written() -> None:
 
 
 def test_no_delay_when_configured_without() -> None:
-    p = with_sim(load_params("high"), current_noise_a=0.0, loop_delay_samples=0)
+    p = with_sim(load_params("high"), current_noise_a=0.0)
+    p = dataclasses.replace(p, drive=dataclasses.replace(p.drive, loop_delay_ticks=0))
     cmds: list[Command | None] = [None] * 15
     cmds[10] = Command(DriveMode.CURRENT, current_a=10.0)
     assert drive(p, cmds)[11].motor_current_a == pytest.approx(10.0)
@@ -82,7 +84,7 @@ def test_quasi_static_model_error_lands_near_the_papers(quasi_static_run: RunRes
     m = quasi_static_run.analysis.metrics
     assert 0.21 / 1.5 < m["rms_error_nm"] < 0.28 * 1.5   # the paper's range, within 1.5×
     assert 1.5 < m["rms_error_pct_peak"] < 3.6
-    assert m["hysteresis_nm"] == pytest.approx(load_params("high").sim.hysteresis_nm, rel=0.05)
+    assert m["hysteresis_nm"] == pytest.approx(load_params("high").spring.hysteresis_nm, rel=0.05)
 
 
 def test_quasi_static_model_error_is_what_the_plant_deviation_predicts(quasi_static_run: RunResult) -> None:
@@ -97,7 +99,7 @@ def test_quasi_static_model_error_is_what_the_plant_deviation_predicts(quasi_sta
     true, nominal = SpringModel.from_params(true_spring(p)), SpringModel.from_params(p.spring)
     zero = math.radians(p.sim.plant.encoder_zero_offset_deg)
     deviation = true.torque_nm(beta - zero) + p.sim.plant.torque_sensor_bias_nm - nominal.torque_nm(beta)
-    predicted = math.sqrt(float(np.mean(deviation**2)) + p.sim.hysteresis_nm**2)
+    predicted = math.sqrt(float(np.mean(deviation**2)) + p.spring.hysteresis_nm**2)
     assert quasi_static_run.analysis.metrics["rms_error_nm"] == pytest.approx(predicted, rel=0.05)
     assert quasi_static_run.analysis.metrics["mean_error_nm"] == pytest.approx(float(np.mean(deviation)),
                                                                               abs=0.01)

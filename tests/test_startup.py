@@ -13,8 +13,9 @@ HEAVY = ("rerun", "sqlalchemy", "scipy.optimize", "rrsea_bench.tuning", "rrsea_b
          "rrsea_bench.dashboard")
 # What `--help`, `version`, `protocols` and a bad argument must not wait for (issue 16): the
 # analysis, the plots and reading logs are imported by the commands that use them.
-SLOW = ("pandas", "matplotlib", "scipy", "rerun", "pyarrow", "rrsea_bench.runner", "rrsea_bench.analysis",
-        "rrsea_bench.plots", "rrsea_bench.runlog", "rrsea_bench.suite")
+SLOW = ("numpy", "pandas", "matplotlib", "scipy", "rerun", "pyarrow", "rrsea_bench.runner",
+        "rrsea_bench.analysis", "rrsea_bench.plots", "rrsea_bench.runlog", "rrsea_bench.suite",
+        "rrsea_bench.control", "rrsea_bench.metrics", "sim_backend.backend")
 
 
 def _loaded_by(code: str, names: tuple[str, ...]) -> list[str]:
@@ -35,7 +36,7 @@ def test_importing_the_cli_loads_no_dashboard_database_tuner_or_optimiser() -> N
     assert _loaded_by("import rrsea_bench.cli", HEAVY) == []
 
 
-def test_importing_the_cli_loads_no_pandas_matplotlib_scipy_or_rerun() -> None:
+def test_importing_the_cli_loads_no_numpy_pandas_matplotlib_scipy_or_rerun() -> None:
     assert _loaded_by("import rrsea_bench.cli", SLOW) == []
 
 
@@ -50,3 +51,27 @@ def test_help_version_protocols_and_bad_input_load_none_of_them(argv: list[str],
 def test_a_command_that_needs_them_still_gets_them(tmp_path: Path) -> None:
     """`analyze` on a log that is not there: a usage error, after importing what reads logs."""
     assert "rrsea_bench.runlog" in _loaded_by(_command(["analyze", str(tmp_path / "none.mcap")], 2), SLOW)
+
+
+# What `--help` and `version` need not wait for either: numpy (with the parameter and protocol
+# models), the JUnit writer, the design grid. Importing the CLI loads no table, plug-in nor the
+# metadata reader (the version and the plug-in commands are looked up when asked for).
+LEAN = ("numpy", "rrsea_bench.params", "rrsea_bench.protocol", "rrsea_bench.design", "rrsea_bench.junit")
+
+
+def test_importing_the_cli_loads_no_numpy_nor_the_metadata_reader() -> None:
+    unwanted = (*LEAN, "importlib.metadata", "rich.table", "sim_backend")
+    assert _loaded_by("import rrsea_bench.cli", unwanted) == []
+
+
+@pytest.mark.parametrize(("argv", "exit_code"), [(["--help"], 0), (["version"], 0), (["runs"], 2)])
+def test_help_and_version_load_no_numpy(argv: list[str], exit_code: int) -> None:
+    assert _loaded_by(_command(argv, exit_code), LEAN) == []
+
+
+def test_the_design_ranking_help_names_every_ranking() -> None:
+    """cli_design tells the rankings without importing the grid; the grid's table is the truth."""
+    from rrsea_bench.cli_design import RANK_HELP
+    from rrsea_bench.design import RANKINGS
+
+    assert " | ".join(f"{k}: {v.split(' (')[0]}" for k, v in RANKINGS.items()) == RANK_HELP

@@ -97,3 +97,87 @@ def test_summary_sets_the_two_controllers_side_by_side(suite: SuiteResult) -> No
             ("sine tracking RMS (N·m)", config)]["pi"]
         assert rows[("collision band exits after recovery", config)]["scheduled"] == 0
     assert "Constant-gain (the paper's) vs scheduled" in (suite.out_dir / "summary.md").read_text()
+
+
+SHORT_STEP = """
+name = "step_short"
+fixture = "locked"
+mode = "torque"
+settle_s = 0.1
+analysis = "steps"
+[excitation]
+kind = "steps"
+levels = [2.0, 4.0]
+hold_s = 0.5
+"""
+
+
+@pytest.mark.filterwarnings("ignore:No artists with labels")  # no chirp or collision run: empty axes
+def test_the_summary_is_drawn_from_the_runs_results_without_reading_their_logs(tmp_path: Path) -> None:
+    """Each run's log as its runner read it back draws the summary's figures: the same files as
+    from the logs read again, and drawn with the logs moved away."""
+    import dataclasses
+
+    from rrsea_bench.params import load_params
+    from rrsea_bench.protocol import load_protocol
+    from rrsea_bench.runner import run_protocol
+    from rrsea_bench.summary_plots import summary_figures
+
+    step = tmp_path / "step_short.toml"
+    step.write_text(SHORT_STEP)
+    runs = {(name, "high"): run_protocol(load_protocol(protocol), load_params("high"), "sim", tmp_path / name)
+            for name, protocol in (("quasi_static", "quasi_static"), ("step", str(step)))}
+    (tmp_path / "again").mkdir()
+    (tmp_path / "drawn").mkdir()
+    logs_read_again = {k: dataclasses.replace(r, log=None) for k, r in runs.items()}
+    again = summary_figures(logs_read_again, tmp_path / "again")
+    for r in runs.values():
+        r.mcap_path.rename(r.mcap_path.with_suffix(".moved"))
+    drawn = summary_figures(runs, tmp_path / "drawn")
+    assert [p.name for p in drawn] == [p.name for p in again] == [
+        "torque_deflection.png", "bode.png", "steps.png", "collision.png"]
+    for ours, reference in zip(drawn, again, strict=True):
+        assert ours.read_bytes() == reference.read_bytes(), ours.name
+
+
+def test_a_profile_is_set_beside_the_nominal_figures_and_says_fitted_or_predicted() -> None:
+    """compare_with_paper and the summary with a profile's runs: the profile's figure, its ratio
+    to the paper's, and whether the profile was fitted to it (paper.PROFILE_FITTED)."""
+    from rrsea_bench.paper import PROFILE_FITTED
+    from rrsea_bench.suite import compare_with_paper, summary_markdown
+
+    nominal: dict[str, dict[str, dict[str, float]]] = {}
+    profiled: dict[str, dict[str, dict[str, float]]] = {}
+    for fig in FIGURES:  # ours at the paper's value, the profile's at 3x (beyond a factor of 2)
+        for config in (("high", "medium", "low") if fig.config == "min" else (fig.config,)):
+            nominal.setdefault(fig.protocol, {}).setdefault(config, {})[fig.metric] = fig.value
+            profiled.setdefault(fig.protocol, {}).setdefault(config, {})[fig.metric] = 3 * fig.value
+    rows = compare_with_paper(nominal, profiled)
+    assert [r["ratio"] for r in rows] == pytest.approx([1.0] * len(FIGURES))
+    assert [r["profile_ratio"] for r in rows] == pytest.approx([3.0] * len(FIGURES))
+    assert all(r["profile_beyond_factor_2"] and not r["beyond_factor_2"] for r in rows)
+    roles = {(r["protocol"], r["metric"], r["config"]): r["profile_role"] for r in rows}
+    assert {k for k, role in roles.items() if role == "fitted"} == PROFILE_FITTED
+    suite = SuiteResult(Path("."), nominal, {}, comparison=rows, profile="paper", profiled=profiled)
+    text = summary_markdown(suite)
+    assert "| paper profile | profile / paper | profile was |" in text
+    assert text.count("| fitted |") == len(PROFILE_FITTED)
+    assert text.count("| predicted |") == len(FIGURES) - len(PROFILE_FITTED)
+    assert "With the `paper` profile:" in text
+    assert "profile" not in summary_markdown(SuiteResult(Path("."), nominal, {},
+                                                         comparison=compare_with_paper(nominal)))
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["run", "all", "--profile", "glossy"], "--profile: 'glossy' is not one of: paper"),
+    (["run", "step", "--profile", "paper"], "one protocol takes --config paper-high"),
+])
+def test_a_bad_profile_is_one_line_and_nothing_runs(tmp_path: Path, argv: list[str], message: str) -> None:
+    import subprocess
+    import sys
+
+    cli = str(Path(sys.executable).with_name("rrsea-bench"))
+    result = subprocess.run([cli, *argv, "--out", str(tmp_path / "out")], capture_output=True, text=True,
+                            timeout=120)
+    assert result.returncode == 2 and message in result.stderr and len(result.stderr.splitlines()) == 1
+    assert not (tmp_path / "out").exists()

@@ -68,6 +68,9 @@ def write(tmp_path: Path, text: str) -> Path:
 
 @pytest.mark.parametrize(("text", "message"), [
     ('[grid]\n"spring.offset_dgr" = [1.0]\n', "[grid] 'spring.offset_dgr' is not a field"),
+    ('[grid]\n"sim.coulomb_friction_nm" = [0.1]\n', "[grid] 'sim.coulomb_friction_nm' is not a field of the "
+                                                    "parameter file (it is 'friction.coulomb_nm' now"),
+    ('[grid]\n"sim.drive.max_velocity_rad_s" = [9.0]\n', "(it is 'drive.loops.max_velocity_rad_s' now"),
     ('[grid]\n"spring.offset_deg" = [10.0, 70.0]\n', "'spring.offset_deg' = 70.0 is out of range"),
     ('[grid]\n"spring.pairs" = [2.5]\n', "'spring.pairs' must be an integer"),
     ('[grid]\n"spring" = [1.0]\n', "[grid] 'spring' is a table or list"),

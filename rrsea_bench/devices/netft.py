@@ -59,4 +59,4 @@ def decode_record(data: bytes) -> RdtRecord:
     if len(data) != RECORD_BYTES:
         raise ValueError(f"RDT record: {len(data)} bytes, expected 36")
     rdt, ft, status, *counts = _RECORD.unpack(data)
-    return RdtRecord(rdt, ft, status, tuple(counts))  # type: ignore[arg-type]
+    return RdtRecord(rdt, ft, status, tuple(counts))

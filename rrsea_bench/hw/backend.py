@@ -23,6 +23,7 @@ from rrsea_bench.hw.bench import Bench, load_bench
 from rrsea_bench.hw.encoders import AksimEncoder
 from rrsea_bench.hw.motors import DRIVERS, MotorDriver
 from rrsea_bench.hw.netft import NetFtSensor
+from rrsea_bench.hw.plugin import OPTIONS
 from rrsea_bench.hw.realtime import apply as apply_realtime
 from rrsea_bench.model import SpringModel
 from rrsea_bench.safety import FollowingWatchdog, SafetyLimits
@@ -33,13 +34,15 @@ _AT_REST_RAD_S = 0.5   # start-up: the motor must be (nearly) still before the s
 class HardwareBackend(Backend):
     name = "hw"
     realtime = True
+    OPTIONS = OPTIONS
 
     def __init__(self, options: BackendOptions) -> None:
         super().__init__(options)
-        if options.bench_path is None:
+        bench_path = self.option_values["bench_path"]
+        if bench_path is None:
             raise BackendError("--backend hw needs --bench FILE (`rrsea-bench twin --write-bench FILE` "
                                "writes one that reaches the device twins)")
-        self.bench: Bench = load_bench(options.bench_path)
+        self.bench: Bench = load_bench(bench_path)
         p = options.params
         b = self.bench
         self.dt_s = 1.0 / p.controller.loop_rate_hz

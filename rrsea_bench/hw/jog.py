@@ -163,13 +163,13 @@ def _jog_signal(backend: HardwareBackend, params: ActuatorParams, request: JogRe
     # A half cosine peaks at π/2 times its mean speed: --speed bounds the peak.
     duration = max(0.2, abs(move_deg) / request.speed_deg_s * math.pi / 2)
     move = _smooth_move(motor_start, motor_end, duration, dt_s)
-    hold = np.full(max(1, round(request.hold_s / dt_s)), motor_end)
+    held = np.full(max(1, round(request.hold_s / dt_s)), motor_end)
     # Back to the start unless told to stay: a locked output held deflected by the motor's
     # friction would fail the next start-up check.
     back = (np.empty(0) if request.stay else
             np.concatenate([_smooth_move(motor_end, motor_start, duration, dt_s),
                             np.full(max(1, round(0.2 / dt_s)), motor_start)]))
-    values = np.concatenate([move, hold, back])
-    phase = np.repeat(np.arange(3, dtype=np.int32), [move.size, hold.size, back.size])
+    values = np.concatenate([move, held, back])
+    phase = np.repeat(np.arange(3, dtype=np.int32), [move.size, held.size, back.size])
     signal = Signal(value=values, phase=phase, phase_names=("move", "hold", "back"))
     return signal, SetpointMode.OFF, _MotorPositionCommander(make_controller(params), belt), target_deg

@@ -95,7 +95,7 @@ def _call(action: Callable[[], object], what: str) -> None:
         raise BackendError(f"{what}: refused: {e}") from None
 
 
-def _undo(steps: list[Callable[[], object]]) -> None:
+def _undo(steps: list[Callable[[], None]]) -> None:
     for step in reversed(steps):
         with contextlib.suppress(OSError):  # a thread already gone: nothing left to restore
             step()

@@ -23,7 +23,7 @@ class FastSlcanBus(slcanBus):
     """slcanBus whose `_read` takes whole lines out of one read of everything waiting."""
 
     def _read(self, timeout: float | None) -> str | None:
-        deadline = serial.Timeout(timeout)
+        deadline = serial.Timeout(timeout)  # type: ignore[arg-type]  # None: no deadline (its stub says float)
         port = self.serialPortOrig
         with error_check("Could not read from serial device"):
             while True:
