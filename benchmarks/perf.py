@@ -1,6 +1,7 @@
-"""Issue 16's figures side by side in one run: the anchor loop, our loop, our whole command,
-start-up and log read-back, each a median of --repeat runs, with ratios to an anchor timed in
-the same round (the machine is shared: an absolute figure moves, a ratio moves less).
+"""Issue 16's figures side by side in one run: the anchor loop, our loop (and with the live
+dashboard), our whole command, start-up and log read-back, each a median of --repeat runs,
+with ratios to an anchor timed in the same round (the machine is shared: an absolute figure
+moves, a ratio moves less).
 
     python benchmarks/perf.py [--repeat 5] [--protocol quasi_static]
     python benchmarks/perf.py --suite     # `run all` once: its runs, and the time outside them
@@ -160,6 +161,19 @@ def our_loop(protocol: str, tmp: Path) -> tuple[float, float, float]:
     return result.sim_s, result.wall_s, time.perf_counter() - t0 - result.wall_s
 
 
+def dashboard_loop(protocol: str, tmp: Path) -> float:
+    """Loop wall s of the same run with `--rerun save`'s live dashboard (streamed by the
+    recorder's writer process), in this process."""
+    from rrsea_bench.live import LiveSpec, start_viewer
+    from rrsea_bench.params import load_params
+    from rrsea_bench.protocol import load_protocol
+    from rrsea_bench.runner import run_protocol
+
+    proto, params = load_protocol(protocol), load_params("high")
+    spec = LiveSpec.of(start_viewer("save", tmp / "run.rrd"), proto.spec.analysis, params.spring)
+    return run_protocol(proto, params, "sim", tmp / "live", seed=0, dashboard=spec).wall_s
+
+
 def one_minute_log(path: Path) -> None:
     """A 60 s log in the recorder's format and chunking: 60 000 ticks of a simulated-looking run."""
     import numpy as np
@@ -244,6 +258,7 @@ def main() -> None:
             note("simulated s", sim_s)
             note("our loop s", loop_s)
             note("our run outside the loop s (warm)", post_s)
+            note("our loop with --rerun save s", dashboard_loop(args.protocol, tmp / f"d{i}"))
             command_s, command_cpu_s, _ = timed([CLI, "run", args.protocol, "--backend", "sim", "-q",
                                                  "--out", str(tmp / f"c{i}"), "--catalog", "none"])
             note("our command s", command_s)
@@ -259,6 +274,7 @@ def main() -> None:
             note("read 1-min log CPU s", read_cpu_s)
             anchor_loop_s = rows["anchor loop s"][-1]
             note("ratio: our loop / anchor loop", loop_s / anchor_loop_s)
+            note("ratio: --rerun save's loop / our loop", rows["our loop with --rerun save s"][-1] / loop_s)
             note("ratio: our command / anchor process", command_s / anchor_s)
             note("ratio: our command CPU / anchor process CPU", command_cpu_s / anchor_cpu_s)
             note("ratio: --help / python -c pass", rows["--help s"][-1] / rows["python -c pass s"][-1])

@@ -1078,6 +1078,11 @@ def test_a_run_that_exits_without_closing_its_recorder_still_exits_and_the_log_i
     The script imports rrsea_bench from where this test did (under mutmut, the mutant)."""
     from rrsea_bench import recording
 
+    before = set(threading.enumerate())   # here too: the recorder's one thread is a daemon
+    here = Recorder(tmp_path / "here.mcap", metadata={}, attachments={}, config={})
+    started = set(threading.enumerate()) - before
+    assert [(t.name, t.daemon) for t in started] == [("rrsea-recorder-feed", True)]
+    here.close("completed")
     path = tmp_path / "r.mcap"
     script = ("import sys\n"
               "from pathlib import Path\n"
