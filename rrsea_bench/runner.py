@@ -120,7 +120,8 @@ def _run(protocol: Protocol, params: ActuatorParams, backend: Backend, folder: R
          dashboard: LiveSpec | None, record: RunRecord | None, log_in_process: bool = False) -> RunResult:
     out_dir = folder.path
     backend_name = backend.name
-    seed = int(backend.settings().get("seed", seed))  # a backend made by its caller knows its own
+    own_seed = backend.settings().get("seed")  # a backend made by its caller knows its own
+    seed = own_seed if isinstance(own_seed, int) else seed
     mcap_path = out_dir / "run.mcap"
     record = record or RunRecord()
     log_args: dict[str, Any] = {
