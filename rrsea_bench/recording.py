@@ -312,19 +312,21 @@ class _Follower:
         if spec is not None:
             name, argument = spec
             module, _, factory = name.partition(":")
-            self._guard("start", lambda: setattr(
-                self, "_target", getattr(importlib.import_module(module), factory)(argument)))
+            self._target = self._guard("start", lambda: getattr(importlib.import_module(module),
+                                                                factory)(argument))
 
     def call(self, method: str, *args: Any) -> None:
         if self._target is not None:
             self._guard(method, lambda: getattr(self._target, method)(*args))
 
-    def _guard(self, what: str, action: Callable[[], None]) -> None:
+    def _guard(self, what: str, action: Callable[[], Any]) -> Any:
+        """`action`'s result; None, the follower dropped and a warning, if it raised."""
         try:
-            action()
+            return action()
         except Exception as e:
             self._target = None
             log.warning("dashboard stopped at %s (%s: %s); the log goes on", what, type(e).__name__, e)
+            return None
 
 
 def _writer_failed(out: IO[bytes], path: Path, e: BaseException) -> None:

@@ -120,7 +120,8 @@ def _run(protocol: Protocol, params: ActuatorParams, backend: Backend, folder: R
          dashboard: LiveSpec | None, record: RunRecord | None, log_in_process: bool = False) -> RunResult:
     out_dir = folder.path
     backend_name = backend.name
-    own_seed = backend.settings().get("seed")  # a backend made by its caller knows its own
+    settings = backend.settings()
+    own_seed = settings.get("seed")  # a backend made by its caller knows its own
     seed = own_seed if isinstance(own_seed, int) else seed
     mcap_path = out_dir / "run.mcap"
     record = record or RunRecord()
@@ -130,7 +131,7 @@ def _run(protocol: Protocol, params: ActuatorParams, backend: Backend, folder: R
         "config": {"protocol": dataclasses.asdict(protocol.spec),
                    "excitation": protocol.excitation.describe(), "params": params.to_dict(),
                    "backend": backend_name, "realtime": backend.realtime, "seed": seed,
-                   "backend_settings": backend.settings(), "version": __version__},
+                   "backend_settings": settings, "version": __version__},
         "follower": dashboard.follower() if dashboard else None,  # streamed by the writer process
     }
     recorder = (InProcessRecorder(mcap_path, **log_args) if log_in_process

@@ -24,6 +24,7 @@ from rrsea_bench.runner import RunResult
 from rrsea_bench.sweep import RunJob, run_jobs
 
 CONFIGS = ("high", "medium", "low")
+Table = dict[str, dict[str, dict[str, float]]]  # protocol → config → metric → value
 SuiteProgress = Callable[[str, int, int], None]
 # Run again with the scheduled controller, for the side-by-side: (protocol, metric, what).
 CONTROLLER_ROWS = (
@@ -40,14 +41,14 @@ CONTROLLER_ROWS = (
 @dataclass
 class SuiteResult:
     out_dir: Path
-    metrics: dict[str, dict[str, dict[str, float]]]  # protocol → config → metrics
+    metrics: Table  # protocol → config → metrics
     outcomes: dict[str, dict[str, str]]  # protocol → config (and config-scheduled) → outcome
     comparison: list[dict[str, Any]] = field(default_factory=list)
     trends: list[dict[str, Any]] = field(default_factory=list)
     figures: list[Path] = field(default_factory=list)
-    scheduled: dict[str, dict[str, dict[str, float]]] = field(default_factory=dict)  # as metrics
+    scheduled: Table = field(default_factory=dict)  # as metrics
     profile: str = ""   # `--profile`: the same protocols on PROFILE-<config> too (the paper profile)
-    profiled: dict[str, dict[str, dict[str, float]]] = field(default_factory=dict)  # as metrics
+    profiled: Table = field(default_factory=dict)  # as metrics
     profile_outcomes: dict[str, dict[str, str]] = field(default_factory=dict)
     sim_s: float = 0.0
     wall_s: float = 0.0
@@ -115,10 +116,10 @@ def _run_all(folder: RunFolder, backend: str, seed: int, progress: SuiteProgress
         if any((j.out_dir / "run.mcap").exists() for j in jobs):  # a run happened: keep the folder
             folder.start()
     t1 = time.perf_counter()
-    metrics: dict[str, dict[str, dict[str, float]]] = {}
+    metrics: Table = {}
     outcomes: dict[str, dict[str, str]] = {}
-    scheduled: dict[str, dict[str, dict[str, float]]] = {}
-    profiled: dict[str, dict[str, dict[str, float]]] = {}
+    scheduled: Table = {}
+    profiled: Table = {}
     profile_outcomes: dict[str, dict[str, str]] = {}
     runs: dict[tuple[str, str], RunResult] = {}
     for (name, config, _, _), result in zip(plan, results, strict=True):
@@ -145,7 +146,7 @@ def _run_all(folder: RunFolder, backend: str, seed: int, progress: SuiteProgress
     return suite
 
 
-def ours(metrics: dict[str, dict[str, dict[str, float]]], protocol: str, metric: str,
+def ours(metrics: Table, protocol: str, metric: str,
          config: str) -> float:
     """Our figure for one paper row; "min" is the smallest over the configurations."""
     by_config = metrics.get(protocol, {})
@@ -153,9 +154,6 @@ def ours(metrics: dict[str, dict[str, dict[str, float]]], protocol: str, metric:
         values = [m[metric] for m in by_config.values() if math.isfinite(m.get(metric, math.nan))]
         return min(values) if values else math.nan
     return by_config.get(config, {}).get(metric, math.nan)
-
-
-Table = dict[str, dict[str, dict[str, float]]]  # protocol → config → metric → value
 
 
 def compare_with_paper(metrics: Table, profiled: Table | None = None) -> list[dict[str, Any]]:
@@ -178,7 +176,7 @@ def compare_with_paper(metrics: Table, profiled: Table | None = None) -> list[di
     return rows
 
 
-def paper_trends(metrics: dict[str, dict[str, dict[str, float]]]) -> list[dict[str, Any]]:
+def paper_trends(metrics: Table) -> list[dict[str, Any]]:
     """The paper's qualitative findings, each checked against our measured figures."""
     def m(protocol: str, config: str, metric: str) -> float:
         return ours(metrics, protocol, metric, config)
@@ -229,7 +227,7 @@ def controller_comparison(suite: SuiteResult) -> list[dict[str, Any]]:
             pi = ours(suite.metrics, protocol, metric, config)
             scheduled = ours(suite.scheduled, protocol, metric, config)
             rows.append({"what": what, "config": config, "pi": pi, "scheduled": scheduled})
-    def lowest(table: dict[str, dict[str, dict[str, float]]]) -> float:
+    def lowest(table: Table) -> float:
         return min(ours(table, "chirp_closed_loop", metric, "min")
                    for metric in ("bandwidth_low_hz", "bandwidth_high_hz"))
 
