@@ -8,49 +8,41 @@ gives the minimum in every run we made) and the five transparent-mode figures. H
 predicted: quasi-static, sine tracking, collision, passive and assistive. The parameters are
 physical quantities within published or makers' ranges (calib/paper.toml, sim_backend/effects.py,
 human.py); the optimiser is Levenberg-Marquardt on ln(sim / paper) with forward differences,
-each evaluation a handful of simulated runs (a CPU-scarce machine: few, coarse first).
+each evaluation a handful of simulated runs (a CPU-scarce machine: few, coarse first): the
+machinery of rrsea_bench/identify.py, which `calib fit-bench` uses on a user's own logs.
 `--write` puts the fitted values into calib/paper.toml (comments kept).
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import math
-import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from rrsea_bench.identify import (
+    PAPER_PARAMS,
+    PROBE_STEP,
+    LMResult,
+    SimJob,
+    Simulator,
+    forward_jacobian,
+    get_value,
+    levenberg_marquardt,
+    sensitivities,
+    to_unit,
+    to_value,
+)
 from rrsea_bench.paper import PROFILE_FITTED, role_in_profile
 
 ROOT = Path(__file__).resolve().parent.parent
 PROFILE = ROOT / "calib" / "paper.toml"
 
-
-@dataclass(frozen=True)
-class Param:
-    key: str      # dotted, into ActuatorParams
-    unit: str
-    lo: float
-    hi: float
-    log: bool     # searched on a log scale
-    why: str
-
-
-PARAMS = (
-    Param("drive.rotor_inertia_kg_m2", "kg·m²", 0.0, 1.5e-4, False,
-          "QDD rotor through its 6:1 gear; above 1.5e-4 the paper's gains go unstable in the sim"),
-    Param("drive.transport_delay_s", "s", 0.0, 2e-3, False, "CAN frame and drive firmware"),
-    Param("friction.coulomb_nm", "N·m", 0.05, 1.0, True, "gear, belt, bearings at the inner plate, powered"),
-    Param("belt.backlash_deg", "°", 0.075, 0.5, False, "the QDD's 9 arcmin through 2:1, and belt teeth"),
-    Param("sim.fixtures.tremor_deg", "° RMS", 0.005, 0.3, True, "physiological tremor at the handle"),
-)
+PARAMS = PAPER_PARAMS  # rrsea_bench/identify.py: each with its unit, range and why
 # (protocol, metric, config): the figures fitted; the rest of rrsea_bench.paper.FIGURES is predicted.
 FITTED = tuple(sorted(PROFILE_FITTED))
 # The minima over all three configurations: a friction that sticks one of them is no fit.
@@ -58,47 +50,6 @@ FIT_RUNS = (("chirp_open_loop", "high"), ("chirp_open_loop", "medium"), ("chirp_
             ("chirp_closed_loop", "high"), ("chirp_closed_loop", "low"),
             ("phri_transparent", "high"), ("phri_transparent", "low"))
 ABORTED_RESIDUAL = 3.0  # ln of a factor of 20: a run that aborts is far from the paper
-
-
-def to_value(p: Param, u: float) -> float:
-    """u in [0, 1] → the parameter's value."""
-    u = min(1.0, max(0.0, u))
-    if p.log:
-        return math.exp(math.log(p.lo) + u * (math.log(p.hi) - math.log(p.lo)))
-    return p.lo + u * (p.hi - p.lo)
-
-
-def to_unit(p: Param, value: float) -> float:
-    if p.log:
-        return (math.log(value) - math.log(p.lo)) / (math.log(p.hi) - math.log(p.lo))
-    return (value - p.lo) / (p.hi - p.lo)
-
-
-def with_value(obj: Any, dotted: str, value: float) -> Any:
-    """A copy of the nested frozen dataclass `obj` with one dotted field set."""
-    head, _, rest = dotted.partition(".")
-    if not rest:
-        return dataclasses.replace(obj, **{head: value})
-    return dataclasses.replace(obj, **{head: with_value(getattr(obj, head), rest, value)})
-
-
-def run_one(job: tuple[str, str, dict[str, float]]) -> dict[str, float]:
-    """One simulated run: (protocol, configuration name, overrides) → its metrics, {} if aborted."""
-    from rrsea_bench.errors import BenchError
-    from rrsea_bench.params import load_params
-    from rrsea_bench.protocol import load_protocol
-    from rrsea_bench.runner import run_protocol
-
-    protocol, config, overrides = job
-    params = load_params(config)
-    for key, value in overrides.items():
-        params = with_value(params, key, value)
-    with tempfile.TemporaryDirectory() as tmp:
-        try:
-            result = run_protocol(load_protocol(protocol), params, "sim", Path(tmp) / "run")
-            return dict(result.analysis.metrics)
-        except BenchError:  # a safety stop: the unit these parameters describe is unstable
-            return {}
 
 
 def figure(metrics: dict[tuple[str, str], dict[str, float]], protocol: str, metric: str,
@@ -116,10 +67,10 @@ def paper_value(protocol: str, metric: str, config: str) -> float:
 
 
 class Fit:
-    """The objective over simulated runs, evaluated in batches on a process pool."""
+    """The objective over simulated runs, evaluated in batches (rrsea_bench.identify.Simulator)."""
 
     def __init__(self, workers: int) -> None:
-        self.pool = ProcessPoolExecutor(workers)
+        self.sim = Simulator(workers)
         self.evaluations = 0
 
     def residuals(self, us: list[np.ndarray]) -> list[np.ndarray]:
@@ -127,8 +78,8 @@ class Fit:
         jobs = []
         for u in us:
             overrides = {p.key: to_value(p, float(x)) for p, x in zip(PARAMS, u, strict=True)}
-            jobs += [(protocol, f"paper-{config}", overrides) for protocol, config in FIT_RUNS]
-        results = list(self.pool.map(run_one, jobs))
+            jobs += [SimJob(protocol, f"paper-{config}", overrides) for protocol, config in FIT_RUNS]
+        results = self.sim.run(jobs)
         self.evaluations += len(us)
         out = []
         for i in range(len(us)):
@@ -140,44 +91,15 @@ class Fit:
         return out
 
 
-def levenberg_marquardt(fit: Fit, u0: np.ndarray, iterations: int, step: float = 0.25
-                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
-    """A few LM iterations in unit coordinates; forward differences toward the interior."""
-    u, lam, history = u0.copy(), 0.1, []
-    r = fit.residuals([u])[0]
-    jac = np.zeros((len(r), len(u)))
-    for it in range(iterations):
-        h = np.where(u + step <= 1.0, step, -step)
-        probes = [u + h[j] * np.eye(len(u))[j] for j in range(len(u))]
-        jac = np.column_stack([(rj - r) / h[j] for j, rj in enumerate(fit.residuals(probes))])
-        # Two damped steps tried at once (the pool is idle otherwise); the better one is kept.
-        trials = []
-        for damping in (lam, lam * 10.0):
-            a = jac.T @ jac
-            delta = np.linalg.solve(a + damping * np.diag(np.diag(a) + 1e-6), -jac.T @ r)
-            trials.append(np.clip(u + delta, 0.0, 1.0))
-        results = fit.residuals(trials)
-        costs = [float(x @ x) for x in results]
-        best = int(np.argmin(costs))
-        history.append({"iteration": it, "cost": float(r @ r), "trial_costs": costs})
-        print(f"  iteration {it}: cost {r @ r:.4f} → {costs}", flush=True)
-        if costs[best] < r @ r:
-            u, r = trials[best], results[best]
-            lam = max(lam / 3.0, 1e-4) if best == 0 else lam * 10.0
-        else:
-            lam *= 100.0
-    return u, r, jac, history
-
-
 def predictions(fitted: dict[str, float], workers: int) -> dict[str, Any]:
     """Every figure of the paper: nominal sim, paper-profile sim (fitted values), fitted/predicted."""
     from rrsea_bench.paper import FIGURES
     from rrsea_bench.suite import CONFIGS, paper_trends
 
     runs = sorted({(f.protocol, c) for f in FIGURES for c in (CONFIGS if f.config == "min" else (f.config,))})
-    jobs = [(p, c, {}) for p, c in runs] + [(p, f"paper-{c}", fitted) for p, c in runs]
-    with ProcessPoolExecutor(workers) as pool:
-        results = list(pool.map(run_one, jobs))
+    jobs = [SimJob(p, c) for p, c in runs] + [SimJob(p, f"paper-{c}", fitted) for p, c in runs]
+    with Simulator(workers) as sim:
+        results = sim.run(jobs)
     nominal = dict(zip(runs, results[:len(runs)], strict=True))
     profile = dict(zip(runs, results[len(runs):], strict=True))
     rows = []
@@ -242,27 +164,24 @@ def main() -> None:
 
     start = time.time()
     profile = load_profile("paper")
-    u0 = np.array([to_unit(p, float(_get(profile, p.key))) for p in PARAMS])
+    u0 = np.array([to_unit(p, float(get_value(profile, p.key))) for p in PARAMS])
     fit = Fit(args.workers)
     if args.predict_only:
-        u, history = u0, []
-        r = fit.residuals([u])[0]
-        h = np.where(u + 0.25 <= 1.0, 0.25, -0.25)
-        jac = np.column_stack([(rj - r) / h[j] for j, rj in enumerate(fit.residuals(
-            [u + h[j] * np.eye(len(u))[j] for j in range(len(u))]))])
+        r = fit.residuals([u0])[0]
+        lm = LMResult(u0, r, r, forward_jacobian(fit.residuals, u0, r), [], 1 + len(PARAMS))
     else:
         print(f"fitting {len(PARAMS)} parameters to {len(FITTED)} figures", flush=True)
-        u, r, jac, history = levenberg_marquardt(fit, u0, args.iterations)
-    fit.pool.shutdown()
+        lm = levenberg_marquardt(fit.residuals, u0, args.iterations, PROBE_STEP,
+                                 lambda line: print(line, flush=True))
+    fit.sim.close()
+    u, r, history = lm.u, lm.r, lm.history
     values = {p.key: to_value(p, float(x)) for p, x in zip(PARAMS, u, strict=True)}
     params_out = []
-    for j, p in enumerate(PARAMS):
-        column = jac[:, j] * 0.1  # d ln(figure) for a tenth of the parameter's range
-        k = int(np.argmax(np.abs(column)))
-        fig = FITTED[k]
+    for p, s in zip(PARAMS, sensitivities(lm.jac), strict=True):
+        fig = FITTED[s.residual]  # d ln(figure) for a tenth of the parameter's range
         params_out.append({"key": p.key, "unit": p.unit, "lo": p.lo, "hi": p.hi, "value": values[p.key],
-                           "why": p.why, "sensitivity": f"{column[k]:+.3f} ({fig[0]} {fig[1]} {fig[2]})",
-                           "d_ln_figures_per_tenth": column.tolist()})
+                           "why": p.why, "sensitivity": f"{s.largest:+.3f} ({fig[0]} {fig[1]} {fig[2]})",
+                           "d_ln_figures_per_tenth": list(s.per_tenth)})
     print("fitted:", {k: f"{v:.4g}" for k, v in values.items()}, f"cost {float(r @ r):.4f}", flush=True)
     if args.write:
         write_profile(values)
@@ -273,12 +192,6 @@ def main() -> None:
     print(text)
     if args.json:
         args.json.write_text(json.dumps(result, indent=2, default=float) + "\n")
-
-
-def _get(obj: Any, dotted: str) -> Any:
-    for part in dotted.split("."):
-        obj = getattr(obj, part)
-    return obj
 
 
 if __name__ == "__main__":

@@ -26,6 +26,11 @@ import time
 from pathlib import Path
 
 BIN = Path(sys.executable).parent
+# What `run quasi_static --catalog none` cannot do without, imported and nothing else: the CLI's
+# typer and rich, numpy, pandas (the log read back), matplotlib (its figure), mcap and protobuf.
+# The whole command cannot be faster than this on one core.
+FLOOR_IMPORTS = ("import typer, rich.console, rich.table, numpy, pandas, matplotlib.figure, "
+                 "matplotlib.backends.backend_agg, mcap.writer, mcap.reader, google.protobuf")
 CLI = str(BIN / "rrsea-bench")
 
 
@@ -254,6 +259,7 @@ def main() -> None:
             note("anchor process CPU s", anchor_cpu_s)
             note("anchor loop s", float(out))
             note("python -c pass s", timed([sys.executable, "-c", "pass"])[0])
+            note("import floor s", timed([sys.executable, "-c", FLOOR_IMPORTS])[0])
             sim_s, loop_s, post_s = our_loop(args.protocol, tmp / f"r{i}")
             note("simulated s", sim_s)
             note("our loop s", loop_s)
@@ -276,6 +282,7 @@ def main() -> None:
             note("ratio: our loop / anchor loop", loop_s / anchor_loop_s)
             note("ratio: --rerun save's loop / our loop", rows["our loop with --rerun save s"][-1] / loop_s)
             note("ratio: our command / anchor process", command_s / anchor_s)
+            note("ratio: our command / import floor", command_s / rows["import floor s"][-1])
             note("ratio: our command CPU / anchor process CPU", command_cpu_s / anchor_cpu_s)
             note("ratio: --help / python -c pass", rows["--help s"][-1] / rows["python -c pass s"][-1])
             note("ratio: read 1-min log / anchor loop", read_s / anchor_loop_s)

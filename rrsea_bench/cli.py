@@ -23,7 +23,7 @@ from rich.console import Console
 from rich.markup import escape
 
 import rrsea_bench  # its __version__ is read on use: importlib.metadata is not for every start
-from rrsea_bench import cli_bench, cli_design, cli_runs
+from rrsea_bench import cli_bench, cli_calib, cli_design, cli_runs
 from rrsea_bench.errors import BackendError, BenchError, ConfigError, DataError, RunAborted
 from rrsea_bench.hal import (
     COMMAND_GROUP,
@@ -349,15 +349,17 @@ def run(
                       highlight=False, soft_wrap=True)
     for warning in result.warnings:
         _warn(warning)
-    # Imported here, not at start-up: a command that does not need them does not wait for them.
-    from rrsea_bench.catalog import record_run
-    from rrsea_bench.junit import from_metrics, write_junit
-
+    # Imported here, and only when asked for: a command that does not need them does not wait
+    # for them (the catalogue's SQLAlchemy alone takes 0.2-0.3 s).
     if catalog != "none":
+        from rrsea_bench.catalog import record_run
+
         where = catalog if catalog is not None else result.out_dir.parent / "catalog.sqlite"
         if not_recorded := record_run(result.out_dir, where, log=result.log):
             _warn(not_recorded)
     if junit is not None:
+        from rrsea_bench.junit import from_metrics, write_junit
+
         verdict = from_metrics(result.analysis.to_dict(), name=proto.name, time_s=result.wall_s,
                                properties={**dataclasses.asdict(record), "log": str(result.mcap_path)})
         write_junit([verdict], junit)
@@ -729,6 +731,7 @@ app.add_typer(cli_runs.app, name="runs")
 app.add_typer(cli_bench.app, name="bench")
 app.command()(cli_design.design)
 app.command()(cli_design.sweep)
+calib_app.command("fit-bench")(cli_calib.fit_bench)
 
 
 @calib_app.command("fit")

@@ -97,7 +97,7 @@ class ControlLoop:
                 setpoint if torque_mode else nan,
                 controller.tau_model_nm,
                 state.sensor_torque_nm,
-                state.deflection_rad,
+                state.inner_angle_rad - state.outer_angle_rad,   # State.deflection_rad, without the call
                 state.inner_angle_rad,
                 state.outer_angle_rad,
                 state.motor_angle_rad,

@@ -295,19 +295,25 @@ def load_protocol(name_or_path: str | Path) -> Protocol:
             known = ", ".join(builtin_protocols())
             raise ConfigError(f"unknown protocol '{name_or_path}' (built in: {known}; or a .toml file)")
     source = str(path)
-    spec = from_table(ProtocolFile, _analysis_table(read_toml(path), source), source)
-    table = dict(spec.excitation)
-    kind = table.pop("kind", None)
-    if kind not in EXCITATIONS:
-        raise ConfigError(f"{source}: 'excitation.kind' = {kind!r} is not one of: "
-                          f"{', '.join(EXCITATIONS)}")
-    excitation = from_table(EXCITATIONS[kind], table, source, "excitation")
+    spec, excitation = spec_from_table(_analysis_table(read_toml(path), source), source)
     _check_limits_are_declared(spec, excitation, source)
     for need in ANALYSIS_NEEDS.get(spec.analysis, {}):
         if need not in spec.analysis_options and need not in spec.fixture_options:
             raise ConfigError(f"{source}: analysis '{spec.analysis}' needs 'analysis.{need}' "
                               f"(write analysis = {{ kind = \"{spec.analysis}\", {need} = ... }})")
     return Protocol(spec, excitation, path)
+
+
+def spec_from_table(table: dict[str, Any], source: str, where: str = "") -> tuple[ProtocolFile, Any]:
+    """A protocol's table (as its file, or a log's /sea/config at `where`, holds it): its spec
+    and its excitation, every key checked."""
+    spec = from_table(ProtocolFile, table, source, where)
+    excitation = dict(spec.excitation)
+    kind = excitation.pop("kind", None)
+    at = f"{where}.excitation" if where else "excitation"
+    if kind not in EXCITATIONS:
+        raise ConfigError(f"{source}: '{at}.kind' = {kind!r} is not one of: {', '.join(EXCITATIONS)}")
+    return spec, from_table(EXCITATIONS[kind], excitation, source, at)
 
 
 def _analysis_table(table: dict[str, Any], source: str) -> dict[str, Any]:

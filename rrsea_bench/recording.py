@@ -348,13 +348,15 @@ class Recorder:
     pipes them to a writer process that encodes, compresses and writes on the other core.
     On a real-time loop a full queue drops the batch and counts it (the count is in the end
     event); on simulated time (`drop_when_full=False`) the loop waits for the writer instead,
-    with a short queue, so a crash of the run loses little. `close(reason)` drains everything
+    when the writer is a pipe of 1 MB (~50 batches) behind. `close(reason)` drains everything
     and finishes the file; or `end(reason)` puts every sample and the end event on disk, and
     `finish(verdict)` appends the run's verdict (computed from that data) and finishes it.
     """
 
     BATCH = 100
     SIMULATED_QUEUE_BATCHES = 1
+    REALTIME_PIPE_BYTES = 4096
+    SIMULATED_PIPE_BYTES = 1 << 20   # /proc/sys/fs/pipe-max-size's default; where lower, 64 kB stays
 
     def __init__(self, path: Path, *, metadata: dict[str, dict[str, str]],
                  attachments: dict[str, tuple[str, bytes]], config: dict[str, Any],
@@ -377,10 +379,14 @@ class Recorder:
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, start_new_session=True)
         assert self._process.stdin is not None  # stdin=PIPE
         self._pipe = self._process.stdin
-        # A pipe of one page: samples wait in the queue (counted), not unseen in a 64 kB buffer,
-        # so a writer killed mid-run takes at most a batch in flight with it.
+        # Real time: a pipe of one page, so that samples wait in the queue (counted, dropped when
+        # it is full), not unseen in a 64 kB buffer, and a writer killed mid-run takes at most a
+        # batch in flight with it. Simulated time: a pipe as large as Linux allows, so that the
+        # loop runs on while the writer is held off (an fsync, a busy core) instead of waiting
+        # for it batch by batch; a killed run's samples in it still reach the writer.
+        pipe_bytes = self.REALTIME_PIPE_BYTES if drop_when_full else self.SIMULATED_PIPE_BYTES
         with contextlib.suppress(OSError, AttributeError):
-            fcntl.fcntl(self._pipe.fileno(), fcntl.F_SETPIPE_SZ, 4096)
+            fcntl.fcntl(self._pipe.fileno(), fcntl.F_SETPIPE_SZ, pipe_bytes)
         sink_args = {"metadata": metadata, "attachments": attachments, "config": config,
                      "start_ns": self.start_ns}
         self._pipe.write(pickle.dumps((path, sink_args, follower)))
@@ -528,7 +534,7 @@ class Recorder:
     def _feed(self) -> None:
         pipe = self._pipe
         try:
-            while (item := self._queue.get()) is not None:
+            while (item := self._next_item()) is not None:
                 pipe.write(pickle.dumps(item, protocol=pickle.HIGHEST_PROTOCOL))
                 if self._queue.empty():
                     pipe.flush()
@@ -539,6 +545,13 @@ class Recorder:
         finally:
             with contextlib.suppress(OSError):
                 pipe.close()
+
+    def _next_item(self) -> tuple[str, Any] | None:
+        # Polled: a Ctrl-C that lands inside the loop's put, after the item is queued but before
+        # the feeder is woken, must not leave the feeder asleep beside a full queue.
+        while True:
+            with contextlib.suppress(queue.Empty):
+                return self._queue.get(timeout=0.2)
 
     def _to_tap(self, rows: list[tuple[Any, ...]]) -> None:
         # A failing dashboard must never end the run or lose the log: it is switched off.

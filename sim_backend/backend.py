@@ -70,9 +70,9 @@ class SimBackend(Backend):
         self.safety_model = SpringModel.from_params(p.spring)
         self.safety = SafetyLimits.from_settings(self.safety_model, p.safety, p.drive.current_limit_a)
         self.following = FollowingWatchdog.from_settings(p.safety)
-        # (time it takes effect, command); half a plant step of slack absorbs rounding.
-        self._pending: deque[tuple[float, Command]] = deque()
-        self.delay_s = p.drive.loop_delay_ticks * self.tick_s - 0.5 * self.dt_s
+        # (plant step from which it acts, command): counted in whole steps, nothing to round.
+        self._pending: deque[tuple[int, Command]] = deque()
+        self.delay_steps = p.drive.loop_delay_ticks * p.sim.substeps
         self._active_command = ZERO_CURRENT
         self._steps = 0
 
@@ -83,28 +83,16 @@ class SimBackend(Backend):
         """Integrate the plant to t_s; a command acts from `drive.loop_delay_ticks` ticks after
         it was written."""
         plant, pending, dt = self.plant, self._pending, self.dt_s
-        left = round((t_s - self.time_s) / dt)
-        while left > 0:
-            while pending and pending[0][0] <= self._steps * dt:
+        steps = self._steps
+        end = steps + round((t_s - steps * dt) / dt)
+        while steps < end:
+            while pending and pending[0][0] <= steps:
                 self._active_command = pending.popleft()[1]
             # Run the plant in one go up to the step at which the next command takes effect.
-            steps = left if not pending else min(left, self._steps_until(pending[0][0]))
+            stop = end if not pending else min(end, pending[0][0])
             c = self._active_command
-            plant.run(steps, dt, c.mode, c.current_a, c.velocity_rad_s, c.position_rad)
-            self._steps += steps
-            left -= steps
-
-    def _steps_until(self, due_s: float) -> int:
-        """Steps from now to the first step s with due_s <= s·dt (the test advance_to makes), ≥ 1."""
-        dt, now = self.dt_s, self._steps
-        if due_s <= (now + 1) * dt:  # the usual case: a command acts within its first tick
-            return 1
-        s = max(now + 1, math.ceil(due_s / dt))
-        while s > now + 1 and due_s <= (s - 1) * dt:
-            s -= 1
-        while due_s > s * dt:
-            s += 1
-        return s - now
+            plant.run(stop - steps, dt, c.mode, c.current_a, c.velocity_rad_s, c.position_rad)
+            steps = self._steps = stop
 
     @property
     def time_s(self) -> float:
@@ -128,14 +116,15 @@ class SimBackend(Backend):
             if res > 0.0:
                 sensor = round(sensor / res) * res
         n, step = plant.n, self.encoder_step_rad
-        theta = plant.theta
-        # Positional, in State's field order: the encoders as _encoder rounds them.
-        return State(self._steps * self.dt_s, n * theta, n * plant.theta_dot,
-                     plant.current_a + self._gauss() * sim.current_noise_a,
-                     round((theta + self.encoder_zero_rad) / step) * step, round(q / step) * step, sensor)
+        inner = round((plant.theta + self.encoder_zero_rad) / step) * step
+        # Positional, in State's field order: the motor's encoder at the belt's motor end (it
+        # sees the belt's stretch and backlash, where there are any), the plates' rounded.
+        return State(self._steps * self.dt_s, n * plant.theta_a, n * plant.theta_dot,
+                     plant.current_a + self._gauss() * sim.current_noise_a, inner, round(q / step) * step,
+                     sensor)
 
     def _write(self, command: Command) -> None:
-        self._pending.append((self._steps * self.dt_s + self.delay_s, command))
+        self._pending.append((self._steps + self.delay_steps, command))
 
     def _on_deactivate(self) -> None:
         # Deactivation is immediate, not delayed: the drive's enable line drops now.

@@ -140,6 +140,7 @@ class Plant:
             t_s += dt
         self.current_a = current
         self.theta, self.theta_dot, self.tau_h, self.spring_torque_nm = theta, theta_dot, tau_h, tau_s
+        self.theta_a = theta  # a rigid belt: the motor end is the inner plate
         self._vel_integral, self.t_s = vel_integral, t_s
 
     def _run_effects(self, steps: int, dt: float, mode: int, current_a: float, velocity_rad_s: float,

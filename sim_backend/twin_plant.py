@@ -89,7 +89,7 @@ class TwinPlant:
             if self._steps >= expires and (isinstance(c, PdCommand) or c.mode == DriveMode.CURRENT):
                 plant.step(dt, DriveMode.CURRENT, 0.0, 0.0, 0.0)
             elif isinstance(c, PdCommand):
-                p_m = plant.n * plant.theta + self.motor_offset_rad
+                p_m = plant.n * plant.theta_a + self.motor_offset_rad  # the motor end of the belt
                 tau = c.kp * (c.position_rad - p_m) + c.kd * (c.velocity_rad_s - plant.n * plant.theta_dot)
                 tau = max(-c.torque_limit_nm, min(c.torque_limit_nm, tau + c.torque_nm))
                 plant.step(dt, DriveMode.CURRENT, tau / self.k_m, 0.0, 0.0)
@@ -117,7 +117,7 @@ class TwinPlant:
             self._reading_step = self._steps
             self._reading = Reading(
                 t_s=self.t_s,
-                motor_position_rad=p.n * p.theta + self.motor_offset_rad,
+                motor_position_rad=p.n * p.theta_a + self.motor_offset_rad,
                 motor_velocity_rad_s=p.n * p.theta_dot,
                 motor_current_a=p.current_a + float(self.rng.standard_normal()) * sim.current_noise_a,
                 inner_rad=p.theta + self.encoder_zero_rad,

@@ -178,3 +178,28 @@ def test_paper_profile_is_the_prototype_with_the_effects_laid_over() -> None:
     assert Plant(paper, LockedOutput()).effects is not None
     with pytest.raises(ConfigError, match=r"unknown configuration 'paper-stiff'.*paper-NAME"):
         load_params("paper-stiff")
+
+
+@pytest.mark.parametrize("current_a", [2.0, -1.5])
+def test_the_motor_encoder_reads_the_belts_motor_end(current_a: float) -> None:
+    """With a compliant belt the motor leads the inner plate by the belt's stretch, T/k plus half
+    the backlash, and the sim backend's motor encoder says so; with a rigid one it reads n·θ."""
+    from rrsea_bench.hal import BackendOptions, Command
+    from sim_backend.backend import SimBackend
+
+    for config in ("paper-high", "high"):
+        backend = SimBackend(BackendOptions(load_params(config)))
+        with backend:
+            for _ in range(600):   # 0.6 s held: the locked plate settles
+                backend.clock().sleep_until(backend.time_s + backend.tick_s)
+                backend.write(Command(DriveMode.CURRENT, current_a=current_a))
+            state, plant = backend.read(), backend.plant
+            lead = state.motor_angle_rad / plant.n - plant.theta
+            belt = plant.effects.belt if plant.effects is not None else None
+            if belt is None:
+                assert lead == pytest.approx(0.0, abs=1e-12)
+            else:
+                torque = plant.spring_torque_nm
+                assert abs(torque) > 0.5
+                stretch = torque / belt.k + math.copysign(belt.half_width, torque)
+                assert lead == pytest.approx(stretch, abs=1e-9)

@@ -3,8 +3,10 @@ damaged as a disk or a crash damages one, and read back (also with the plain mca
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
+import pickle
 import shutil
 import signal
 import subprocess
@@ -18,8 +20,8 @@ from mcap.reader import make_reader
 from rrsea_bench.errors import DataError, RunAborted
 from rrsea_bench.params import load_params
 from rrsea_bench.protocol import load_protocol
-from rrsea_bench.recording import FLUSH_EVERY_S, STATE_FIELD_NAMES, McapSink
-from rrsea_bench.runlog import load_run, read_log
+from rrsea_bench.recording import FLUSH_EVERY_S, STATE_FIELD_NAMES, McapSink, Recorder
+from rrsea_bench.runlog import iter_state_rows, load_run, read_log
 from rrsea_bench.runner import backend_options, run_protocol
 from sim_backend.backend import SimBackend
 
@@ -191,8 +193,13 @@ def test_a_killed_writer_aborts_the_run_and_the_log_reads_back(tmp_path: Path) -
     metrics = json.loads((mcap.parent / "metrics.json").read_text())
     assert metrics["outcome"] == "ABORTED" and "recorder process" in metrics["reason"]
     # The run had handed over `samples` when it stopped; what is lost is what the writer had not
-    # yet put on disk (one flush interval), the batch it was reading and the one in the queue.
-    assert (metrics["samples"] - len(ticks)) * TICK_S <= 0.5
+    # yet put on disk (one flush interval), the batch it was reading, the one in the queue, and,
+    # on simulated time, what the pipe to it held (up to 1 MB: the loop runs on while the writer
+    # is held off; a real-time recorder's pipe is one page).
+    batch = pickle.dumps(("rows", list(itertools.islice(iter_state_rows(log), Recorder.BATCH))),
+                         protocol=pickle.HIGHEST_PROTOCOL)
+    in_pipe = Recorder.SIMULATED_PIPE_BYTES // len(batch) * Recorder.BATCH
+    assert (metrics["samples"] - len(ticks) - in_pipe) * TICK_S <= 0.5
 
 
 def _mount_small_disk(where: Path, size: str) -> None:

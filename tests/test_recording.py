@@ -734,18 +734,23 @@ def _wait_gone(pid: int, timeout_s: float = 30.0) -> None:
 
 def test_the_writer_process_is_apart_from_the_run(tmp_path: Path) -> None:
     """Own session (Ctrl-C at the terminal reaches only the run), 10 below the run's priority
-    (capped at 19), a one-page pipe (a killed writer takes at most a batch with it), and
-    interrupts sent to it change nothing."""
+    (capped at 19), on real time a one-page pipe (a killed writer takes at most a batch with it),
+    on simulated time the largest the kernel allows, and interrupts sent to it change nothing."""
+    realtime = Recorder(tmp_path / "rt.mcap", metadata={}, attachments={}, config={}, drop_when_full=True)
     rec = Recorder(tmp_path / "r.mcap", metadata={}, attachments={}, config={}, drop_when_full=False)
     rec.wait_ready()
+    realtime.wait_ready()
     try:
         assert os.getsid(rec.pid) == rec.pid != os.getsid(0)
         assert os.getpriority(os.PRIO_PROCESS, rec.pid) == min(19, os.getpriority(os.PRIO_PROCESS, 0) + 10)
-        fd = os.open(f"/proc/{rec.pid}/fd/0", os.O_RDONLY | os.O_NONBLOCK)
-        try:
-            assert fcntl.fcntl(fd, fcntl.F_GETPIPE_SZ) == 4096
-        finally:
-            os.close(fd)
+        # 64 kB, the default, where the kernel refuses a pipe that large (pipe-max-size).
+        for writer, sizes in ((realtime, (4096,)), (rec, (Recorder.SIMULATED_PIPE_BYTES, 65536))):
+            fd = os.open(f"/proc/{writer.pid}/fd/0", os.O_RDONLY | os.O_NONBLOCK)
+            try:
+                assert fcntl.fcntl(fd, fcntl.F_GETPIPE_SZ) in sizes
+            finally:
+                os.close(fd)
+        realtime.close("completed")
         for sig in (signal.SIGINT, signal.SIGTERM):
             os.kill(rec.pid, sig)
         for k in range(250):
@@ -1358,6 +1363,25 @@ def test_a_writer_dying_while_the_loop_waits_for_room_is_an_error_not_a_hang(tmp
         timer.cancel()
         with contextlib.suppress(ProcessLookupError):
             os.kill(rec.pid, signal.SIGKILL)
-    # Simulated time keeps a crash's loss small: one batch queued, one with the feeder, no more.
-    assert rec.samples <= 2 * Recorder.BATCH
+    # What the stalled writer never read is bounded: one batch queued, one with the feeder, and
+    # what the simulated-time pipe holds (its size as the kernel set it).
+    batch_bytes = len(pickle.dumps(("rows", [_row(k) for k in range(Recorder.BATCH)]),
+                                   protocol=pickle.HIGHEST_PROTOCOL))
+    assert rec.samples <= (2 + Recorder.SIMULATED_PIPE_BYTES // batch_bytes + 1) * Recorder.BATCH
     rec.abandon()
+
+
+def test_a_batch_queued_without_waking_the_feeder_is_still_written(tmp_path: Path) -> None:
+    """A Ctrl-C can land inside the loop's queue.put after the batch is queued and before the
+    feeder is woken: the feeder polls, so the batch and everything after it still reach the log
+    (it once slept on beside the full queue, and close() gave up after 30 s)."""
+    rec = Recorder(tmp_path / "r.mcap", metadata={}, attachments={}, config={}, drop_when_full=False)
+    rec.wait_ready()
+    time.sleep(0.3)   # the feeder is asleep in get()
+    with rec._queue.mutex:
+        rec._queue._put(("rows", [_row(k) for k in range(10)]))   # queued, nobody notified
+    rec.samples = 10
+    rec.close("interrupted (Ctrl-C)", t_s=0.01)
+    states, events, _ = plain_read(tmp_path / "r.mcap")
+    assert [s[0] for s in states] == list(range(10))
+    assert events[-1]["reason"] == "interrupted (Ctrl-C)" and events[-1]["samples"] == 10
