@@ -196,8 +196,9 @@ def test_a_killed_writer_aborts_the_run_and_the_log_reads_back(tmp_path: Path) -
     # yet put on disk (one flush interval), the batch it was reading, the one in the queue, and,
     # on simulated time, what the pipe to it held (up to 1 MB: the loop runs on while the writer
     # is held off; a real-time recorder's pipe is one page).
-    batch = pickle.dumps(("rows", list(itertools.islice(iter_state_rows(log), Recorder.BATCH))),
-                         protocol=pickle.HIGHEST_PROTOCOL)
+    rows = [tuple(v.item() for v in row)   # Python ints and floats, as the loop hands them over
+            for row in itertools.islice(iter_state_rows(log), Recorder.BATCH)]
+    batch = pickle.dumps(("rows", rows), protocol=pickle.HIGHEST_PROTOCOL)
     in_pipe = Recorder.SIMULATED_PIPE_BYTES // len(batch) * Recorder.BATCH
     assert (metrics["samples"] - len(ticks) - in_pipe) * TICK_S <= 0.5
 
