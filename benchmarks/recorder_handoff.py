@@ -52,7 +52,7 @@ def one_loop(path: Path, pipe_bytes: int) -> tuple[float, float, int]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=5)
-    parser.add_argument("--pipes", type=int, nargs="+", default=[4096, 65536, Recorder.SIMULATED_PIPE_BYTES])
+    parser.add_argument("--pipes", type=int, nargs="+", default=[4096, 65536, 1 << 20])
     args = parser.parse_args()
     rows: dict[int, list[tuple[float, float, int]]] = {p: [] for p in args.pipes}
     with tempfile.TemporaryDirectory() as tmp:

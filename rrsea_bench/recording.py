@@ -348,7 +348,7 @@ class Recorder:
     pipes them to a writer process that encodes, compresses and writes on the other core.
     On a real-time loop a full queue drops the batch and counts it (the count is in the end
     event); on simulated time (`drop_when_full=False`) the loop waits for the writer instead,
-    when the writer is a pipe of 1 MB (~50 batches) behind. `close(reason)` drains everything
+    when the writer is a 64 kB pipe (~4 batches) behind. `close(reason)` drains everything
     and finishes the file; or `end(reason)` puts every sample and the end event on disk, and
     `finish(verdict)` appends the run's verdict (computed from that data) and finishes it.
     """
@@ -356,7 +356,7 @@ class Recorder:
     BATCH = 100
     SIMULATED_QUEUE_BATCHES = 1
     REALTIME_PIPE_BYTES = 4096
-    SIMULATED_PIPE_BYTES = 1 << 20   # /proc/sys/fs/pipe-max-size's default; where lower, 64 kB stays
+    SIMULATED_PIPE_BYTES = 1 << 16   # Linux's default pipe
 
     def __init__(self, path: Path, *, metadata: dict[str, dict[str, str]],
                  attachments: dict[str, tuple[str, bytes]], config: dict[str, Any],
@@ -381,9 +381,9 @@ class Recorder:
         self._pipe = self._process.stdin
         # Real time: a pipe of one page, so that samples wait in the queue (counted, dropped when
         # it is full), not unseen in a 64 kB buffer, and a writer killed mid-run takes at most a
-        # batch in flight with it. Simulated time: a pipe as large as Linux allows, so that the
-        # loop runs on while the writer is held off (an fsync, a busy core) instead of waiting
-        # for it batch by batch; a killed run's samples in it still reach the writer.
+        # batch in flight with it. Simulated time: the default 64 kB, which takes a batch in one
+        # write where a page took five, each a hand-over of the interpreter lock between the
+        # loop and the feeder (benchmarks/recorder_handoff.py: a larger pipe adds nothing).
         pipe_bytes = self.REALTIME_PIPE_BYTES if drop_when_full else self.SIMULATED_PIPE_BYTES
         with contextlib.suppress(OSError, AttributeError):
             fcntl.fcntl(self._pipe.fileno(), fcntl.F_SETPIPE_SZ, pipe_bytes)

@@ -194,8 +194,7 @@ def test_a_killed_writer_aborts_the_run_and_the_log_reads_back(tmp_path: Path) -
     assert metrics["outcome"] == "ABORTED" and "recorder process" in metrics["reason"]
     # The run had handed over `samples` when it stopped; what is lost is what the writer had not
     # yet put on disk (one flush interval), the batch it was reading, the one in the queue, and,
-    # on simulated time, what the pipe to it held (up to 1 MB: the loop runs on while the writer
-    # is held off; a real-time recorder's pipe is one page).
+    # on simulated time, what its 64 kB pipe held (a real-time recorder's pipe is one page).
     rows = [tuple(v.item() for v in row)   # Python ints and floats, as the loop hands them over
             for row in itertools.islice(iter_state_rows(log), Recorder.BATCH)]
     batch = pickle.dumps(("rows", rows), protocol=pickle.HIGHEST_PROTOCOL)

@@ -735,7 +735,7 @@ def _wait_gone(pid: int, timeout_s: float = 30.0) -> None:
 def test_the_writer_process_is_apart_from_the_run(tmp_path: Path) -> None:
     """Own session (Ctrl-C at the terminal reaches only the run), 10 below the run's priority
     (capped at 19), on real time a one-page pipe (a killed writer takes at most a batch with it),
-    on simulated time the largest the kernel allows, and interrupts sent to it change nothing."""
+    on simulated time the default 64 kB, and interrupts sent to it change nothing."""
     realtime = Recorder(tmp_path / "rt.mcap", metadata={}, attachments={}, config={}, drop_when_full=True)
     rec = Recorder(tmp_path / "r.mcap", metadata={}, attachments={}, config={}, drop_when_full=False)
     rec.wait_ready()
@@ -743,11 +743,10 @@ def test_the_writer_process_is_apart_from_the_run(tmp_path: Path) -> None:
     try:
         assert os.getsid(rec.pid) == rec.pid != os.getsid(0)
         assert os.getpriority(os.PRIO_PROCESS, rec.pid) == min(19, os.getpriority(os.PRIO_PROCESS, 0) + 10)
-        # 64 kB, the default, where the kernel refuses a pipe that large (pipe-max-size).
-        for writer, sizes in ((realtime, (4096,)), (rec, (Recorder.SIMULATED_PIPE_BYTES, 65536))):
+        for writer, size in ((realtime, 4096), (rec, Recorder.SIMULATED_PIPE_BYTES)):
             fd = os.open(f"/proc/{writer.pid}/fd/0", os.O_RDONLY | os.O_NONBLOCK)
             try:
-                assert fcntl.fcntl(fd, fcntl.F_GETPIPE_SZ) in sizes
+                assert fcntl.fcntl(fd, fcntl.F_GETPIPE_SZ) == size
             finally:
                 os.close(fd)
         realtime.close("completed")
