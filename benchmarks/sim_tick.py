@@ -4,7 +4,9 @@
 
 A tick is what the loop asks of the backend and the controller: advance the plant one tick
 (its substeps), read (with the safety supervision), the deflection-mode command, write. The
-stages are timed alone on a held state. Thread CPU time, so a busy machine inflates it less.
+stages are timed alone on a held state; "loop, no recorder" is quasi_static's whole ControlLoop
+with a list for a recorder (the loop's own bookkeeping and the row it hands over included).
+Thread CPU time, so a busy machine inflates it less.
 """
 
 from __future__ import annotations
@@ -15,9 +17,10 @@ from collections.abc import Callable
 
 from rrsea_bench.control import Commander, make_controller
 from rrsea_bench.hal import DriveMode
+from rrsea_bench.loop import ControlLoop
 from rrsea_bench.params import load_params
 from rrsea_bench.protocol import load_protocol
-from rrsea_bench.runner import backend_options
+from rrsea_bench.runner import backend_options, reference_signal
 from rrsea_bench.setpoint import SetpointMode
 from sim_backend.backend import SimBackend
 
@@ -40,6 +43,31 @@ def per_call_us(action: Callable[[int], object], n: int) -> float:
     return (time.thread_time() - t0) / n * 1e6
 
 
+class ListRecorder:
+    """Keeps the rows: what the loop hands over, without a writer."""
+
+    def __init__(self) -> None:
+        self.rows: list[tuple[object, ...]] = []
+
+    def state(self, row: tuple[object, ...]) -> None:
+        self.rows.append(row)
+
+    def event(self, t_s: float, kind: str, **data: object) -> None:
+        pass
+
+
+def whole_loop_us(config: str) -> float:
+    """µs a tick of quasi_static's loop, the recorder a list."""
+    params, protocol = load_params(config), load_protocol("quasi_static")
+    backend, commander = setup(config)
+    recorder = ListRecorder()
+    loop = ControlLoop(backend, backend.clock(), commander, reference_signal(protocol, params), protocol.mode,
+                       recorder, 1.0 / params.controller.loop_rate_hz)  # type: ignore[arg-type]
+    t0 = time.thread_time()
+    loop.run()
+    return (time.thread_time() - t0) / len(recorder.rows) * 1e6
+
+
 def one_round(config: str, ticks: int) -> dict[str, float]:
     """µs a call of each stage, on a fresh bench."""
     backend, commander = setup(config)
@@ -50,7 +78,7 @@ def one_round(config: str, ticks: int) -> dict[str, float]:
         state = backend.read()
         backend.write(commander.command(DEFLECTION, 0.001 * (k % 100), state))
 
-    stages = {"tick": per_call_us(tick, ticks)}
+    stages = {"loop, no recorder": whole_loop_us(config), "tick": per_call_us(tick, ticks)}
     state = backend.read()
     return stages | {
         "read (with supervision)": per_call_us(lambda k: backend.read(), ticks),
