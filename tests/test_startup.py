@@ -56,7 +56,7 @@ def test_a_command_that_needs_them_still_gets_them(tmp_path: Path) -> None:
 def test_a_run_without_a_catalogue_loads_no_database(tmp_path: Path) -> None:
     """`run --catalog none` (a sweep's client, a quick look) does not wait for SQLAlchemy; the
     default run, which records itself in the catalogue, does load it."""
-    argv = ["run", "quasi_static", "--backend", "sim", "-q", "--out"]
+    argv = ["run", "step", "--backend", "sim", "-q", "--out"]
     code = _command([*argv, str(tmp_path / "a"), "--catalog", "none"], 0)
     assert _loaded_by(code, ("sqlalchemy", "rrsea_bench.catalog", "rrsea_bench.junit")) == []
     assert "sqlalchemy" in _loaded_by(_command([*argv, str(tmp_path / "b")], 0), ("sqlalchemy",))
