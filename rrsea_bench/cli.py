@@ -19,11 +19,20 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 import typer.core
-from rich.console import Console
 from rich.markup import escape
 
 import rrsea_bench  # its __version__ is read on use: importlib.metadata is not for every start
 from rrsea_bench import cli_bench, cli_calib, cli_design, cli_runs
+from rrsea_bench.cli_output import (
+    EXIT_ABORTED,
+    EXIT_BUG,
+    EXIT_FAIL,
+    EXIT_USAGE,
+    console,
+    err_console,
+    fail,
+    warn,
+)
 from rrsea_bench.errors import BackendError, BenchError, ConfigError, DataError, RunAborted
 from rrsea_bench.hal import (
     COMMAND_GROUP,
@@ -56,13 +65,7 @@ BACKEND_SETTINGS = "rrsea_bench.backend_settings"  # ctx.meta key: the chosen ba
 
 app = typer.Typer(add_completion=True, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Bench tests and data acquisition for rotary series elastic actuators.")
-console = Console()
-err_console = Console(stderr=True)
 
-EXIT_FAIL = 1      # the run completed, a metric is outside its limits
-EXIT_USAGE = 2     # bad input (nothing ran), or a log an analysis cannot run on
-EXIT_ABORTED = 3   # the run stopped after the drive was activated; the log holds what happened
-EXIT_BUG = 4       # an unexpected error: the traceback is in a file, its path printed
 
 # Where an unexpected error's traceback goes: the run folder once there is one.
 _crash_dir: Path | None = None
@@ -111,22 +114,13 @@ def _root(
     configure_logging(verbose)
 
 
-def _fail(message: str, code: int = EXIT_USAGE) -> typer.Exit:
-    err_console.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
-    return typer.Exit(code)
-
-
-def _warn(message: str) -> None:
-    err_console.print(f"[yellow]warning:[/] {escape(message)}", highlight=False, soft_wrap=True)
-
-
 def _read(path: Path, recover: bool) -> RunLog:
     """A log read back, with one warning line where it was not whole."""
     from rrsea_bench.runlog import load_run
 
     log = load_run(path, recover=recover)
     if (warning := log.warning()) is not None:
-        _warn(warning)
+        warn(warning)
     return log
 
 
@@ -267,8 +261,8 @@ def run(
         _run_all(backend, out, settings, quiet, overwrite, config, controller, profile)
         return
     if profile is not None:
-        raise _fail(f"--profile: for `run all`; one protocol takes --config {profile}-high "
-                    "(or -medium, -low)")
+        raise fail(f"--profile: for `run all`; one protocol takes --config {profile}-high "
+                   "(or -medium, -low)")
     viewer = None
     folder: RunFolder | None = None
     try:
@@ -306,7 +300,7 @@ def run(
                                                        settings))
         record = RunRecord(unit, operator, station or drive.settings().get("station", ""), note)
         if mismatch := record.mismatch(params):
-            _warn(mismatch)
+            warn(mismatch)
         folder = RunFolder(out_dir, overwrite=overwrite).open()
         _crash_dir = out_dir
         dashboard = None
@@ -327,16 +321,16 @@ def run(
         if folder is not None:
             folder.close()
         if isinstance(e, _runner_class("AnalysisError")):
-            raise _fail(str(e), EXIT_ABORTED) from None
+            raise fail(str(e), EXIT_ABORTED) from None
         if isinstance(e, RunAborted):
-            raise _fail(f"run aborted: {e}; log in {out_dir}/run.mcap", EXIT_ABORTED) from None
+            raise fail(f"run aborted: {e}; log in {out_dir}/run.mcap", EXIT_ABORTED) from None
         if isinstance(e, BenchError):
-            raise _fail(str(e) + ("" if folder is None or started else
+            raise fail(str(e) + ("" if folder is None or started else
                                   f" (nothing ran; the start-up log is in {out_dir}/run.mcap)")) from None
         if not started:
-            raise _fail("interrupted before the run started; nothing ran", EXIT_ABORTED) from None
-        raise _fail(f"interrupted; the drive was set to zero current and the log closed in "
-                    f"{out_dir}/run.mcap", EXIT_ABORTED) from None
+            raise fail("interrupted before the run started; nothing ran", EXIT_ABORTED) from None
+        raise fail(f"interrupted; the drive was set to zero current and the log closed in "
+                   f"{out_dir}/run.mcap", EXIT_ABORTED) from None
     except BaseException:
         if viewer:
             viewer.close()
@@ -348,7 +342,7 @@ def run(
         console.print(escape(f"the run that was in {out_dir} is now in {folder.moved_aside}"),
                       highlight=False, soft_wrap=True)
     for warning in result.warnings:
-        _warn(warning)
+        warn(warning)
     # Imported here, and only when asked for: a command that does not need them does not wait
     # for them (the catalogue's SQLAlchemy alone takes 0.2-0.3 s).
     if catalog != "none":
@@ -356,7 +350,7 @@ def run(
 
         where = catalog if catalog is not None else result.out_dir.parent / "catalog.sqlite"
         if not_recorded := record_run(result.out_dir, where, log=result.log):
-            _warn(not_recorded)
+            warn(not_recorded)
     if junit is not None:
         from rrsea_bench.junit import from_metrics, write_junit
 
@@ -405,7 +399,7 @@ def _dashboard(mode: str, rrd: Path, analysis: str,
     except BackendError as e:
         if mode != "spawn":
             raise
-        _warn(f"{e}; running without a dashboard")
+        warn(f"{e}; running without a dashboard")
         return None, None
     if mode == "serve":
         err_console.print(f"dashboard: {viewer.address}", highlight=False, soft_wrap=True)
@@ -471,9 +465,9 @@ def view(
             dashboard.add(rows[start:start + Recorder.BATCH])
         finish_dashboard(dashboard, run_log, analysis)
     except BenchError as e:
-        raise _fail(str(e)) from None
+        raise fail(str(e)) from None
     except OSError as e:
-        raise _fail(f"--save: cannot write {save} ({e.strerror})") from None
+        raise fail(f"--save: cannot write {save} ({e.strerror})") from None
     _keep_serving(viewer, serve_seconds)
 
 
@@ -522,7 +516,7 @@ def _run_all(backend: str, out: str | None, settings: dict[str, Any], quiet: boo
             raise ConfigError(f"--profile: a profile is of the simulator, not of the {backend} backend")
         out_dir = output_path(out, "--out") or default_out_dir("all")
     except BenchError as e:
-        raise _fail(str(e)) from None
+        raise fail(str(e)) from None
     _crash_dir = out_dir
     try:
         with Progress(TextColumn("[bold]{task.description}"), BarColumn(),
@@ -536,11 +530,11 @@ def _run_all(backend: str, out: str | None, settings: dict[str, Any], quiet: boo
             suite = run_all(out_dir, backend=backend, seed=seed, progress=progress, bench_path=bench,
                             overwrite=overwrite, profile=profile or "")
     except (KeyboardInterrupt, Terminated):
-        raise _fail(f"interrupted; finished runs are in {out_dir}", EXIT_ABORTED) from None
+        raise fail(f"interrupted; finished runs are in {out_dir}", EXIT_ABORTED) from None
     except RunAborted as e:
-        raise _fail(f"run aborted: {e}; logs in {out_dir}", EXIT_ABORTED) from None
+        raise fail(f"run aborted: {e}; logs in {out_dir}", EXIT_ABORTED) from None
     except BenchError as e:
-        raise _fail(str(e)) from None
+        raise fail(str(e)) from None
     extra = (f"{profile} profile", "ratio", "profile was") if profile else ()
     table = Table("paper's figure", "config", "paper", "ours", "ratio", *extra, box=None)
     for row in suite.comparison:
@@ -582,20 +576,20 @@ def analyze(log: Annotated[Path, typer.Argument(help="a run.mcap file")],
         run_log = _read(log, recover)
         analysis = _analysis(run_log)
         if (recorded := run_log.verdict) is not None and recorded.get("outcome") != analysis.outcome:
-            _warn(f"{log}: the run recorded {recorded.get('outcome')} at its end; recomputed from its "
-                  f"samples: {analysis.outcome} (has the analysis changed since?)")
+            warn(f"{log}: the run recorded {recorded.get('outcome')} at its end; recomputed from its "
+                 f"samples: {analysis.outcome} (has the analysis changed since?)")
         try:
             out_dir.mkdir(parents=True, exist_ok=True)
         except OSError as e:
             raise ConfigError(f"--out: cannot create {out_dir} ({e.strerror})") from None
         write_atomic(out_dir / "metrics.json", json.dumps(analysis.to_dict(), indent=2) + "\n", "--out")
     except BenchError as e:
-        raise _fail(str(e)) from None
+        raise fail(str(e)) from None
     if plots:
         try:
             plot_run(run_log, analysis, out_dir)
         except OSError as e:
-            _warn(f"plots not written in {out_dir} ({e.strerror or e})")
+            warn(f"plots not written in {out_dir} ({e.strerror or e})")
     if as_json:
         cli_runs.print_json(analysis.to_dict())
     else:
@@ -651,9 +645,9 @@ def inspect(log: Annotated[Path, typer.Argument(help="a run.mcap file")],
     try:
         run_log, summary = read_log(log, recover=recover)
     except BenchError as e:
-        raise _fail(str(e)) from None
+        raise fail(str(e)) from None
     if (warning := run_log.warning()) is not None:
-        _warn(warning)
+        warn(warning)
     end = run_log.event("end")
     if as_json:
         cli_runs.print_json({
@@ -700,7 +694,7 @@ def recover_cmd(log: Annotated[Path, typer.Argument(help="a damaged or unfinishe
         check_writable_file(out, "-o")
         _, samples, note = recover_log(log, out)
     except BenchError as e:
-        raise _fail(str(e)) from None
+        raise fail(str(e)) from None
     console.print(f"wrote {escape(str(out))}: {samples} samples; {escape(note)}", highlight=False)
 
 
@@ -767,18 +761,18 @@ def calib_fit(
             measured = data_from_csv(data, time=time_column, inner=inner_column, outer=outer_column,
                                      torque=torque_column, counts_per_rev=counts_per_rev)
         else:
-            raise _fail(f"--format: '{fmt}' is not one of: mcap, csv")
+            raise fail(f"--format: '{fmt}' is not one of: mcap, csv")
         result = fit(measured, base.spring, sensor_resolution_nm=base.sensors.torque_sensor_resolution_nm)
         written = write_calibration(result, base, measured, out, unit or "")
     except BenchError as e:
-        raise _fail(str(e)) from None
+        raise fail(str(e)) from None
     table = Table("parameter", "nominal", "fitted", "± 95 %", "", box=None)
     for name, value in result.values.items():
         held = "held" if name in result.held else ""
         table.add_row(name, f"{result.nominal[name]:.6g}", f"{value:.6g}", f"{result.ci95[name]:.3g}", held)
     console.print(table)
     for warning in result.warnings:
-        _warn(warning)
+        warn(warning)
     report = result.report()
     console.print(f"RMS error {result.rms_before_nm:.3f} → {result.rms_after_nm:.3f} N·m "
                   f"({report['rms_before_pct_peak']:.2f} → {report['rms_after_pct_peak']:.2f} % of peak), "
@@ -821,7 +815,7 @@ def calib_fit_dynamics(
         result = fit_dynamics(run_log, base)
         written = write_dynamics(result, base, str(log), out)
     except BenchError as e:
-        raise _fail(str(e)) from None
+        raise fail(str(e)) from None
     table = Table("parameter", "nominal", "fitted", "± 95 %", box=None)
     for name, value in result.values.items():
         table.add_row(name, f"{result.nominal[name]:.5g}", f"{value:.5g}", f"{result.ci95[name]:.2g}")
@@ -859,7 +853,7 @@ def tune(
     from rrsea_bench import tuning  # scipy's signal tools: only this command needs them
     from rrsea_bench.params import load_params
     if controller not in ("pi", "scheduled"):
-        raise _fail(f"--controller: '{controller}' is not one of: pi, scheduled")
+        raise fail(f"--controller: '{controller}' is not one of: pi, scheduled")
     try:
         params = load_params(config)
         req = tuning.Requirement(target_bandwidth, gain_margin, phase_margin, max_peak, max_friction_gain,
@@ -869,7 +863,7 @@ def tune(
         with console.status(f"tuning {controller} gains at {len(k)} stiffnesses"):
             result = tuning.tune(params, controller, req, k)
     except BenchError as e:
-        raise _fail(str(e)) from None
+        raise fail(str(e)) from None
     table = Table("K_eq N·m/°", "kpt", "kit", "bandwidth Hz", "GM dB", "PM °", "peak dB", "friction",
                   "overshoot %", box=None, title=f"{controller}: kpv {result.inner.kpv:.3g}, kiv "
                   f"{result.inner.kiv:.3g}, ω_c {result.inner.velocity_filter_hz:.0f} Hz (linearised loop)")
@@ -934,8 +928,8 @@ def add_plugin_commands(target: typer.Typer | None = None) -> None:
         try:
             command = ep.load()
         except Exception as e:  # any error of a plug-in's import: the other commands still work
-            _warn(f"command plug-in '{ep.name}' ({ep.value}) does not load: {type(e).__name__}: "
-                  f"{e}".splitlines()[0])
+            warn(f"command plug-in '{ep.name}' ({ep.value}) does not load: {type(e).__name__}: "
+                 f"{e}".splitlines()[0])
             continue
         if isinstance(command, typer.Typer):
             target.add_typer(command, name=ep.name)

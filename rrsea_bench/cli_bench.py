@@ -16,9 +16,9 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
-from rich.console import Console
 from rich.markup import escape
 
+from rrsea_bench.cli_output import EXIT_ABORTED, console, err_console, fail
 from rrsea_bench.errors import BenchError, RunAborted
 from rrsea_bench.runfolder import check_writable_file, output_path, refuse_inputs
 
@@ -29,11 +29,6 @@ if TYPE_CHECKING:  # rerun (the dashboard), the drivers, numpy are imported by t
     from rrsea_bench.hw.tools import Reading
     from rrsea_bench.params import ActuatorParams
 
-console = Console()
-err_console = Console(stderr=True)
-
-EXIT_USAGE = 2     # as rrsea_bench.cli
-EXIT_ABORTED = 3
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="The bench's devices without a protocol: check, monitor, zero, jog, stop, "
@@ -45,16 +40,11 @@ ConfigOption = Annotated[str, typer.Option("--config", help="high | medium | low
                                                             "spring model, belt ratio, torque constant")]
 
 
-def _fail(message: str, code: int = EXIT_USAGE) -> typer.Exit:
-    err_console.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
-    return typer.Exit(code)
-
-
 def _params(config: str, bench: Path) -> ActuatorParams:
     from rrsea_bench.params import load_params
 
     if bench.is_dir():
-        raise _fail(f"--bench: {bench} is a folder, not a file")
+        raise fail(f"--bench: {bench} is a folder, not a file")
     return load_params(config)
 
 
@@ -82,7 +72,7 @@ def check(
     try:
         report = run_check(bench, _params(config, bench), window)
     except BenchError as e:
-        raise _fail(str(e)) from None
+        raise fail(str(e)) from None
     if as_json:
         typer.echo(json.dumps(report.to_dict(), indent=2, ensure_ascii=False, default=str))
     else:
@@ -94,7 +84,7 @@ def check(
         console.print(table)
         console.print("[bold]PASS[/]" if report.passed else "[bold red]FAIL[/]", highlight=False)
     if not report.passed:
-        raise _fail(report.first_failure())
+        raise fail(report.first_failure())
 
 
 @app.command()
@@ -105,7 +95,7 @@ def stop(bench: BenchOption, config: ConfigOption = "high") -> None:
     try:
         _say(run_stop(bench, _params(config, bench)))
     except BenchError as e:
-        raise _fail(str(e)) from None
+        raise fail(str(e)) from None
 
 
 @app.command()
@@ -145,12 +135,12 @@ def jog(
         request.validate()
         result = run_jog(bench, params, request, path)
     except RunAborted as e:
-        raise _fail(f"jog aborted: {e}; the drive was set to zero current and powered off; log in {path}",
-                    EXIT_ABORTED) from None
+        raise fail(f"jog aborted: {e}; the drive was set to zero current and powered off; log in {path}",
+                   EXIT_ABORTED) from None
     except BenchError as e:
-        raise _fail(str(e)) from None
+        raise fail(str(e)) from None
     except KeyboardInterrupt:
-        raise _fail("interrupted; the drive was set to zero current and powered off", EXIT_ABORTED) from None
+        raise fail("interrupted; the drive was set to zero current and powered off", EXIT_ABORTED) from None
     what = (f"inner plate {result.start_inner_deg:.2f}° → {result.target_inner_deg:.2f}°"
             if math.isfinite(result.target_inner_deg) else f"{torque:g} N·m for {for_s:g} s")
     _say(f"jog {result.reason}: {what}, {result.ticks} ticks; log {result.mcap}")
@@ -241,7 +231,7 @@ def monitor(
                 n = run_monitor(bench, params, redraw, seconds=seconds, rate_hz=rate, record=path,
                                 bias=bias, on_rows=on_rows)
     except BenchError as e:
-        raise _fail(str(e)) from None
+        raise fail(str(e)) from None
     finally:
         if dashboard is not None:
             dashboard.rec.flush()
@@ -277,7 +267,7 @@ def zero(bench: BenchOption, config: ConfigOption = "high",
     try:
         result = run_zero(bench, _params(config, bench), window)
     except BenchError as e:
-        raise _fail(str(e)) from None
+        raise fail(str(e)) from None
     for key, (old, new) in result.changes.items():
         _say(f"{key}: {old:.6g} → {new:.6g}")
     if math.isfinite(result.sensor_offset_nm):
@@ -299,7 +289,7 @@ def dump_config(bench: BenchOption,
         check_writable_file(path, "-o")
         values = run_dump(bench, _params(config, bench), path)
     except BenchError as e:
-        raise _fail(str(e)) from None
+        raise fail(str(e)) from None
     _say(f"{len(values)} parameters written to {path}")
 
 
@@ -318,7 +308,7 @@ def restore_config(bench: BenchOption,
     try:
         result = run_restore(bench, _params(config, bench), file, save=save, any_drive=any_drive)
     except BenchError as e:
-        raise _fail(str(e)) from None
+        raise fail(str(e)) from None
     for name, (old, new) in result.written.items():
         _say(f"{name}: {old:.6g} → {new:.6g}")
     saved = "; saved in the drive" if result.saved else (

@@ -9,29 +9,15 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
-from rich.console import Console
 from rich.markup import escape
 
+from rrsea_bench.cli_output import console, err_console, fail, warn
 from rrsea_bench.errors import BenchError, ConfigError
 from rrsea_bench.runfolder import check_writable_file, output_path, refuse_inputs, write_atomic
 
 if TYPE_CHECKING:  # the fit (numpy, the runner) is imported when the command runs, not at start-up
     from rrsea_bench.identify import BenchFit, BenchRun, Param
     from rrsea_bench.params import ActuatorParams
-
-console = Console()
-err_console = Console(stderr=True)
-
-EXIT_USAGE = 2  # as rrsea_bench.cli: bad input, nothing written
-
-
-def _fail(message: str, code: int = EXIT_USAGE) -> typer.Exit:
-    err_console.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
-    return typer.Exit(code)
-
-
-def _warn(message: str) -> None:
-    err_console.print(f"[yellow]warning:[/] {escape(message)}", highlight=False, soft_wrap=True)
 
 
 def fit_bench(
@@ -66,13 +52,20 @@ def fit_bench(
         params, left_out = _chosen(fit, base)
         bench = [identify.read_bench_run(r) for r in runs]
     except BenchError as e:
-        raise _fail(str(e)) from None
+        raise fail(str(e)) from None
     for why in left_out:
-        _warn(why)
+        warn(why)
+    unique: dict[Path, BenchRun] = {}
+    for run in bench:   # a folder and its run.mcap, or one log twice: it would weigh double
+        if Path(run.source).resolve() in unique:
+            warn(f"{run.source}: given twice; fitted to once")
+        else:
+            unique[Path(run.source).resolve()] = run
+    bench = list(unique.values())
     for run in bench:
         if differ := identify.recorded_differences(run, base):
-            _warn(f"{run.source}: the bench ran with another {' and '.join(differ)} than {config}; "
-                  "the simulated runs use BASE's")
+            warn(f"{run.source}: the bench ran with another {' and '.join(differ)} than {config}; "
+                 "the simulated runs use BASE's")
     metrics = sum(len(r.measured) for r in bench)
     err_console.print(f"fitting {len(params)} parameters to {metrics} metrics of {len(bench)} logs "
                       f"({iterations} iterations)", highlight=False)
@@ -89,7 +82,7 @@ def fit_bench(
         write_atomic(out, text, "-o")
         write_atomic(report_path, json.dumps(report, indent=2, default=float) + "\n", "-o")
     except BenchError as e:
-        raise _fail(str(e)) from None
+        raise fail(str(e)) from None
     _print(result, bench)
     console.print(f"cost {result.lm.cost0:.4g} → {result.lm.cost:.4g} over {metrics} metrics "
                   f"({result.runs} simulated runs); wrote {escape(str(out))}, {escape(str(report_path))}",

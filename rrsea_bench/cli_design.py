@@ -8,28 +8,17 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
 import typer
-from rich.console import Console
 from rich.markup import escape
 
+from rrsea_bench.cli_output import EXIT_ABORTED, EXIT_FAIL, console, err_console, fail
 from rrsea_bench.errors import BenchError
 
 if TYPE_CHECKING:  # the design grid (numpy) is imported when `design` runs, not at start-up
     from rrsea_bench import design as ds
 
-console = Console()
-err_console = Console(stderr=True)
-
-EXIT_FAIL = 1   # as rrsea_bench.cli: nothing meets the spec / a point failed
-EXIT_USAGE = 2  # bad input: nothing ran
-EXIT_ABORTED = 3
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Design space and sweeps of the simulated bench.")
-
-
-def _fail(message: str, code: int = EXIT_USAGE) -> typer.Exit:
-    err_console.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
-    return typer.Exit(code)
 
 
 # design.RANKINGS's keys, told here without importing the grid (tests/test_startup.py holds them equal).
@@ -78,7 +67,7 @@ def design(
         found = ds.find(spring, table, spec, rank)
         took = time.perf_counter() - t0
     except BenchError as e:
-        raise _fail(str(e)) from None
+        raise fail(str(e)) from None
     console.print(f"{len(designs)} designs evaluated in {took:.2f} s on {escape(base.source)} "
                   f"(k_s {spring.stiffness_n_per_m:g} N/m, l0 {spring.rest_length_m * 1e3:g} mm, "
                   f"extension ≤ {spring.max_extension_m * 1e3:g} mm)", highlight=False)
@@ -98,7 +87,7 @@ def design(
         return
     console.print(f"spec: {spec.describe()}; ranked {ds.RANKINGS[rank]}", highlight=False)
     if not found.order.size:
-        raise _fail(f"no design of the grid meets the spec ({spec.describe()})", EXIT_FAIL)
+        raise fail(f"no design of the grid meets the spec ({spec.describe()})", EXIT_FAIL)
     best = Table("#", "conf", "pairs", "φ (°)", "Δl (mm)", "working space (°)", "peak torque (N·m)",
                  "K_eq(0) (N·m/°)", *(f"K_eq({d:g}°)" for d, _ in spec.stiffness_at),
                  title=f"{found.order.size} designs meet the spec; the first {min(top, found.order.size)}")
@@ -115,7 +104,7 @@ def design(
             ds.write_design(write, base, designs, int(found.order[0]),
                             f"design for {spec.describe()}; ranked {ds.RANKINGS[rank]}")
         except BenchError as e:
-            raise _fail(str(e)) from None
+            raise fail(str(e)) from None
         console.print(f"wrote {write}: rrsea-bench run quasi_static --config {write}", highlight=False)
 
 
@@ -155,10 +144,10 @@ def sweep(
     from rrsea_bench import sweep as sw
 
     if resume is not None and out is not None and resume != out:
-        raise _fail("--out and --resume name different folders; --resume DIR alone goes on in DIR")
+        raise fail("--out and --resume name different folders; --resume DIR alone goes on in DIR")
     folder = resume or out
     if folder is None:
-        raise _fail("sweep: --out DIR for a new sweep, or --resume DIR")
+        raise fail("sweep: --out DIR for a new sweep, or --resume DIR")
     try:
         if keep not in sw.KEEP:
             raise BenchError(f"--keep: '{keep}' is not one of: {', '.join(sw.KEEP)}")
@@ -166,7 +155,7 @@ def sweep(
         runner = sw.make_engine(engine, address, workers)  # a cluster out of reach: no folder made
         spec = sw.open_sweep(folder, sweep_file, resume is not None)
     except BenchError as e:
-        raise _fail(str(e)) from None
+        raise fail(str(e)) from None
     total = len(spec.protocols) * len(sw.point_values(spec))
     already = len(sw.read_journal(folder))
     console.print(f"sweep {spec.name}: {total} runs on {engine} ({runner.workers} workers)"
@@ -185,10 +174,10 @@ def sweep(
 
             result = sw.run_sweep(spec, folder, runner, keep=keep, progress=progress)
     except KeyboardInterrupt:
-        raise _fail(f"interrupted: every finished run is in {folder}/results.parquet; "
-                    f"--resume {folder} runs the rest", EXIT_ABORTED) from None
+        raise fail(f"interrupted: every finished run is in {folder}/results.parquet; "
+                   f"--resume {folder} runs the rest", EXIT_ABORTED) from None
     except BenchError as e:
-        raise _fail(str(e)) from None
+        raise fail(str(e)) from None
     passed = sum(r["outcome"] == "PASS" for r in result.rows)
     console.print(f"{passed} of {len(result.rows)} runs PASS ({result.ran} run now, {result.wall_s:.0f} s); "
                   f"{folder}/results.parquet, {folder}/summary.md", highlight=False)

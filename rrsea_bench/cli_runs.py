@@ -14,9 +14,9 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
-from rich.console import Console
 from rich.markup import escape
 
+from rrsea_bench.cli_output import console, err_console, fail
 from rrsea_bench.errors import BenchError, ConfigError, DataError
 from rrsea_bench.runfolder import check_writable_file, output_path, refuse_inputs, write_atomic
 
@@ -24,10 +24,6 @@ if TYPE_CHECKING:  # the catalogue (SQLAlchemy), JUnit XML, tables: imported whe
     from rrsea_bench.catalog import Catalog, Metric, RunEntry
     from rrsea_bench.junit import RunVerdict
 
-console = Console()
-err_console = Console(stderr=True)
-
-EXIT_USAGE = 2  # as rrsea_bench.cli: bad input, nothing done
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="The catalogue of every run: find, show, compare, trend, export.")
@@ -36,11 +32,6 @@ CatalogOption = Annotated[str | None, typer.Option(
     "--catalog", help="an SQLite file or postgresql://user@host/db (default runs/catalog.sqlite)")]
 JsonOption = Annotated[bool, typer.Option("--json", help="print JSON instead of a table")]
 JunitOption = Annotated[Path | None, typer.Option("--junit", help="also write these runs as JUnit XML here")]
-
-
-def _fail(message: str, code: int = EXIT_USAGE) -> typer.Exit:
-    err_console.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
-    return typer.Exit(code)
 
 
 def _open(given: str | None, create: bool = False) -> Catalog:
@@ -76,7 +67,7 @@ def import_(
             report = cat.import_tree(folder)
             name = cat.name
     except BenchError as e:
-        raise _fail(str(e)) from None
+        raise fail(str(e)) from None
     if as_json:
         print_json({"catalog": name, "runs": report.runs, "calibrations": report.calibrations,
                      "skipped": report.skipped, "pruned": report.pruned})
@@ -119,7 +110,7 @@ def list_(
         if junit_path is not None:
             write_junit([verdict_of(e) for e in found], junit_path)
     except BenchError as e:
-        raise _fail(str(e)) from None
+        raise fail(str(e)) from None
     if as_json:
         print_json([e.to_dict() for e in found])
         return
@@ -151,7 +142,7 @@ def show(
         if junit_path is not None:
             write_junit([verdict_of(entry)], junit_path)
     except BenchError as e:
-        raise _fail(str(e)) from None
+        raise fail(str(e)) from None
     if as_json:
         print_json(entry.to_dict())
         return
@@ -187,7 +178,7 @@ def compare(
             refuse_inputs(figure, [Path(e.path) for e in entries], "-o")
             _save(plot_compare(entries), figure)
     except BenchError as e:
-        raise _fail(str(e)) from None
+        raise fail(str(e)) from None
     if as_json:
         print_json([e.to_dict() for e in entries])
         return
@@ -225,7 +216,7 @@ def trend(
             points = cat.trend(metric, unit or ())
         _save(plot_trend(metric, points), figure)
     except BenchError as e:
-        raise _fail(str(e)) from None
+        raise fail(str(e)) from None
     if as_json:
         print_json([{"id": e.id, "started_utc": e.to_dict()["started_utc"], "unit_serial": e.unit_serial,
                       "value": m.value, "unit": m.unit, "passed": m.passed} for e, m in points])
@@ -250,7 +241,7 @@ def export(
         with _open(catalog) as cat:
             written = to_parquet(cat, parquet)
     except BenchError as e:
-        raise _fail(str(e)) from None
+        raise fail(str(e)) from None
     for path in written:
         console.print(f"wrote {escape(str(path))}", highlight=False)
 

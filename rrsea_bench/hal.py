@@ -226,8 +226,7 @@ class Backend(ABC):
         A non-finite value is a fault: nothing is sent and the run aborts to zero current."""
         if self.lifecycle is not Lifecycle.ACTIVE:
             raise BackendError(f"{self.name}: command refused while {self.lifecycle.value}")
-        bad = "" if math.isfinite(command.current_a + command.velocity_rad_s + command.position_rad) \
-            else non_finite_field(command)   # the sum: one test a tick, where all is well
+        bad = non_finite_field(command)
         if bad:
             detail = (f"{self.name}: {command.mode.name.lower()} command with {bad} = "
                       f"{getattr(command, bad)} refused")

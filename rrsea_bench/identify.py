@@ -329,7 +329,7 @@ class BenchRun:
 def read_bench_run(given: Path) -> BenchRun:
     """A run folder or run.mcap → BenchRun; a log a fit cannot use is a one-line DataError."""
     from rrsea_bench.analysis import analyze, params_from_log
-    from rrsea_bench.errors import BenchError, DataError
+    from rrsea_bench.errors import DataError
     from rrsea_bench.runlog import load_run
 
     path = given / "run.mcap" if given.is_dir() else given
@@ -347,8 +347,6 @@ def read_bench_run(given: Path) -> BenchRun:
         raise DataError(f"{path}: the run did not complete (ended: {log.end_reason or 'no end recorded'})")
     try:
         result = analyze(log)
-    except BenchError:
-        raise
     except (ValueError, IndexError, KeyError, ZeroDivisionError, TypeError) as e:
         raise DataError(f"{path}: the analysis cannot run on this log ({type(e).__name__}: {e})") from None
     rules = fitted_metrics(analysis, result.metrics)

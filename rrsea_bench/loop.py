@@ -11,7 +11,7 @@ from rrsea_bench.control import Commander, SetpointMode
 from rrsea_bench.errors import RunAborted
 from rrsea_bench.hal import Backend, Fault
 from rrsea_bench.protocol import Signal
-from rrsea_bench.recording import InProcessRecorder, Recorder
+from rrsea_bench.recording import RunRecorder
 
 ProgressCallback = Callable[[int, int], None]
 
@@ -20,7 +20,7 @@ class ControlLoop:
     """Runs one protocol signal through a backend; `tick` and `t_s` say how far it got."""
 
     def __init__(self, backend: Backend, clock: Clock, commander: Commander, signal: Signal,
-                 mode: SetpointMode, recorder: Recorder | InProcessRecorder, dt_s: float,
+                 mode: SetpointMode, recorder: RunRecorder, dt_s: float,
                  progress: ProgressCallback | None = None) -> None:
         self.backend = backend
         self.clock = clock
@@ -97,7 +97,7 @@ class ControlLoop:
                 setpoint if torque_mode else nan,
                 controller.tau_model_nm,
                 state.sensor_torque_nm,
-                state.inner_angle_rad - state.outer_angle_rad,   # State.deflection_rad, without the call
+                state.deflection_rad,
                 state.inner_angle_rad,
                 state.outer_angle_rad,
                 state.motor_angle_rad,

@@ -25,6 +25,7 @@ import subprocess
 import sys
 import threading
 import time
+from abc import ABC, abstractmethod
 from collections.abc import Callable
 from pathlib import Path
 from typing import IO, Any
@@ -341,7 +342,58 @@ WRITER_FAILED = 4
 WRITER_DISK_FULL = 5
 
 
-class Recorder:
+class RunRecorder(ABC):
+    """What the loop and the runner ask of a run's recorder: a tuple a tick, batched; events;
+    `end(reason)` (every sample and the end event on disk), `finish(verdict)`, or `close` for both."""
+
+    BATCH = 100
+    path: Path
+    samples: int
+    dropped: int
+    ended: bool
+    closed: bool
+    _batch: list[tuple[Any, ...]]
+
+    def state(self, row: tuple[Any, ...]) -> None:
+        """One tick's sample: a tuple in STATE_FIELD_NAMES order."""
+        self._batch.append(row)
+        if len(self._batch) >= self.BATCH:
+            self._send_batch()
+
+    def close(self, reason: str, t_s: float = 0.0, **data: Any) -> None:
+        """Record why the run ended and finish the file. Idempotent."""
+        self.end(reason, t_s, **data)
+        self.finish()
+
+    @property
+    @abstractmethod
+    def pid(self) -> int:
+        """The process that writes the file."""
+
+    @abstractmethod
+    def wait_ready(self, timeout_s: float = 30.0) -> None: ...
+
+    @abstractmethod
+    def event(self, t_s: float, kind: str, **data: Any) -> None: ...
+
+    @abstractmethod
+    def end(self, reason: str, t_s: float = 0.0, **data: Any) -> None: ...
+
+    @abstractmethod
+    def follow_up(self, payload: Any) -> None: ...
+
+    @abstractmethod
+    def finish(self, metadata: dict[str, dict[str, str]] | None = None,
+               attachments: dict[str, tuple[str, bytes]] | None = None) -> None: ...
+
+    @abstractmethod
+    def abandon(self) -> None: ...
+
+    @abstractmethod
+    def _send_batch(self) -> None: ...
+
+
+class Recorder(RunRecorder):
     """Records one run to MCAP from the control loop without stalling it.
 
     The loop hands over a tuple per tick. Batches go into a bounded queue; a feeder thread
@@ -353,7 +405,6 @@ class Recorder:
     `finish(verdict)` appends the run's verdict (computed from that data) and finishes it.
     """
 
-    BATCH = 100
     SIMULATED_QUEUE_BATCHES = 1
     REALTIME_PIPE_BYTES = 4096
     SIMULATED_PIPE_BYTES = 1 << 16   # Linux's default pipe
@@ -419,20 +470,9 @@ class Recorder:
             self._process.wait(timeout=10.0)
             raise self._failure(line, "did not start")
 
-    def state(self, row: tuple[Any, ...]) -> None:
-        """One tick's sample: a tuple in STATE_FIELD_NAMES order."""
-        self._batch.append(row)
-        if len(self._batch) >= self.BATCH:
-            self._send_batch()
-
     def event(self, t_s: float, kind: str, **data: Any) -> None:
         self._send_batch()
         self._put(("event", {"kind": kind, "t_s": t_s, **data}), block=True)
-
-    def close(self, reason: str, t_s: float = 0.0, **data: Any) -> None:
-        """Record why the run ended and finish the file. Idempotent."""
-        self.end(reason, t_s, **data)
-        self.finish()
 
     def end(self, reason: str, t_s: float = 0.0, **data: Any) -> None:
         """Record why the run ended; returns once every sample and the end event are on disk
@@ -589,14 +629,12 @@ class Recorder:
                     raise DataError(f"{self.path}: the recorder stopped taking samples") from None
 
 
-class InProcessRecorder:
+class InProcessRecorder(RunRecorder):
     """The Recorder's interface, writing the MCAP in the run's own process, tick batch by tick
     batch. For simulated runs under a sweep engine, which gives each run one core: a writer
     process per run would double the processes on the machine's cores and halve what a second
     worker adds. The file is the same, chunk for chunk; a killed run leaves it unfinished
     (`recover` finishes it), where a writer process would have finished it."""
-
-    BATCH = Recorder.BATCH
 
     def __init__(self, path: Path, *, metadata: dict[str, dict[str, str]],
                  attachments: dict[str, tuple[str, bytes]], config: dict[str, Any],
@@ -619,18 +657,9 @@ class InProcessRecorder:
     def wait_ready(self, timeout_s: float = 30.0) -> None:
         """Ready once made."""
 
-    def state(self, row: tuple[Any, ...]) -> None:
-        self._batch.append(row)
-        if len(self._batch) >= self.BATCH:
-            self._send_batch()
-
     def event(self, t_s: float, kind: str, **data: Any) -> None:
         self._send_batch()
         self._guard(lambda: self._sink.event({"kind": kind, "t_s": t_s, **data}))
-
-    def close(self, reason: str, t_s: float = 0.0, **data: Any) -> None:
-        self.end(reason, t_s, **data)
-        self.finish()
 
     def end(self, reason: str, t_s: float = 0.0, **data: Any) -> None:
         """Every sample and the end event on disk, the file open for `finish`. Idempotent."""

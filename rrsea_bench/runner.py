@@ -28,7 +28,7 @@ from rrsea_bench.measurements import ANALYSIS_NAMES
 from rrsea_bench.model import SpringModel
 from rrsea_bench.params import ActuatorParams
 from rrsea_bench.protocol import Protocol, Signal
-from rrsea_bench.recording import InProcessRecorder, Recorder
+from rrsea_bench.recording import InProcessRecorder, Recorder, RunRecorder
 from rrsea_bench.runfolder import OutputError, RunFolder, safe_name, write_atomic
 
 if TYPE_CHECKING:  # the dashboard brings rerun: imported only by who makes one
@@ -236,7 +236,7 @@ class AnalysisError(RunAborted):
     """The run completed, but its analysis cannot run on the log (kept, with the reason)."""
 
 
-def close_log(recorder: Recorder | InProcessRecorder, reason: str, loop: ControlLoop | None, backend: Backend,
+def close_log(recorder: RunRecorder, reason: str, loop: ControlLoop | None, backend: Backend,
               finish: bool = False) -> None:
     """End the log with the end event, every sample on disk (the verdict comes after, or with
     `finish` the file is finished at once). A recorder that already failed (a full disk) has
@@ -292,7 +292,7 @@ def _finished(log: RunLog, metadata: dict[str, dict[str, str]],
                                             **{name: data for name, (_, data) in attachments.items()}})
 
 
-def _write_aborted(out_dir: Path, reason: str, recorder: Recorder | InProcessRecorder, record: RunRecord,
+def _write_aborted(out_dir: Path, reason: str, recorder: RunRecorder, record: RunRecord,
                    started: bool) -> None:
     """For a run that did not finish, once the drive was activated: metrics.json and the log's
     verdict say what ended it and how much the log holds. The log is finished in every case.

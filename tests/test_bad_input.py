@@ -344,3 +344,20 @@ def test_a_read_only_place_is_one_line_and_nothing_written(tmp_path: Path, finis
         assert list(ro.iterdir()) == []
     finally:
         subprocess.run(["umount", "-l", str(ro)], capture_output=True, timeout=10)
+
+
+@pytest.mark.parametrize("load", [load_params, load_protocol])
+def test_a_folder_or_a_binary_file_where_a_toml_goes_is_one_line(tmp_path: Path, load: object) -> None:
+    """Whoever reads the file (`calib fit-bench --config`, `tune --config`, not only `run`): one
+    line naming it, never a traceback."""
+    from rrsea_bench.errors import ConfigError
+
+    folder = tmp_path / "calib.toml"
+    folder.mkdir()
+    binary = tmp_path / "unit.toml"
+    binary.write_bytes(b"\xff\xfe\x00binary")
+    for path, says in ((folder, "a folder, not a parameter or protocol file"),
+                       (binary, "not a UTF-8 text file")):
+        with pytest.raises(ConfigError) as e:
+            load(path)  # type: ignore[operator]
+        assert str(e.value).startswith(f"{path}: {says}") and "\n" not in str(e.value)

@@ -231,3 +231,13 @@ def test_the_cli_module_imports_no_numpy() -> None:
              "print([m for m in ('numpy', 'scipy', 'pandas', 'rrsea_bench.identify') if m in sys.modules])")
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
+
+
+def test_one_log_given_twice_is_fitted_to_once(bench: Path, tmp_path: Path) -> None:
+    """A folder and its own run.mcap: one log, said so, not weighed double."""
+    out = tmp_path / "fitted.toml"
+    code, output = fit_bench(str(bench / "hw_step"), str(bench / "hw_step" / "run.mcap"), "--config",
+                             str(bench / "base.toml"), "-o", str(out), "--fit", INERTIA, "--iterations", "1")
+    assert code == 0, output
+    assert "given twice; fitted to once" in output
+    assert len(json.loads(out.with_suffix(".fit.json").read_text())["logs"]) == 1

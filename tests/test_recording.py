@@ -22,6 +22,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 import pytest
+from journal_follower import Journal
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.decoder import DecoderFactory
@@ -547,9 +548,9 @@ def _warnings(caplog: pytest.LogCaptureFixture) -> list[str]:
             if r.name == "rrsea_bench.recording" and r.levelno >= logging.WARNING]
 
 
-class _Following:
+class _Following(Journal):
     """A follower (a live dashboard) as the writer makes it from ("module:factory", argument): what
-    it was given, in order. `fail_at` makes one of its methods raise."""
+    it was given, in order, in memory (the Journal's calls). `fail_at` makes one of its methods raise."""
 
     calls: ClassVar[list[tuple[str, Any]]] = []
     fail_at: ClassVar[str] = ""
@@ -561,15 +562,6 @@ class _Following:
         self.calls.append((what, payload))
         if what == self.fail_at:
             raise RuntimeError("viewer gone")
-
-    def add(self, rows: list[tuple[Any, ...]]) -> None:
-        self._say("add", [row[0] for row in rows])
-
-    def finish(self, payload: Any) -> None:
-        self._say("finish", payload)
-
-    def close(self) -> None:
-        self._say("close", None)
 
 
 FOLLOWER = (f"{__name__}:_Following", "spec")   # this module, imported by name as the writer would
