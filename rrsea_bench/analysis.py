@@ -36,7 +36,7 @@ from rrsea_bench.params import ActuatorParams, recorded_params
 from rrsea_bench.runlog import RunLog
 
 Analyzer = Callable[[RunLog, ActuatorParams], dict[str, float]]
-METRICS_SCHEMA = "rrsea-bench.metrics/2"  # 2: strict JSON, units, failures, not_finite
+METRICS_SCHEMA = "rrsea-bench.metrics/3"  # 2: strict JSON, units, failures, not_finite; 3: record
 
 
 def _quasi_static(log: RunLog, params: ActuatorParams) -> dict[str, float]:
@@ -229,6 +229,8 @@ class Analysis:
     # A chirp's trusted responses, as trusted_responses gives them: computed with the metrics, so
     # that its figures (the run's, the suite's, the dashboard's) do not compute them again.
     responses: list[Response] | None = None
+    # Which unit, who, where, why (the log's "record" metadata): metrics.json is read on its own.
+    record: dict[str, str] = field(default_factory=dict)
 
     def responses_of(self, log: RunLog) -> list[Response]:
         """The trusted responses of this analysis' run (computed from `log` if not kept)."""
@@ -269,7 +271,7 @@ class Analysis:
         units = {k: known[k].unit for k in self.metrics if k in known}
         return {"schema": METRICS_SCHEMA, "protocol": self.protocol, "analysis": self.analysis,
                 "outcome": self.outcome, "end_reason": self.end_reason, "failures": self.failures(),
-                "metrics": metrics, "units": units, "checks": checks,
+                "metrics": metrics, "units": units, "checks": checks, "record": dict(self.record),
                 **({"timing": timing} if timing else {}),
                 **({"not_finite": not_finite} if not_finite else {})}
 
@@ -314,7 +316,15 @@ def analyze(log: RunLog) -> Analysis:
         checks[metric] = {"value": value, "min": limit.min, "max": limit.max,
                           "pass": limit.passes(value)}
     return Analysis(protocol.get("name", "?"), name, metrics, checks, log.end_reason, timing, excitation,
-                    responses)
+                    responses, recorded_record(log))
+
+
+def recorded_record(log: RunLog) -> dict[str, str]:
+    """The log's "record" metadata (unit, operator, station, note); {} for a log from before it."""
+    record = log.metadata.get("record")
+    if not isinstance(record, dict):
+        return {}
+    return {str(k): str(v) for k, v in record.items()}
 
 
 def run_timing(log: RunLog, params: ActuatorParams) -> dict[str, float]:

@@ -32,7 +32,7 @@ from sqlalchemy import event
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.engine import Connection, Engine
 
-from rrsea_bench.errors import BenchError, ConfigError, DataError
+from rrsea_bench.errors import BenchError, ConfigError, DataError, redact
 from rrsea_bench.measurements import declared
 
 if TYPE_CHECKING:
@@ -174,8 +174,8 @@ def catalog_url(given: str | Path | None) -> sa.URL:
         return sa.URL.create("sqlite", database=str(path.absolute()))
     try:
         url = sa.make_url(text)
-    except sa.exc.ArgumentError:
-        raise ConfigError(f"--catalog: {text!r} is not a database URL (postgresql://user@host/db) "
+    except (sa.exc.ArgumentError, ValueError):   # ValueError: a port that is not a number
+        raise ConfigError(f"--catalog: {redact(text)!r} is not a database URL (postgresql://user@host/db) "
                           "nor a file") from None
     if url.get_backend_name() == "postgresql":
         return url.set(drivername="postgresql+psycopg") if url.drivername == "postgresql" else url
@@ -589,7 +589,7 @@ def _load_json(data: bytes, where: str) -> dict[str, Any]:
 
 
 def _metrics(payload: dict[str, Any], known: dict[str, Any]) -> list[Metric]:
-    """Metrics, timing figures and checks of a metrics.json (schema 2, or the flat schema 1)."""
+    """Metrics, timing figures and checks of a metrics.json (schemas 2 and 3, or the flat schema 1)."""
     units = payload.get("units", {}) if isinstance(payload.get("units"), dict) else {}
     values: dict[str, Any] = dict(payload.get("metrics") or {})
     values.update({f"timing.{k}": v for k, v in (payload.get("timing") or {}).items()})

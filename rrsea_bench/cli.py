@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import datetime as dt
 import json
@@ -10,16 +11,14 @@ import math
 import os
 import signal
 import sys
-import tempfile
 import traceback
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from inspect import Parameter, Signature
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 import typer.core
-from rich.markup import escape
 
 import rrsea_bench  # its __version__ is read on use: importlib.metadata is not for every start
 from rrsea_bench import cli_bench, cli_calib, cli_design, cli_runs
@@ -30,10 +29,23 @@ from rrsea_bench.cli_output import (
     EXIT_USAGE,
     console,
     err_console,
+    error,
     fail,
+    quiet_output,
+    shown,
     warn,
 )
-from rrsea_bench.errors import BackendError, BenchError, ConfigError, DataError, RunAborted
+from rrsea_bench.config import TOML_MAX_BYTES
+from rrsea_bench.errors import (
+    STOP_SIGNALS,
+    BackendError,
+    BenchError,
+    ConfigError,
+    DataError,
+    RunAborted,
+    Terminated,
+    redact,
+)
 from rrsea_bench.hal import (
     COMMAND_GROUP,
     BackendOptions,
@@ -43,6 +55,7 @@ from rrsea_bench.hal import (
     backend_plugins,
     create_backend,
 )
+from rrsea_bench.inputs import open_input
 from rrsea_bench.runfolder import (
     RunFolder,
     check_writable_file,
@@ -86,8 +99,9 @@ class _OneLineHandler(logging.Handler):
             colour = "red" if level >= logging.ERROR else "yellow" if level >= logging.WARNING else "dim"
             where = f"{record.name}: " if level < logging.INFO else ""
             message = " ".join(self.format(record).split("\n"))
-            err_console.print(f"[{colour}]{record.levelname.lower()}:[/] {escape(where + message)}",
-                              highlight=False, soft_wrap=True)
+            text = shown(where + message)
+            err_console.print(f"[{colour}]{record.levelname.lower()}:[/] {text}", highlight=False,
+                              soft_wrap=True)
         except Exception:
             self.handleError(record)
 
@@ -136,7 +150,8 @@ def _text_input(given: str | Path | None, option: str) -> None:
     if not path.exists():
         return  # the loader names the missing file
     try:
-        path.read_bytes().decode("utf-8")
+        with open_input(path, ConfigError, "a text file", TOML_MAX_BYTES) as f:
+            f.read().decode("utf-8")
     except UnicodeDecodeError as e:
         raise ConfigError(f"{path}: not a UTF-8 text file (byte {e.start}); is it the right file?") from None
     except OSError as e:
@@ -258,6 +273,14 @@ def run(
     settings = {k: v for k, v in ctx.meta.get(BACKEND_SETTINGS, {}).items() if v is not None}
     files = _backend_files(backend, settings)
     if protocol == "all":
+        # The suite's runs are the paper's, of no unit, kept in its own folder: what only one
+        # run can carry is refused rather than dropped without a word.
+        one_run_only = {"--unit": unit, "--operator": operator, "--station": station, "--note": note,
+                 "--catalog": None if catalog == "none" else catalog, "--junit": junit, "--rerun": rerun,
+                 "--rerun-file": rerun_file, "--serve-seconds": serve_seconds}
+        if refused := [option for option, value in one_run_only.items() if value not in (None, "")]:
+            raise fail(f"run all: {refused[0]} does not apply (the suite's runs are the paper's protocols "
+                       "on the simulated configurations, in its own folder; `runs import DIR` indexes them)")
         _run_all(backend, out, settings, quiet, overwrite, config, controller, profile)
         return
     if profile is not None:
@@ -310,11 +333,15 @@ def run(
                       TextColumn("{task.percentage:>3.0f}%"), TimeRemainingColumn(),
                       console=err_console, disable=quiet, transient=True) as bar:
             label = f"{proto.name} · {params.configuration_name or params.name} · {backend}"
-            task = bar.add_task(escape(label), total=1.0)
+            task = bar.add_task(shown(label), total=1.0)
             result = run_protocol(proto, params, drive, out_dir, dashboard=dashboard, folder=folder,
                                   progress=lambda k, n: bar.update(task, completed=k / n), record=record)
+            # The verdict is given: a signal now must neither change nor hide it (until the
+            # command ends; in the CLI's process main() then ignores them to the exit).
+            ctx.call_on_close(_ignore_stop_signals())
     except _stopped(BenchError) as e:
-        _ignore_stop_signals()  # the run has ended: a late Ctrl-C or SIGTERM must not cut the report short
+        # The run has ended: a late Ctrl-C or SIGTERM must not cut the report short.
+        ctx.call_on_close(_ignore_stop_signals())
         if viewer:  # a served web viewer is a process of its own: never leave it behind
             viewer.close()
         started = folder is not None and folder.started
@@ -339,7 +366,7 @@ def run(
         raise
     folder.close()
     if folder.moved_aside is not None:
-        console.print(escape(f"the run that was in {out_dir} is now in {folder.moved_aside}"),
+        console.print(shown(f"the run that was in {out_dir} is now in {folder.moved_aside}"),
                       highlight=False, soft_wrap=True)
     for warning in result.warnings:
         warn(warning)
@@ -359,7 +386,7 @@ def run(
         write_junit([verdict], junit)
     _print_metrics(result.analysis.to_dict())
     for failure in result.analysis.failures():
-        err_console.print(f"[red]not met:[/] {escape(failure)}", highlight=False, soft_wrap=True)
+        err_console.print(f"[red]not met:[/] {shown(failure)}", highlight=False, soft_wrap=True)
     timing = result.analysis.timing
     if timing:
         console.print(f"loop: lateness median {timing['lateness_median_us']:.0f} µs, p99 "
@@ -371,7 +398,7 @@ def run(
     else:
         took = (f"{result.sim_s:.1f} s simulated in {result.wall_s:.1f} s, "
                 f"{result.real_time_factor:.0f}x")
-    console.print(f"[bold]{result.analysis.outcome}[/]  {escape(str(result.out_dir))}  ({took})",
+    console.print(f"[bold]{result.analysis.outcome}[/]  {shown(str(result.out_dir))}  ({took})",
                   highlight=False)
     if viewer:
         _keep_serving(viewer, serve_seconds)
@@ -412,12 +439,21 @@ def _keep_serving(viewer: Viewer, seconds: float | None) -> None:
         return
     if viewer.mode == "serve":
         how = f"for {seconds:g} s" if seconds is not None else "until Ctrl-C"
-        try:  # a Ctrl-C at any moment must not leave the web viewer's process behind
+        # After a run its stop signals are ignored (the verdict is given): Ctrl-C, or any stop
+        # signal, now ends the serving only, at any moment, and never leaves the viewer behind.
+        previous = {sig: signal.signal(sig, signal.default_int_handler) for sig in STOP_SIGNALS}
+        try:
             err_console.print(f"serving the dashboard at {viewer.address} {how}", highlight=False,
                               soft_wrap=True)
             viewer.wait(seconds)
+        except KeyboardInterrupt:
+            pass
         finally:
+            for sig in STOP_SIGNALS:
+                signal.signal(sig, signal.SIG_IGN)
             viewer.close()
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
 
 
 @app.command()
@@ -494,7 +530,7 @@ def _run_all(backend: str, out: str | None, settings: dict[str, Any], quiet: boo
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
     from rich.table import Table
 
-    from rrsea_bench.runner import Terminated, default_out_dir
+    from rrsea_bench.runner import default_out_dir
     from rrsea_bench.suite import run_all
 
     try:
@@ -525,7 +561,7 @@ def _run_all(backend: str, out: str | None, settings: dict[str, Any], quiet: boo
             task = bar.add_task("suite", total=1)
 
             def progress(label: str, done: int, total: int) -> None:
-                bar.update(task, description=escape(label), completed=done, total=total)
+                bar.update(task, description=shown(label), completed=done, total=total)
 
             suite = run_all(out_dir, backend=backend, seed=seed, progress=progress, bench_path=bench,
                             overwrite=overwrite, profile=profile or "")
@@ -542,16 +578,16 @@ def _run_all(backend: str, out: str | None, settings: dict[str, Any], quiet: boo
         flag = " [yellow]>2x[/]" if row.get("profile_beyond_factor_2") else ""
         cells = [f"{row['profile']:.3g} {row['unit']}", f"{row['profile_ratio']:.2f}{flag}",
                  row["profile_role"]] if profile else []
-        table.add_row(escape(f"{row['protocol']}: {row['what']}"), row["config"],
+        table.add_row(shown(f"{row['protocol']}: {row['what']}"), row["config"],
                       f"{row['paper']:g} {row['unit']}", f"{row['ours']:.3g} {row['unit']}", ratio, *cells)
     console.print(table)
     for t in suite.trends:
         mark = "[green]holds[/]" if t["holds"] else "[red]does not hold[/]"
-        console.print(f"{mark}: {escape(t['claim'])} ({escape(t['evidence'])})", highlight=False)
+        console.print(f"{mark}: {shown(t['claim'])} ({shown(t['evidence'])})", highlight=False)
     for run in suite.not_passed():
-        err_console.print(f"[red]not PASS:[/] {escape(run)}", highlight=False, soft_wrap=True)
+        err_console.print(f"[red]not PASS:[/] {shown(run)}", highlight=False, soft_wrap=True)
     verdict = "PASS" if suite.all_passed else "FAIL"
-    console.print(f"[bold]{verdict}[/]  {escape(str(out_dir))}/summary.md  ({suite.sim_s:.0f} s simulated)",
+    console.print(f"[bold]{verdict}[/]  {shown(str(out_dir))}/summary.md  ({suite.sim_s:.0f} s simulated)",
                   highlight=False)
     if not suite.all_passed:
         raise typer.Exit(EXIT_FAIL)
@@ -594,7 +630,7 @@ def analyze(log: Annotated[Path, typer.Argument(help="a run.mcap file")],
         cli_runs.print_json(analysis.to_dict())
     else:
         _print_metrics(analysis.to_dict())
-        written = escape(str(out_dir / "metrics.json"))
+        written = shown(str(out_dir / "metrics.json"))
         console.print(f"[bold]{analysis.outcome}[/]  {written}", highlight=False)
     if analysis.outcome != "PASS":
         raise typer.Exit(EXIT_FAIL)
@@ -612,7 +648,7 @@ def protocols() -> None:
     for name in builtin_protocols():
         p = load_protocol(name)
         table.add_row(name, p.spec.fixture, p.spec.mode, f"{p.duration_s():.0f} s",
-                      escape(p.spec.description))
+                      shown(p.spec.description))
     console.print(table)
     console.print(f"configurations: {', '.join(builtin_configurations())}; "
                   f"backends: {', '.join(available_backends())}", highlight=False)
@@ -625,10 +661,10 @@ def backends() -> None:
 
     table = Table("backend", "option", "type", "default", "", box=None)
     for name, plugin in backend_plugins().items():  # one that does not load: a warning line
-        table.add_row(f"[bold]{escape(name)}[/]", "", "", "", escape(plugin.description))
+        table.add_row(f"[bold]{shown(name)}[/]", "", "", "", shown(plugin.description))
         for o in plugin.options:
             table.add_row("", o.cli_flag, o.type.__name__, "" if o.default is None else str(o.default),
-                          escape(o.help))
+                          shown(o.help))
     console.print(table)
 
 
@@ -659,20 +695,20 @@ def inspect(log: Annotated[Path, typer.Argument(help="a run.mcap file")],
             "attachments": [{"name": name, "bytes": size} for name, size in summary.attachments],
             "end": end, "verdict": run_log.verdict, "damage": run_log.warning()})
         return
-    console.print(f"[bold]{escape(str(log))}[/]  {summary.messages} messages over "
+    console.print(f"[bold]{shown(str(log))}[/]  {summary.messages} messages over "
                   f"{summary.duration_s:.3f} s, {summary.chunks} chunks", highlight=False)
     table = Table("topic", "encoding", "schema", "messages", box=None)
     for topic, encoding, schema, count in summary.channels:
-        table.add_row(escape(topic), escape(encoding), escape(schema), str(count))
+        table.add_row(shown(topic), shown(encoding), shown(schema), str(count))
     console.print(table)
     for name, data in summary.metadata.items():
-        shown = ", ".join(f"{k}={v}" for k, v in list(data.items())[:12])
-        console.print(f"[bold]metadata {escape(name)}[/]: {escape(shown)}" + (" …" if len(data) > 12 else ""),
+        pairs = ", ".join(f"{k}={v}" for k, v in list(data.items())[:12])
+        console.print(f"[bold]metadata {shown(name)}[/]: {shown(pairs)}" + (" …" if len(data) > 12 else ""),
                       highlight=False)
     for name, size in summary.attachments:
-        console.print(f"attachment {escape(name)} ({size} bytes)", highlight=False)
+        console.print(f"attachment {shown(name)} ({size} bytes)", highlight=False)
     if end:
-        console.print(escape(f"ended: {end.get('reason')} after {end.get('samples')} samples "
+        console.print(shown(f"ended: {end.get('reason')} after {end.get('samples')} samples "
                              f"({end.get('dropped_samples', 0)} dropped)"), highlight=False)
     elif run_log.damage is not None:
         console.print("ended: no end recorded (the log was cut short)", highlight=False)
@@ -695,7 +731,7 @@ def recover_cmd(log: Annotated[Path, typer.Argument(help="a damaged or unfinishe
         _, samples, note = recover_log(log, out)
     except BenchError as e:
         raise fail(str(e)) from None
-    console.print(f"wrote {escape(str(out))}: {samples} samples; {escape(note)}", highlight=False)
+    console.print(f"wrote {shown(str(out))}: {samples} samples; {shown(note)}", highlight=False)
 
 
 def _print_metrics(result: dict[str, object]) -> None:
@@ -836,41 +872,60 @@ def tune(
     max_peak: Annotated[float, typer.Option(help="dB, resonant peak of the closed loop")] = 3.0,
     max_friction_gain: Annotated[float, typer.Option(help="N·m of torque error per N·m of friction at "
                                                           "1 Hz (the paper's gains: 0.07)")] = 0.05,
-    max_overshoot: Annotated[float, typer.Option(help="%, step response")] = 25.0,
+    max_overshoot: Annotated[float, typer.Option(help="%, step response: on the linearised loop and on "
+                                                     "the simulator's `step` (with --check)")] = 25.0,
+    min_bandwidth: Annotated[float | None, typer.Option(
+        help="Hz: the least the bandwidth may be lowered to, at the stiffnesses whose gains a simulated "
+             "step that overshoots runs on (default half --target-bandwidth; equal to it: never)")] = None,
+    check_config: Annotated[list[str] | None, typer.Option(
+        help="also run the simulated step with the gains on this configuration or parameter file "
+             "(repeatable)")] = None,
     torque: Annotated[float, typer.Option(help="N·m: tune for the stiffness anywhere within ±torque")] = 10.0,
     stiffness: Annotated[tuple[float, float] | None, typer.Option(
         help="N·m/°: tune over this stiffness range instead (e.g. to cover several configurations)")] = None,
     output: Annotated[Path | None, typer.Option("-o", "--output", help="parameter file to write "
                                                 "(default runs/tune/<config>-<controller>.toml)")] = None,
-    check: Annotated[bool, typer.Option(help="run chirp_closed_loop and step on the simulator with them")
-                     ] = True,
+    check: Annotated[bool, typer.Option(help="run step on the simulator with them (designing again where "
+                                             "it overshoots), then chirp_closed_loop")] = True,
     force: Annotated[bool, typer.Option(help="write the file even if the requirement is not met")] = False,
 ) -> None:
     """Find torque-controller gains on the linearised loop for a target closed-loop bandwidth
-    with stated margins, check them on the simulator, and write them into a parameter file."""
+    with stated margins, check them on the simulator's step (lowering the bandwidth where it
+    overshoots), and write them into a parameter file."""
     from rich.table import Table
 
     from rrsea_bench import tuning  # scipy's signal tools: only this command needs them
     from rrsea_bench.params import load_params
     if controller not in ("pi", "scheduled"):
         raise fail(f"--controller: '{controller}' is not one of: pi, scheduled")
+    configs = list(dict.fromkeys([config, *(check_config or [])]))  # each once, --config first
     try:
         params = load_params(config)
+        for other in configs[1:]:
+            load_params(other)  # a bad --check-config before minutes of design, not after
         req = tuning.Requirement(target_bandwidth, gain_margin, phase_margin, max_peak, max_friction_gain,
-                                 max_overshoot)
+                                 max_overshoot, min_bandwidth)
         k = (tuning.stiffness_points(stiffness[0] / tuning.DEG, stiffness[1] / tuning.DEG) if stiffness
              else tuning.operating_stiffness(params, torque))
-        with console.status(f"tuning {controller} gains at {len(k)} stiffnesses"):
-            result = tuning.tune(params, controller, req, k)
+        if check:
+            with console.status(f"tuning {controller} gains at {len(k)} stiffnesses, then the simulator's "
+                                f"step on {', '.join(configs)}"):
+                result = tuning.tune_on_sim(params, controller, req, k, configs,
+                                            progress=lambda line: console.print(line, highlight=False))
+        else:
+            with console.status(f"tuning {controller} gains at {len(k)} stiffnesses"):
+                result = tuning.tune(params, controller, req, k)
     except BenchError as e:
         raise fail(str(e)) from None
-    table = Table("K_eq N·m/°", "kpt", "kit", "bandwidth Hz", "GM dB", "PM °", "peak dB", "friction",
-                  "overshoot %", box=None, title=f"{controller}: kpv {result.inner.kpv:.3g}, kiv "
+    table = Table("K_eq N·m/°", "kpt", "kit", "target Hz", "bandwidth Hz", "GM dB", "PM °", "peak dB",
+                  "friction", "overshoot %", box=None, title=f"{controller}: kpv {result.inner.kpv:.3g}, kiv "
                   f"{result.inner.kiv:.3g}, ω_c {result.inner.velocity_filter_hz:.0f} Hz (linearised loop)")
-    for f, kpt, kit in zip(result.figures, result.kpt, result.kit, strict=True):
+    for f, kpt, kit, target in zip(result.figures, result.kpt, result.kit, result.bandwidth_targets_hz,
+                                   strict=True):
         table.add_row(f"{f.stiffness_nm_per_rad * tuning.DEG:.3f}", f"{kpt:.4g}", f"{kit:.4g}",
-                      f"{f.bandwidth_hz:.1f}", f"{f.gain_margin_db:.1f}", f"{f.phase_margin_deg:.0f}",
-                      f"{f.peak_db:.1f}", f"{f.friction_gain:.3f}", f"{f.overshoot_pct:.0f}")
+                      f"{target:.3g}", f"{f.bandwidth_hz:.1f}", f"{f.gain_margin_db:.1f}",
+                      f"{f.phase_margin_deg:.0f}", f"{f.peak_db:.1f}", f"{f.friction_gain:.3f}",
+                      f"{f.overshoot_pct:.0f}")
     console.print(table)
     name = Path(config).stem if config.endswith(".toml") else config
     output = output or Path("runs") / "tune" / f"{name}-{controller}.toml"
@@ -937,9 +992,16 @@ def add_plugin_commands(target: typer.Typer | None = None) -> None:
             target.command(ep.name)(command)
 
 
+_script = False   # main() runs: this process ends with the command
+
+
 def main() -> None:
     """Entry point: every error is one line on stderr and its exit code (see EXIT_*)."""
-    signal.signal(signal.SIGTERM, _terminated)  # outside a run too: one line and exit 3, not -15
+    global _script
+    _script = True
+    for sig in STOP_SIGNALS:   # outside a run too: one line and exit 3, not -15 or -1
+        if sig != signal.SIGINT:
+            signal.signal(sig, _terminated)
     try:
         _main()
     finally:
@@ -958,20 +1020,21 @@ def _main() -> None:
             err_console.print(message)        # typer's rich help, else in the message
         else:
             hint = f" (see '{ctx.command_path} --help')" if ctx is not None else ""
-            err_console.print(f"[bold red]error:[/] {escape(message + hint)}", highlight=False,
-                              soft_wrap=True)
+            error(message + hint)
         sys.exit(EXIT_USAGE)
+    except BrokenPipeError:   # the reader of our output went away (`| head`): nobody to tell
+        quiet_output()
+        sys.exit(EXIT_ABORTED)
     except _stopped(typer.Abort):
-        err_console.print("[bold red]error:[/] interrupted", highlight=False)
+        error("interrupted")
         sys.exit(EXIT_ABORTED)
     except BenchError as e:  # anything a command did not catch itself
-        err_console.print(f"[bold red]error:[/] {escape(str(e))}", highlight=False, soft_wrap=True)
+        error(str(e))
         sys.exit(EXIT_USAGE)
     except Exception as e:
         where = _write_traceback(e)
         first = f"unexpected {type(e).__name__}: {e}".splitlines()[0]
-        err_console.print(f"[bold red]error:[/] {escape(first)} (a bug; the traceback is in {escape(where)})",
-                          highlight=False, soft_wrap=True)
+        error(f"{first} (a bug; the traceback is in {where})")
         sys.exit(EXIT_BUG)
     sys.exit(code if isinstance(code, int) else 0)
 
@@ -984,34 +1047,58 @@ def _runner_class(name: str) -> tuple[type[BaseException], ...]:
 
 
 def _stopped(*more: type[BaseException]) -> tuple[type[BaseException], ...]:
-    """What stops a command from outside (Ctrl-C, SIGTERM once the runner is loaded), and `more`."""
-    return (KeyboardInterrupt, *more, *_runner_class("Terminated"))
+    """What stops a command from outside (a stop signal, the output's reader gone), and `more`."""
+    return (KeyboardInterrupt, Terminated, BrokenPipeError, *more)
 
 
-def _ignore_stop_signals() -> None:
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, signal.SIG_IGN)
+def _ignore_stop_signals() -> Callable[[], None]:
+    """Ignore every stop signal; returns what puts the handlers back as they were (a command
+    run in-process, by a test or a script, leaves its caller's handlers as it found them). In
+    the script's own process they stay ignored to the exit: its exit code is decided."""
+    previous = {sig: signal.signal(sig, signal.SIG_IGN) for sig in STOP_SIGNALS}
+
+    def restore() -> None:
+        if _script:
+            return
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    return restore
 
 
 def _terminated(signum: int, frame: object) -> None:
-    # Before a command imports the runner (start-up), SIGTERM stops it as Ctrl-C does.
-    raise (_runner_class("Terminated") or (KeyboardInterrupt,))[0]("SIGTERM")
+    raise Terminated(signal.Signals(signum).name)
 
 
 def _write_traceback(e: BaseException) -> str:
-    """The traceback in a file: the run folder if there is one, else the temporary folder."""
+    """The traceback in a new file of the run folder if there is one, else of the user's own cache
+    folder: created exclusively, 0600, never through a link (a name planted in a shared folder
+    is not followed), credentials redacted. Returns its path, or says it was written nowhere."""
     stamp = dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-    text = (f"rrsea-bench {rrsea_bench.__version__}: {' '.join(sys.argv)}\n"
-            + "".join(traceback.format_exception(e)))
-    for folder in ([_crash_dir] if _crash_dir is not None and _crash_dir.is_dir() else []) + [
-            Path(tempfile.gettempdir())]:
-        path = folder / f"traceback-{stamp}.txt"
-        try:
-            path.write_text(text)
+    text = redact(f"rrsea-bench {rrsea_bench.__version__}: {' '.join(sys.argv)}\n"
+                  + "".join(traceback.format_exception(e)))
+    folders = [_crash_dir] if _crash_dir is not None and _crash_dir.is_dir() else []
+    for folder in [*folders, _user_cache_dir()]:
+        for n in range(100):
+            path = folder / f"traceback-{stamp}{f'-{n}' if n else ''}.txt"
+            try:
+                fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o600)
+            except FileExistsError:
+                continue
+            except OSError:
+                break
+            with os.fdopen(fd, "w") as f:
+                f.write(text)
             return str(path)
-        except OSError:
-            continue
     return "nowhere (no writable folder)"
+
+
+def _user_cache_dir() -> Path:
+    """$XDG_CACHE_HOME/rrsea-bench (~/.cache/rrsea-bench): the user's own, 0700."""
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    folder = Path(base) / "rrsea-bench"
+    with contextlib.suppress(OSError):   # the file's own open then says nothing can be written
+        folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+    return folder
 
 
 if __name__ == "__main__":

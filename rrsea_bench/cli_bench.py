@@ -16,9 +16,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
-from rich.markup import escape
 
-from rrsea_bench.cli_output import EXIT_ABORTED, console, err_console, fail
+from rrsea_bench.cli_output import EXIT_ABORTED, console, err_console, fail, shown
 from rrsea_bench.errors import BenchError, RunAborted
 from rrsea_bench.runfolder import check_writable_file, output_path, refuse_inputs
 
@@ -49,7 +48,7 @@ def _params(config: str, bench: Path) -> ActuatorParams:
 
 
 def _say(text: str) -> None:
-    console.print(escape(text), highlight=False, soft_wrap=True)
+    console.print(shown(text), highlight=False, soft_wrap=True)
 
 
 def _ms(x: float) -> str:
@@ -79,8 +78,8 @@ def check(
         table = Table("device / check", "", "round trip ms", "p99 ms", "", box=None)
         for row in report.rows:
             verdict = "[green]PASS[/]" if row.passed else "[bold red]FAIL[/]"
-            table.add_row(escape(row.name), verdict, _ms(row.round_trip_median_ms),
-                          _ms(row.round_trip_p99_ms), escape(row.detail))
+            table.add_row(shown(row.name), verdict, _ms(row.round_trip_median_ms),
+                          _ms(row.round_trip_p99_ms), shown(row.detail))
         console.print(table)
         console.print("[bold]PASS[/]" if report.passed else "[bold red]FAIL[/]", highlight=False)
     if not report.passed:
@@ -162,7 +161,7 @@ def _reading_table(r: Reading) -> Table:
                         ("spring torque, model", f"{r.tau_model_nm:.3f} N·m"),
                         ("spring torque, sensor", f"{s.sensor_torque_nm:.3f} N·m"),
                         ("drive", r.drive)):
-        table.add_row(name, escape(value))
+        table.add_row(name, shown(value))
     return table
 
 
@@ -214,7 +213,7 @@ def monitor(
                 console.print(f"{r.t_s:8.3f} s  θ {deg(s.inner_angle_rad):8.3f}°  "
                               f"q {deg(s.outer_angle_rad):8.3f}°  β {deg(s.deflection_rad):7.3f}°  "
                               f"τ model {r.tau_model_nm:7.3f}  sensor {s.sensor_torque_nm:7.3f} N·m  "
-                              f"{escape(r.drive)}", highlight=False, soft_wrap=True)
+                              f"{shown(r.drive)}", highlight=False, soft_wrap=True)
 
             n = run_monitor(bench, params, show, seconds=seconds, rate_hz=rate, record=path, bias=bias,
                             on_rows=on_rows)

@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 from rich.markup import escape
 
-from rrsea_bench.cli_output import console, err_console, fail, warn
+from rrsea_bench.cli_output import console, err_console, fail, shown, warn
 from rrsea_bench.errors import BenchError, ConfigError
 from rrsea_bench.runfolder import check_writable_file, output_path, refuse_inputs, write_atomic
 
@@ -70,7 +70,7 @@ def fit_bench(
     err_console.print(f"fitting {len(params)} parameters to {metrics} metrics of {len(bench)} logs "
                       f"({iterations} iterations)", highlight=False)
     result = identify.fit_bench(bench, base, params, iterations, workers,
-                                say=lambda line: err_console.print(escape(line), highlight=False))
+                                say=lambda line: err_console.print(shown(line), highlight=False))
     report = result.report(bench)
     report.update({"logs": [r.source for r in bench], "base": config, "base_file": base.source,
                    "fitted_utc": dt.datetime.now(dt.UTC).isoformat(timespec="seconds")})
@@ -85,7 +85,7 @@ def fit_bench(
         raise fail(str(e)) from None
     _print(result, bench)
     console.print(f"cost {result.lm.cost0:.4g} → {result.lm.cost:.4g} over {metrics} metrics "
-                  f"({result.runs} simulated runs); wrote {escape(str(out))}, {escape(str(report_path))}",
+                  f"({result.runs} simulated runs); wrote {shown(str(out))}, {shown(str(report_path))}",
                   highlight=False)
 
 
@@ -196,7 +196,7 @@ def _print(result: BenchFit, runs: list[BenchRun]) -> None:
     range and sensitivity (the residuals, in OUT.fit.json, are the parts of ln ratios)."""
     from rich.table import Column, Table
 
-    def shown(x: float | None) -> str:
+    def number(x: float | None) -> str:
         return "—" if x is None or x != x else f"{x:.4g}"
 
     def named(title: str, names: list[str]) -> Column:  # a name is never cut short
@@ -206,8 +206,8 @@ def _print(result: BenchFit, runs: list[BenchRun]) -> None:
                   "sim after", box=None)
     for run, before, after in zip(runs, result.before, result.after, strict=True):
         for name, measured in run.measured.items():
-            table.add_row(escape(_label(run.source)), name, shown(measured), shown(before.get(name)),
-                          shown(after.get(name)))
+            table.add_row(shown(_label(run.source)), name, number(measured), number(before.get(name)),
+                          number(after.get(name)))
     console.print(table)
     rows = [(f"{p.key}\n  ↳ {result.labels[s.residual][1]}", f"{result.start[p.key]:.4g}",
              f"{result.fitted[p.key]:.4g}", f"{p.lo:g} – {p.hi:g} {p.unit}" + (" (log)" if p.log else ""),
@@ -216,7 +216,7 @@ def _print(result: BenchFit, runs: list[BenchRun]) -> None:
     table = Table(*(named(t, [n for row in rows for n in row[i].split("\n")]) if t != "range" else t
                     for i, t in enumerate(titles)), box=None)
     for row in rows:
-        table.add_row(*(escape(c) for c in row))
+        table.add_row(*(escape(c) for c in row))   # our own text, its line breaks meant
     console.print(table)
     console.print("sensitivity: the largest change of a residual (≈ the relative change of a metric, ↳ that "
                   "metric) for a tenth of the parameter's range", highlight=False)

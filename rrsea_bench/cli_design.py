@@ -8,9 +8,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
 import typer
-from rich.markup import escape
 
-from rrsea_bench.cli_output import EXIT_ABORTED, EXIT_FAIL, console, err_console, fail
+from rrsea_bench.cli_output import EXIT_ABORTED, EXIT_FAIL, console, err_console, fail, shown
 from rrsea_bench.errors import BenchError
 
 if TYPE_CHECKING:  # the design grid (numpy) is imported when `design` runs, not at start-up
@@ -68,7 +67,7 @@ def design(
         took = time.perf_counter() - t0
     except BenchError as e:
         raise fail(str(e)) from None
-    console.print(f"{len(designs)} designs evaluated in {took:.2f} s on {escape(base.source)} "
+    console.print(f"{len(designs)} designs evaluated in {took:.2f} s on {shown(base.source)} "
                   f"(k_s {spring.stiffness_n_per_m:g} N/m, l0 {spring.rest_length_m * 1e3:g} mm, "
                   f"extension ≤ {spring.max_extension_m * 1e3:g} mm)", highlight=False)
     reach = Table("configuration", "designs", "working space max (°)", "peak torque max (N·m)",

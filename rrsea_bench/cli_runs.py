@@ -14,9 +14,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
-from rich.markup import escape
 
-from rrsea_bench.cli_output import console, err_console, fail
+from rrsea_bench.cli_output import console, err_console, fail, shown
 from rrsea_bench.errors import BenchError, ConfigError, DataError
 from rrsea_bench.runfolder import check_writable_file, output_path, refuse_inputs, write_atomic
 
@@ -73,10 +72,10 @@ def import_(
                      "skipped": report.skipped, "pruned": report.pruned})
         return
     for line in report.skipped:
-        err_console.print(f"[yellow]skipped:[/] {escape(line)}", highlight=False, soft_wrap=True)
+        err_console.print(f"[yellow]skipped:[/] {shown(line)}", highlight=False, soft_wrap=True)
     pruned = f", {report.pruned} whose log is gone forgotten" if report.pruned else ""
     console.print(f"indexed {len(report.runs)} runs and {len(report.calibrations)} calibrations from "
-                  f"{escape(str(folder))} into {escape(name)}{pruned}", highlight=False)
+                  f"{shown(str(folder))} into {shown(name)}{pruned}", highlight=False)
 
 
 @app.command("list")
@@ -117,9 +116,9 @@ def list_(
     table = Table("id", "started (UTC)", "protocol", "unit", "operator", "station", "outcome", "note",
                   title=f"{len(found)} runs in {name}")
     for run in found:
-        table.add_row(str(run.id), _when(run), escape(run.protocol or ""), escape(run.unit_serial or ""),
-                      escape(run.operator or ""), escape(run.station or ""), _outcome(run.outcome),
-                      escape(run.note or ""))
+        table.add_row(str(run.id), _when(run), shown(run.protocol or ""), shown(run.unit_serial or ""),
+                      shown(run.operator or ""), shown(run.station or ""), _outcome(run.outcome),
+                      shown(run.note or ""))
     console.print(table)
 
 
@@ -149,11 +148,11 @@ def show(
     about = Table.grid(padding=(0, 2))
     for key, value in entry.to_dict().items():
         if key != "metrics" and value not in (None, ""):
-            about.add_row(f"[bold]{key}[/]", _outcome(value) if key == "outcome" else escape(str(value)))
+            about.add_row(f"[bold]{key}[/]", _outcome(value) if key == "outcome" else shown(str(value)))
     console.print(about)
     metrics = Table("metric", "value", "unit", "limits", "verdict", title=f"run {entry.id}: metrics")
     for m in entry.metrics.values():
-        metrics.add_row(escape(m.name), _value(m.value), escape(m.unit), _limits(m), _verdict(m.passed))
+        metrics.add_row(shown(m.name), _value(m.value), shown(m.unit), _limits(m), _verdict(m.passed))
     console.print(metrics)
 
 
@@ -192,11 +191,11 @@ def compare(
             m = entry.metrics.get(name)
             cell = "" if m is None else _value(m.value)
             cells.append(f"[red]{cell}[/]" if m is not None and m.passed is False else cell)
-        table.add_row(escape(name), escape(unit), *cells)
+        table.add_row(shown(name), shown(unit), *cells)
     table.add_row("outcome", "", *(_outcome(e.outcome) for e in entries))
     console.print(table)
     if figure is not None:
-        console.print(f"wrote {escape(str(figure))}", highlight=False)
+        console.print(f"wrote {shown(str(figure))}", highlight=False)
 
 
 @app.command("trend")
@@ -222,7 +221,7 @@ def trend(
                       "value": m.value, "unit": m.unit, "passed": m.passed} for e, m in points])
         return
     serials = sorted({e.unit_serial or "(no unit)" for e, _ in points})
-    console.print(f"wrote {escape(str(figure))}: {metric} in {len(points)} runs of {', '.join(serials)}",
+    console.print(f"wrote {shown(str(figure))}: {metric} in {len(points)} runs of {', '.join(serials)}",
                   highlight=False)
 
 
@@ -243,7 +242,7 @@ def export(
     except BenchError as e:
         raise fail(str(e)) from None
     for path in written:
-        console.print(f"wrote {escape(str(path))}", highlight=False)
+        console.print(f"wrote {shown(str(path))}", highlight=False)
 
 
 # -- JUnit -----------------------------------------------------------------------------------------

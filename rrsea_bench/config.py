@@ -21,6 +21,10 @@ from typing import Any, TypeVar
 import tomlkit
 
 from rrsea_bench.errors import ConfigError
+from rrsea_bench.inputs import open_input
+
+# The largest parameter, protocol, bench or sweep file read: the prototype's is 9 kB.
+TOML_MAX_BYTES = 4_000_000
 
 T = TypeVar("T")
 
@@ -37,12 +41,10 @@ def data_dir(name: str) -> Path:
 def read_toml(path: Path) -> dict[str, Any]:
     """Parse a TOML file, turning I/O and syntax errors into one-line ConfigErrors."""
     try:
-        with open(path, "rb") as f:
+        with open_input(path, ConfigError, "a parameter or protocol file", TOML_MAX_BYTES) as f:
             return tomllib.load(f)
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise ConfigError(f"{path}: a folder, not a parameter or protocol file") from None
+    except RecursionError:   # arrays or inline tables nested thousands deep
+        raise ConfigError(f"{path}: nested too deeply to be a parameter or protocol file") from None
     except UnicodeDecodeError as e:
         raise ConfigError(f"{path}: not a UTF-8 text file (byte {e.start}); is it the right file?") from None
     except OSError as e:

@@ -208,8 +208,11 @@ class PlantDeviation:
     """How the simulated unit differs from its drawing, as a real unit does."""
 
     stiffness_scale: float = field(range=(0.5, 2.0))
-    pretension_error_m: float = field(range=(-0.002, 0.002))
-    offset_error_deg: float = field(range=(-5.0, 5.0))
+    # As wide as the spring's own Δl and φ: a calibration fitted to a unit far from the nominal
+    # (a bench CSV fitted from another configuration's file) re-expresses the simulated unit
+    # against the fitted spring, and its file must load again.
+    pretension_error_m: float = field(range=(-0.05, 0.05))
+    offset_error_deg: float = field(range=(-60.0, 60.0))
     encoder_zero_offset_deg: float = field(range=(-5.0, 5.0))
     torque_sensor_bias_nm: float = field(range=(-5.0, 5.0))
 

@@ -28,6 +28,7 @@ from mcap.records import Attachment, Channel, Chunk, Message, Metadata, Schema
 from mcap_protobuf.decoder import DecoderFactory
 
 from rrsea_bench.errors import DataError
+from rrsea_bench.inputs import open_input
 from rrsea_bench.log_schema import METRICS_ATTACHMENT, VERDICT_METADATA
 from rrsea_bench.recording import (
     CONFIG_TOPIC,
@@ -219,15 +220,7 @@ def read_records(path: str | Path, recover: bool = False) -> tuple[Records, Dama
     it unless `recover`, which skips it (and, where its framing is lost, finds the next chunk).
     """
     path = Path(path)
-    try:
-        f = open(path, "rb")  # noqa: SIM115 - closed below
-    except FileNotFoundError:
-        raise DataError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise DataError(f"{path}: is a folder, not an MCAP file") from None
-    except OSError as e:
-        raise DataError(f"{path}: cannot read ({e.strerror})") from None
-    with f:
+    with open_input(path, DataError, "an MCAP file") as f:
         try:
             return _read_records(path, f, recover)
         except OSError as e:

@@ -20,7 +20,7 @@ import numpy as np
 
 from rrsea_bench import __version__
 from rrsea_bench.control import Commander, SetpointMode, make_controller
-from rrsea_bench.errors import BenchError, ConfigError, DataError, RunAborted
+from rrsea_bench.errors import STOP_SIGNALS, BenchError, ConfigError, DataError, RunAborted, Terminated
 from rrsea_bench.hal import Backend, BackendOptions, create_backend
 from rrsea_bench.log_schema import METRICS_ATTACHMENT, VERDICT_METADATA
 from rrsea_bench.loop import ControlLoop, ProgressCallback
@@ -38,12 +38,6 @@ if TYPE_CHECKING:  # the dashboard brings rerun: imported only by who makes one
     from rrsea_bench.runlog import RunLog
 
 logger = logging.getLogger(__name__)
-
-
-class Terminated(BaseException):
-    """SIGTERM arrived during a run. A BaseException, as KeyboardInterrupt is: raised inside a
-    library's `except Exception` (python-can wraps errors in its own), it must not be turned
-    into a device error."""
 
 
 @dataclass
@@ -181,55 +175,60 @@ def _run(protocol: Protocol, params: ActuatorParams, backend: Backend, folder: R
         except BaseException:
             _write_aborted(out_dir, reason, recorder, record, folder.started)
             raise
-    wall_s = time.perf_counter() - wall0
-    warnings = []
-    # Imported here, once the loop is over: importing the runner (jog, a sweep's client) loads
-    # neither pandas nor matplotlib, and the loop starts without waiting for them.
-    from rrsea_bench.analysis import analyze
-    from rrsea_bench.runlog import load_run
+        # The run is over and its drive safe: from here to its verdict and plots, a signal
+        # (held since the safe stop) changes nothing; the outcome is the data's.
+        wall_s = time.perf_counter() - wall0
+        warnings = []
+        # Imported here, once the loop is over: importing the runner (jog, a sweep's client) loads
+        # neither pandas nor matplotlib, and the loop starts without waiting for them.
+        from rrsea_bench.analysis import analyze
+        from rrsea_bench.runlog import load_run
 
-    try:
-        # Every sample and the end event are on disk; the verdict is computed from them, as
-        # `analyze` would from a copy of the log, then appended as the log's last records.
-        log = load_run(mcap_path)
         try:
-            analysis = analyze(log)
-        except DataError as e:  # the run happened: its log is kept, and the reason in and beside it
-            payload = {"outcome": "ERROR", "reason": str(e), "log": mcap_path.name}
+            # Every sample and the end event are on disk; the verdict is computed from them, as
+            # `analyze` would from a copy of the log, then appended as the log's last records.
+            log = load_run(mcap_path)
+            try:
+                analysis = analyze(log)
+            except DataError as e:  # the run happened: its log is kept, and the reason in and beside it
+                payload = {"outcome": "ERROR", "reason": str(e), "log": mcap_path.name,
+                           "record": dataclasses.asdict(record)}
+                with contextlib.suppress(BenchError):
+                    recorder.finish(*verdict_records(payload, record))
+                with contextlib.suppress(BenchError):
+                    _write_metrics(out_dir, payload)
+                raise AnalysisError(f"{mcap_path}: the run completed but its analysis cannot run: "
+                                    f"{e}") from None
+            payload = analysis.to_dict()
+            if dashboard is not None:
+                # The dashboard's failure is a warning, never the run's.
+                with contextlib.suppress(BenchError):
+                    recorder.follow_up(dashboard_payload(log, analysis))
+            try:
+                appended = verdict_records(payload, record)
+                recorder.finish(*appended)
+                log = _finished(log, *appended)
+                logger.info("%s: %s, analysed from %d samples; verdict and metrics.json appended", mcap_path,
+                            analysis.outcome, len(log.samples))
+            except DataError as e:  # a full disk, say: every sample is on disk all the same
+                warnings.append(f"{e}; the verdict is only in metrics.json (rrsea-bench recover "
+                                f"finishes the log)")
+        finally:
             with contextlib.suppress(BenchError):
-                recorder.finish(*verdict_records(payload, record))
-            with contextlib.suppress(BenchError):
-                _write_metrics(out_dir, payload)
-            raise AnalysisError(f"{mcap_path}: the run completed but its analysis cannot run: {e}") from None
-        payload = analysis.to_dict()
-        if dashboard is not None:
-            with contextlib.suppress(BenchError):  # the dashboard's failure is a warning, never the run's
-                recorder.follow_up(dashboard_payload(log, analysis))
+                recorder.finish()  # whatever stopped the analysis, the log is finished
         try:
-            appended = verdict_records(payload, record)
-            recorder.finish(*appended)
-            log = _finished(log, *appended)
-            logger.info("%s: %s, analysed from %d samples; verdict and metrics.json appended", mcap_path,
-                        analysis.outcome, len(log.samples))
-        except DataError as e:  # a full disk, say: every sample is on disk all the same
-            warnings.append(f"{e}; the verdict is only in metrics.json (rrsea-bench recover "
-                            f"finishes the log)")
-    finally:
-        with contextlib.suppress(BenchError):
-            recorder.finish()  # whatever stopped the analysis, the log is finished
-    try:
-        _write_metrics(out_dir, payload)
-    except OutputError as e:
-        raise RunAborted(f"{e}; the log is whole in {mcap_path}") from None
-    from rrsea_bench.plots import plot_run
+            _write_metrics(out_dir, payload)
+        except OutputError as e:
+            raise RunAborted(f"{e}; the log is whole in {mcap_path}") from None
+        from rrsea_bench.plots import plot_run
 
-    try:
-        plots = plot_run(log, analysis, out_dir)
-    except OSError as e:  # the log and the metrics are safe; a figure is not worth failing for
-        plots = []
-        warnings.append(f"plots not written in {out_dir} ({e.strerror or e})")
-    return RunResult(out_dir, mcap_path, analysis, plots, wall_s, loop.tick * dt_s if loop else 0.0,
-                     warnings, log)
+        try:
+            plots = plot_run(log, analysis, out_dir)
+        except OSError as e:  # the log and the metrics are safe; a figure is not worth failing for
+            plots = []
+            warnings.append(f"plots not written in {out_dir} ({e.strerror or e})")
+        return RunResult(out_dir, mcap_path, analysis, plots, wall_s, loop.tick * dt_s if loop else 0.0,
+                         warnings, log)
 
 
 class AnalysisError(RunAborted):
@@ -298,7 +297,7 @@ def _write_aborted(out_dir: Path, reason: str, recorder: RunRecorder, record: Ru
     verdict say what ended it and how much the log holds. The log is finished in every case.
     A disk too full for them leaves the reason in the end event (or nowhere, if it is that full)."""
     payload = {"outcome": "ABORTED", "reason": reason, "samples": recorder.samples,
-               "dropped_samples": recorder.dropped, "log": "run.mcap"}
+               "dropped_samples": recorder.dropped, "log": "run.mcap", "record": dataclasses.asdict(record)}
     with contextlib.suppress(BenchError):
         recorder.finish(*(verdict_records(payload, record) if started else ()))
     if started:
@@ -330,11 +329,12 @@ def backend_options(protocol: Protocol, params: ActuatorParams, seed: int = 0,
 
 
 class StopSignals:
-    """SIGINT and SIGTERM stop a run once. The first raises where the loop is
-    (KeyboardInterrupt, Terminated); any later one, and any arriving once `hold()` was called
-    (the safe stop, the log's close), is counted and ignored, so those always run to their end."""
+    """Each stop signal (SIGINT, SIGTERM, SIGHUP, SIGQUIT) stops a run once. The first raises
+    where the loop is (KeyboardInterrupt, Terminated); any later one, and any arriving once
+    `hold()` was called (the safe stop, the log's close, the verdict), is counted and ignored,
+    so those always run to their end."""
 
-    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+    SIGNALS = STOP_SIGNALS
 
     def __init__(self) -> None:
         self.stopping = False
@@ -360,7 +360,7 @@ class StopSignals:
         self.stopping = True
         if signum == signal.SIGINT:
             raise KeyboardInterrupt
-        raise Terminated("SIGTERM")
+        raise Terminated(signal.Signals(signum).name)
 
 
 @dataclass(frozen=True)

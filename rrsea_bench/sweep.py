@@ -39,6 +39,7 @@ from rrsea_bench.errors import BenchError, ConfigError
 from rrsea_bench.params import MOVED_KEYS, ActuatorParams, file_table, load_params, with_controller
 from rrsea_bench.protocol import load_protocol
 from rrsea_bench.runfolder import safe_name
+from rrsea_bench.worker_process import orphan_exits
 
 KEEP = ("all", "failed", "none")
 ENGINES = ("local", "dask")
@@ -320,7 +321,7 @@ def run_task(task: Task) -> PointResult:
                            "protocol": task.protocol_name, "seed": task.seed, **task.values,
                            "worker": f"{socket.gethostname()}:{os.getpid()}"}
     t0 = time.perf_counter()
-    with tempfile.TemporaryDirectory(prefix="rrsea-sweep-") as tmp:
+    with orphan_exits(), tempfile.TemporaryDirectory(prefix="rrsea-sweep-") as tmp:
         out = Path(tmp) / "run"
         try:
             # One core per point: the log is written in the point's own process.
@@ -341,8 +342,17 @@ def run_task(task: Task) -> PointResult:
     return PointResult(row, files)
 
 
+# What the forkserver imports once: the run's code, and the set-up that ties it to its parent.
+WORKER_PRELOAD = ["rrsea_bench.worker_preload", "rrsea_bench.runner", "rrsea_bench.plots",
+                  "rrsea_bench.sweep"]
+
+
 def _warm() -> None:
-    """Worker start-up: import the run's code once, not in the first point's time."""
+    """Worker start-up: tied to its parent (the forkserver), and the run's code imported once,
+    not in the first point's time."""
+    from rrsea_bench.worker_process import die_with_parent
+
+    die_with_parent()
     import rrsea_bench.runner  # noqa: F401
 
 
@@ -383,7 +393,7 @@ class LocalEngine:
             # forkserver: a clean worker, not a fork of a client that may hold threads and locks;
             # the server imports the run's code once, so a worker (or its replacement) starts in ms.
             ctx = mp.get_context("forkserver")
-            ctx.set_forkserver_preload(["rrsea_bench.runner", "rrsea_bench.plots", "rrsea_bench.sweep"])
+            ctx.set_forkserver_preload(WORKER_PRELOAD)
             pool = ProcessPoolExecutor(1, mp_context=ctx, initializer=_warm)
             self._pools[i] = pool
         return pool
@@ -645,8 +655,9 @@ def _run_job(job: RunJob, side_by_side: bool = False) -> Any:
     """Side by side with other runs, each has one core: its log is written in its own process."""
     from rrsea_bench.runner import run_protocol
 
-    return run_protocol(load_protocol(job.protocol), job.params, job.backend, job.out_dir, seed=job.seed,
-                        bench_path=job.bench_path, log_in_process=side_by_side)
+    with orphan_exits():
+        return run_protocol(load_protocol(job.protocol), job.params, job.backend, job.out_dir,
+                            seed=job.seed, bench_path=job.bench_path, log_in_process=side_by_side)
 
 
 def run_jobs(jobs: list[RunJob], workers: int | None = None,
@@ -676,7 +687,7 @@ def run_jobs(jobs: list[RunJob], workers: int | None = None,
                     progress(labels[futures[fut]], done, len(jobs))
         return results
     ctx = mp.get_context("forkserver")
-    ctx.set_forkserver_preload(["rrsea_bench.runner", "rrsea_bench.plots", "rrsea_bench.sweep"])
+    ctx.set_forkserver_preload(WORKER_PRELOAD)
     with ProcessPoolExecutor(max(1, workers or os.cpu_count() or 1), mp_context=ctx,
                              initializer=_warm) as pool:
         pending = {pool.submit(_run_job, j, True): n for n, j in enumerate(jobs)}

@@ -146,11 +146,10 @@ class Twin:
         model = SpringModel.from_params(p.spring)
         mit_settings = MitSettings()
         if isinstance(self.drive, MitDrive):
-            # The drive's own PD holds position against the spring: at the default kp of
-            # 20 N·m/rad, 4 N·m at the motor is 11° off, past the following watchdog's 5°.
+            # Where and how this drive replies; its gains are the product's defaults, so that
+            # the twin tests the bench a user gets (tests/test_firmware_peers.py holds it to that).
             mit_settings = MitSettings(limits=self.drive.limits, master_id=self.drive.reply_id,
-                                       reply_dlc=self.drive.reply_dlc, position_kp_nm_per_rad=200.0,
-                                       position_kd_nms_per_rad=1.0)
+                                       reply_dlc=self.drive.reply_dlc)
         motor = MotorBench(protocol=self.motor, id=MOTOR_ID, interface=self.transport, channel=self.channel,
                            options=options, angle_offset_rad=MOTOR_OFFSET_RAD, timeout_ms=timeout_ms,
                            mit=mit_settings)

@@ -356,7 +356,7 @@ def test_a_folder_or_a_binary_file_where_a_toml_goes_is_one_line(tmp_path: Path,
     folder.mkdir()
     binary = tmp_path / "unit.toml"
     binary.write_bytes(b"\xff\xfe\x00binary")
-    for path, says in ((folder, "a folder, not a parameter or protocol file"),
+    for path, says in ((folder, "is a folder, not a parameter or protocol file"),
                        (binary, "not a UTF-8 text file")):
         with pytest.raises(ConfigError) as e:
             load(path)  # type: ignore[operator]

@@ -485,6 +485,13 @@ def test_dump_and_restore_config_round_trip_through_the_drive(tmp_path: Path) ->
     (("current_max_a = 33.0", "current_max_a = 40.0"), "Current_Max 40.0 A"),
     (("motor_protect_temperature_c = ", "motor_protect_temperature_c = 200.0 #"),
      "'parameters.motor_protect_temperature_c' = 200 is beyond what the drive's encoding carries"),
+    # Within the encoding (±Current_Max·2^7), but not a current the drive or the bench allows.
+    (("current_limit_a = ", "current_limit_a = -30.0 #"),
+     "'parameters.current_limit_a' = -30 is outside 0 to 33"),
+    (("current_limit_a = ", "current_limit_a = 35.0 #"),
+     "'parameters.current_limit_a' = 35 is outside 0 to 33"),
+    (("velocity_limit_rpm = ", "velocity_limit_rpm = -100.0 #"),
+     "'parameters.velocity_limit_rpm' = -100 is outside"),
 ])
 def test_restore_config_refuses_a_file_for_another_drive_or_with_unknown_keys(
         tmp_path: Path, edit: tuple[str, str], message: str) -> None:

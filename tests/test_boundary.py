@@ -112,7 +112,12 @@ def test_an_old_log_reads_analyses_and_calibrates_into_a_new_layout_file(
     log = load_run(OLD_LOG)
     assert "loop_delay_samples" in log.config["params"]["sim"]      # it is the old layout
     recorded = params_from_log(log)
-    assert same_actuator(recorded, load_params("high"))
+    # The same actuator but for the scheduled controller's table, which `tune` has designed
+    # again since this log was recorded (a design output, not a layout question).
+    high = load_params("high")
+    high = dataclasses.replace(high, controller=dataclasses.replace(
+        high.controller, scheduled=recorded.controller.scheduled))
+    assert same_actuator(recorded, high)
     assert "loop_delay_samples" in log.config["params"]["sim"]      # the record itself untouched
     metrics = analyze(log).metrics
     assert metrics["samples"] == len(log.samples[log.samples.phase >= 1]) == 1000

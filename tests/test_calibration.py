@@ -57,10 +57,10 @@ def test_fit_recovers_the_true_parameters_inside_their_intervals(runs: dict[str,
     for name, true in truth(params).items():
         if name in result.held:
             continue
-        value = abs(result.values[name]) if name == "offset_deg" else result.values[name]
+        value = result.values[name]   # φ comes out as |φ|, the paper's φ ≥ 0 (test_calibration_symmetry)
         assert abs(value - true) <= result.ci95[name], (name, value, true, result.ci95[name])
         if name == "offset_deg" and config == "high":
-            continue   # |φ| enters only to second order at φ = 0: the ±4° interval says so
+            continue   # φ enters only to second order at φ = 0: its interval (0° to 2.5°) says so
         # A fit that returned the nominal values (0.4 kN/m, 0.05 mm, 0.2°, ... off) would pass
         # the interval check above; it must be 4× closer to the truth than the nominal was
         # (measured: 5.5× for the pre-tension at high, 20× to 4000× for the others).

@@ -96,8 +96,11 @@ def test_scheduled_gains_follow_the_table_fall_at_once_and_rise_rate_limited() -
 
 
 def test_a_schedule_table_that_does_not_line_up_is_refused(tmp_path: Path) -> None:
-    text = (Path(load_params().source).read_text()
-            .replace("kit = [469.627, 412.08,", "kit = [412.08,"))
+    import re
+
+    # One value fewer in the scheduled table's kit, whatever the values are.
+    text = re.sub(r"^kit = \[[^,\]]+, ", "kit = [", Path(load_params().source).read_text(), count=1,
+                  flags=re.MULTILINE)
     bad = tmp_path / "bad.toml"
     bad.write_text(text)
     with pytest.raises(ConfigError, match=r"bad.toml: \[controller.scheduled\]: .* same, non-zero length"):
@@ -124,12 +127,17 @@ def test_scheduling_on_the_measured_deflection_tames_a_step_across_the_stiffenin
     import dataclasses
 
     # 0 → 6 N·m in the high configuration sweeps K_eq eight-fold: gains picked for where the
-    # demand ends up are weak where the element still is, and the step overshoots.
+    # demand ends up are weak where the element still is, and the step overshoots. On a table
+    # designed for 18 Hz at every stiffness (issue 7's; the shipped one lowers the bandwidth where
+    # high's demand-scheduled steps end, issue 25, so that it passes `step` on the demand).
     ref = np.where(np.arange(1500) >= 500, 6.0, 0.0)
     overshoot = {}
     for on in ("demand", "deflection"):
         p = load_params("high")
-        schedule = dataclasses.replace(p.controller.scheduled, schedule_on=on)
+        schedule = dataclasses.replace(
+            p.controller.scheduled, schedule_on=on, kpv=0.2, kiv=4.0, velocity_filter_hz=450.0,
+            kpt=(9.86292, 6.8685, 4.71572, 3.20945, 2.1887, 1.47725, 0.93182, 0.49307, 0.13677),
+            kit=(469.627, 412.08, 369.99, 338.66, 318.135, 308.776, 306.146, 304.721, 301.605))
         p = dataclasses.replace(p, controller=dataclasses.replace(p.controller, kind="scheduled",
                                                                    scheduled=schedule))
         _, model = torque_loop(p, ref)
@@ -239,8 +247,9 @@ def test_make_controller_builds_the_kind_the_file_names() -> None:
 def test_scheduled_gains_interpolate_the_table_exactly() -> None:
     """The gains at τ_d are the table's, log-interpolated on its 2001-point torque grid; checked
     against the schedule's own design law at K_eq(β(τ_d)) (tolerance 1e-4: the log-linear
-    interpolation over one 0.03 N·m grid step errs by up to 1.1e-5). Each demand is stiffer than
-    the last, so the gains fall and follow at once; the ends of the grid are held."""
+    interpolation over one 0.03 N·m grid step errs by up to 1.1e-5). Each demand is looked up by
+    a controller at rest, whose gains are the table's highest (its softest point), so they fall
+    and follow at once; the ends of the grid are held."""
     model = SpringModel.from_params(P.spring)
     s = P.controller.scheduled
     c = ScheduledCascadePI(s, 1.0 / DT, P.drive, model)
@@ -249,12 +258,11 @@ def test_scheduled_gains_interpolate_the_table_exactly() -> None:
     lo, hi = model.torque_limits_nm()
     step = (hi - lo) / 2000
     for tau in (3.3, 7.77, 15.01, hi - 0.5 * step, hi, hi + 1.0):
-        kpt, kit = c.outer_gains(tau, 0.0)
+        kpt, kit = ScheduledCascadePI(s, 1.0 / DT, P.drive, model).outer_gains(tau, 0.0)
         want = s.outer_gains(model.stiffness_at_torque(min(tau, hi)))
         assert (kpt, kit) == pytest.approx((float(want[0]), float(want[1])), rel=1e-4), tau
-    c = ScheduledCascadePI(s, 1.0 / DT, P.drive, model)
     for tau in (-3.3, -15.01, lo + 0.5 * step, lo, lo - 1.0):
-        kpt, kit = c.outer_gains(tau, 0.0)
+        kpt, kit = ScheduledCascadePI(s, 1.0 / DT, P.drive, model).outer_gains(tau, 0.0)
         want = s.outer_gains(model.stiffness_at_torque(max(tau, lo)))
         assert (kpt, kit) == pytest.approx((float(want[0]), float(want[1])), rel=1e-4), tau
 

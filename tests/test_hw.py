@@ -398,9 +398,12 @@ def test_quasi_static_over_slcan_against_a_twin_process_matches_the_simulator(tm
     assert "loop: lateness" in result.stdout and "on the bench" in result.stdout
 
 
-def test_sigterm_ramps_the_current_to_zero_then_powers_the_drive_off(tmp_path: Path) -> None:
-    """SIGTERM mid-run: the current ramps down over motor.ramp_s, the last current is zero,
-    the drive is powered off, exit code 3, and the log holds every sample and the reason."""
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP, signal.SIGINT, signal.SIGQUIT],
+                         ids=lambda s: signal.Signals(s).name)
+def test_a_stop_signal_ramps_the_current_to_zero_then_powers_the_drive_off(tmp_path: Path, sig: int) -> None:
+    """Each stop signal mid-run (kill, a closed terminal or ssh session, Ctrl-C, Ctrl-\\): the
+    current ramps down over motor.ramp_s, the last current is zero, the drive is powered off (and
+    `bench check` then finds it so), exit code 3, and the log holds every sample and the reason."""
     with Twin(PARAMS, transport="slcan") as twin:
         bench = tmp_path / "bench.toml"
         twin.write_bench(bench, **{"motor.ramp_s": 0.05})
@@ -410,10 +413,13 @@ def test_sigterm_ramps_the_current_to_zero_then_powers_the_drive_off(tmp_path: P
         time.sleep(0.5)
         while abs(twin.plant.read().motor_current_a) < 1.0 and run.poll() is None:
             time.sleep(0.01)   # SIGTERM while the motor carries current
-        run.send_signal(signal.SIGTERM)
+        run.send_signal(sig)
         _, stderr = run.communicate(timeout=60)
         received = list(twin.drive.received)
+        check = subprocess.run([CLI, "bench", "check", "--bench", str(bench), "--json", "--window", "0.2"],
+                               capture_output=True, text=True, timeout=120)
     assert run.returncode == 3, stderr
+    assert json.loads(check.stdout)["identity"]["motor"]["powered"] is False, check.stdout
     # One line of error; a warning the loaded machine may add (a held-off loop) is a line of its own.
     errors = [line for line in stderr.splitlines() if not line.startswith("warning:")]
     assert len(errors) == 1 and errors[0].startswith("error:") and "interrupted" in errors[0], stderr
@@ -427,7 +433,9 @@ def test_sigterm_ramps_the_current_to_zero_then_powers_the_drive_off(tmp_path: P
     ramp = currents[-50:]
     assert abs(last) > 0.05 and abs(ramp[0]) == pytest.approx(abs(last) * (1 - 1 / 50), rel=0.02, abs=0.01)
     assert all(abs(b) <= abs(a) + 1e-6 for a, b in itertools.pairwise(ramp))
-    assert "Terminated" in (log.end_reason or "")
+    name = signal.Signals(sig).name
+    assert log.end_reason == ("interrupted (Ctrl-C)" if sig == signal.SIGINT else f"Terminated: {name}")
+    assert json.loads((tmp_path / "run" / "metrics.json").read_text())["outcome"] == "ABORTED"
     assert_every_tick_recorded(log)
     assert log.samples["tick"].iloc[-1] > 200   # half a second in, at least (skipped ticks aside)
 

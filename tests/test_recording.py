@@ -160,7 +160,9 @@ def _start_cli_run(tmp_path: Path) -> tuple[subprocess.Popen[bytes], Path]:
 
 
 @pytest.mark.parametrize(("sig", "reason"), [(signal.SIGINT, "interrupted (Ctrl-C)"),
-                                             (signal.SIGTERM, "Terminated: SIGTERM")])
+                                             (signal.SIGTERM, "Terminated: SIGTERM"),
+                                             (signal.SIGHUP, "Terminated: SIGHUP"),
+                                             (signal.SIGQUIT, "Terminated: SIGQUIT")])
 def test_a_signal_ends_the_cli_run_safely(tmp_path: Path, sig: int, reason: str) -> None:
     proc, mcap = _start_cli_run(tmp_path)
     proc.send_signal(sig)
@@ -174,6 +176,8 @@ def test_a_signal_ends_the_cli_run_safely(tmp_path: Path, sig: int, reason: str)
     assert [s[0] for s in states] == list(range(len(states)))
     assert events[-1]["reason"] == reason
     assert events[-1]["last_command"]["current_a"] == 0.0
+    metrics = json.loads((mcap.parent / "metrics.json").read_text())
+    assert (metrics["outcome"], metrics["reason"]) == ("ABORTED", reason)
 
 
 def test_a_killed_run_still_leaves_a_finished_log(tmp_path: Path) -> None:

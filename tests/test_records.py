@@ -181,6 +181,10 @@ def test_the_log_ends_with_its_verdict_and_metrics_json_computed_from_its_sample
         "SN-0042", "ada", "bench-3", "after rework")
     assert log.attachments["metrics.json"] == (result.out_dir / "metrics.json").read_bytes()
     assert log.recorded_metrics() == analyze(log).to_dict()   # the data in the log gives the verdict again
+    # metrics.json is read on its own (a spreadsheet, a CI job): it names the unit, who, where.
+    written = json.loads((result.out_dir / "metrics.json").read_text())
+    assert written["record"] == {"unit": "SN-0042", "operator": "ada", "station": "bench-3",
+                                 "note": "after rework"}
     # Indexed like every other record (an MCAP tool finds them from the summary), and written
     # after the last chunk of samples and the end event.
     with open(result.mcap_path, "rb") as f:
@@ -216,6 +220,7 @@ def test_a_copy_of_the_log_alone_tells_the_outcome_unit_and_metrics(tmp_path: Pa
     assert again.returncode == 0, again.stderr
     recomputed = json.loads((copy.parent / "metrics.json").read_text())
     assert recomputed["metrics"] == load_run(copy).recorded_metrics()["metrics"]
+    assert recomputed["record"] == {"unit": "SN-7", "operator": "grace", "station": "bench-1", "note": ""}
 
 
 def test_an_aborted_run_records_its_verdict_in_the_log(tmp_path: Path) -> None:
@@ -237,6 +242,7 @@ def test_an_aborted_run_records_its_verdict_in_the_log(tmp_path: Path) -> None:
     assert log.damage is None and log.end_reason is not None and "unplugged" in log.end_reason
     assert log.verdict is not None and log.verdict["outcome"] == "ABORTED" and log.verdict["unit"] == "SN-9"
     assert log.recorded_metrics() == json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert log.recorded_metrics()["record"]["unit"] == "SN-9"
     assert len(log.samples) > 400
 
 

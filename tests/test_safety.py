@@ -272,17 +272,21 @@ value = 0.0
 hold_s = 3.0
 [limits]
 rms_torque_error_nm = { max = 1.0 }
-"timing.gap_max_ms" = { max = 0.001 }
+"timing.lateness_p99_us" = { max = -1.0 }
 """
 
 
 def test_timing_decides_the_verdict(tmp_path: Path) -> None:
-    """A bench that asks a p99 lateness no machine meets FAILs the run and says why; a protocol's
-    own timing limit takes precedence over the bench's; the bounds are in the log. The drive
-    stays off, so that however the machine holds the loop off, the run itself completes."""
+    """A bench whose timing bound no loop can meet FAILs the run and says why; a protocol's own
+    timing limit takes precedence over the bench's; the bounds are in the log. The drive stays
+    off, so that however the machine holds the loop off, the run itself completes. Both unmet
+    bounds are unmeetable by construction, on a fast quiet machine as on a loaded one: the
+    longest gap between ticks of a 1 kHz loop is at least their mean, 1 ms (the bench asks
+    0.1 ms), and a tick's lateness is never negative (the clock spins until its deadline; the
+    protocol asks a p99 of -1 µs where the bench would allow 10 s)."""
     protocol = load_protocol(write(tmp_path / "idle.toml", IDLE))
-    strict = TimingLimits(max_lateness_p99_us=1.0, max_overrun_fraction=1.0, max_skipped_fraction=1.0,
-                          max_gap_ms=1e5)
+    strict = TimingLimits(max_lateness_p99_us=1e7, max_overrun_fraction=1.0, max_skipped_fraction=1.0,
+                          max_gap_ms=0.1)
     with Twin(PARAMS, motor="innfos") as twin:
         bench = tmp_path / "bench.toml"
         twin.write_bench(bench, timing=strict, **{"motor.timeout_ms": 1000.0,
@@ -294,8 +298,9 @@ def test_timing_decides_the_verdict(tmp_path: Path) -> None:
     analysis = result.analysis
     assert analysis.outcome == "FAIL"
     failures = analysis.failures()
-    assert any(f.startswith("timing.lateness_p99_us = ") and f.endswith("not ≤ 1") for f in failures)
-    assert any(f.startswith("timing.gap_max_ms = ") and f.endswith("not ≤ 0.001") for f in failures)
+    assert any(f.startswith("timing.lateness_p99_us = ") and f.endswith("not ≤ -1") for f in failures)
+    assert any(f.startswith("timing.gap_max_ms = ") and f.endswith("not ≤ 0.1") for f in failures)
+    assert len(failures) == 2, failures
     checks = analysis.checks
     assert checks["rms_torque_error_nm"]["pass"] and checks["timing.overrun_fraction"]["pass"]
     recorded = load_run(result.mcap_path).config["backend_settings"]["timing_limits"]

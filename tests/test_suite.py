@@ -7,15 +7,21 @@ import math
 from pathlib import Path
 
 import pytest
+from conftest import SuiteRun
 from test_protocols import PAPER_SUITE
 
 from rrsea_bench.paper import FIGURES
-from rrsea_bench.suite import SuiteResult, run_all
+from rrsea_bench.suite import SuiteResult
+
+# With the suite spread over workers (pytest -n), the tests of the one `run all` run on one.
+pytestmark = pytest.mark.xdist_group("run_all")
 
 
 @pytest.fixture(scope="module")
-def suite(tmp_path_factory: pytest.TempPathFactory) -> SuiteResult:
-    return run_all(tmp_path_factory.mktemp("suite"))
+def suite(suite_run: SuiteRun) -> SuiteResult:
+    """The README's `run all`, run once a session by the installed command (conftest.py)."""
+    assert (suite_run.out_dir / "summary.json").is_file(), suite_run.stderr
+    return suite_run.result()
 
 
 def test_every_protocol_runs_and_passes_on_every_configuration(suite: SuiteResult) -> None:

@@ -60,6 +60,12 @@ class HardwareBackend(Backend):
         self.ask_ahead = b.encoders.ask_ahead
         self._stop_failed = False
         self._undo_realtime: Callable[[], None] | None = None
+        # Position mode's spring feed-forward (`_spring_feed_forward_nm`): the latest state, the
+        # motor-to-inner-plate relation fixed when position mode begins, the bench's current
+        # limit as torque at the drive.
+        self._state: State | None = None
+        self._motor_minus_belt_inner_rad = math.nan
+        self._feed_forward_limit_nm = self.safety.current_a * p.drive.torque_constant_nm_per_a
 
     # -- lifecycle -------------------------------------------------------------------------
 
@@ -115,6 +121,7 @@ class HardwareBackend(Backend):
             sensor_torque_nm=sensor.torque_nm if sensor is not None else math.nan,
         )
         state.faults = self._check(state, time.perf_counter())
+        self._state = state
         return state
 
     def settings(self) -> dict[str, Any]:
@@ -122,11 +129,43 @@ class HardwareBackend(Backend):
                 "timing_limits": dataclasses.asdict(self.bench.timing)}
 
     def _write(self, command: Command) -> None:
-        self.motor.command(command)
+        if command.mode == DriveMode.POSITION:
+            self.motor.command(command, self._spring_feed_forward_nm(command.position_rad))
+        else:
+            self.motor.command(command)
         self.motor.request()  # the answer travels while the loop sleeps
         if self.ask_ahead:
             self.inner.request()
             self.outer.request()
+
+    def _spring_feed_forward_nm(self, motor_target_rad: float) -> float:
+        """The torque at the drive's output that holding `motor_target_rad` takes by the model:
+        τ_e at the deflection the target implies, through the belt, within the bench's current
+        limit; 0 while a reading it needs is missing. Called once a tick in position mode."""
+        state = self._state
+        if state is None:
+            return 0.0
+        n = self.belt_ratio
+        last = self.last_command
+        if last is None or last.mode != DriveMode.POSITION or self._motor_minus_belt_inner_rad != \
+                self._motor_minus_belt_inner_rad:
+            # motor.angle_offset_rad aligns the drive with the inner plate only to within
+            # motor.angle_tolerance_deg, and a degree of deflection is up to 2 N·m: the relation
+            # is fixed from the readings when position mode begins, as the commander fixes its
+            # own (control.py), so that the deflection below is its β_d to rounding.
+            self._motor_minus_belt_inner_rad = state.motor_angle_rad - n * state.inner_angle_rad
+        # The model knows the deflection only from the commanded angle and the outer encoder:
+        # the inner plate where the target puts it (a rigid belt) minus the outer plate where it
+        # is now. What the spring really carries there (its hysteresis, a unit off its drawing)
+        # and the drive's friction are the PD's to hold.
+        beta = (motor_target_rad - self._motor_minus_belt_inner_rad) / n - state.outer_angle_rad
+        torque = self.model.torque_at(beta) / n
+        limit = self._feed_forward_limit_nm
+        if torque > limit:
+            return limit
+        if torque < -limit:
+            return -limit
+        return torque if torque == torque else 0.0   # NaN: a reading missing this tick
 
     def _safe_stop(self) -> None:
         """Ramp the current to zero over the bench's ramp time (at once after a fault); the

@@ -26,10 +26,18 @@ class MitSettings:
     master_id: int = field(0, range=(0, 0x7FF),
                            doc="the id the drive replies on: the firmware's CAN_MASTER (setup menu 'm'), "
                                "0 unless changed; replies on the drive's own id are taken too")
-    reply_dlc: int = field(8, choices=(6, 7, 8),
+    reply_dlc: int = field(0, choices=(0, 6, 7, 8),
                            doc="reply length: 6 bgkatz firmware before 2023-07, 7 since (bus voltage), "
-                               "8 CubeMars (temperature, error code)")
-    position_kp_nm_per_rad: float = field(20.0, range=(0.0, 500.0))
+                               "8 CubeMars (temperature, error code); 0: the length of the drive's "
+                               "first reply, held from then on")
+    # The drive's PD holds only what the spring feed-forward (t_ff, hw/backend.py) leaves over,
+    # but must still hold the whole spring should the model be off: 200 N·m/rad keeps the
+    # prototype's peak (30.4 N·m at the plate on `high`, 15.2 N·m at the drive through the 2:1
+    # belt) within 4.4° of its setpoint, inside the default following_error_deg of 5 (a kp below
+    # peak / following error is the line `bench check` prints). kd 0.5 damps it near critically
+    # (ζ ≈ 1 on the 3.1e-4 kg·m² the drive's output carries, the spring's reflected K_eq/n² added).
+    position_kp_nm_per_rad: float = field(200.0, range=(0.0, 500.0),
+                                          doc="the drive's PD in position mode, N·m per rad at its output")
     position_kd_nms_per_rad: float = field(0.5, range=(0.0, 5.0))
     velocity_kd_nms_per_rad: float = field(0.5, range=(0.0, 5.0))
 
@@ -90,10 +98,13 @@ class TorqueSensorBench:
 class LimitsBench:
     """Safety limits; exceeding one is a safe stop. The current command is clamped to current_a."""
 
-    current_a: float = field(range=(0.01, 200.0), doc="motor current, commanded (clamped) and measured")
-    torque_nm: float = field(range=(0.01, 500.0), doc="spring torque at the measured deflection")
+    # The defaults are the prototype's own [safety] (calib/rrseans_prototype.toml), which `sim`
+    # enforces: a bench file without [limits] stops where the simulated bench stops. The current
+    # is never above the parameter file's drive.current_limit_a whatever this says.
+    current_a: float = field(35.0, range=(0.01, 200.0), doc="motor current, commanded (clamped) and measured")
+    torque_nm: float = field(32.0, range=(0.01, 500.0), doc="spring torque at the measured deflection")
     deflection_fraction: float = field(0.95, range=(0.1, 1.0), doc="of the spring's working space")
-    velocity_rad_s: float = field(range=(0.01, 1000.0), doc="motor side")
+    velocity_rad_s: float = field(120.0, range=(0.01, 1000.0), doc="motor side")
     rest_deflection_deg: float = field(1.0, range=(0.0, 45.0), doc="start-up: |β| with the drive off")
     following_error_deg: float = field(5.0, range=(0.01, 360.0),
                                        doc="position mode: |setpoint - motor angle|, motor side; velocity "
@@ -112,7 +123,7 @@ class Bench:
     motor: MotorBench
     encoders: EncodersBench
     torque_sensor: TorqueSensorBench | None = None
-    limits: LimitsBench
+    limits: LimitsBench = field(LimitsBench())
     timing: TimingLimits = field(TimingLimits(), doc="how well the loop must keep time to PASS")
     realtime: RealtimeBench = field(RealtimeBench(), doc="how the loop's thread is scheduled")
     source: str = ""

@@ -147,7 +147,9 @@ class MotorDriver(ABC):
         """Ask for the drive's state (sets `pending`) unless a request is already out."""
 
     @abstractmethod
-    def command(self, command: Command) -> None: ...
+    def command(self, command: Command, torque_ff_nm: float = 0.0) -> None:
+        """Send `command`. In position mode `torque_ff_nm` (N·m at the drive's output) is the
+        torque the setpoint is expected to take, for a drive whose position loop adds one."""
 
     @abstractmethod
     def _handle(self, data: bytes) -> bool:
@@ -199,7 +201,9 @@ class InnfosDriver(MotorDriver):
         if self._requests % self.settings.error_poll_ticks == 0:
             self.send(innfos.read(innfos.Cmd.READ_ERROR))
 
-    def command(self, command: Command) -> None:
+    def command(self, command: Command, torque_ff_nm: float = 0.0) -> None:
+        # torque_ff_nm is not sent: the SCA's position mode takes no torque over CAN, nor needs
+        # one (its cascade's velocity-loop integrator carries a steady load with no position error).
         if command.mode == DriveMode.OFF:
             if self.powered:
                 self.disable()
@@ -355,6 +359,8 @@ class MitDriver(MotorDriver):
         self._counts: int | None = None   # the position field, unwrapped: any integer
         self.wrong_dlc: int | None = None  # a reply of another length than motor.mit.reply_dlc
         self.reply_ids = frozenset((settings.mit.master_id, settings.id))
+        # The reply length: the bench file's, or (0) the first reply's, held from then on.
+        self.reply_dlc: int | None = settings.mit.reply_dlc or None
 
     def start(self, timeout_s: float) -> None:
         try:
@@ -362,8 +368,9 @@ class MitDriver(MotorDriver):
         except BackendError as e:
             if self.wrong_dlc is None:
                 raise
-            raise BackendError(f"{e}: it replies with DLC {self.wrong_dlc}, the bench file says "
-                               f"motor.mit.reply_dlc = {self.settings.mit.reply_dlc}") from None
+            said = (f"the bench file says motor.mit.reply_dlc = {self.reply_dlc}"
+                    if self.settings.mit.reply_dlc else f"its first reply had {self.reply_dlc}")
+            raise BackendError(f"{e}: it replies with DLC {self.wrong_dlc}, {said}") from None
 
     def enable(self) -> None:
         self._last_frame = mit.torque_command(0.0, self.limits)
@@ -382,7 +389,7 @@ class MitDriver(MotorDriver):
             idle = mit.torque_command(0.0, self.limits)
             self._send_frame(self._last_frame if self.mode != DriveMode.OFF else idle)
 
-    def command(self, command: Command) -> None:
+    def command(self, command: Command, torque_ff_nm: float = 0.0) -> None:
         s, lim = self.settings.mit, self.limits
         if command.mode == DriveMode.OFF:
             if self.mode != DriveMode.OFF:
@@ -397,9 +404,13 @@ class MitDriver(MotorDriver):
         else:
             # The firmware's PD compares p_des with its multi-turn angle, not the wrapped field:
             # the target is absolute (within ±p_max, the field's range).
+            # τ = kp·(p_des − p) + kd·(v_des − v) + t_ff: with the spring's torque as t_ff the
+            # PD holds only what the model missed. Within the t_ff field's range, said here
+            # rather than left to the encoder's silent clamp.
             target = command.position_rad + self.settings.angle_offset_rad
+            t_ff = max(-lim.t_max_nm, min(lim.t_max_nm, torque_ff_nm))
             frame = mit.encode_command(target, 0.0, s.position_kp_nm_per_rad, s.position_kd_nms_per_rad,
-                                       0.0, lim)
+                                       t_ff, lim)
         self.mode = command.mode
         self._last_frame = frame
         self._send_frame(frame)
@@ -416,7 +427,9 @@ class MitDriver(MotorDriver):
     def _handle(self, data: bytes) -> bool:
         if len(data) not in mit.REPLY_DLCS or data[0] != self.settings.id & 0xFF:
             return False
-        if len(data) != self.settings.mit.reply_dlc:
+        if self.reply_dlc is None:
+            self.reply_dlc = len(data)
+        elif len(data) != self.reply_dlc:
             self.wrong_dlc = len(data)
             return False
         if not self.pending:
@@ -441,8 +454,8 @@ class MitDriver(MotorDriver):
     def read_identity(self, timeout_s: float) -> dict[str, object]:
         """What the MIT protocol tells of a drive: where and how it replies, its error code."""
         s = self.settings.mit
-        return {"model": "MIT protocol drive", "reply_id": s.master_id, "reply_dlc": s.reply_dlc,
-                "error_code": self.error if s.reply_dlc == 8 else None,
+        return {"model": "MIT protocol drive", "reply_id": s.master_id, "reply_dlc": self.reply_dlc,
+                "error_code": self.error if self.reply_dlc == 8 else None,
                 "firmware": "not readable over CAN (the MIT protocol has no such frame)"}
 
     def force_off(self, timeout_s: float) -> str:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime as dt
+import logging
 import math
 import shutil
 import time
@@ -25,15 +26,18 @@ from rrsea_bench.devices import innfos, netft
 from rrsea_bench.errors import BackendError, ConfigError
 from rrsea_bench.hal import BackendOptions, DriveMode, State
 from rrsea_bench.hw.backend import HardwareBackend
-from rrsea_bench.hw.bench import load_bench
+from rrsea_bench.hw.bench import LimitsBench, load_bench
 from rrsea_bench.hw.encoders import AksimEncoder
 from rrsea_bench.hw.motors import InnfosDriver, MitDriver
+from rrsea_bench.model import SpringModel
 from rrsea_bench.params import ActuatorParams
 from rrsea_bench.recording import STATE_FIELD_NAMES, Recorder
 from rrsea_bench.runfolder import write_atomic
 
 AT_REST_RAD_S = 0.5          # motor velocity at rest, as the start-up check (hw/backend.py)
 REST_SPREAD_DEG = 0.1        # zero: a plate moving more than this over the window is not at rest
+
+log = logging.getLogger(__name__)
 
 
 def open_bench(bench_path: Path, params: ActuatorParams) -> HardwareBackend:
@@ -68,6 +72,7 @@ class CheckReport:
     rows: list[CheckRow]
     identity: dict[str, dict[str, Any]] = field(default_factory=dict)
     at_rest: dict[str, float] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)   # one line each; none fails the check
 
     @property
     def passed(self) -> bool:
@@ -85,15 +90,21 @@ class CheckReport:
         return {"outcome": "PASS" if self.passed else "FAIL",
                 "devices": [{k: finite(v) for k, v in dataclasses.asdict(r).items()} for r in self.rows],
                 "identity": {d: {k: finite(v) for k, v in i.items()} for d, i in self.identity.items()},
-                "at_rest": {k: finite(v) for k, v in self.at_rest.items()}}
+                "at_rest": {k: finite(v) for k, v in self.at_rest.items()},
+                "warnings": list(self.warnings)}
 
 
 def check(bench_path: Path, params: ActuatorParams, window_s: float = 1.0) -> CheckReport:
     """The start-up checks without enabling the drive, every device in turn (one that fails
     does not stop the others): identity, error words, readings at rest, round trips over
-    `window_s`. The torque sensor is not biased: its reading is what it says unbiased."""
+    `window_s`. The torque sensor is not biased: its reading is what it says unbiased. Gains
+    that cannot hold the spring (`position_gain_warning`) are a warning, logged and in the report.
+    Raises ConfigError for a bad bench file."""
     hw = open_bench(bench_path, params)
     report = CheckReport(rows=[])
+    if warning := position_gain_warning(hw):
+        log.warning("%s", warning)
+        report.warnings.append(warning)
     rows = report.rows
     try:
         motor_ok = _check_motor(hw, window_s, report)
@@ -109,6 +120,38 @@ def check(bench_path: Path, params: ActuatorParams, window_s: float = 1.0) -> Ch
     finally:
         hw.close()
     return report
+
+
+def peak_spring_torque_nm(model: SpringModel, limits: LimitsBench) -> float:
+    """The largest spring torque (N·m, at the inner plate) a run can reach before the bench's
+    limits stop it: the deflection limit's torque (K_eq > 0 across the working space, so the
+    ends carry the most), or limits.torque_nm if that is lower."""
+    lo, hi = model.deflection_limits_rad()
+    ends = model.torque_nm([limits.deflection_fraction * lo, limits.deflection_fraction * hi])
+    return min(float(np.max(np.abs(ends))), limits.torque_nm)
+
+
+def position_gain_warning(hw: HardwareBackend) -> str:
+    """One line if the MIT drive's position kp cannot hold the spring's peak torque within
+    limits.following_error_deg by its position error alone; '' if it can, and for an INNFOS
+    drive (its position loop integrates: no steady error under load, no gain in the bench file).
+    The spring feed-forward means the PD carries only what the model misses; a kp short of this
+    leaves position mode resting on the model alone, and a model that is off stops the run."""
+    b = hw.bench
+    if b.motor.protocol != "mit":
+        return ""
+    kp = b.motor.mit.position_kp_nm_per_rad
+    allowed_rad = math.radians(b.limits.following_error_deg)
+    plate_nm = peak_spring_torque_nm(hw.model, b.limits)
+    drive_nm = plate_nm / hw.belt_ratio
+    if kp * allowed_rad >= drive_nm:
+        return ""
+    off = f"{math.degrees(drive_nm / kp):.0f}°" if kp > 0.0 else "any angle"
+    return (f"{b.source}: motor.mit.position_kp_nm_per_rad = {kp:g} cannot hold the spring's peak torque "
+            f"within limits.following_error_deg = {b.limits.following_error_deg:g}: {plate_nm:.1f} N·m at "
+            f"the plate ({drive_nm:.2f} N·m at the drive) takes {off} of position error; position mode then "
+            f"follows only as well as the model's feed-forward (at least {drive_nm / allowed_rad:.0f} "
+            "N·m/rad holds it)")
 
 
 def _check_motor(hw: HardwareBackend, window_s: float, report: CheckReport) -> bool:
@@ -625,11 +668,23 @@ def restore_config(bench_path: Path, params: ActuatorParams, file: Path, *, save
             raise ConfigError(f"{file}: Current_Max {drive['current_max_a']} A, this drive's is "
                               f"{motor.current_max_a:g} A: its current values would mean other currents")
         now = motor.read_parameters(timeout)
+        limits = hw.bench.limits
+        # What the drive may be told beside what its encoding carries: never a limit above the
+        # drive's own Current_Max or the bench file's [limits], nor a negative one.
+        safe = {"current_limit_a": (0.0, min(motor.current_max_a, limits.current_a),
+                                    f"the drive's Current_Max {motor.current_max_a:g} A and the bench "
+                                    f"file's limits.current_a {limits.current_a:g} A"),
+                # Above the bench's own velocity limit is no danger: the run's watchdog stops first.
+                "velocity_limit_rpm": (0.0, math.inf, "a drive's limit, never negative")}
         for name, value in wanted.items():  # every value checked before anything is written
             lo, hi = innfos.value_range(innfos.PARAMS[name], motor.current_max_a)
             if not lo <= float(value) <= hi:
                 raise ConfigError(f"{file}: 'parameters.{name}' = {value:g} is beyond what the drive's "
                                   f"encoding carries ({lo:g} to {hi:g}); nothing was written")
+            if name in safe and not safe[name][0] <= float(value) <= safe[name][1]:
+                lo, hi, why = safe[name]
+                raise ConfigError(f"{file}: 'parameters.{name}' = {value:g} is outside {lo:g} to {hi:.4g} "
+                                  f"({why}); nothing was written")
         for name, value in wanted.items():
             param = innfos.PARAMS[name]
             tol = innfos.quantum(param, motor.current_max_a)

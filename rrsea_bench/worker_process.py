@@ -1,0 +1,49 @@
+"""Set-up of a worker process of a sweep or of `run all`: it dies with its parent, and leaves
+the terminal's stop signals to its parent (which stops the runs and reports once).
+
+The forkserver that starts the workers imports `worker_preload` first, which calls
+`die_with_parent`: it dies with the command that started it (even a SIGKILLed one); each
+worker, forked from the forkserver, calls `die_with_parent` again (a fork clears the
+parent-death signal) and so dies with the forkserver. A run in progress takes the SIGTERM as
+any run does: the drive safe, its log closed."""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import os
+import signal
+import sys
+from collections.abc import Iterator
+
+_PR_SET_PDEATHSIG = 1   # linux/prctl.h
+_parent: int | None = None   # this worker's parent, once die_with_parent has run here
+
+
+def die_with_parent() -> None:
+    """SIGTERM when the parent process dies (Linux; elsewhere nothing), the terminal's SIGINT,
+    SIGHUP and SIGQUIT ignored between runs and SIGTERM the default (a run installs its own
+    handlers for its time). Never raises."""
+    global _parent
+    _parent = os.getppid()
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):   # no libc to ask: as before, nothing
+            ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+    for name in ("SIGINT", "SIGHUP", "SIGQUIT"):
+        if hasattr(signal, name):
+            signal.signal(getattr(signal, name), signal.SIG_IGN)
+    # Between runs a SIGTERM (its parent gone) ends it quietly; the forkserver imported the
+    # command's own __main__, whose start-up handler would turn it into a traceback.
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+@contextlib.contextmanager
+def orphan_exits() -> Iterator[None]:
+    """Around a job in a worker: if the parent died meanwhile (its SIGTERM stopped the run, whose
+    log is closed), the worker ends here; a pool worker would wait for the next job forever,
+    holding the resource tracker up too. Outside a worker, nothing."""
+    try:
+        yield
+    finally:
+        if _parent is not None and os.getppid() != _parent:
+            os._exit(0)
