@@ -20,6 +20,7 @@ import hashlib
 import io
 import json
 import math
+import os
 import time
 import tomllib
 from collections.abc import Iterator, Sequence
@@ -223,6 +224,10 @@ class Catalog:
         entry, found = read_run(run_dir, log)
         given = {"unit_serial": unit, "operator": operator, "station": station, "note": note}
         entry.update({k: v for k, v in given.items() if v is not None})
+        _check_columns(entry, [], Path(run_dir))
+        return self._index_entry(entry, found)
+
+    def _index_entry(self, entry: dict[str, Any], found: dict[str, Any]) -> int:
         calibration = found.pop("calibration", None)
         with self._writing() as conn:
             run_id = self._upsert_run(conn, entry, found["metrics"])
@@ -247,9 +252,11 @@ class Catalog:
         report = ImportReport()
         for log in sorted(root.rglob("*.mcap")):
             try:
-                report.runs.append(self.index_run(log))
-            except DataError as e:
+                entry, found = read_run(log)
+            except DataError as e:   # one bad log: said, and the others indexed
                 report.skipped.append(str(e))
+                continue
+            report.runs.append(self._index_entry(entry, found))
         for toml in sorted(root.rglob("*.toml")):
             if _has_calibration(toml):
                 try:
@@ -359,6 +366,11 @@ class Catalog:
                                 f"{SCHEMA_VERSION}; rebuild it from the logs with `runs import DIR`")
 
     def _upsert_run(self, conn: Connection, entry: dict[str, Any], found: list[Metric]) -> int:
+        # A seed past the column's integer (PostgreSQL's INTEGER is 32-bit, SQLite's 64) is kept
+        # by the log alone: NULL here, rather than the run left out.
+        bits = 63 if conn.dialect.name == "sqlite" else 31
+        if entry.get("seed") is not None and not -2**bits <= entry["seed"] < 2**bits:
+            entry = {**entry, "seed": None}
         insert = _insert_for(conn)(runs).values(**entry)
         keys = ("path", "started_utc")
         insert = insert.on_conflict_do_update(
@@ -435,6 +447,8 @@ class Catalog:
             yield
         except sa.exc.DBAPIError as e:
             reason = str(e.orig).strip().splitlines()[0] if e.orig is not None else type(e).__name__
+            if "readonly" in reason or "read-only" in reason:   # SQLite's, and PostgreSQL's own
+                raise ConfigError(f"--catalog {self.name}: read-only, nothing indexed ({reason})") from None
             if "file is not a database" in reason:
                 raise DataError(f"{self.name}: not an SQLite catalogue ({reason})") from None
             if self.engine.dialect.name != "sqlite" and isinstance(e, sa.exc.OperationalError):
@@ -509,8 +523,38 @@ def _insert_for(conn: Connection) -> Any:
 def read_run(run_dir: str | Path, log: RunLog | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
     """A run's catalogue entry (runs columns) and what goes with it ({"metrics": [Metric],
     "calibration": calibrations columns or None}), from its log (read here unless given) and,
-    where the log holds no verdict, the metrics.json beside it."""
-    given = Path(run_dir)
+    where the log holds no verdict, the metrics.json beside it. Raises DataError, naming the
+    log, for a log or metrics.json whose records are not of the shape rrsea-bench writes, or
+    whose values the catalogue cannot hold as they are."""
+    where = Path(run_dir)
+    try:
+        os.fsencode(where).decode("utf-8")
+    except UnicodeDecodeError:
+        name = os.fsencode(where).decode("utf-8", "backslashreplace")
+        raise DataError(f"{name}: its name is not UTF-8; a catalogue cannot hold it") from None
+    try:
+        entry, found = _read_run(where, log)
+    except (TypeError, ValueError, AttributeError, KeyError, OverflowError, RecursionError) as e:
+        # A crafted or foreign record (a list where an object goes, a number past any range).
+        raise DataError(f"{where}: a record is not of the shape rrsea-bench writes "
+                        f"({type(e).__name__}: {str(e)[:120]})") from None
+    _check_columns(entry, found["metrics"], where)
+    return entry, found
+
+
+def _check_columns(entry: dict[str, Any], metrics: list[Metric], where: Path) -> None:
+    """Every value fits its column as it is (no database truncates or refuses it halfway)."""
+    for name, value in entry.items():
+        length = getattr(runs.c[name].type, "length", None)
+        if isinstance(value, str) and length is not None and len(value) > length:
+            raise DataError(f"{where}: {name} is {len(value)} characters, more than the catalogue's {length}")
+    for m in metrics:
+        if len(m.name) > 200 or len(m.unit) > 32:
+            raise DataError(f"{where}: metric {m.name[:60]!r}: its name or unit is too long "
+                            f"for the catalogue (200, 32 characters)")
+
+
+def _read_run(given: Path, log: RunLog | None) -> tuple[dict[str, Any], dict[str, Any]]:
     log_path = given / "run.mcap" if given.is_dir() else given
     if given.is_dir() and not log_path.is_file():
         raise DataError(f"{given}: no run.mcap in this folder")
@@ -661,7 +705,12 @@ def parse_since(text: str, option: str = "--since") -> dt.datetime:
         when = dt.datetime.fromisoformat(text.strip())
     except ValueError:
         raise ConfigError(f"{option}: {text!r} is not a date (YYYY-MM-DD) or an ISO 8601 time") from None
-    return when if when.tzinfo else when.replace(tzinfo=dt.UTC)
+    when = when if when.tzinfo else when.replace(tzinfo=dt.UTC)
+    try:
+        when.astimezone(dt.UTC)
+    except OverflowError:   # 9999-12-31T23:00-12:00 is past the year 9999 in UTC
+        raise ConfigError(f"{option}: {text!r} is beyond the years 1-9999 in UTC") from None
+    return when
 
 
 def _parse_time(text: Any, where: str) -> dt.datetime | None:

@@ -31,6 +31,7 @@ from rrsea_bench.cli_output import (
     err_console,
     error,
     fail,
+    finite,
     quiet_output,
     shown,
     warn,
@@ -255,8 +256,8 @@ def run(
     controller: Annotated[str | None, typer.Option(help="pi | scheduled (default: the file's)")] = None,
     rerun: Annotated[str | None, typer.Option(help="live dashboard: spawn | serve | save")] = None,
     rerun_file: Annotated[str | None, typer.Option(help="with --rerun save (default RUN/run.rrd)")] = None,
-    serve_seconds: Annotated[float | None, typer.Option(help="with --rerun serve: keep serving this "
-                                                        "long after the run (default: until Ctrl-C)")] = None,
+    serve_seconds: Annotated[float | None, typer.Option(min=0.0, callback=finite, help=(
+        "with --rerun serve: keep serving this long after the run (default: until Ctrl-C)"))] = None,
     unit: Annotated[str, typer.Option(help="serial number of the unit under test")] = "",
     operator: Annotated[str, typer.Option(help="who runs the test")] = "",
     station: Annotated[str, typer.Option(help="the bench (default: the bench file's name)")] = "",
@@ -461,8 +462,9 @@ def view(
     log: Annotated[Path, typer.Argument(help="a run.mcap file")],
     serve: Annotated[bool, typer.Option("--serve", help="serve a web viewer on 127.0.0.1")] = False,
     save: Annotated[str | None, typer.Option(help="write the dashboard to this .rrd file")] = None,
-    serve_seconds: Annotated[float | None, typer.Option(help="with --serve: how long (default: "
-                                                        "until Ctrl-C)")] = None,
+    serve_seconds: Annotated[float | None, typer.Option(min=0.0, callback=finite,
+                                                        help="with --serve: how long (default: until Ctrl-C)")
+                             ] = None,
     recover: Annotated[bool, typer.Option("--recover", help="skip corrupt chunks")] = False,
 ) -> None:
     """The run's dashboard from its log; the layout follows the protocol it recorded."""
@@ -608,7 +610,8 @@ def analyze(log: Annotated[Path, typer.Argument(help="a run.mcap file")],
         out_dir = output_path(out, "--out") or log.parent
         if out_dir.exists() and not out_dir.is_dir():
             raise ConfigError(f"--out: {out_dir} is a file, not a folder")
-        refuse_inputs(out_dir / "metrics.json", [log], "--out")
+        # Its purpose is to (re)write its own log's metrics.json; any other run's is refused.
+        refuse_inputs(out_dir / "metrics.json", [log], "--out", rewrites=log.parent / "metrics.json")
         run_log = _read(log, recover)
         analysis = _analysis(run_log)
         if (recorded := run_log.verdict) is not None and recorded.get("outcome") != analysis.outcome:
@@ -899,10 +902,22 @@ def tune(
     if controller not in ("pi", "scheduled"):
         raise fail(f"--controller: '{controller}' is not one of: pi, scheduled")
     configs = list(dict.fromkeys([config, *(check_config or [])]))  # each once, --config first
+    name = Path(config).stem if config.endswith(".toml") else config
+    output = output_path(output, "-o") or Path("runs") / "tune" / f"{name}-{controller}.toml"
     try:
+        numbers = {"--target-bandwidth": target_bandwidth, "--gain-margin": gain_margin,
+                   "--phase-margin": phase_margin, "--max-peak": max_peak,
+                   "--max-friction-gain": max_friction_gain, "--max-overshoot": max_overshoot,
+                   "--min-bandwidth": min_bandwidth, "--torque": torque}
+        for option, value in [*numbers.items(), *(("--stiffness", v) for v in stiffness or ())]:
+            if value is not None and not math.isfinite(value):
+                raise ConfigError(f"{option}: {value} is not a number")
         params = load_params(config)
         for other in configs[1:]:
             load_params(other)  # a bad --check-config before minutes of design, not after
+        # Checked before minutes of design: where it writes (and the check's runs beside it).
+        refuse_inputs(output, [Path(c) for c in configs if c.endswith(".toml")], "-o")
+        check_writable_file(output, "-o")
         req = tuning.Requirement(target_bandwidth, gain_margin, phase_margin, max_peak, max_friction_gain,
                                  max_overshoot, min_bandwidth)
         k = (tuning.stiffness_points(stiffness[0] / tuning.DEG, stiffness[1] / tuning.DEG) if stiffness
@@ -927,8 +942,6 @@ def tune(
                       f"{f.phase_margin_deg:.0f}", f"{f.peak_db:.1f}", f"{f.friction_gain:.3f}",
                       f"{f.overshoot_pct:.0f}")
     console.print(table)
-    name = Path(config).stem if config.endswith(".toml") else config
-    output = output or Path("runs") / "tune" / f"{name}-{controller}.toml"
     if not result.met:
         failures = result.failures()
         more = f" (and {len(failures) - 4} more)" if len(failures) > 4 else ""

@@ -19,7 +19,7 @@ import typer
 
 from rrsea_bench.cli_output import EXIT_ABORTED, console, err_console, fail, shown
 from rrsea_bench.errors import BenchError, RunAborted
-from rrsea_bench.runfolder import check_writable_file, output_path, refuse_inputs
+from rrsea_bench.runfolder import check_writable_file, log_never_started, output_path, refuse_inputs
 
 if TYPE_CHECKING:  # rerun (the dashboard), the drivers, numpy are imported by the commands that use them
     from rich.table import Table
@@ -125,8 +125,11 @@ def jog(
     try:
         params = _params(config, bench)
         assert path is not None
-        refuse_inputs(path, [bench, Path(params.source) if params.source else None], "--out")
-        if path.exists():
+        # A log of a jog that failed its start (no sample) is in nobody's way: the retry replaces it.
+        retry = log_never_started(path)
+        inputs = [bench, Path(params.source) if params.source else None]
+        refuse_inputs(path, inputs, "--out", run_log_ok=retry)
+        if path.exists() and not retry:
             raise BenchError(f"--out: {path} exists; a jog never overwrites a log")
         check_writable_file(path, "--out")
         request = JogRequest(to_deg=to, by_deg=by, torque_nm=torque, for_s=for_s, speed_deg_s=speed,

@@ -3,6 +3,7 @@ their own (rrsea_bench.cli registers the functions beside its other commands).""
 
 from __future__ import annotations
 
+import math
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
@@ -10,7 +11,7 @@ from typing import TYPE_CHECKING, Annotated
 import typer
 
 from rrsea_bench.cli_output import EXIT_ABORTED, EXIT_FAIL, console, err_console, fail, shown
-from rrsea_bench.errors import BenchError
+from rrsea_bench.errors import BenchError, ConfigError
 
 if TYPE_CHECKING:  # the design grid (numpy) is imported when `design` runs, not at start-up
     from rrsea_bench import design as ds
@@ -19,6 +20,8 @@ if TYPE_CHECKING:  # the design grid (numpy) is imported when `design` runs, not
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Design space and sweeps of the simulated bench.")
 
+
+MAX_GRID = 50_000   # offset × pre-tension points: the default is 6 100 (0.2 GB); 100 000 took 1.8 GB
 
 # design.RANKINGS's keys, told here without importing the grid (tests/test_startup.py holds them equal).
 RANK_HELP = ("k0: softest at rest first | torque: largest peak torque first | "
@@ -51,9 +54,23 @@ def design(
 
     from rrsea_bench import design as ds
     from rrsea_bench.params import load_params
+    from rrsea_bench.runfolder import check_writable_file, output_path, refuse_inputs
 
     try:
+        for option, value in (("--k0-max", k0_max), ("--k0-min", k0_min), ("--torque-min", torque_min),
+                              ("--working-space-min", working_space_min),
+                              ("--stiffness-tolerance", stiffness_tolerance)):
+            if value is not None and not math.isfinite(value):
+                raise ConfigError(f"{option}: {value} is not a number")
+        if offset_steps * pretension_steps > MAX_GRID:
+            raise ConfigError(f"--offset-steps × --pretension-steps: {offset_steps * pretension_steps} "
+                              f"points per pair count, more than {MAX_GRID} (the grid would not fit "
+                              f"in memory)")
         base = load_params(config)
+        out = output_path(write, "--write")
+        if out is not None:
+            refuse_inputs(out, [Path(base.source) if base.source else None], "--write")
+            check_writable_file(out, "--write")
         spring = base.spring
         spec = ds.Spec(k0_max, k0_min, torque_min, working_space_min,
                        tuple(ds.parse_stiffness_at(s) for s in stiffness_at or ()), stiffness_tolerance,
@@ -81,8 +98,9 @@ def design(
         paths = [ds.families_figure(spring, figures / "design_families.png"),
                  ds.space_figure(table, figures / "design_space.png", found, spec)]
         console.print("figures: " + ", ".join(str(p) for p in paths), highlight=False)
-    constrained = spec.describe() != "no constraint"
-    if not constrained:
+    if spec.describe() == "no constraint":
+        if write is not None:
+            raise fail("--write: no spec given (--k0-max, --torque-min, …): no design to pick")
         return
     console.print(f"spec: {spec.describe()}; ranked {ds.RANKINGS[rank]}", highlight=False)
     if not found.order.size:
@@ -128,6 +146,7 @@ def sweep(
     = None,
     workers: Annotated[int | None, typer.Option(min=1, help="local engine: processes (default: cores)")]
     = None,
+    max_runs: Annotated[int, typer.Option(min=1, help="refuse a sweep of more runs than this")] = 10_000,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="no progress bar")] = False,
 ) -> None:
     """Many simulated runs over parameter-file fields: DIR/results.parquet, summary.md, figures."""
@@ -150,7 +169,10 @@ def sweep(
     try:
         if keep not in sw.KEEP:
             raise BenchError(f"--keep: '{keep}' is not one of: {', '.join(sw.KEEP)}")
-        sw.open_sweep(folder, sweep_file, resume is not None, create=False)
+        checked = sw.open_sweep(folder, sweep_file, resume is not None, create=False)
+        if (runs := sw.size(checked)) > max_runs:   # said before a single point is listed
+            raise BenchError(f"{checked.source}: {runs} runs, more than --max-runs {max_runs} "
+                             f"(--max-runs {runs} runs it)")
         runner = sw.make_engine(engine, address, workers)  # a cluster out of reach: no folder made
         spec = sw.open_sweep(folder, sweep_file, resume is not None)
     except BenchError as e:

@@ -4,6 +4,7 @@ a warning line. One copy for rrsea_bench.cli and the command modules it mounts."
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import re
 import sys
@@ -70,3 +71,11 @@ def quiet_output() -> None:
     for stream in (sys.stdout, sys.stderr):
         with contextlib.suppress(OSError, ValueError):
             os.dup2(devnull, stream.fileno())
+
+
+def finite(value: float | None) -> float | None:
+    """An option's callback: NaN and infinity are refused as bad input (a range check lets NaN
+    through: every comparison with it is false). Raises typer.BadParameter."""
+    if value is not None and not math.isfinite(value):
+        raise typer.BadParameter(f"{value} is not a number")
+    return value

@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
-from rrsea_bench.cli_output import console, err_console, fail, shown
+from rrsea_bench.cli_output import EXIT_USAGE, console, err_console, fail, shown
 from rrsea_bench.errors import BenchError, ConfigError, DataError
 from rrsea_bench.runfolder import check_writable_file, output_path, refuse_inputs, write_atomic
 
@@ -70,12 +70,14 @@ def import_(
     if as_json:
         print_json({"catalog": name, "runs": report.runs, "calibrations": report.calibrations,
                      "skipped": report.skipped, "pruned": report.pruned})
-        return
-    for line in report.skipped:
-        err_console.print(f"[yellow]skipped:[/] {shown(line)}", highlight=False, soft_wrap=True)
-    pruned = f", {report.pruned} whose log is gone forgotten" if report.pruned else ""
-    console.print(f"indexed {len(report.runs)} runs and {len(report.calibrations)} calibrations from "
-                  f"{shown(str(folder))} into {shown(name)}{pruned}", highlight=False)
+    else:
+        for line in report.skipped:
+            err_console.print(f"[yellow]skipped:[/] {shown(line)}", highlight=False, soft_wrap=True)
+        pruned = f", {report.pruned} whose log is gone forgotten" if report.pruned else ""
+        console.print(f"indexed {len(report.runs)} runs and {len(report.calibrations)} calibrations from "
+                      f"{shown(str(folder))} into {shown(name)}{pruned}", highlight=False)
+    if report.skipped:   # the others are indexed; what was not is bad input, said above
+        raise typer.Exit(EXIT_USAGE)
 
 
 @app.command("list")
@@ -87,7 +89,8 @@ def list_(
         "--outcome", help="PASS, FAIL, ABORTED or ERROR (repeatable)")] = None,
     since: Annotated[str | None, typer.Option("--since", help="started on or after: YYYY-MM-DD or ISO time")]
     = None,
-    limit: Annotated[int | None, typer.Option("--limit", min=1, help="the newest this many")] = None,
+    limit: Annotated[int | None, typer.Option("--limit", min=1, max=2**62, clamp=True,
+                                              help="the newest this many")] = None,
     catalog: CatalogOption = None,
     as_json: JsonOption = False,
     junit: JunitOption = None,
@@ -124,7 +127,8 @@ def list_(
 
 @app.command("show")
 def show(
-    run_id: Annotated[int, typer.Argument(metavar="ID", help="the run's id (runs list)")],
+    run_id: Annotated[int, typer.Argument(metavar="ID", min=1, max=2**63 - 1,
+                                          help="the run's id (runs list)")],
     catalog: CatalogOption = None,
     as_json: JsonOption = False,
     junit: JunitOption = None,
@@ -344,6 +348,7 @@ def _output(given: Path | None, option: str) -> Path | None:
     if path is not None:
         if option == "-o" and path.suffix.lower().lstrip(".") not in FIGURE_FORMATS:
             raise ConfigError(f"-o: {path}: a figure is .png, .svg or .pdf")
+        refuse_inputs(path, [], option)
         check_writable_file(path, option)
     return path
 

@@ -21,6 +21,7 @@ from numpy.typing import ArrayLike, NDArray
 from rrsea_bench.config import to_toml
 from rrsea_bench.errors import ConfigError
 from rrsea_bench.params import ActuatorParams, SpringParams, file_table, load_params
+from rrsea_bench.runfolder import write_atomic
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -293,10 +294,8 @@ def write_design(path: Path, base: ActuatorParams, designs: DesignGrid, i: int, 
     params = design_params(base, designs, i)
     name = path.stem
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text("# Written by `rrsea-bench design`: the base file's actuator with this spring design.\n"
-                   + to_toml(file_table(params, name, description)))
-    tmp.replace(path)
+    header = "# Written by `rrsea-bench design`: the base file's actuator with this spring design.\n"
+    write_atomic(path, header + to_toml(file_table(params, name, description)), "--write")
     return load_params(path)
 
 

@@ -112,9 +112,10 @@ EVENT_SCHEMA: dict[str, Any] = {
     "type": "object",
     "required": ["kind", "t_s"],
     "properties": {
-        "kind": {"enum": ["phase", "overrun", "end"],
+        "kind": {"enum": ["phase", "overrun", "end", "bench", "jog"],
                  "description": "phase: a protocol phase starts; overrun: ticks skipped after the loop "
-                                "was held off; end: why the run ended"},
+                                "was held off; end: why the run ended; bench: a bench tool's log "
+                                "starts (station, bench_file); jog: the move a jog made"},
         "t_s": _NUMBER,
         "index": {"type": "integer", "description": "phase: the phase index (SeaState.phase)"},
         "name": {"type": "string", "description": "phase: the phase's name"},
@@ -126,17 +127,25 @@ EVENT_SCHEMA: dict[str, Any] = {
         "ticks": {"type": "integer", "description": "end: ticks the loop ran"},
         "skipped_ticks": {"type": "integer", "description": "end: ticks skipped after overruns"},
         "last_command": {"type": ["object", "null"], "description": "end: the last command really sent"},
+        "station": {"type": "string", "description": "bench: the bench file's name"},
+        "bench_file": {"type": "string", "description": "bench: the bench file's path"},
+        "mode": {"type": "string", "description": "jog: what was commanded (position, torque)"},
+        "start_inner_deg": {"type": "number", "description": "jog: the inner plate's angle at the start"},
+        "target_inner_deg": {"type": ["number", "null"], "description": "jog: where it was sent"},
+        "setpoint": {"type": "string", "description": "jog: what /sea/state's setpoint holds"},
     },
 }
 CONFIG_SCHEMA: dict[str, Any] = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",
     "title": CONFIG_SCHEMA_NAME,
-    "description": "What the run was asked to do, on what: one message at the start of the run.",
+    "description": "What the run was asked to do, on what: one message at the start of the run "
+                   "(a protocol's run, or a bench tool's: jog, monitor).",
     "type": "object",
-    "required": ["protocol", "excitation", "params", "backend"],
     "properties": {
         "protocol": {"type": "object", "description": "the protocol file as loaded (limits included)"},
         "excitation": {"type": "object", "description": "the excitation, resolved (levels, frequencies)"},
+        "bench_tool": {"type": "string", "description": "a bench tool's log: which (jog, monitor)"},
+        "settings": {"type": "object", "description": "a bench tool's log: what it was asked"},
         "params": {"type": "object", "description": "the actuator parameters, SI units"},
         "backend": {"type": "string", "description": "the backend's name (sim, hw, ...)"},
         "realtime": {"type": "boolean", "description": "the loop ran on the wall clock"},
@@ -147,3 +156,37 @@ CONFIG_SCHEMA: dict[str, Any] = {
 }
 EVENT_SCHEMA_BYTES = json.dumps(EVENT_SCHEMA).encode()
 CONFIG_SCHEMA_BYTES = json.dumps(CONFIG_SCHEMA).encode()
+
+
+_JSON_TYPES: dict[str, tuple[type, ...]] = {
+    "object": (dict,), "array": (list,), "string": (str,), "boolean": (bool,),
+    "integer": (int,), "number": (int, float), "null": (type(None),),
+}
+
+
+def json_problem(value: Any, schema: dict[str, Any]) -> str:
+    """What makes `value` not a record of `schema` (EVENT_SCHEMA, CONFIG_SCHEMA: their type,
+    required keys, each property's type and enum), '' if nothing. The subset of JSON Schema
+    these two use; a crafted record is refused before any code reads a field of it."""
+    if problem := _type_problem(value, schema, "the record"):
+        return problem
+    missing = [key for key in schema.get("required", ()) if key not in value]
+    if missing:
+        return f"no '{missing[0]}'"
+    for key, sub in schema.get("properties", {}).items():
+        if key in value and (problem := _type_problem(value[key], sub, f"'{key}'")):
+            return problem
+    return ""
+
+
+def _type_problem(value: Any, schema: dict[str, Any], what: str) -> str:
+    if "enum" in schema and value not in schema["enum"]:
+        return f"{what} is {str(value)[:40]!r}, not one of {', '.join(map(str, schema['enum']))}"
+    wanted = schema.get("type")
+    if wanted is None:
+        return ""
+    names = [wanted] if isinstance(wanted, str) else list(wanted)
+    is_bool = isinstance(value, bool)   # a bool is an int to Python, not a number to JSON
+    ok = any(isinstance(value, _JSON_TYPES[n]) and not (is_bool and n in ("integer", "number"))
+             for n in names)
+    return "" if ok else f"{what} is {type(value).__name__}, not {' or '.join(names)}"

@@ -263,10 +263,14 @@ class Protocol:
         return self.spec.settle_s + self.excitation.duration_s()
 
     def signal(self, dt_s: float) -> Signal:
-        """The reference on the tick grid: settle phase (0), then the excitation's phases."""
+        """The reference on the tick grid: settle phase (0), then the excitation's phases.
+        Raises ConfigError for a run longer than MAX_TICKS (its log would not fit in memory)."""
         import numpy as np
 
         n = round(self.duration_s() / dt_s)
+        if not 0 < n <= MAX_TICKS:
+            raise ConfigError(f"{self.path}: {self.duration_s():g} s at {1 / dt_s:g} Hz is {n} ticks; a run "
+                              f"is 1 to {MAX_TICKS} ticks (its log is analysed in memory)")
         t = np.arange(n, dtype=np.float64) * dt_s
         value = np.full(n, self.excitation.initial())
         phase = np.zeros(n, dtype=np.int32)
@@ -276,6 +280,10 @@ class Protocol:
         phase[running] = p + 1
         return Signal(value=value, phase=phase,
                       phase_names=("settle", *self.excitation.phase_names))
+
+
+# 4 million ticks: 67 min at 1 kHz, a log of about 1 GB in memory when it is analysed.
+MAX_TICKS = 4_000_000
 
 
 def builtin_protocol_dir() -> Path:

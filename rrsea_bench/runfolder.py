@@ -13,6 +13,8 @@ import fcntl
 import os
 import re
 import shutil
+import stat
+import sys
 import tempfile
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
@@ -53,9 +55,14 @@ def never_started(folder: Path) -> bool:
     """A folder whose only run file is a log without one sample: a run that failed its
     start-up checks. It is moved aside without --overwrite (nothing of value is in the way)."""
     log = folder / "run.mcap"
-    if any((folder / name).exists() for name in RUN_FILES if name != "run.mcap") or not log.is_file():
+    if any((folder / name).exists() for name in RUN_FILES if name != "run.mcap"):
         return False
-    if log.stat().st_size > (4 << 20):
+    return log_never_started(log)
+
+
+def log_never_started(log: Path) -> bool:
+    """A log without one sample (a start that failed its checks): nothing of value to keep."""
+    if not log.is_file() or log.is_symlink() or log.stat().st_size > (4 << 20):
         return False
     from rrsea_bench.runlog import load_run  # here: runlog is heavy, and only this needs it
 
@@ -72,15 +79,53 @@ def same_file(a: Path, b: Path) -> bool:
         return False
 
 
+def _inside(path: Path, folder: Path) -> bool:
+    try:
+        return folder.is_dir() and path.resolve().is_relative_to(folder.resolve())
+    except (OSError, RuntimeError):   # RuntimeError: a symlink loop
+        return False
+
+
+def is_stream(path: Path) -> bool:
+    """`-` (standard output), or an existing device node or FIFO: written directly, never replaced."""
+    if str(path) == "-":
+        return True
+    try:
+        return stat.S_ISCHR(os.stat(path).st_mode) or stat.S_ISFIFO(os.stat(path).st_mode)
+    except OSError:
+        return False
+
+
+def run_file(path: Path) -> str:
+    """What of a run `path` is ('a run log', 'a run's metrics', …), '' if nothing: any MCAP file,
+    and a run folder's metrics.json or a suite's summary.json."""
+    if is_mcap(path):
+        return "a run log"
+    if path.name in RUN_FILES and path.is_file() and holds_run(path.parent):
+        return "a run's log" if path.name == "run.mcap" else f"a run's {path.name}"
+    return ""
+
+
 def refuse_inputs(output: Path, inputs: Iterable[Path | None], option: str, *,
-                  run_log_ok: bool = False) -> None:
-    """An output file must not be one of the command's inputs, nor (unless `run_log_ok`: a run
-    folder's own log, which RunFolder guards) an existing run log."""
+                  run_log_ok: bool = False, rewrites: Path | None = None) -> None:
+    """The output guard: `output` must not be, nor be inside, one of the command's inputs, nor
+    (unless `run_log_ok`: the run folder's own files, which RunFolder guards) any run's log or
+    metrics, but for `rewrites`, the one file the command is there to rewrite (analyze: its log's
+    metrics.json). `-`, a device node or a FIFO is written to, never replaced: always allowed.
+    Raises ConfigError naming `option` and the file."""
+    if is_stream(output):
+        return
     for given in inputs:
-        if given is not None and same_file(output, given):
+        if given is None:
+            continue
+        if same_file(output, given):
             raise ConfigError(f"{option}: {output} is also an input of this command; it would be overwritten")
-    if not run_log_ok and is_mcap(output):
-        raise ConfigError(f"{option}: {output} is a run log; it would be overwritten")
+        if _inside(output, given):
+            raise ConfigError(f"{option}: {output} is inside {given}, an input of this command")
+    if run_log_ok or (rewrites is not None and same_file(output, rewrites)):
+        return
+    if what := run_file(output):
+        raise ConfigError(f"{option}: {output} is {what}; it would be overwritten")
 
 
 def is_mcap(path: Path) -> bool:
@@ -92,7 +137,13 @@ def is_mcap(path: Path) -> bool:
 
 
 def check_writable_file(path: Path, option: str) -> None:
-    """The file can be created or replaced: not a folder, its folder exists and is writable."""
+    """The file can be created or replaced: not a folder, its folder exists (it is created) and
+    is writable; a link is checked where it points. Raises ConfigError naming `option`."""
+    if is_stream(path):
+        if str(path) != "-" and not os.access(path, os.W_OK):
+            raise ConfigError(f"{option}: cannot write {path} (permission denied)")
+        return
+    path = _target(path)
     if path.is_dir():
         raise ConfigError(f"{option}: {path} is a folder, not a file")
     parent = path.parent
@@ -107,20 +158,49 @@ def check_writable_file(path: Path, option: str) -> None:
         raise ConfigError(f"{option}: cannot write {path} (permission denied or read-only)")
 
 
+def _target(path: Path) -> Path:
+    """Where writing `path` puts the bytes: a symlink's target (a link is a name the user keeps)."""
+    return Path(os.path.realpath(path)) if path.is_symlink() else path
+
+
+def _new_file_mode() -> int:
+    """The mode open() gives a new file: 0666 less the umask (mkstemp's own is 0600)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return 0o666 & ~int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)   # no /proc: read it by setting it, and put it back at once
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
 @contextlib.contextmanager
 def atomic_file(path: Path, option: str = "output") -> Iterator[IO[bytes]]:
     """A file written whole or not at all: a temporary file beside it, fsync'ed, then renamed
-    over `path`; on any failure the temporary file is removed and `path` left as it was."""
+    over `path`; on any failure the temporary file is removed and `path` left as it was. A
+    symlink is written through (its target replaced, the link kept); the file keeps the mode
+    it had, a new one gets the umask's. `-` (standard output), a device node or a FIFO is
+    written directly. Raises OutputError (a full disk, a read-only place)."""
+    if is_stream(path):
+        with _stream(path, option) as f:
+            yield f
+        return
+    target = _target(path)
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        mode = stat.S_IMODE(os.stat(target).st_mode) if target.exists() else _new_file_mode()
+        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
     except OSError as e:
         raise OutputError(path, e, option) from None
     try:
         with os.fdopen(fd, "wb") as f:
+            os.fchmod(f.fileno(), mode)
             yield f
             f.flush()
             os.fsync(f.fileno())
-        os.replace(tmp, path)
+        os.replace(tmp, target)
     except BaseException as e:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
@@ -129,8 +209,22 @@ def atomic_file(path: Path, option: str = "output") -> Iterator[IO[bytes]]:
         raise
 
 
+@contextlib.contextmanager
+def _stream(path: Path, option: str) -> Iterator[IO[bytes]]:
+    if str(path) == "-":
+        sys.stdout.flush()
+        yield sys.stdout.buffer
+        sys.stdout.buffer.flush()
+        return
+    try:
+        with open(path, "wb") as f:   # a device or a FIFO: O_TRUNC means nothing to it
+            yield f
+    except OSError as e:
+        raise OutputError(path, e, option) from None
+
+
 def write_atomic(path: Path, data: str | bytes, option: str = "output") -> Path:
-    """Write a file whole or not at all (atomic_file)."""
+    """Write a file whole or not at all (atomic_file). Raises OutputError."""
     with atomic_file(path, option) as f:
         f.write(data.encode() if isinstance(data, str) else data)
     return path
@@ -178,6 +272,11 @@ class RunFolder:
                 if not self.overwrite and not never_started(path):
                     raise ConfigError(f"{option}: {path} already holds a run; choose another folder, "
                                       f"or --overwrite to move the old one aside")
+                if _inside(Path.cwd(), self._abs):
+                    # The rename would take the working folder along: this run's relative
+                    # paths would then write into the old run it moved aside.
+                    raise ConfigError(f"{option}: {path} holds the working folder; --overwrite cannot "
+                                      f"move it aside (run from outside it, or choose another folder)")
                 self.moved_aside = _aside(self._abs)
                 os.rename(self._abs, self.moved_aside)
             self.created = not path.exists()

@@ -29,7 +29,13 @@ from mcap_protobuf.decoder import DecoderFactory
 
 from rrsea_bench.errors import DataError
 from rrsea_bench.inputs import open_input
-from rrsea_bench.log_schema import METRICS_ATTACHMENT, VERDICT_METADATA
+from rrsea_bench.log_schema import (
+    CONFIG_SCHEMA,
+    EVENT_SCHEMA,
+    METRICS_ATTACHMENT,
+    VERDICT_METADATA,
+    json_problem,
+)
 from rrsea_bench.recording import (
     CONFIG_TOPIC,
     EVENTS_TOPIC,
@@ -42,6 +48,8 @@ from rrsea_bench.recording import (
 MAGIC = b"\x89MCAP0\r\n"
 _RECORD_HEADER = struct.Struct("<BQ")
 # What a corrupt record can raise while being parsed or decompressed.
+# What one chunk may unpack to: the recorder writes chunks of about a megabyte.
+MAX_CHUNK_BYTES = 256 << 20
 _BROKEN = (McapError, ValueError, EOFError, TypeError, struct.error, UnicodeDecodeError,
            zstandard.ZstdError, IndexError, KeyError)
 
@@ -105,9 +113,12 @@ class RunLog:
         if data is None:
             return None
         try:
-            return json.loads(data)
-        except ValueError:
+            payload = json.loads(data)
+        except (ValueError, RecursionError):
             raise DataError(f"{self.path}: its {METRICS_ATTACHMENT} attachment is not JSON") from None
+        if not isinstance(payload, dict):
+            raise DataError(f"{self.path}: its {METRICS_ATTACHMENT} attachment is not a JSON object")
+        return payload
 
     @property
     def complete(self) -> bool:
@@ -280,8 +291,13 @@ def _take(opcode: int, body: bytes, out: Records) -> None:
         chunk = Chunk.read(stream)
         if chunk.compression not in ("", "zstd"):
             raise ValueError(f"unknown compression {chunk.compression!r}")
-        data = (zstandard.ZstdDecompressor().decompress(chunk.data, max_output_size=chunk.uncompressed_size)
-                if chunk.compression == "zstd" else chunk.data)
+        if chunk.uncompressed_size > MAX_CHUNK_BYTES:   # a header claiming a terabyte
+            raise ValueError(f"it declares {chunk.uncompressed_size} bytes uncompressed, more than "
+                             f"{MAX_CHUNK_BYTES >> 20} MiB")
+        data = _unzstd(chunk.data, chunk.uncompressed_size) if chunk.compression == "zstd" else chunk.data
+        if len(data) != chunk.uncompressed_size:
+            raise ValueError(f"it unpacks to {'more than ' if len(data) > chunk.uncompressed_size else ''}"
+                             f"{len(data)} bytes, not the {chunk.uncompressed_size} it declares")
         if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
             raise ValueError("CRC mismatch")
         records, starts = _chunk_records(data)
@@ -309,6 +325,21 @@ def _take(opcode: int, body: bytes, out: Records) -> None:
             raise ValueError(f"attachment {attachment.name!r}: CRC mismatch")
         out.attachments.append(attachment)
     # Indexes and anything else in the data section are not needed to read the run.
+
+
+def _unzstd(data: bytes, declared: int) -> bytes:
+    """At most `declared` + 1 bytes of a zstd stream: a bomb (160 kB unpacking to gigabytes) stops
+    one byte past what its chunk declares, and is refused for it."""
+    parts: list[bytes] = []
+    total = 0
+    with zstandard.ZstdDecompressor().stream_reader(data, read_across_frames=True) as reader:
+        while total <= declared:
+            part = reader.read(min(1 << 22, declared + 1 - total))
+            if not part:
+                break
+            parts.append(part)
+            total += len(part)
+    return b"".join(parts)
 
 
 _MESSAGE = int(Opcode.MESSAGE)
@@ -429,17 +460,22 @@ def read_log(path: str | Path, recover: bool = False) -> tuple[RunLog, LogSummar
     config: dict[str, Any] | None = None
     for i in np.flatnonzero(known & ~is_state).tolist():   # the events and the config: a few
         topic = topics[int(table.channel_id[i])]
+        if topic not in (EVENTS_TOPIC, CONFIG_TOPIC):   # another tool's topic: counted, not read
+            continue
         try:
-            if topic == EVENTS_TOPIC:
-                events.append(json.loads(table.data(i)))
-            elif topic == CONFIG_TOPIC:
-                config = json.loads(table.data(i))
+            record = json.loads(table.data(i))
+            problem = json_problem(record, EVENT_SCHEMA if topic == EVENTS_TOPIC else CONFIG_SCHEMA)
         except Exception as e:  # a message that decodes to nonsense: the log is not ours
+            problem = f"cannot be decoded ({type(e).__name__})"
+        if problem:
             before = states[states < i]
             if before.size:  # a sample before it that is nonsense comes first
                 _state_columns(path, table, before, state_decoder())
-            raise DataError(f"{path}: message on {topic} at log time {int(table.log_time[i])} cannot "
-                            f"be decoded ({type(e).__name__})") from None
+            raise DataError(f"{path}: message on {topic} at log time {int(table.log_time[i])}: {problem}")
+        if topic == EVENTS_TOPIC:
+            events.append(record)
+        else:
+            config = record
     columns: dict[str, Any] = (_state_columns(path, table, states, state_decoder()) if states.size
                                else {name: [] for name in STATE_FIELD_NAMES})
     if config is None and not len(columns["tick"]):

@@ -372,6 +372,15 @@ class RunRecord:
     station: str = ""    # the bench (a bench file's `name` unless given)
     note: str = ""
 
+    MAX_CHARS = 200   # a catalogue's column for each but the note
+
+    def __post_init__(self) -> None:
+        """Raises ConfigError naming the option for a field longer than a catalogue holds."""
+        fields = (("--unit", self.unit), ("--operator", self.operator), ("--station", self.station))
+        for option, value in fields:
+            if len(value) > self.MAX_CHARS:
+                raise ConfigError(f"{option}: {len(value)} characters; at most {self.MAX_CHARS}")
+
     def mismatch(self, params: ActuatorParams) -> str:
         """A warning when the calibration in use was fitted on another unit, '' if not."""
         fitted_on = str(params.calibration.get("unit", ""))

@@ -560,15 +560,24 @@ def open_sweep(out_dir: Path, sweep_file: Path | None, resume: bool, *, create: 
 
 
 def read_journal(out_dir: Path) -> dict[str, dict[str, Any]]:
-    """The rows already done, by task key; a line cut short by an interrupt is ignored."""
+    """The rows already done, by task key. A line that is not a row as run_sweep writes it (cut
+    short by an interrupt, or edited: not UTF-8, not an object, no outcome) is not done: its
+    point runs again."""
     rows = {}
     path = out_dir / JOURNAL
     if path.exists():
-        for line in path.read_text().splitlines():
-            with contextlib.suppress(json.JSONDecodeError, KeyError):
-                row = json.loads(line)
-                rows[f"{row['point']}/{row['protocol']}"] = row
+        for raw in path.read_bytes().splitlines():
+            with contextlib.suppress(ValueError, RecursionError):   # UnicodeDecodeError is one
+                row = json.loads(raw.decode("utf-8"))
+                if (isinstance(row, dict) and isinstance(row.get("point"), str)
+                        and isinstance(row.get("protocol"), str) and isinstance(row.get("outcome"), str)):
+                    rows[f"{row['point']}/{row['protocol']}"] = row
     return rows
+
+
+def size(spec: SweepSpec) -> int:
+    """The runs a sweep makes: protocols × grid points × samples (counted, not listed)."""
+    return len(spec.protocols) * math.prod(len(v) for v in spec.grid.values()) * spec.samples
 
 
 def run_sweep(spec: SweepSpec, out_dir: Path, engine: Engine, *, keep: str = "failed",

@@ -34,7 +34,7 @@ from rrsea_bench.metrics import DEG
 from rrsea_bench.model import SpringModel
 from rrsea_bench.params import ActuatorParams, CascadeGains, ScheduleParams, file_table, load_params
 from rrsea_bench.protocol import Steps, load_protocol
-from rrsea_bench.runfolder import safe_name
+from rrsea_bench.runfolder import safe_name, write_atomic
 from rrsea_bench.runner import run_protocol
 
 INNER_KPV = (0.1, 0.15, 0.2, 0.3, 0.45, 0.6)       # N·m per (rad/s)
@@ -542,5 +542,6 @@ def write_tuned(params: ActuatorParams, out: Path) -> Path:
     table = file_table(params, out.stem, f"{params.description}; gains by rrsea-bench tune")
     source = Path(params.source) if params.source else None
     base = source.read_text() if source is not None and source.is_file() else ""  # its comments kept
-    out.write_text("# Written by `rrsea-bench tune`; [controller.tuning] says how.\n" + to_toml(table, base))
+    header = "# Written by `rrsea-bench tune`; [controller.tuning] says how.\n"
+    write_atomic(out, header + to_toml(table, base), "-o")
     return out

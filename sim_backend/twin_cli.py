@@ -13,6 +13,7 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
+from rrsea_bench.cli_output import finite
 from rrsea_bench.errors import BenchError, ConfigError
 from rrsea_bench.runfolder import check_writable_file, output_path, refuse_inputs
 
@@ -40,7 +41,8 @@ def twin(
     seed: Annotated[int, typer.Option(min=0, help="simulator seed")] = 0,
     fault: Annotated[str, typer.Option(help="inject a fault (can-drop, can-late, drive-fault, motor-silent, "
                                             "encoder-error, serial-garbage, udp-loss, ...)")] = "none",
-    fault_after: Annotated[float, typer.Option(help="seconds after the drive is first enabled")] = 1.0,
+    fault_after: Annotated[float, typer.Option(min=0.0, callback=finite,
+                                               help="seconds after the drive is first enabled")] = 1.0,
     torque_sensor: Annotated[bool, typer.Option(help="serve a Net F/T sensor")] = True,
     realtime_priority: Annotated[int, typer.Option(min=0, max=99, help=(
         "SCHED_FIFO priority of the twins' threads (0: normal): a real device has a processor "

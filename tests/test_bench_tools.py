@@ -356,10 +356,10 @@ def test_zero_writes_the_offsets_keeping_comments_and_the_old_values(tmp_path: P
     with Twin(PARAMS, motor=motor) as twin:
         bench = tmp_path / "bench.toml"
         # Patient encoder watchdogs: the checks around `zero` count replies later than timeout_ms
-        # as missing, and a busy machine holds the twins' pseudo-terminals off for tens of ms.
+        # as missing, and a busy machine (two suites at once seen) holds the twins off for hundreds of ms.
         twin.write_bench(bench, **{"encoders.inner.offset_deg": 1.5, "encoders.outer.offset_deg": -0.7,
-                                   "motor.angle_offset_rad": 0.25, "encoders.inner.timeout_ms": 200.0,
-                                   "encoders.outer.timeout_ms": 200.0})
+                                   "motor.angle_offset_rad": 0.25, "encoders.inner.timeout_ms": 1000.0,
+                                   "encoders.outer.timeout_ms": 1000.0})
         bench.write_text(bench.read_text().replace("[limits]", "# our bench, room 2\n[limits]", 1)
                          .replace("offset_deg = 1.5", "offset_deg = 1.5  # set by hand", 1))
         old_text = bench.read_text()

@@ -393,7 +393,7 @@ def test_errors_name_the_file_or_field(lab: Path, tmp_path: Path) -> None:
     (runs / "junk").mkdir()
     (runs / "junk" / "run.mcap").write_bytes(b"not a log at all")
     imported = invoke("import", str(runs), *c)
-    assert imported.exit_code == 0 and "indexed 1 runs" in imported.stdout
+    assert imported.exit_code == 2 and "indexed 1 runs" in imported.stdout   # 2: a log was skipped
     assert "junk/run.mcap" in imported.stderr and "not a readable MCAP" in imported.stderr
     assert "run 99: not in the catalogue" in error("show", "99", *c)
     assert "--since: 'last week'" in error("list", "--since", "last week", *c)
@@ -405,7 +405,8 @@ def test_errors_name_the_file_or_field(lab: Path, tmp_path: Path) -> None:
     entry_id = as_json("list", *c)[0]["id"]
     gone = error("compare", str(entry_id), str(entry_id), "-o", str(tmp_path / "c.png"), *c)
     assert f"run {entry_id}" in gone and "good/run.mcap" in gone and "is gone" in gone
-    assert as_json("import", str(runs), *c)["pruned"] == 1 and as_json("list", *c) == []
+    pruned = invoke("import", str(runs), *c, "--json")   # the junk log still there: skipped, exit 2
+    assert pruned.exit_code == 2 and json.loads(pruned.stdout)["pruned"] == 1 and as_json("list", *c) == []
     assert "is a folder" in error("list", "--catalog", str(tmp_path))
     (tmp_path / "notes.sqlite").write_bytes(b"these are notes, not a database" * 100)
     assert "not an SQLite catalogue" in error("list", "--catalog", str(tmp_path / "notes.sqlite"))

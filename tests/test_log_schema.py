@@ -132,7 +132,7 @@ def test_each_json_topic_has_its_own_schema_and_every_message_fits_it(quasi_stat
         payloads = [json.loads(m.data) for m in records.messages if m.channel_id in cids]
         assert payloads
         for payload in payloads:
-            assert set(schema["required"]) <= set(payload), payload
+            assert set(schema.get("required", ())) <= set(payload), payload
             assert set(payload) <= set(schema["properties"]), set(payload) - set(schema["properties"])
             for key, value in payload.items():
                 spec = schema["properties"][key]

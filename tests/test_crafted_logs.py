@@ -1,0 +1,290 @@
+"""Crafted and odd data (issue 30, part 7): every record read from a log is checked against its
+schema, so a log whose events or config are of the wrong shape is one line naming the log and
+the record (exit 2) in every command that reads logs; a decompression bomb is refused by its
+declared size; `runs import` skips a bad log with one line, indexes the rest and exits 2; a
+read-only catalogue is an error; values at the edges are refused at the start of a run."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import sqlite3
+import struct
+import subprocess
+import sys
+import zlib
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+import zstandard
+from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer
+
+from rrsea_bench.log_schema import CONFIG_SCHEMA, EVENT_SCHEMA, json_problem
+
+CLI = str(Path(sys.executable).with_name("rrsea-bench"))
+
+
+def _cli(argv: list[str], cwd: Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([CLI, *argv], cwd=cwd, capture_output=True, text=True, timeout=180,
+                          env={**os.environ, "XDG_CACHE_HOME": str(cwd / "cache")})
+
+
+def _one_line(result: subprocess.CompletedProcess[str]) -> str:
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1, result.stderr
+    return lines[0]
+
+
+@pytest.fixture(scope="module")
+def good_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("crafted")
+    done = _cli(["run", "step", "--out", "R", "--catalog", "none"], root)
+    assert done.returncode == 0, done.stderr
+    return root / "R" / "run.mcap"
+
+
+def _rewrite(src: Path, dst: Path, change: Callable[[str, bytes], bytes] = lambda t, d: d,
+             attachments: dict[str, bytes] | None = None) -> Path:
+    """A copy of `src` written by the mcap library itself, each message's data through `change`
+    (by topic), its attachments replaced by `attachments` where given."""
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    with open(src, "rb") as f, open(dst, "wb") as out:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None
+        writer = Writer(out, compression=CompressionType.ZSTD)
+        writer.start(profile="", library="crafted")
+        schema_ids = {sid: writer.register_schema(s.name, s.encoding, s.data)
+                      for sid, s in summary.schemas.items()}
+        channel_ids = {cid: writer.register_channel(c.topic, c.message_encoding,
+                                                    schema_ids.get(c.schema_id, 0), dict(c.metadata))
+                       for cid, c in summary.channels.items()}
+        for _, channel, message in reader.iter_messages(log_time_order=False):
+            writer.add_message(channel_ids[channel.id], message.log_time, change(channel.topic, message.data),
+                               message.publish_time, message.sequence)
+        for metadata in reader.iter_metadata():
+            writer.add_metadata(metadata.name, dict(metadata.metadata))
+        for attachment in reader.iter_attachments():
+            data = (attachments or {}).get(attachment.name, attachment.data)
+            writer.add_attachment(attachment.log_time, attachment.create_time, attachment.name,
+                                  attachment.media_type, data)
+        writer.finish()
+    return dst
+
+
+def _replace_first(topic: str, value: object) -> Callable[[str, bytes], bytes]:
+    done: list[bool] = []
+
+    def change(t: str, data: bytes) -> bytes:
+        if t == topic and not done:
+            done.append(True)
+            return value if isinstance(value, bytes) else json.dumps(value).encode()
+        return data
+    return change
+
+
+CRAFTED = {
+    "an event that is a list": ("/sea/events", [1, 2, 3]),
+    "an event of an unknown kind": ("/sea/events", {"kind": "explode", "t_s": 0.0}),
+    "an event whose time is text": ("/sea/events", {"kind": "phase", "t_s": "soon"}),
+    "a config that is a list": ("/sea/config", ["protocol"]),
+    "a config whose params are text": ("/sea/config", {"protocol": {}, "excitation": {}, "params": "x",
+                                                       "backend": "sim"}),
+    "a config nested past any meaning": ("/sea/config", b"[" * 5000 + b"]" * 5000),
+}
+READERS = {
+    "inspect": ["inspect", "{LOG}"],
+    "analyze": ["analyze", "{LOG}", "--out", "A"],
+    "recover": ["recover", "{LOG}", "-o", "copy.mcap"],
+    "view --save": ["view", "{LOG}", "--save", "v.rrd"],
+    "calib fit-bench": ["calib", "fit-bench", "{LOG}", "--config", "high", "-o", "fitted.toml"],
+}
+
+
+@pytest.mark.parametrize("crafted", list(CRAFTED))
+@pytest.mark.parametrize("command", list(READERS))
+def test_a_record_of_the_wrong_shape_is_one_line_naming_the_log_and_record(
+        tmp_path: Path, good_log: Path, crafted: str, command: str) -> None:
+    topic, value = CRAFTED[crafted]
+    log = _rewrite(good_log, tmp_path / "bad" / "run.mcap", _replace_first(topic, value))
+    result = _cli([str(log) if a == "{LOG}" else a for a in READERS[command]], tmp_path)
+    assert result.returncode == 2, (command, result.stderr)
+    line = _one_line(result)
+    assert str(log) in line and topic in line, line
+
+
+@pytest.mark.parametrize("command", list(READERS))
+def test_a_config_of_nothing_is_read_and_what_needs_more_says_so_in_one_line(
+        tmp_path: Path, good_log: Path, command: str) -> None:
+    """{} has the config's shape (every key is optional to the schema): the log reads; a command
+    that needs the protocol or the parameters says, in one line naming the log, what it lacks."""
+    log = _rewrite(good_log, tmp_path / "bare" / "run.mcap", _replace_first("/sea/config", {}))
+    result = _cli([str(log) if a == "{LOG}" else a for a in READERS[command]], tmp_path)
+    assert result.returncode in (0, 2), (command, result.stderr)
+    if result.returncode:
+        assert str(log) in _one_line(result)
+
+
+def test_the_recorders_own_records_meet_their_schemas(good_log: Path) -> None:
+    """The check's other side: every event and the config a run writes pass it."""
+    with open(good_log, "rb") as f:
+        seen = 0
+        for _, channel, message in make_reader(f).iter_messages(topics=["/sea/events", "/sea/config"]):
+            schema = EVENT_SCHEMA if channel.topic == "/sea/events" else CONFIG_SCHEMA
+            assert json_problem(json.loads(message.data), schema) == "", message.data[:200]
+            seen += 1
+    assert seen >= 3
+
+
+@pytest.mark.parametrize(("value", "schema", "expected"), [
+    ({"kind": "end", "t_s": 1}, EVENT_SCHEMA, ""),
+    ({"kind": "end", "t_s": True}, EVENT_SCHEMA, "'t_s' is bool, not number"),
+    ({"t_s": 1.0}, EVENT_SCHEMA, "no 'kind'"),
+    ({"kind": "phase", "t_s": 1.0, "index": 1.5}, EVENT_SCHEMA, "'index' is float, not integer"),
+    ({"kind": "end", "t_s": 1.0, "last_command": None}, EVENT_SCHEMA, ""),
+    (None, CONFIG_SCHEMA, "the record is NoneType, not object"),
+])
+def test_json_problem_against_the_schemas_by_hand(value: object, schema: dict[str, object],
+                                                  expected: str) -> None:
+    assert json_problem(value, schema) == expected
+
+
+def _bomb(src: Path, dst: Path, declared: int | None, payload: bytes) -> Path:
+    """`src` with its first chunk replaced by one holding `payload` (zstd) and declaring
+    `declared` bytes uncompressed (its true size if None)."""
+    raw = bytearray(src.read_bytes())
+    at = 8
+    while raw[at] != 0x06:   # the first chunk record
+        at += 9 + struct.unpack_from("<Q", raw, at + 1)[0]
+    length = struct.unpack_from("<Q", raw, at + 1)[0]
+    compressed = zstandard.ZstdCompressor(level=19).compress(payload)
+    size = len(payload) if declared is None else declared
+    body = (struct.pack("<QQQI", 0, 0, size, zlib.crc32(payload)) + struct.pack("<I", 4) + b"zstd"
+            + struct.pack("<Q", len(compressed)) + compressed)
+    new = bytes(raw[:at]) + struct.pack("<BQ", 0x06, len(body)) + body + bytes(raw[at + 9 + length:])
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    dst.write_bytes(new)
+    return dst
+
+
+@pytest.mark.parametrize(("declared", "payload_mib", "why"), [
+    (1 << 40, 1, "declares 1099511627776 bytes"),            # a header claiming a terabyte
+    (1 << 20, 600, "unpacks to more than"),                  # 600 MiB of zeros behind a 1 MiB claim
+])
+def test_a_decompression_bomb_is_refused_by_its_declared_size(tmp_path: Path, good_log: Path, declared: int,
+                                                              payload_mib: int, why: str) -> None:
+    log = _bomb(good_log, tmp_path / "bomb" / "run.mcap", declared, bytes(payload_mib << 20))
+    assert log.stat().st_size < good_log.stat().st_size + (1 << 20)
+    result = _cli(["inspect", str(log)], tmp_path)
+    assert result.returncode == 2 and why in _one_line(result), result.stderr
+
+
+def test_runs_import_skips_each_bad_log_with_one_line_and_indexes_the_rest(tmp_path: Path,
+                                                                          good_log: Path) -> None:
+    tree = tmp_path / "runs"
+    shutil.copytree(good_log.parent, tree / "good")
+    _rewrite(good_log, tree / "listed" / "run.mcap", attachments={"metrics.json": b"[1, 2]"})
+    _rewrite(good_log, tree / "nested" / "run.mcap",
+             attachments={"metrics.json": b'{"metrics": ' + b"[" * 5000 + b"]" * 5000 + b"}"})
+    _rewrite(good_log, tree / "event" / "run.mcap", _replace_first("/sea/events", [1]))
+    raw = os.fsencode(tree) + b"/caf\xe9"   # a folder name that is not UTF-8
+    os.mkdir(raw)
+    shutil.copy(good_log, raw + b"/run.mcap")
+    result = _cli(["runs", "import", str(tree), "--catalog", "cat.sqlite"], tmp_path)
+    assert result.returncode == 2, result.stderr
+    skipped = [line for line in result.stderr.splitlines() if line.startswith("skipped:")]
+    assert len(skipped) == 4 and len(result.stderr.strip().splitlines()) == 4, result.stderr
+    assert "indexed 1 runs" in result.stdout, result.stdout
+    rows = sqlite3.connect(tmp_path / "cat.sqlite").execute("select path from runs").fetchall()
+    assert [Path(r[0]).parent.name for r in rows] == ["good"]
+
+
+def test_a_read_only_catalogue_is_an_error_not_zero_runs_indexed(tmp_path: Path, good_log: Path) -> None:
+    tree = tmp_path / "runs"
+    shutil.copytree(good_log.parent, tree / "good")
+    first = _cli(["runs", "import", str(tree), "--catalog", "cat.sqlite"], tmp_path)
+    assert first.returncode == 0, first.stderr
+    uri = f"sqlite:///file:{tmp_path / 'cat.sqlite'}?mode=ro&uri=true"
+    again = _cli(["runs", "import", str(tree), "--catalog", uri], tmp_path)
+    assert again.returncode == 2 and "read-only" in _one_line(again), again.stderr
+
+
+def test_a_seed_past_the_catalogues_integer_is_indexed_with_the_run(tmp_path: Path) -> None:
+    result = _cli(["run", "step", "--out", "R", "--seed", str(2**63), "--catalog", "cat.sqlite"], tmp_path)
+    assert result.returncode == 0, result.stderr
+    row = sqlite3.connect(tmp_path / "cat.sqlite").execute("select seed, outcome from runs").fetchall()
+    assert row == [(None, "PASS")]
+
+
+@pytest.mark.parametrize(("argv", "names"), [
+    (["--unit", "U" * 300], "--unit"),
+    (["--operator", "O" * 201], "--operator"),
+])
+def test_values_past_what_a_catalogue_holds_are_refused_before_the_run(tmp_path: Path, argv: list[str],
+                                                                       names: str) -> None:
+    result = _cli(["run", "step", "--out", "R", *argv], tmp_path)
+    assert result.returncode == 2 and names in _one_line(result), result.stderr
+    assert not (tmp_path / "R").exists()
+
+
+@pytest.mark.parametrize(("argv", "code", "names"), [
+    (["runs", "show", "99999999999999999999"], 2, "ID"),
+    (["runs", "list", "--limit", "99999999999999999999"], 0, ""),
+    (["runs", "list", "--since", "9999-12-31T23:00-12:00"], 2, "--since"),
+    (["run", "step", "--out", "R", "--rerun", "serve", "--serve-seconds", "nan"], 2, "--serve-seconds"),
+    (["view", "R/run.mcap", "--serve", "--serve-seconds", "-3"], 2, "--serve-seconds"),
+    (["twin", "--fault-after", "nan", "--write-bench", "b.toml"], 2, "--fault-after"),
+    (["tune", "--torque", "nan"], 2, "--torque"),
+    (["design", "--k0-max", "nan"], 2, "--k0-max"),
+    (["design", "--offset-steps", "100000", "--pretension-steps", "100000"], 2, "--offset-steps"),
+    (["design", "--write", "found.toml"], 2, "--write"),
+])
+def test_numbers_at_the_edges_are_one_line_or_taken_as_they_are(
+        tmp_path: Path, good_log: Path, argv: list[str], code: int, names: str) -> None:
+    shutil.copytree(good_log.parent, tmp_path / "R")
+    first = _cli(["runs", "import", "R", "--catalog", "runs/catalog.sqlite"], tmp_path)
+    assert first.returncode == 0, first.stderr
+    result = _cli(argv, tmp_path)
+    assert result.returncode == code, result.stderr
+    if code:
+        assert names in _one_line(result)
+    assert not (tmp_path / "found.toml").exists()
+
+
+def test_a_protocol_too_long_to_analyse_in_memory_is_refused_before_it_runs(tmp_path: Path) -> None:
+    text = (Path(__file__).resolve().parent.parent / "protocols" / "step.toml").read_text()
+    long = tmp_path / "long_steps.toml"
+    long.write_text(text.replace("levels = [2.0, 6.0]", "levels = [1.0, 2, 3, 4, 5, 6, 5, 4, 3, 2]")
+                    .replace("hold_s = 1.5", "hold_s = 10000.0")
+                    .replace('name = "step"', 'name = "long_steps"'))
+    result = _cli(["run", str(long), "--out", "R", "--catalog", "none"], tmp_path)
+    assert result.returncode == 2, result.stderr
+    assert "ticks" in _one_line(result) and str(long) in result.stderr
+    assert not (tmp_path / "R").exists()
+
+
+def test_a_sweep_says_its_size_at_once_and_refuses_one_beyond_the_bound(tmp_path: Path) -> None:
+    data = Path(__file__).resolve().parent / "data"
+    shutil.copy(data / "sweep_quasi_static.toml", tmp_path)
+    offsets = ", ".join(f"{x / 100:g}" for x in range(1001))
+    (tmp_path / "huge.toml").write_text(
+        (data / "sweep_tiny.toml").read_text().replace('"spring.offset_deg" = [0.0, 20.0]',
+                                                       f'"spring.offset_deg" = [{offsets}]')
+        .replace("samples = 2", "samples = 1000"))
+    result = _cli(["sweep", "huge.toml", "--out", "S"], tmp_path)
+    assert result.returncode == 2 and "1001000 runs" in _one_line(result), result.stderr
+    assert not (tmp_path / "S").exists()
+
+
+def test_a_sweep_journal_line_not_as_written_runs_its_point_again(tmp_path: Path) -> None:
+    from rrsea_bench.sweep import JOURNAL, read_journal
+
+    good = {"point": "g0000-s000", "protocol": "step", "outcome": "PASS"}
+    lines = [json.dumps(good).encode(), b"[1, 2]", b"null", b'{"point": "g0001-s000", "protocol": "step"}',
+             b'{"point": "caf\xe9", "protocol": "step", "outcome": "PASS"}', b"[" * 5000,
+             b'{"point": "g0002-s000", "protocol": "st']
+    (tmp_path / JOURNAL).write_bytes(b"\n".join(lines) + b"\n")
+    assert read_journal(tmp_path) == {"g0000-s000/step": good}

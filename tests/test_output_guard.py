@@ -1,0 +1,191 @@
+"""The output guard (issue 30, part 2): no command's output replaces a run's log or metrics, an
+input, or the folder `--overwrite` moves aside; a symlink is written through, a device node or
+a FIFO written to and never replaced, `-` is standard output; new files get the umask's mode.
+
+Every command that writes a file is tried, as the installed script, with its output pointed at
+another run's run.mcap and metrics.json: each must exit 2 with one line naming the option, and
+both files must be byte for byte as they were."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import stat
+import subprocess
+import sys
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from rrsea_bench.runfolder import write_atomic
+from rrsea_bench.runlog import load_run
+
+CLI = str(Path(sys.executable).with_name("rrsea-bench"))
+BENCH = '[motor]\nprotocol = "mit"\nid = 1\ninterface = "virtual"\nchannel = "guard"\n' \
+        '[encoders.inner]\nport = "/dev/null"\n[encoders.outer]\nport = "/dev/null"\n'
+
+
+def _cli(argv: list[str], cwd: Path, timeout: float = 180) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([CLI, *argv], cwd=cwd, capture_output=True, text=True, timeout=timeout,
+                          env={**os.environ, "XDG_CACHE_HOME": str(cwd / "cache")})
+
+
+def _digest(folder: Path) -> dict[str, str]:
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(folder.iterdir()) if p.is_file()}
+
+
+@pytest.fixture(scope="module")
+def a_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One finished run (`step`, seconds) and a catalogue indexing it, copied by each test."""
+    root = tmp_path_factory.mktemp("guard")
+    done = _cli(["run", "step", "--out", "R", "--catalog", "runs/catalog.sqlite"], root)
+    assert done.returncode == 0, done.stderr
+    (root / "bench.toml").write_text(BENCH)
+    return root
+
+
+@pytest.fixture
+def lab(a_run: Path, tmp_path: Path) -> Iterator[Path]:
+    for name in ("R", "runs"):
+        shutil.copytree(a_run / name, tmp_path / name)
+    shutil.copy(a_run / "bench.toml", tmp_path)
+    shutil.copytree(tmp_path / "R", tmp_path / "S")   # a second run, for the commands that read one
+    before = _digest(tmp_path / "R")
+    yield tmp_path
+    assert _digest(tmp_path / "R") == before, "a run's files were changed"
+
+
+# Each command that writes a file, with {T} where its output goes.
+WRITERS = {
+    "run --junit": ["run", "step", "--out", "N", "--catalog", "none", "--junit", "{T}"],
+    "run --rerun-file": ["run", "step", "--out", "N", "--catalog", "none", "--rerun", "save",
+                         "--rerun-file", "{T}"],
+    "view --save": ["view", "S/run.mcap", "--save", "{T}"],
+    "recover -o": ["recover", "S/run.mcap", "-o", "{T}"],
+    "tune -o": ["tune", "--config", "low", "--controller", "pi", "-o", "{T}"],
+    "calib fit -o": ["calib", "fit", "S/run.mcap", "-o", "{T}"],
+    "calib fit-dynamics -o": ["calib", "fit-dynamics", "S/run.mcap", "-o", "{T}"],
+    "calib fit-bench -o": ["calib", "fit-bench", "S/run.mcap", "--config", "high", "-o", "{T}"],
+    "design --write": ["design", "--k0-max", "0.1", "--write", "{T}"],
+    "runs list --junit": ["runs", "list", "--junit", "{T}"],
+    "runs show --junit": ["runs", "show", "1", "--junit", "{T}"],
+    "bench jog --out": ["bench", "jog", "--bench", "bench.toml", "--by", "1", "--out", "{T}"],
+    "bench monitor --record": ["bench", "monitor", "--bench", "bench.toml", "--record", "{T}"],
+    "bench dump-config -o": ["bench", "dump-config", "--bench", "bench.toml", "-o", "{T}"],
+}
+
+
+@pytest.mark.parametrize("target", ["R/run.mcap", "R/metrics.json"])
+@pytest.mark.parametrize("command", list(WRITERS))
+def test_no_command_overwrites_a_runs_log_or_metrics(lab: Path, command: str, target: str) -> None:
+    argv = [target if a == "{T}" else a for a in WRITERS[command]]
+    result = _cli(argv, lab)
+    assert result.returncode == 2, (command, result.stdout, result.stderr)
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and target in lines[0], (command, lines)
+
+
+def test_analyze_rewrites_its_own_logs_metrics_but_never_another_runs(lab: Path) -> None:
+    result = _cli(["analyze", "S/run.mcap", "--out", "R"], lab)
+    assert result.returncode == 2 and "R/metrics.json is a run's metrics.json" in result.stderr, result.stderr
+    (lab / "S" / "metrics.json").unlink()
+    again = _cli(["analyze", "S/run.mcap"], lab)
+    assert again.returncode == 0, again.stderr
+    assert (lab / "S" / "metrics.json").is_file()
+
+
+def test_overwrite_never_moves_the_working_folder_aside(lab: Path) -> None:
+    """`run --out . --overwrite` inside a run folder would rename the working folder, and the new
+    run's relative paths would then write into the old run moved aside."""
+    result = _cli(["run", "step", "--out", ".", "--overwrite", "--catalog", "none"], lab / "R")
+    assert result.returncode == 2 and "holds the working folder" in result.stderr, result.stderr
+    assert not list(lab.glob("R.old-*"))
+    (lab / "R" / "notes").mkdir()
+    outer = _cli(["run", "step", "--out", "..", "--overwrite", "--catalog", "none"], lab / "R" / "notes")
+    assert outer.returncode == 2 and "holds the working folder" in outer.stderr, outer.stderr
+    (lab / "R" / "notes").rmdir()
+
+
+def test_a_design_never_replaces_its_own_config(lab: Path) -> None:
+    base = lab / "base.toml"
+    shutil.copy(Path(__file__).resolve().parent.parent / "calib" / "rrseans_prototype.toml", base)
+    before = base.read_bytes()
+    result = _cli(["design", "--config", "base.toml", "--k0-max", "0.1", "--write", "base.toml"], lab)
+    assert result.returncode == 2 and "--write" in result.stderr and base.read_bytes() == before
+
+
+def test_a_symlink_is_written_through_and_kept(lab: Path) -> None:
+    real = lab / "reports" / "ci.xml"
+    real.parent.mkdir()
+    real.write_text("old\n")
+    real.chmod(0o640)
+    (lab / "junit.xml").symlink_to(real)
+    result = _cli(["runs", "list", "--junit", "junit.xml"], lab)
+    assert result.returncode == 0, result.stderr
+    assert (lab / "junit.xml").is_symlink(), "the link was replaced by a file"
+    assert real.read_text().startswith("<?xml") and stat.S_IMODE(real.stat().st_mode) == 0o640
+
+
+def test_a_fifo_is_written_to_and_stays_a_fifo(lab: Path) -> None:
+    fifo = lab / "pipe.xml"
+    os.mkfifo(fifo)
+    got: list[bytes] = []
+    reader = threading.Thread(target=lambda: got.append(fifo.read_bytes()), daemon=True)
+    reader.start()
+    result = _cli(["runs", "list", "--junit", str(fifo)], lab, timeout=60)
+    reader.join(30)
+    assert result.returncode == 0, result.stderr
+    assert stat.S_ISFIFO(os.stat(fifo).st_mode) and got and got[0].startswith(b"<?xml")
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="making a device node takes root")
+def test_a_device_node_is_written_to_and_never_replaced(lab: Path) -> None:
+    # A null device of our own: the guard failing must not replace the machine's /dev/null.
+    null = lab / "null"
+    os.mknod(null, 0o666 | stat.S_IFCHR, os.makedev(1, 3))
+    result = _cli(["runs", "list", "--junit", str(null)], lab)
+    assert result.returncode == 0, result.stderr
+    assert stat.S_ISCHR(os.stat(null).st_mode), "the device node was replaced by a file"
+
+
+def test_dash_is_standard_output(lab: Path) -> None:
+    result = _cli(["runs", "show", "1", "--junit", "-"], lab)
+    assert result.returncode == 0, result.stderr
+    assert "<testsuites" in result.stdout and not (lab / "-").exists()
+
+
+def test_new_files_get_the_umasks_mode_and_a_replaced_file_keeps_its_own(tmp_path: Path) -> None:
+    old = os.umask(0o027)
+    try:
+        new = write_atomic(tmp_path / "new.json", "{}\n")
+        assert stat.S_IMODE(new.stat().st_mode) == 0o640
+        kept = tmp_path / "kept.json"
+        kept.write_text("{}\n")
+        kept.chmod(0o604)
+        write_atomic(kept, "[]\n")
+        assert stat.S_IMODE(kept.stat().st_mode) == 0o604 and kept.read_text() == "[]\n"
+    finally:
+        os.umask(old)
+
+
+def test_a_run_writes_its_metrics_with_the_umasks_mode(tmp_path: Path) -> None:
+    result = subprocess.run(["sh", "-c", f"umask 022 && exec {CLI} run step --out R --catalog none"],
+                            cwd=tmp_path, capture_output=True, text=True, timeout=180)
+    assert result.returncode == 0, result.stderr
+    for name in ("metrics.json", "run.mcap"):
+        assert stat.S_IMODE((tmp_path / "R" / name).stat().st_mode) == 0o644, name
+
+
+def test_a_jog_that_failed_its_start_leaves_nothing_that_blocks_the_retry(tmp_path: Path) -> None:
+    (tmp_path / "bench.toml").write_text(BENCH.replace("/dev/null", str(tmp_path / "no-such-port")))
+    argv = ["bench", "jog", "--bench", "bench.toml", "--by", "1", "--out", "jog.mcap"]
+    first = _cli(argv, tmp_path)
+    assert first.returncode == 2 and "no-such-port" in first.stderr, first.stderr
+    log = load_run(tmp_path / "jog.mcap")   # the log it left reads back: a bench tool's, no sample
+    assert len(log.samples) == 0 and log.config["bench_tool"] == "jog"
+    again = _cli(argv, tmp_path)
+    assert again.returncode == 2 and "no-such-port" in again.stderr, again.stderr   # not "exists"
