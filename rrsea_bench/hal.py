@@ -109,7 +109,6 @@ class BackendOption:
     default: Any = None        # None: unset unless given
     flag: str = ""             # default "--" + name with dashes
     minimum: float | None = None
-    maximum: float | None = None
 
     @property
     def cli_flag(self) -> str:
@@ -124,8 +123,6 @@ class BackendOption:
                                f"(backend {backend})") from None
         if self.minimum is not None and converted < self.minimum:
             raise BackendError(f"{self.cli_flag}: {converted} is below {self.minimum:g} (backend {backend})")
-        if self.maximum is not None and converted > self.maximum:
-            raise BackendError(f"{self.cli_flag}: {converted} is above {self.maximum:g} (backend {backend})")
         return converted
 
 
