@@ -116,6 +116,11 @@ def check_data(t_s: NDArray[np.float64], beta: NDArray[np.float64], tau: NDArray
         bad = np.flatnonzero(~np.isfinite(x))
         if bad.size:
             raise DataError(f"{source}: {name} is not a number at row {bad[0]} ({bad.size} rows)")
+    for name, x, limit, unit in (("deflection", beta, 2 * math.pi, "rad"), ("torque", tau, 1e4, "N·m")):
+        far = np.flatnonzero(np.abs(x) > limit)   # 1e308 N·m is a units or a file mistake
+        if far.size:
+            raise DataError(f"{source}: {name} {x[far[0]]:.6g} {unit} at row {far[0]} is beyond ±{limit:g} "
+                            f"{unit}: not a spring element's ({far.size} rows)")
     back = np.flatnonzero(np.diff(t_s) <= 0)
     if back.size:
         raise DataError(f"{source}: time does not increase at row {back[0] + 1} "

@@ -12,6 +12,7 @@ import os
 import signal
 import sys
 import traceback
+import warnings
 from collections.abc import Callable, Sequence
 from inspect import Parameter, Signature
 from pathlib import Path
@@ -32,6 +33,7 @@ from rrsea_bench.cli_output import (
     error,
     fail,
     finite,
+    no_bar,
     quiet_output,
     shown,
     warn,
@@ -319,7 +321,7 @@ def run(
                 check_writable_file(rrd, "--rerun-file")
         if junit is not None:
             refuse_inputs(junit, [*inputs, out_dir / "run.mcap"], "--junit")
-            check_writable_file(junit, "--junit")
+            check_writable_file(junit, "--junit", stream_ok=True)
         drive = create_backend(backend, BackendOptions(params, proto.spec.fixture, proto.spec.fixture_options,
                                                        settings))
         record = RunRecord(unit, operator, station or drive.settings().get("station", ""), note)
@@ -332,7 +334,7 @@ def run(
             dashboard, viewer = _dashboard(rerun, rrd, proto.spec.analysis, params.spring)
         with Progress(TextColumn("[bold]{task.description}"), BarColumn(),
                       TextColumn("{task.percentage:>3.0f}%"), TimeRemainingColumn(),
-                      console=err_console, disable=quiet, transient=True) as bar:
+                      console=err_console, disable=no_bar(quiet), transient=True) as bar:
             label = f"{proto.name} · {params.configuration_name or params.name} · {backend}"
             task = bar.add_task(shown(label), total=1.0)
             result = run_protocol(proto, params, drive, out_dir, dashboard=dashboard, folder=folder,
@@ -559,7 +561,7 @@ def _run_all(backend: str, out: str | None, settings: dict[str, Any], quiet: boo
     try:
         with Progress(TextColumn("[bold]{task.description}"), BarColumn(),
                       TextColumn("{task.completed}/{task.total}"), TimeRemainingColumn(),
-                      console=err_console, disable=quiet, transient=True) as bar:
+                      console=err_console, disable=no_bar(quiet), transient=True) as bar:
             task = bar.add_task("suite", total=1)
 
             def progress(label: str, done: int, total: int) -> None:
@@ -610,8 +612,10 @@ def analyze(log: Annotated[Path, typer.Argument(help="a run.mcap file")],
         out_dir = output_path(out, "--out") or log.parent
         if out_dir.exists() and not out_dir.is_dir():
             raise ConfigError(f"--out: {out_dir} is a file, not a folder")
-        # Its purpose is to (re)write its own log's metrics.json; any other run's is refused.
-        refuse_inputs(out_dir / "metrics.json", [log], "--out", rewrites=log.parent / "metrics.json")
+        # Its purpose is to (re)write its own log's metrics.json: a folder's run.mcap owns the
+        # folder's metrics.json; any other log beside them does not, nor any other run's.
+        own = log.parent / "metrics.json" if log.name == "run.mcap" else None
+        refuse_inputs(out_dir / "metrics.json", [log], "--out", rewrites=own)
         run_log = _read(log, recover)
         analysis = _analysis(run_log)
         if (recorded := run_log.verdict) is not None and recorded.get("outcome") != analysis.outcome:
@@ -1022,6 +1026,14 @@ def main() -> None:
 
 
 def _main() -> None:
+    if bad := next((a for a in sys.argv[1:] if not _utf8(a)), None):
+        # Logs, catalogues and JSON hold UTF-8 only: bytes that are not are refused here, once.
+        shown_bytes = bad.encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
+        error(f"argument '{shown_bytes}' is not UTF-8 text (rrsea-bench's records are UTF-8)")
+        sys.exit(EXIT_USAGE)
+    # A protocol or unit name that is not in the font (an escape sequence in a crafted log) is
+    # matplotlib's warning, naming the glyph raw: drawn as a box, not said.
+    warnings.filterwarnings("ignore", message=r"Glyph \d+ .* missing from font")
     try:
         if not _core_command(sys.argv[1:]) or "_RRSEA_BENCH_COMPLETE" in os.environ:
             add_plugin_commands()  # the help and shell completion list them, and a plug-in's own name
@@ -1050,6 +1062,14 @@ def _main() -> None:
         error(f"{first} (a bug; the traceback is in {where})")
         sys.exit(EXIT_BUG)
     sys.exit(code if isinstance(code, int) else 0)
+
+
+def _utf8(text: str) -> bool:
+    try:
+        text.encode("utf-8")   # a byte that is not UTF-8 arrives as a lone surrogate
+    except UnicodeEncodeError:
+        return False
+    return True
 
 
 def _runner_class(name: str) -> tuple[type[BaseException], ...]:

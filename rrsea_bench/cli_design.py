@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Annotated
 
 import typer
 
-from rrsea_bench.cli_output import EXIT_ABORTED, EXIT_FAIL, console, err_console, fail, shown
+from rrsea_bench.cli_output import EXIT_ABORTED, EXIT_FAIL, console, err_console, fail, no_bar, shown
 from rrsea_bench.errors import BenchError, ConfigError
 
 if TYPE_CHECKING:  # the design grid (numpy) is imported when `design` runs, not at start-up
@@ -66,6 +66,8 @@ def design(
             raise ConfigError(f"--offset-steps × --pretension-steps: {offset_steps * pretension_steps} "
                               f"points per pair count, more than {MAX_GRID} (the grid would not fit "
                               f"in memory)")
+        if figures is not None and (figures.is_symlink() or figures.exists()) and not figures.is_dir():
+            raise ConfigError(f"--figures: {figures} is a file, not a folder")
         base = load_params(config)
         out = output_path(write, "--write")
         if out is not None:
@@ -184,7 +186,8 @@ def sweep(
     failed = 0
     try:
         with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                      TimeElapsedColumn(), TimeRemainingColumn(), console=err_console, disable=quiet) as bar:
+                      TimeElapsedColumn(), TimeRemainingColumn(), console=err_console,
+                      disable=no_bar(quiet)) as bar:
             task = bar.add_task(spec.name, total=total, completed=already)
 
             def progress(done: int, total_: int, row: dict) -> None:

@@ -79,3 +79,9 @@ def finite(value: float | None) -> float | None:
     if value is not None and not math.isfinite(value):
         raise typer.BadParameter(f"{value} is not a number")
     return value
+
+
+def no_bar(quiet: bool) -> bool:
+    """No progress bar when asked, or when stderr is not a terminal (a log file, CI): there rich
+    would leave an empty line, and a one-line error would be two."""
+    return quiet or not err_console.is_terminal

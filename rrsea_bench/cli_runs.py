@@ -9,6 +9,7 @@ from __future__ import annotations
 import io
 import json
 import math
+import re
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
@@ -41,7 +42,9 @@ def _open(given: str | None, create: bool = False) -> Catalog:
 
 def print_json(payload: object) -> None:
     """Strict JSON on stdout (a non-finite number is null): for scripts and other tools."""
-    typer.echo(json.dumps(_finite(payload), indent=2, ensure_ascii=False, allow_nan=False))
+    text = json.dumps(_finite(payload), indent=2, ensure_ascii=False, allow_nan=False)
+    # C1 controls (U+0080-U+009F: U+009B is ESC [) appear only inside strings: \u escapes there.
+    typer.echo(re.sub("[\x7f-\x9f]", lambda m: f"\\u{ord(m.group()):04x}", text))
 
 
 def _finite(value: object) -> object:
@@ -89,8 +92,8 @@ def list_(
         "--outcome", help="PASS, FAIL, ABORTED or ERROR (repeatable)")] = None,
     since: Annotated[str | None, typer.Option("--since", help="started on or after: YYYY-MM-DD or ISO time")]
     = None,
-    limit: Annotated[int | None, typer.Option("--limit", min=1, max=2**62, clamp=True,
-                                              help="the newest this many")] = None,
+    limit: Annotated[int | None, typer.Option("--limit", min=1, max=2**62, help="the newest this many")]
+    = None,
     catalog: CatalogOption = None,
     as_json: JsonOption = False,
     junit: JunitOption = None,
@@ -224,8 +227,8 @@ def trend(
         print_json([{"id": e.id, "started_utc": e.to_dict()["started_utc"], "unit_serial": e.unit_serial,
                       "value": m.value, "unit": m.unit, "passed": m.passed} for e, m in points])
         return
-    serials = sorted({e.unit_serial or "(no unit)" for e, _ in points})
-    console.print(f"wrote {shown(str(figure))}: {metric} in {len(points)} runs of {', '.join(serials)}",
+    serials = ", ".join(sorted({e.unit_serial or "(no unit)" for e, _ in points}))
+    console.print(f"wrote {shown(str(figure))}: {shown(metric)} in {len(points)} runs of {shown(serials)}",
                   highlight=False)
 
 
@@ -349,7 +352,7 @@ def _output(given: Path | None, option: str) -> Path | None:
         if option == "-o" and path.suffix.lower().lstrip(".") not in FIGURE_FORMATS:
             raise ConfigError(f"-o: {path}: a figure is .png, .svg or .pdf")
         refuse_inputs(path, [], option)
-        check_writable_file(path, option)
+        check_writable_file(path, option, stream_ok=option == "--junit")
     return path
 
 

@@ -44,7 +44,7 @@ class Terminated(BaseException):
 # password=... (a DSN or a URL's query).
 _URL_PASSWORD = re.compile(r"(\b[A-Za-z][A-Za-z0-9+.\-]*:/*[^\s:/@]*:)[^\s]*(@)")
 _USERINFO = re.compile(r"((?:^|[\s/])[^\s:/@]+:)(?!/|\*\*\*@)[^\s]*(@)")   # user:pw@, no scheme before
-_KEY_PASSWORD = re.compile(r"(\bpass(?:word)?=)[^\s&;]*", re.IGNORECASE)
+_KEY_PASSWORD = re.compile(r"(\b\w*pass(?:word|phrase)?=)[^\s&;]*", re.IGNORECASE)   # sslpassword= too
 
 
 def redact(text: str) -> str:

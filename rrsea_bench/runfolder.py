@@ -98,7 +98,8 @@ def is_stream(path: Path) -> bool:
 
 def run_file(path: Path) -> str:
     """What of a run `path` is ('a run log', 'a run's metrics', …), '' if nothing: any MCAP file,
-    and a run folder's metrics.json or a suite's summary.json."""
+    and a run folder's metrics.json or a suite's summary.json; a symlink is judged by its target."""
+    path = _target(path)
     if is_mcap(path):
         return "a run log"
     if path.name in RUN_FILES and path.is_file() and holds_run(path.parent):
@@ -136,10 +137,15 @@ def is_mcap(path: Path) -> bool:
         return False
 
 
-def check_writable_file(path: Path, option: str) -> None:
+def check_writable_file(path: Path, option: str, *, stream_ok: bool = False) -> None:
     """The file can be created or replaced: not a folder, its folder exists (it is created) and
-    is writable; a link is checked where it points. Raises ConfigError naming `option`."""
+    is writable; a link is checked where it points. `-`, a device node or a FIFO only where
+    `stream_ok` (a report read once, as JUnit XML): anything else is a file read back later,
+    which a device would swallow. Raises ConfigError naming `option`."""
     if is_stream(path):
+        if not stream_ok:
+            what = "standard output" if str(path) == "-" else "a device node or FIFO"
+            raise ConfigError(f"{option}: {path} is {what}; this output is a file (give a path)")
         if str(path) != "-" and not os.access(path, os.W_OK):
             raise ConfigError(f"{option}: cannot write {path} (permission denied)")
         return

@@ -14,13 +14,12 @@ import struct
 import subprocess
 import sys
 import zlib
-from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 import zstandard
 from mcap.reader import make_reader
-from mcap.writer import CompressionType, Writer
+from mcap_copy import replace_first, rewrite
 
 from rrsea_bench.log_schema import CONFIG_SCHEMA, EVENT_SCHEMA, json_problem
 
@@ -46,46 +45,6 @@ def good_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return root / "R" / "run.mcap"
 
 
-def _rewrite(src: Path, dst: Path, change: Callable[[str, bytes], bytes] = lambda t, d: d,
-             attachments: dict[str, bytes] | None = None) -> Path:
-    """A copy of `src` written by the mcap library itself, each message's data through `change`
-    (by topic), its attachments replaced by `attachments` where given."""
-    dst.parent.mkdir(parents=True, exist_ok=True)
-    with open(src, "rb") as f, open(dst, "wb") as out:
-        reader = make_reader(f)
-        summary = reader.get_summary()
-        assert summary is not None
-        writer = Writer(out, compression=CompressionType.ZSTD)
-        writer.start(profile="", library="crafted")
-        schema_ids = {sid: writer.register_schema(s.name, s.encoding, s.data)
-                      for sid, s in summary.schemas.items()}
-        channel_ids = {cid: writer.register_channel(c.topic, c.message_encoding,
-                                                    schema_ids.get(c.schema_id, 0), dict(c.metadata))
-                       for cid, c in summary.channels.items()}
-        for _, channel, message in reader.iter_messages(log_time_order=False):
-            writer.add_message(channel_ids[channel.id], message.log_time, change(channel.topic, message.data),
-                               message.publish_time, message.sequence)
-        for metadata in reader.iter_metadata():
-            writer.add_metadata(metadata.name, dict(metadata.metadata))
-        for attachment in reader.iter_attachments():
-            data = (attachments or {}).get(attachment.name, attachment.data)
-            writer.add_attachment(attachment.log_time, attachment.create_time, attachment.name,
-                                  attachment.media_type, data)
-        writer.finish()
-    return dst
-
-
-def _replace_first(topic: str, value: object) -> Callable[[str, bytes], bytes]:
-    done: list[bool] = []
-
-    def change(t: str, data: bytes) -> bytes:
-        if t == topic and not done:
-            done.append(True)
-            return value if isinstance(value, bytes) else json.dumps(value).encode()
-        return data
-    return change
-
-
 CRAFTED = {
     "an event that is a list": ("/sea/events", [1, 2, 3]),
     "an event of an unknown kind": ("/sea/events", {"kind": "explode", "t_s": 0.0}),
@@ -109,7 +68,7 @@ READERS = {
 def test_a_record_of_the_wrong_shape_is_one_line_naming_the_log_and_record(
         tmp_path: Path, good_log: Path, crafted: str, command: str) -> None:
     topic, value = CRAFTED[crafted]
-    log = _rewrite(good_log, tmp_path / "bad" / "run.mcap", _replace_first(topic, value))
+    log = rewrite(good_log, tmp_path / "bad" / "run.mcap", replace_first(topic, value))
     result = _cli([str(log) if a == "{LOG}" else a for a in READERS[command]], tmp_path)
     assert result.returncode == 2, (command, result.stderr)
     line = _one_line(result)
@@ -121,7 +80,7 @@ def test_a_config_of_nothing_is_read_and_what_needs_more_says_so_in_one_line(
         tmp_path: Path, good_log: Path, command: str) -> None:
     """{} has the config's shape (every key is optional to the schema): the log reads; a command
     that needs the protocol or the parameters says, in one line naming the log, what it lacks."""
-    log = _rewrite(good_log, tmp_path / "bare" / "run.mcap", _replace_first("/sea/config", {}))
+    log = rewrite(good_log, tmp_path / "bare" / "run.mcap", replace_first("/sea/config", {}))
     result = _cli([str(log) if a == "{LOG}" else a for a in READERS[command]], tmp_path)
     assert result.returncode in (0, 2), (command, result.stderr)
     if result.returncode:
@@ -186,10 +145,10 @@ def test_runs_import_skips_each_bad_log_with_one_line_and_indexes_the_rest(tmp_p
                                                                           good_log: Path) -> None:
     tree = tmp_path / "runs"
     shutil.copytree(good_log.parent, tree / "good")
-    _rewrite(good_log, tree / "listed" / "run.mcap", attachments={"metrics.json": b"[1, 2]"})
-    _rewrite(good_log, tree / "nested" / "run.mcap",
+    rewrite(good_log, tree / "listed" / "run.mcap", attachments={"metrics.json": b"[1, 2]"})
+    rewrite(good_log, tree / "nested" / "run.mcap",
              attachments={"metrics.json": b'{"metrics": ' + b"[" * 5000 + b"]" * 5000 + b"}"})
-    _rewrite(good_log, tree / "event" / "run.mcap", _replace_first("/sea/events", [1]))
+    rewrite(good_log, tree / "event" / "run.mcap", replace_first("/sea/events", [1]))
     raw = os.fsencode(tree) + b"/caf\xe9"   # a folder name that is not UTF-8
     os.mkdir(raw)
     shutil.copy(good_log, raw + b"/run.mcap")
@@ -232,7 +191,9 @@ def test_values_past_what_a_catalogue_holds_are_refused_before_the_run(tmp_path:
 
 @pytest.mark.parametrize(("argv", "code", "names"), [
     (["runs", "show", "99999999999999999999"], 2, "ID"),
-    (["runs", "list", "--limit", "99999999999999999999"], 0, ""),
+    (["runs", "list", "--limit", "99999999999999999999"], 2, "--limit"),
+    (["runs", "list", "--limit", "0"], 2, "--limit"),
+    (["runs", "list", "--limit", str(2**62)], 0, ""),
     (["runs", "list", "--since", "9999-12-31T23:00-12:00"], 2, "--since"),
     (["run", "step", "--out", "R", "--rerun", "serve", "--serve-seconds", "nan"], 2, "--serve-seconds"),
     (["view", "R/run.mcap", "--serve", "--serve-seconds", "-3"], 2, "--serve-seconds"),
@@ -288,3 +249,33 @@ def test_a_sweep_journal_line_not_as_written_runs_its_point_again(tmp_path: Path
              b'{"point": "g0002-s000", "protocol": "st']
     (tmp_path / JOURNAL).write_bytes(b"\n".join(lines) + b"\n")
     assert read_journal(tmp_path) == {"g0000-s000/step": good}
+
+
+def test_an_argument_that_is_not_utf8_is_one_line(tmp_path: Path) -> None:
+    result = subprocess.run([os.fsencode(CLI), b"run", b"step", b"--out", b"R", b"--operator", b"\xff"],
+                            cwd=tmp_path, capture_output=True, timeout=120)
+    assert result.returncode == 2, result.stderr
+    lines = result.stderr.decode().strip().splitlines()
+    assert len(lines) == 1 and "\\xff" in lines[0] and "not UTF-8" in lines[0]
+    assert not (tmp_path / "R").exists()
+
+
+def test_a_torque_no_spring_element_carries_is_one_line(tmp_path: Path) -> None:
+    rows = "\n".join(f"{i * 0.01:.2f},{(i - 100) * 0.003:.4f},0,{1e308 if i == 50 else (i - 100) * 0.03:.6g}"
+                     for i in range(200))
+    (tmp_path / "huge.csv").write_text("t_s,inner,outer,torque_nm\n" + rows + "\n")
+    result = _cli(["calib", "fit", "huge.csv", "--format", "csv", "-o", "fitted.toml"], tmp_path)
+    assert result.returncode == 2, result.stderr
+    assert "beyond" in _one_line(result) and "row 50" in result.stderr
+
+
+def test_text_from_a_log_reaches_no_terminal_in_a_trend_or_json(tmp_path: Path) -> None:
+    unit = "SN\x1b[2J\x1b]0;pwn\x07X\u009b1m"
+    made = _cli(["run", "step", "--out", "R", "--unit", unit, "--catalog", "c.sqlite"], tmp_path)
+    assert made.returncode == 0, made.stderr
+    trend = _cli(["runs", "trend", "overshoot_pct_6nm", "-o", "t.png", "--catalog", "c.sqlite"], tmp_path)
+    listed = _cli(["runs", "list", "--json", "--catalog", "c.sqlite"], tmp_path)
+    assert trend.returncode == listed.returncode == 0, trend.stderr + listed.stderr
+    for out in (trend.stdout + trend.stderr, listed.stdout):
+        assert not any(c in out for c in "\x1b\x07\u009b"), repr(out)
+    assert json.loads(listed.stdout)[0]["unit_serial"] == unit   # escaped on screen, kept as it is

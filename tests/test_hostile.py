@@ -31,6 +31,8 @@ TINY = Path(__file__).parent / "data" / "tiny_quasi_static.toml"
     ("host=db.lab user=ann password=s3cret", "host=db.lab user=ann password=***"),
     ("postgresql://db.lab/lab?password=s3cret&sslmode=require",
      "postgresql://db.lab/lab?password=***&sslmode=require"),
+    ("postgresql://u@h/x?sslpassword=s2&password=s3", "postgresql://u@h/x?sslpassword=***&password=***"),
+    ("PGPASSWORD=s3cret rrsea-bench runs list", "PGPASSWORD=*** rrsea-bench runs list"),
     ("runs/catalog.sqlite", "runs/catalog.sqlite"),
     ("ann@lab.org wrote C:/runs/a.mcap", "ann@lab.org wrote C:/runs/a.mcap"),
 ])

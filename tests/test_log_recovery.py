@@ -135,6 +135,9 @@ def test_recover_writes_a_finished_indexed_copy(tmp_path: Path, good_log: Path) 
         events = [json.loads(m.data) for _, _, m in reader.iter_messages(topics=["/sea/events"])]
     assert [m.sequence for _, _, m in states] == list(range(first_tick))
     assert events[-1]["kind"] == "end" and "recovered by rrsea-bench recover" in events[-1]["reason"]
+    # The end is where the last sample is (a plant taking the first sample's time ends it at 0).
+    samples = load_run(fixed).samples
+    assert events[-1]["t_s"] == samples["t_s"].iloc[-1] and samples["t_s"].iloc[-1] > 0.1
     assert load_run(fixed).damage is None
     again = cli("recover", str(cut), "-o", str(fixed))
     assert again.returncode == 2 and "exists" in one_line(again.stderr)

@@ -189,3 +189,44 @@ def test_a_jog_that_failed_its_start_leaves_nothing_that_blocks_the_retry(tmp_pa
     assert len(log.samples) == 0 and log.config["bench_tool"] == "jog"
     again = _cli(argv, tmp_path)
     assert again.returncode == 2 and "no-such-port" in again.stderr, again.stderr   # not "exists"
+
+
+@pytest.mark.parametrize("command", ["runs list --junit", "view --save", "design --write", "calib fit -o"])
+def test_a_link_to_another_runs_metrics_is_refused_as_the_file_is(lab: Path, command: str) -> None:
+    (lab / "report").symlink_to(lab / "R" / "metrics.json")
+    argv = {"runs list --junit": ["runs", "list", "--junit", "report"],
+            "view --save": ["view", "S/run.mcap", "--save", "report"],
+            "design --write": ["design", "--k0-max", "0.1", "--write", "report"],
+            "calib fit -o": ["calib", "fit", "S/run.mcap", "-o", "report"]}[command]
+    result = _cli(argv, lab)
+    assert result.returncode == 2 and "report is a run's metrics.json" in result.stderr, result.stderr
+
+
+def test_analyze_of_another_log_in_a_run_folder_leaves_the_folders_metrics(lab: Path) -> None:
+    """A folder's metrics.json is its run.mcap's: a second log copied beside it has none there."""
+    shutil.copy(lab / "S" / "run.mcap", lab / "R" / "other.mcap")
+    result = _cli(["analyze", "R/other.mcap"], lab)
+    assert result.returncode == 2 and "R/metrics.json is a run's metrics.json" in result.stderr, result.stderr
+    (lab / "R" / "other.mcap").unlink()
+
+
+@pytest.mark.parametrize("argv", [
+    ["recover", "S/run.mcap", "-o", "-"],
+    ["view", "S/run.mcap", "--save", "-"],
+    ["design", "--k0-max", "0.1", "--write", "-"],
+    ["calib", "fit", "S/run.mcap", "-o", "{FIFO}"],
+    ["twin", "--write-bench", "{FIFO}"],
+])
+def test_an_output_read_back_later_is_a_file_never_a_stream(lab: Path, argv: list[str]) -> None:
+    """Only a report read once (--junit) may be `-`, a FIFO or a device: a parameter file, a bench
+    file, a log or a dashboard written there is lost (and the twin would remove the node at exit)."""
+    fifo = lab / "fifo"
+    os.mkfifo(fifo)
+    result = _cli([str(fifo) if a == "{FIFO}" else a for a in argv], lab)
+    assert result.returncode == 2 and "this output is a file" in result.stderr, result.stderr
+    assert stat.S_ISFIFO(os.stat(fifo).st_mode) and not (lab / "-").exists()
+
+
+def test_a_successful_run_says_nothing_on_stderr_where_it_is_not_a_terminal(tmp_path: Path) -> None:
+    result = _cli(["run", "step", "--out", "R", "--catalog", "none"], tmp_path)
+    assert result.returncode == 0 and result.stderr == "", repr(result.stderr)

@@ -208,7 +208,7 @@ def _encoder_reading(enc: AksimEncoder, timeout_s: float) -> float | None:
     enc.port.timeout = timeout_s
     t0 = time.perf_counter()
     enc.request()
-    ok = enc.collect()
+    ok = enc.collect(t0 + timeout_s)   # collect's own default is the loop's sub-ms reply wait
     return time.perf_counter() - t0 if ok else None
 
 
