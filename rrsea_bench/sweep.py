@@ -38,7 +38,7 @@ from rrsea_bench.config import from_table, read_toml, to_toml
 from rrsea_bench.errors import BenchError, ConfigError
 from rrsea_bench.params import MOVED_KEYS, ActuatorParams, file_table, load_params, with_controller
 from rrsea_bench.protocol import load_protocol
-from rrsea_bench.runfolder import safe_name
+from rrsea_bench.runfolder import OutputError, safe_name, write_atomic
 from rrsea_bench.worker_process import orphan_exits
 
 KEEP = ("all", "failed", "none")
@@ -553,9 +553,12 @@ def open_sweep(out_dir: Path, sweep_file: Path | None, resume: bool, *, create: 
         raise ConfigError(f"--out {out_dir}: not empty; --resume {out_dir} to go on with the sweep there")
     if not create:
         return spec
-    out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "sweep.toml").write_text(f"# The sweep {sweep_file} as run here (paths resolved).\n"
-                                        + to_toml(spec.table()))
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise OutputError(out_dir, e, "--out") from None
+    write_atomic(stored, f"# The sweep {sweep_file} as run here (paths resolved).\n" + to_toml(spec.table()),
+                 "--out")
     return dataclasses.replace(spec, source=str(stored))
 
 
@@ -595,7 +598,7 @@ def run_sweep(spec: SweepSpec, out_dir: Path, engine: Engine, *, keep: str = "fa
     ran = 0
     stream = engine.run(todo)
     try:
-        with open(out_dir / JOURNAL, "a") as journal:
+        with _said_as_output(out_dir / JOURNAL), open(out_dir / JOURNAL, "a") as journal:
             for task, result in stream:
                 row = result.row
                 if result.files:
@@ -614,8 +617,19 @@ def run_sweep(spec: SweepSpec, out_dir: Path, engine: Engine, *, keep: str = "fa
                       key=lambda r: order[f"{r['point']}/{r['protocol']}"])
         result_ = SweepResult(out_dir, spec, rows, len(every), ran, time.perf_counter() - t0)
         if ran or not (out_dir / "summary.md").exists():  # a resume with nothing left keeps its report
-            write_report(result_)
+            with _said_as_output(out_dir):
+                write_report(result_)
     return result_
+
+
+@contextlib.contextmanager
+def _said_as_output(path: Path) -> Iterator[None]:
+    """A full disk or a read-only place while writing the sweep: one line (OutputError) saying
+    what is kept; the journal holds every point written before, `--resume` goes on."""
+    try:
+        yield
+    except OSError as e:
+        raise OutputError(path, e, "--out") from None
 
 
 def _write_files(out_dir: Path, task: Task, files: dict[str, bytes]) -> Path:
@@ -638,11 +652,10 @@ def results_frame(rows: list[dict[str, Any]]) -> Any:
 
 
 def write_parquet(rows: list[dict[str, Any]], path: Path) -> None:
-    tmp = path.with_name(path.name + ".tmp")
+    """results.parquet, whole or not at all. Raises OutputError."""
     buf = io.BytesIO()
     results_frame(rows).to_parquet(buf, index=False)
-    tmp.write_bytes(buf.getvalue())
-    tmp.replace(path)
+    write_atomic(path, buf.getvalue(), "--out")
 
 
 # -- many ordinary runs into their own folders (for `run all`) ---------------------------------

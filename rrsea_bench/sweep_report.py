@@ -11,7 +11,7 @@ import pandas as pd
 
 from rrsea_bench.metrics import Limit
 from rrsea_bench.protocol import load_protocol
-from rrsea_bench.runfolder import safe_name
+from rrsea_bench.runfolder import safe_name, write_atomic
 
 if TYPE_CHECKING:
     from rrsea_bench.sweep import SweepResult, SweepSpec
@@ -34,7 +34,7 @@ def write_report(result: SweepResult) -> None:
         if pareto:
             figures.append(pareto)
     result.figures = figures
-    (out / "summary.md").write_text(summary_markdown(result, frame))
+    write_atomic(out / "summary.md", summary_markdown(result, frame), "--out")
 
 
 def protocol_limits(spec: SweepSpec) -> dict[str, dict[str, Limit]]:

@@ -230,3 +230,23 @@ def test_an_output_read_back_later_is_a_file_never_a_stream(lab: Path, argv: lis
 def test_a_successful_run_says_nothing_on_stderr_where_it_is_not_a_terminal(tmp_path: Path) -> None:
     result = _cli(["run", "step", "--out", "R", "--catalog", "none"], tmp_path)
     assert result.returncode == 0 and result.stderr == "", repr(result.stderr)
+
+
+def test_a_sweep_onto_a_full_disk_is_one_line_and_keeps_what_it_wrote(tmp_path: Path) -> None:
+    """A tmpfs of one page: sweep.toml fits, the journal of its points does not."""
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=4k", "tmpfs", str(disk)],
+                             capture_output=True, timeout=10)
+    if mounted.returncode != 0:
+        pytest.skip(f"cannot mount a small tmpfs here ({mounted.stderr.strip()!r})")
+    try:
+        data = Path(__file__).parent / "data"
+        result = _cli(["sweep", str(data / "sweep_tiny.toml"), "--out", str(disk / "S"), "--workers", "1"],
+                      tmp_path)
+        assert result.returncode == 2, result.stderr
+        lines = result.stderr.strip().splitlines()
+        assert len(lines) == 1 and "disk full" in lines[0] and str(disk / "S") in lines[0], lines
+        assert (disk / "S" / "sweep.toml").is_file() and not list((disk / "S").glob("*.tmp"))
+    finally:
+        subprocess.run(["umount", "-l", str(disk)], check=False, capture_output=True, timeout=10)
