@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import datetime as dt
+import errno
 import json
 import logging
 import math
@@ -16,7 +17,7 @@ import warnings
 from collections.abc import Callable, Sequence
 from inspect import Parameter, Signature
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any, NoReturn
 
 import typer
 import typer.core
@@ -917,6 +918,13 @@ def tune(
             if value is not None and not math.isfinite(value):
                 raise ConfigError(f"{option}: {value} is not a number")
         params = load_params(config)
+        nyquist = 0.5 * params.controller.loop_rate_hz
+        if not 0 < target_bandwidth < nyquist:   # 1e308 Hz overflows the linear model
+            raise ConfigError(f"--target-bandwidth: {target_bandwidth:g} Hz is not between 0 and the loop's "
+                              f"Nyquist frequency, {nyquist:g} Hz")
+        if stiffness and not (1e-4 <= stiffness[0] <= stiffness[1] <= 1e3):
+            raise ConfigError(f"--stiffness: {stiffness[0]:g} {stiffness[1]:g} N·m/° is not a range "
+                              f"LOW ≤ HIGH within 1e-4..1e3 N·m/°")
         for other in configs[1:]:
             load_params(other)  # a bad --check-config before minutes of design, not after
         # Checked before minutes of design: where it writes (and the check's runs beside it).
@@ -1010,6 +1018,7 @@ def add_plugin_commands(target: typer.Typer | None = None) -> None:
 
 
 _script = False   # main() runs: this process ends with the command
+TYPER_INTERRUPTED = 130   # typer.core: `except KeyboardInterrupt: raise Exit(130)`
 
 
 def main() -> None:
@@ -1056,12 +1065,27 @@ def _main() -> None:
     except BenchError as e:  # anything a command did not catch itself
         error(str(e))
         sys.exit(EXIT_USAGE)
+    except OSError as e:
+        if e.errno != errno.ENAMETOOLONG:   # a path given past the system's limits: bad input
+            _bug(e)
+        name = str(e.filename or "")
+        error(f"{name[:60]}{'…' if len(name) > 60 else ''}: a name too long for this system "
+              f"(a file name is at most 255 bytes, a path 4096)")
+        sys.exit(EXIT_USAGE)
     except Exception as e:
-        where = _write_traceback(e)
-        first = f"unexpected {type(e).__name__}: {e}".splitlines()[0]
-        error(f"{first} (a bug; the traceback is in {where})")
-        sys.exit(EXIT_BUG)
+        _bug(e)
+    if code == TYPER_INTERRUPTED:   # typer turns a Ctrl-C no command caught into this, silently
+        error("interrupted")
+        sys.exit(EXIT_ABORTED)
     sys.exit(code if isinstance(code, int) else 0)
+
+
+def _bug(e: BaseException) -> NoReturn:
+    """An unexpected error: one line naming it and where its traceback went; exit 4."""
+    where = _write_traceback(e)
+    first = f"unexpected {type(e).__name__}: {e}".splitlines()[0]
+    error(f"{first} (a bug; the traceback is in {where})")
+    sys.exit(EXIT_BUG)
 
 
 def _utf8(text: str) -> bool:

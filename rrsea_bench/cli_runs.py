@@ -189,8 +189,8 @@ def compare(
         print_json([e.to_dict() for e in entries])
         return
     names = list(dict.fromkeys(name for e in entries for name in e.metrics))
-    table = Table("metric", "unit", *(f"#{e.id} {e.protocol or ''}\n{e.unit_serial or '—'}" for e in entries),
-                  title="metrics side by side")
+    heads = (f"#{e.id} {shown(e.protocol or '')}\n{shown(e.unit_serial or '—')}" for e in entries)
+    table = Table("metric", "unit", *heads, title="metrics side by side")
     for name in names:
         unit = next((e.metrics[name].unit for e in entries if name in e.metrics), "")
         cells = []

@@ -98,8 +98,10 @@ def is_stream(path: Path) -> bool:
 
 def run_file(path: Path) -> str:
     """What of a run `path` is ('a run log', 'a run's metrics', …), '' if nothing: any MCAP file,
-    and a run folder's metrics.json or a suite's summary.json; a symlink is judged by its target."""
-    path = _target(path)
+    and a run folder's metrics.json or a suite's summary.json. Judged where the bytes would go:
+    a symlink by its target, `missing/../R/metrics.json` as R/metrics.json (the missing folder is
+    created before the write, and its `..` is then this one)."""
+    path = Path(os.path.realpath(path))
     if is_mcap(path):
         return "a run log"
     if path.name in RUN_FILES and path.is_file() and holds_run(path.parent):
@@ -152,6 +154,10 @@ def check_writable_file(path: Path, option: str, *, stream_ok: bool = False) -> 
     path = _target(path)
     if path.is_dir():
         raise ConfigError(f"{option}: {path} is a folder, not a file")
+    if path.is_file() and (links := os.stat(path).st_nlink) > 1:
+        # A writer that writes in place (Rerun's save) would change every other name of it.
+        raise ConfigError(f"{option}: {path} has {links - 1} other hard link(s); writing it would change "
+                          f"or orphan them: give a new name")
     parent = path.parent
     if not parent.exists():
         try:

@@ -450,7 +450,11 @@ def read_log(path: str | Path, recover: bool = False) -> tuple[RunLog, LogSummar
         # The first sample's channel says how the samples are encoded.
         channel, schema = channel_of(records, int(table.channel_id[states[0]]))
         assert channel is not None
-        decode = DecoderFactory().decoder_for(channel.message_encoding, schema)
+        try:
+            decode = DecoderFactory().decoder_for(channel.message_encoding, schema)
+        except Exception as e:   # protobuf's DecodeError and kin: a schema record that is not one
+            raise DataError(f"{path}: the schema of {STATE_TOPIC} cannot be read "
+                            f"({type(e).__name__})") from None
         if decode is None:
             raise DataError(f"{path}: not an rrsea-bench run log ({STATE_TOPIC} is "
                             f"{channel.message_encoding!r}, not protobuf)")

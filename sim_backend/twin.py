@@ -7,6 +7,7 @@ over `slcan` a pseudo-terminal carries the CAN traffic, so any process on the ma
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import gc
 import math
@@ -199,8 +200,10 @@ def faults_from(kind: str, after_s: float = math.inf) -> Faults:
 def serve(params: ActuatorParams, bench_path: Path, *, motor: str, fixture: str,
           fixture_options: dict[str, Any], seed: int, faults: Faults, torque_sensor: bool,
           on_ready: Callable[[Bench], None], realtime_priority: int = 0) -> None:
-    """Run a twin until SIGINT or SIGTERM; its bench file exists exactly while it runs. With a
-    realtime priority, the twins' threads (created after it is set, so inheriting it) run SCHED_FIFO."""
+    """Run a twin until SIGINT or SIGTERM; its bench file exists while it runs, and is removed
+    at the end unless someone changed it (`bench zero` wrote offsets into it, a user a comment):
+    then it is kept. With a realtime priority, the twins' threads (created after it is set, so
+    inheriting it) run SCHED_FIFO."""
     if realtime_priority > 0:
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(realtime_priority))
@@ -216,10 +219,16 @@ def serve(params: ActuatorParams, bench_path: Path, *, motor: str, fixture: str,
     gc.freeze()
     try:
         with twin:
-            on_ready(twin.write_bench(bench_path))
+            bench = twin.write_bench(bench_path)
+            written = bench_path.read_bytes()
             try:
+                # A thread started before the mask may take a Ctrl-C at once: then it is raised
+                # here, in on_ready, and the file goes all the same.
+                on_ready(bench)
                 signal.sigwait(signals)
             finally:
-                bench_path.unlink(missing_ok=True)
+                with contextlib.suppress(OSError):
+                    if bench_path.read_bytes() == written:
+                        bench_path.unlink()
     finally:
         signal.pthread_sigmask(signal.SIG_SETMASK, previous)

@@ -13,10 +13,11 @@ from mcap.writer import CompressionType, Writer
 
 def rewrite(src: Path, dst: Path, change: Callable[[str, bytes], bytes] = lambda t, d: d, *,
             attachments: dict[str, bytes] | None = None,
-            metadata: dict[str, dict[str, str]] | None = None) -> Path:
-    """A copy of `src`: each message's data through `change` (by topic), the attachments and
-    the metadata records named in `attachments` / `metadata` replaced (a metadata record's
-    keys updated), everything else as it was."""
+            metadata: dict[str, dict[str, str]] | None = None,
+            schemas: dict[str, bytes] | None = None) -> Path:
+    """A copy of `src`: each message's data through `change` (by topic), the attachments,
+    metadata records and schemas named in `attachments` / `metadata` / `schemas` replaced (a
+    metadata record's keys updated), everything else as it was."""
     dst.parent.mkdir(parents=True, exist_ok=True)
     with open(src, "rb") as f, open(dst, "wb") as out:
         reader = make_reader(f)
@@ -24,7 +25,7 @@ def rewrite(src: Path, dst: Path, change: Callable[[str, bytes], bytes] = lambda
         assert summary is not None
         writer = Writer(out, compression=CompressionType.ZSTD)
         writer.start(profile="", library="rrsea-bench tests")
-        schema_ids = {sid: writer.register_schema(s.name, s.encoding, s.data)
+        schema_ids = {sid: writer.register_schema(s.name, s.encoding, (schemas or {}).get(s.name, s.data))
                       for sid, s in summary.schemas.items()}
         channel_ids = {cid: writer.register_channel(c.topic, c.message_encoding,
                                                     schema_ids.get(c.schema_id, 0), dict(c.metadata))

@@ -9,10 +9,12 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import signal
 import sqlite3
 import struct
 import subprocess
 import sys
+import time
 import zlib
 from pathlib import Path
 
@@ -274,8 +276,45 @@ def test_text_from_a_log_reaches_no_terminal_in_a_trend_or_json(tmp_path: Path) 
     made = _cli(["run", "step", "--out", "R", "--unit", unit, "--catalog", "c.sqlite"], tmp_path)
     assert made.returncode == 0, made.stderr
     trend = _cli(["runs", "trend", "overshoot_pct_6nm", "-o", "t.png", "--catalog", "c.sqlite"], tmp_path)
+    compared = _cli(["runs", "compare", "1", "1", "--catalog", "c.sqlite"], tmp_path)
     listed = _cli(["runs", "list", "--json", "--catalog", "c.sqlite"], tmp_path)
-    assert trend.returncode == listed.returncode == 0, trend.stderr + listed.stderr
-    for out in (trend.stdout + trend.stderr, listed.stdout):
+    assert trend.returncode == listed.returncode == compared.returncode == 0, trend.stderr + listed.stderr
+    for out in (trend.stdout + trend.stderr, listed.stdout, compared.stdout):
         assert not any(c in out for c in "\x1b\x07\u009b"), repr(out)
     assert json.loads(listed.stdout)[0]["unit_serial"] == unit   # escaped on screen, kept as it is
+
+
+def test_a_state_schema_that_is_not_one_is_one_line_and_import_skips_it(tmp_path: Path,
+                                                                       good_log: Path) -> None:
+    log = rewrite(good_log, tmp_path / "runs" / "bad" / "run.mcap",
+                  schemas={"rrsea.SeaState": b"\xff" * 40})
+    shutil.copytree(good_log.parent, tmp_path / "runs" / "good")
+    for argv in (["inspect", str(log)], ["analyze", str(log)], ["recover", str(log), "-o", "c.mcap"]):
+        result = _cli(argv, tmp_path)
+        assert result.returncode == 2 and "schema of /sea/state" in _one_line(result), (argv, result.stderr)
+    imported = _cli(["runs", "import", "runs", "--catalog", "c.sqlite"], tmp_path)
+    assert imported.returncode == 2 and "indexed 1 runs" in imported.stdout, imported.stderr
+
+
+@pytest.mark.parametrize("argv", [["--target-bandwidth", "1e308"], ["--stiffness", "1e-300", "1e300"],
+                                  ["--stiffness", "1.0", "0.1"]])
+def test_tune_refuses_a_requirement_no_loop_model_can_hold(tmp_path: Path, argv: list[str]) -> None:
+    result = _cli(["tune", "--config", "low", "--no-check", "-o", "t.toml", *argv], tmp_path)
+    assert result.returncode == 2 and argv[0] in _one_line(result), result.stderr
+    assert not (tmp_path / "t.toml").exists()
+
+
+def test_ctrl_c_of_a_command_that_does_not_catch_it_is_one_line_and_exit_3(tmp_path: Path,
+                                                                          good_log: Path) -> None:
+    """typer turns a KeyboardInterrupt no command caught into a silent exit 130: the CLI says it."""
+    for _ in range(5):   # a machine that finishes the analysis before the signal: try again
+        proc = subprocess.Popen([CLI, "analyze", str(good_log), "--out", str(tmp_path / "A")],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        time.sleep(0.3)
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+        if proc.returncode != 0:
+            break
+        shutil.rmtree(tmp_path / "A")
+    assert proc.returncode == 3 and err.strip() == "error: interrupted", (proc.returncode, err)

@@ -359,7 +359,7 @@ def _quasi_static_over_slcan(folder: Path) -> subprocess.CompletedProcess[str]:
     finally:
         twin.send_signal(signal.SIGINT)
         twin.wait(timeout=10)
-    assert not bench.exists()  # the twin took its bench file away when it stopped
+    assert bench.exists()  # changed here, so the twin kept it (its own would have gone: test_output_guard)
     return result
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import hashlib
 import os
 import shutil
+import signal
 import stat
 import subprocess
 import sys
@@ -79,7 +80,9 @@ WRITERS = {
 }
 
 
-@pytest.mark.parametrize("target", ["R/run.mcap", "R/metrics.json"])
+# `nowhere/../`: the missing folder is made before the write, and its `..` is then this one.
+@pytest.mark.parametrize("target", ["R/run.mcap", "R/metrics.json", "nowhere/../R/run.mcap",
+                                    "nowhere/../R/metrics.json"])
 @pytest.mark.parametrize("command", list(WRITERS))
 def test_no_command_overwrites_a_runs_log_or_metrics(lab: Path, command: str, target: str) -> None:
     argv = [target if a == "{T}" else a for a in WRITERS[command]]
@@ -250,3 +253,37 @@ def test_a_sweep_onto_a_full_disk_is_one_line_and_keeps_what_it_wrote(tmp_path: 
         assert (disk / "S" / "sweep.toml").is_file() and not list((disk / "S").glob("*.tmp"))
     finally:
         subprocess.run(["umount", "-l", str(disk)], check=False, capture_output=True, timeout=10)
+
+
+def test_a_hard_link_to_a_runs_file_is_refused_before_an_in_place_writer_changes_it(lab: Path) -> None:
+    os.link(lab / "R" / "metrics.json", lab / "hard.rrd")
+    result = _cli(["view", "S/run.mcap", "--save", "hard.rrd"], lab)
+    assert result.returncode == 2 and "hard link" in result.stderr, result.stderr
+
+
+def test_a_name_too_long_for_the_system_is_one_line(tmp_path: Path) -> None:
+    result = _cli(["run", "step", "--out", "R" * 300, "--catalog", "none"], tmp_path)
+    assert result.returncode == 2, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "name too long" in lines[0] and len(lines[0]) < 200, lines
+
+
+def test_the_twin_keeps_a_bench_file_someone_changed_and_removes_its_own(tmp_path: Path) -> None:
+    def twin() -> subprocess.Popen[str]:
+        return subprocess.Popen([CLI, "twin", "--write-bench", "tw.toml"], cwd=tmp_path, text=True,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+
+    for edited in (False, True):
+        proc = twin()
+        assert proc.stdout is not None
+        said = [proc.stdout.readline()]
+        while said[-1] and "twin up" not in said[-1]:
+            said.append(proc.stdout.readline())
+        assert "twin up" in said[-1], (said, proc.stderr.read() if proc.stderr else "")
+        if edited:   # as `bench zero` writes its offsets into it
+            with open(tmp_path / "tw.toml", "a") as f:
+                f.write("# zeroed on the bench, room 2\n")
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+        assert proc.returncode in (0, 3), err   # 3: the Ctrl-C reached it before it waited for one
+        assert (tmp_path / "tw.toml").exists() == edited, (edited, proc.returncode, err)
