@@ -114,8 +114,9 @@ def refuse_inputs(output: Path, inputs: Iterable[Path | None], option: str, *,
     """The output guard: `output` must not be, nor be inside, one of the command's inputs, nor
     (unless `run_log_ok`: the run folder's own files, which RunFolder guards) any run's log or
     metrics, but for `rewrites`, the one file the command is there to rewrite (analyze: its log's
-    metrics.json). `-`, a device node or a FIFO is written to, never replaced: always allowed.
-    Raises ConfigError naming `option` and the file."""
+    metrics.json). `-`, a device node or a FIFO replaces nothing: not refused here
+    (check_writable_file says whether this output may be one). Raises ConfigError naming
+    `option` and the file."""
     if is_stream(output):
         return
     for given in inputs:
