@@ -67,6 +67,7 @@ from rrsea_bench.runfolder import (
     refuse_inputs,
     same_file,
     write_atomic,
+    write_target,
 )
 
 # What only some commands need (pandas, matplotlib, scipy, rerun come with it) is imported in
@@ -477,6 +478,7 @@ def view(
     from rrsea_bench.runlog import iter_state_rows
     from rrsea_bench.runner import finish_dashboard
 
+    partial: Path | None = None
     try:
         save_path = output_path(save, "--save")
         mode = "serve" if serve else "save" if save_path else "spawn"
@@ -491,8 +493,11 @@ def view(
         from rrsea_bench.dashboard import Dashboard, open_viewer
 
         rec = rr.RecordingStream("rrsea_bench")
+        # Saved whole or not at all: into a temporary file beside it, renamed at the end (a
+        # Ctrl-C halfway left a truncated .rrd under the name asked for).
+        partial = save_path.with_name(f".{save_path.name}.{os.getpid()}.tmp") if save_path else None
         try:
-            viewer = open_viewer(rec, mode, save_path)
+            viewer = open_viewer(rec, mode, partial)
         except BackendError as e:
             if mode != "spawn":
                 raise
@@ -505,10 +510,19 @@ def view(
         for start in range(0, len(rows), Recorder.BATCH):
             dashboard.add(rows[start:start + Recorder.BATCH])
         finish_dashboard(dashboard, run_log, analysis)
+        if partial is not None and save_path is not None:
+            rec.flush()
+            rec.disconnect()   # the file closed: then it takes its name
+            os.replace(partial, write_target(save_path))
+            viewer.address = str(save_path)
     except BenchError as e:
         raise fail(str(e)) from None
     except OSError as e:
         raise fail(f"--save: cannot write {save} ({e.strerror})") from None
+    finally:
+        if partial is not None:
+            with contextlib.suppress(OSError):
+                partial.unlink()
     _keep_serving(viewer, serve_seconds)
 
 

@@ -152,7 +152,7 @@ def check_writable_file(path: Path, option: str, *, stream_ok: bool = False) -> 
         if str(path) != "-" and not os.access(path, os.W_OK):
             raise ConfigError(f"{option}: cannot write {path} (permission denied)")
         return
-    path = _target(path)
+    path = write_target(path)
     if path.is_dir():
         raise ConfigError(f"{option}: {path} is a folder, not a file")
     if path.is_file() and (links := os.stat(path).st_nlink) > 1:
@@ -171,8 +171,9 @@ def check_writable_file(path: Path, option: str, *, stream_ok: bool = False) -> 
         raise ConfigError(f"{option}: cannot write {path} (permission denied or read-only)")
 
 
-def _target(path: Path) -> Path:
-    """Where writing `path` puts the bytes: a symlink's target (a link is a name the user keeps)."""
+def write_target(path: Path) -> Path:
+    """Where writing `path` puts the bytes: a symlink's target (a link is a name the user keeps);
+    what a file written beside and renamed must be renamed onto."""
     return Path(os.path.realpath(path)) if path.is_symlink() else path
 
 
@@ -201,7 +202,7 @@ def atomic_file(path: Path, option: str = "output") -> Iterator[IO[bytes]]:
         with _stream(path, option) as f:
             yield f
         return
-    target = _target(path)
+    target = write_target(path)
     try:
         mode = stat.S_IMODE(os.stat(target).st_mode) if target.exists() else _new_file_mode()
         fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)

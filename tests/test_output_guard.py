@@ -16,6 +16,7 @@ import stat
 import subprocess
 import sys
 import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -287,3 +288,22 @@ def test_the_twin_keeps_a_bench_file_someone_changed_and_removes_its_own(tmp_pat
         _, err = proc.communicate(timeout=60)
         assert proc.returncode in (0, 3), err   # 3: the Ctrl-C reached it before it waited for one
         assert (tmp_path / "tw.toml").exists() == edited, (edited, proc.returncode, err)
+
+
+def test_view_save_is_whole_or_not_there_after_a_ctrl_c(lab: Path) -> None:
+    """Interrupted halfway, `view --save` leaves neither a truncated .rrd nor its temporary."""
+    for _ in range(10):   # a machine that saves it all before the signal lands: try again
+        proc = subprocess.Popen([CLI, "view", "S/run.mcap", "--save", "v.rrd"], cwd=lab, text=True,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        while proc.poll() is None and not list(lab.glob(".v.rrd.*")):   # until it is saving
+            time.sleep(0.001)
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+        if proc.returncode != 0:
+            break
+        (lab / "v.rrd").unlink()
+    assert proc.returncode == 3 and "interrupted" in err, (proc.returncode, err)
+    assert not (lab / "v.rrd").exists() and not list(lab.glob(".v.rrd.*"))
+    whole = _cli(["view", "S/run.mcap", "--save", "v.rrd"], lab)
+    assert whole.returncode == 0 and (lab / "v.rrd").stat().st_size > 0 and not list(lab.glob(".v.rrd.*"))
