@@ -35,7 +35,7 @@ from rrsea_bench.inputs import open_input
 from rrsea_bench.metrics import DEG, rms, trusted
 from rrsea_bench.model import SpringModel
 from rrsea_bench.params import ActuatorParams, DriveParams, SpringParams, file_table, same_unit
-from rrsea_bench.runfolder import OutputError, write_atomic
+from rrsea_bench.runfolder import save_figure, write_atomic
 from rrsea_bench.runlog import RunLog
 
 # name: (SpringParams field or None for a nuisance parameter, scale that normalises the fit,
@@ -605,11 +605,7 @@ def plot_fit(result: FitResult, nominal: SpringParams, data: CalibrationData, pa
     ax_r.legend(fontsize=8)
     ax_r.grid(alpha=0.3)
     fig.tight_layout()
-    try:
-        fig.savefig(path, dpi=120)
-    except OSError as e:
-        raise OutputError(path, e, "-o") from None
-    return path
+    return save_figure(fig, path, "-o", 120)
 
 
 # -- dynamics from an open-loop chirp -------------------------------------------------------
@@ -669,6 +665,9 @@ def fit_dynamics(log: RunLog, params: ActuatorParams) -> DynamicsFit:
         f, h, coh = level.response()
         resonance_hz = math.sqrt(k / d.reflected_inertia_kg_m2) / (2 * math.pi)
         keep = trusted(f, h, coh, exc["exact_f0_hz"], min(exc["exact_f1_hz"], 2 * resonance_hz))
+        if not np.all(np.isfinite(h[keep])) or not keep.any():   # a sample that is NaN spoils its level
+            raise DataError(f"{log.path}: level {level.name}: no finite frequency response (samples that "
+                            f"are not numbers, or no coherent bin): nothing to fit")
         levels.append((f[keep], h[keep], k))
     if not levels:
         raise DataError(f"{log.path}: K_eq changes by more than 30 % over every level's excursion "

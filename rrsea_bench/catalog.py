@@ -759,7 +759,7 @@ def to_parquet(catalog: Catalog, out_dir: Path) -> list[Path]:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    from rrsea_bench.runfolder import write_atomic
+    from rrsea_bench.runfolder import write_derived
 
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -776,7 +776,7 @@ def to_parquet(catalog: Catalog, out_dir: Path) -> list[Path]:
         data = pa.Table.from_pylist(rows, schema=schema)
         buffer = io.BytesIO()
         pq.write_table(data, buffer)
-        written.append(write_atomic(out_dir / f"{name}.parquet", buffer.getvalue(), "--parquet"))
+        written.append(write_derived(out_dir / f"{name}.parquet", buffer.getvalue(), "--parquet"))
     return written
 
 

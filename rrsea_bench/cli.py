@@ -1057,6 +1057,8 @@ def _main() -> None:
     # A protocol or unit name that is not in the font (an escape sequence in a crafted log) is
     # matplotlib's warning, naming the glyph raw: drawn as a box, not said.
     warnings.filterwarnings("ignore", message=r"Glyph \d+ .* missing from font")
+    # numpy's "invalid value"/"overflow" on data a check then refuses in one line: not said twice.
+    warnings.filterwarnings("ignore", category=RuntimeWarning)
     try:
         if not _core_command(sys.argv[1:]) or "_RRSEA_BENCH_COMPLETE" in os.environ:
             add_plugin_commands()  # the help and shell completion list them, and a plug-in's own name

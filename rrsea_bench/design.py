@@ -21,7 +21,7 @@ from numpy.typing import ArrayLike, NDArray
 from rrsea_bench.config import to_toml
 from rrsea_bench.errors import ConfigError
 from rrsea_bench.params import ActuatorParams, SpringParams, file_table, load_params
-from rrsea_bench.runfolder import write_atomic
+from rrsea_bench.runfolder import save_figure, write_atomic
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -380,8 +380,7 @@ def space_figure(table: DesignTable, path: Path, found: Found | None = None, spe
 def _save(fig: Figure, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    return path
+    return save_figure(fig, path, "--figures", 110)
 
 
 @dataclass(frozen=True)

@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 from matplotlib.figure import Figure  # drawn on its own Agg canvas: no global backend
 
+from rrsea_bench import runfolder
 from rrsea_bench.analysis import Analysis, params_from_log
 from rrsea_bench.metrics import DEG
 from rrsea_bench.model import SpringModel
@@ -64,8 +65,7 @@ def phase_deg(h: np.ndarray) -> np.ndarray:
 
 def save_figure(fig: Figure, path: Path, dpi: int = 120) -> Path:
     fig.tight_layout()
-    fig.savefig(path, dpi=dpi)
-    return path
+    return runfolder.save_figure(fig, path, "--out", dpi)
 
 
 def bode(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path]:

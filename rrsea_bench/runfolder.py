@@ -18,7 +18,7 @@ import sys
 import tempfile
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
 
 from rrsea_bench.errors import BenchError, ConfigError
 
@@ -242,6 +242,29 @@ def write_atomic(path: Path, data: str | bytes, option: str = "output") -> Path:
     with atomic_file(path, option) as f:
         f.write(data.encode() if isinstance(data, str) else data)
     return path
+
+
+def write_derived(path: Path, data: bytes, option: str = "output") -> Path:
+    """A file whose name the command chose (a run's plots, `<name>_fit.png`, an export's tables),
+    written whole or not at all. A name nobody typed is not followed anywhere: a symlink, a file
+    with other hard links, a device node or FIFO there, or a run's own file, is refused.
+    Raises ConfigError (OutputError for a full disk)."""
+    if path.is_symlink() or is_stream(path):
+        raise ConfigError(f"{option}: {path} is a link, device node or FIFO, not the file this command "
+                          f"writes there; remove it")
+    if path.is_file() and os.stat(path).st_nlink > 1:
+        raise ConfigError(f"{option}: {path} has other hard links; remove it, this command writes its own")
+    refuse_inputs(path, [], option)
+    return write_atomic(path, data, option)
+
+
+def save_figure(fig: Any, path: Path, option: str = "output", dpi: int = 120) -> Path:
+    """A matplotlib figure as `path` (its format by its suffix), by write_derived's rules."""
+    import io
+
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format=path.suffix.lower().lstrip(".") or "png", dpi=dpi)
+    return write_derived(path, buffer.getvalue(), option)
 
 
 class OutputError(ConfigError):

@@ -11,7 +11,7 @@ import pandas as pd
 
 from rrsea_bench.metrics import Limit
 from rrsea_bench.protocol import load_protocol
-from rrsea_bench.runfolder import safe_name, write_atomic
+from rrsea_bench.runfolder import safe_name, save_figure, write_atomic
 
 if TYPE_CHECKING:
     from rrsea_bench.sweep import SweepResult, SweepSpec
@@ -141,8 +141,7 @@ def _figure(rows: int, cols: int, w: float = 4.0, h: float = 3.0) -> tuple[Any, 
 
 def _save(fig: Any, path: Path) -> Path:
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    return path
+    return save_figure(fig, path, "--out", 100)
 
 
 def metric_figures(frame: pd.DataFrame, spec: SweepSpec, limits: dict[str, dict[str, Limit]],

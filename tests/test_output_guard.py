@@ -307,3 +307,31 @@ def test_view_save_is_whole_or_not_there_after_a_ctrl_c(lab: Path) -> None:
     assert not (lab / "v.rrd").exists() and not list(lab.glob(".v.rrd.*"))
     whole = _cli(["view", "S/run.mcap", "--save", "v.rrd"], lab)
     assert whole.returncode == 0 and (lab / "v.rrd").stat().st_size > 0 and not list(lab.glob(".v.rrd.*"))
+
+
+@pytest.mark.parametrize(("argv", "planted"), [
+    (["analyze", "S/run.mcap", "--out", "A"], "A/traces.png"),
+    (["calib", "fit", "S/run.mcap", "-o", "F/unit.toml"], "F/unit_fit.png"),
+    (["runs", "export", "--parquet", "E"], "E/runs.parquet"),
+    (["design", "--k0-max", "0.1", "--figures", "G"], "G/design_space.png"),
+])
+@pytest.mark.parametrize("how", ["symlink", "hard link", "fifo"])
+def test_a_file_the_command_names_itself_is_never_followed(lab: Path, argv: list[str], planted: str,
+                                                           how: str) -> None:
+    """A plot, a fit's figure or an export's table is written under a name the user did not type:
+    a link or a FIFO planted there is refused, never followed (nor waited on)."""
+    if argv[0] == "calib":   # a quasi-static log to fit: the step run is refused before any file
+        tiny = Path(__file__).parent / "data" / "tiny_quasi_static.toml"
+        done = _cli(["run", str(tiny), "--out", "Q", "--catalog", "none"], lab)
+        assert done.returncode == 0, done.stderr
+        argv = ["calib", "fit", "Q/run.mcap", "-o", "F/unit.toml"]
+    target = lab / planted
+    target.parent.mkdir()
+    if how == "symlink":
+        target.symlink_to(lab / "R" / "metrics.json")
+    elif how == "hard link":
+        os.link(lab / "R" / "metrics.json", target)
+    else:
+        os.mkfifo(target)
+    result = _cli(argv, lab, timeout=120)
+    assert result.returncode == 2 and planted in result.stderr, result.stderr
