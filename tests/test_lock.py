@@ -1,4 +1,4 @@
-"""The lock (requirements/test.txt) is what CI and the README's test command install: it must
+"""The lock (requirements-test.txt) is what CI and the README's test command install: it must
 pin, with hashes, every package pyproject.toml asks for, at a version its range admits, and the
 README and .ci/run must install it (a stale lock is found here, not by a red CI on a new day)."""
 
@@ -13,7 +13,7 @@ from packaging.requirements import Requirement
 from packaging.utils import canonicalize_name
 
 ROOT = Path(__file__).resolve().parent.parent
-LOCK = ROOT / "requirements" / "test.txt"
+LOCK = ROOT / "requirements-test.txt"
 
 
 def _locked() -> dict[str, list[tuple[str, str, list[str]]]]:
@@ -58,7 +58,7 @@ def test_the_lock_pins_every_package_the_project_and_its_tests_ask_for_within_th
 def test_the_readme_test_command_and_ci_install_the_lock_with_its_hashes() -> None:
     readme = (ROOT / "README.md").read_text()
     command = readme.split("<!-- test-command -->", 1)[1].split("```")[1]
-    assert "pip install --require-hashes -r requirements/test.txt" in command
+    assert "pip install --require-hashes -r requirements-test.txt" in command
     assert "--no-deps" in command and "pytest" in command   # nothing resolved afresh beside the lock
     assert "test-command" in (ROOT / ".ci" / "run").read_text()   # .ci/run runs exactly that command
 
