@@ -839,7 +839,8 @@ def calib_fit(
 
 
 def _calib_output(output: str, inputs: list[Path | None]) -> Path:
-    """-o of a fit: a writable file that is none of the inputs, nor a run log; its plot neither."""
+    """-o of a fit: a new, writable file that is none of the inputs, nor a run log; its plot
+    neither (a calibration, and the figure that shows it, is never replaced)."""
     out = output_path(output, "-o")
     assert out is not None
     from rrsea_bench.calibration import fit_plot_path
@@ -847,6 +848,10 @@ def _calib_output(output: str, inputs: list[Path | None]) -> Path:
     for path in (out, fit_plot_path(out)):
         refuse_inputs(path, inputs, "-o")
     check_writable_file(out, "-o")
+    for path in (out, fit_plot_path(out)):
+        if path.exists() or path.is_symlink():
+            raise ConfigError(f"-o: {path} exists; a fit writes a new calibration and replaces none "
+                              f"(give a new name)")
     return out
 
 

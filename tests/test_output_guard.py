@@ -335,3 +335,14 @@ def test_a_file_the_command_names_itself_is_never_followed(lab: Path, argv: list
         os.mkfifo(target)
     result = _cli(argv, lab, timeout=120)
     assert result.returncode == 2 and planted in result.stderr, result.stderr
+
+
+def test_a_fit_never_replaces_a_calibration(lab: Path) -> None:
+    tiny = Path(__file__).parent / "data" / "tiny_quasi_static.toml"
+    assert _cli(["run", str(tiny), "--out", "Q", "--catalog", "none"], lab).returncode == 0
+    first = _cli(["calib", "fit", "Q/run.mcap", "-o", "unit.toml"], lab)
+    assert first.returncode == 0, first.stderr
+    before = (lab / "unit.toml").read_bytes()
+    again = _cli(["calib", "fit", "Q/run.mcap", "-o", "unit.toml"], lab)
+    assert again.returncode == 2 and "unit.toml exists" in again.stderr, again.stderr
+    assert (lab / "unit.toml").read_bytes() == before
