@@ -495,7 +495,9 @@ def view(
         rec = rr.RecordingStream("rrsea_bench")
         # Saved whole or not at all: into a temporary file beside it, renamed at the end (a
         # Ctrl-C halfway left a truncated .rrd under the name asked for).
-        partial = save_path.with_name(f".{save_path.name}.{os.getpid()}.tmp") if save_path else None
+        # Beside where the bytes go (a link's target): the rename stays within one file system.
+        target = write_target(save_path) if save_path else None
+        partial = target.with_name(f".{target.name}.{os.getpid()}.tmp") if target else None
         try:
             viewer = open_viewer(rec, mode, partial)
         except BackendError as e:
@@ -510,10 +512,10 @@ def view(
         for start in range(0, len(rows), Recorder.BATCH):
             dashboard.add(rows[start:start + Recorder.BATCH])
         finish_dashboard(dashboard, run_log, analysis)
-        if partial is not None and save_path is not None:
+        if partial is not None and target is not None and save_path is not None:
             rec.flush()
             rec.disconnect()   # the file closed: then it takes its name
-            os.replace(partial, write_target(save_path))
+            os.replace(partial, target)
             viewer.address = str(save_path)
     except BenchError as e:
         raise fail(str(e)) from None

@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import small_tmpfs
 from mcap.writer import Writer
 
 from rrsea_bench.params import load_params
@@ -328,13 +329,7 @@ def test_an_unexpected_error_is_one_line_exit_4_and_a_traceback_file(tmp_path: P
 def test_a_read_only_place_is_one_line_and_nothing_written(tmp_path: Path, finished_run: Path) -> None:
     """--out, analyze --out, calib fit -o and view --save onto a read-only file system (a real
     one: root's permission checks do not stop root, a read-only mount does)."""
-    ro = tmp_path / "ro"
-    ro.mkdir()
-    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "ro,size=64k", "tmpfs", str(ro)],
-                             capture_output=True, timeout=10)
-    if mounted.returncode != 0:
-        pytest.skip(f"cannot mount a read-only tmpfs here: {mounted.stderr.strip()}")
-    try:
+    with small_tmpfs(tmp_path / "ro", "ro,size=64k") as ro:
         setup(tmp_path, finished_run)
         for args, option in ((["run", "{tiny}", "--out", "{tmp}/ro/R"], "--out: cannot create"),
                              (["analyze", "{tmp}/R/run.mcap", "--out", "{tmp}/ro/A"], "--out: cannot create"),
@@ -342,8 +337,6 @@ def test_a_read_only_place_is_one_line_and_nothing_written(tmp_path: Path, finis
                              (["view", "{tmp}/R/run.mcap", "--save", "{tmp}/ro/v.rrd"], "--save: cannot")):
             assert_one_line(run_cli(args, tmp_path), option, 2)
         assert list(ro.iterdir()) == []
-    finally:
-        subprocess.run(["umount", "-l", str(ro)], capture_output=True, timeout=10)
 
 
 @pytest.mark.parametrize("load", [load_params, load_protocol])

@@ -9,17 +9,16 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import signal
 import sqlite3
 import struct
 import subprocess
 import sys
-import time
 import zlib
 from pathlib import Path
 
 import pytest
 import zstandard
+from conftest import interrupt_while
 from mcap.reader import make_reader
 from mcap_copy import replace_first, rewrite
 
@@ -307,14 +306,6 @@ def test_tune_refuses_a_requirement_no_loop_model_can_hold(tmp_path: Path, argv:
 def test_ctrl_c_of_a_command_that_does_not_catch_it_is_one_line_and_exit_3(tmp_path: Path,
                                                                           good_log: Path) -> None:
     """typer turns a KeyboardInterrupt no command caught into a silent exit 130: the CLI says it."""
-    for _ in range(5):   # a machine that finishes the analysis before the signal: try again
-        proc = subprocess.Popen([CLI, "analyze", str(good_log), "--out", str(tmp_path / "A")],
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        time.sleep(0.3)
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=120)
-        if proc.returncode != 0:
-            break
-        shutil.rmtree(tmp_path / "A")
-    assert proc.returncode == 3 and err.strip() == "error: interrupted", (proc.returncode, err)
+    code, err = interrupt_while([CLI, "analyze", str(good_log), "--out", str(tmp_path / "A")], tmp_path,
+                                busy=lambda s: s > 0.3, again=lambda: shutil.rmtree(tmp_path / "A"), tries=5)
+    assert code == 3 and err.strip() == "error: interrupted", (code, err)

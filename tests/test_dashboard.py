@@ -12,6 +12,7 @@ import urllib.request
 from pathlib import Path
 
 import pytest
+from conftest import processes_with
 from rerun.chunk import RrdReader
 
 from rrsea_bench.runlog import load_run, summarize
@@ -83,7 +84,7 @@ def test_serve_answers_on_loopback_and_leaves_the_result_unchanged(tmp_path: Pat
     proc.send_signal(2)  # stop serving early
     proc.communicate(timeout=60)
     web_port = re.search(r"http://127\.0\.0\.1:(\d+)/", address).group(1)  # type: ignore[union-attr]
-    assert not _processes_with(f"--web-viewer-port {web_port}"), "the web viewer outlived the run"
+    assert not processes_with(f"--web-viewer-port {web_port}"), "the web viewer outlived the run"
     subprocess.run([CLI, "run", "step", "--out", str(plain), "-q"], check=True, timeout=300,
                    capture_output=True)
     a = json.loads((served / "metrics.json").read_text())
@@ -99,18 +100,6 @@ def test_spawn_without_a_display_says_so_in_one_line_and_runs(tmp_path: Path) ->
     warnings = [line for line in result.stderr.splitlines() if "no display" in line]
     assert len(warnings) == 1 and "--rerun serve" in warnings[0] and "save" in warnings[0]
     assert (tmp_path / "run.mcap").exists() and (tmp_path / "metrics.json").exists()
-
-
-def _processes_with(fragment: str) -> list[int]:
-    """Pids whose command line holds `fragment` (Linux /proc)."""
-    found = []
-    for cmdline in Path("/proc").glob("[0-9]*/cmdline"):
-        try:
-            if fragment in cmdline.read_bytes().replace(b"\0", b" ").decode(errors="replace"):
-                found.append(int(cmdline.parent.name))
-        except OSError:
-            continue
-    return found
 
 
 def test_the_cli_checks_the_dashboard_modes_the_dashboard_has() -> None:

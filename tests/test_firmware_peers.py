@@ -19,6 +19,7 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
+from conftest import start_until_bench_file
 
 from rrsea_bench.analysis import run_timing
 from rrsea_bench.devices import mit, netft
@@ -249,14 +250,7 @@ serve(load_params("high"), Path(sys.argv[2]), motor=sys.argv[1], fixture="locked
 
 
 def _twin_process(motor: str, bench: Path) -> subprocess.Popen[str]:
-    twin = subprocess.Popen([sys.executable, "-c", PEER, motor, str(bench)],
-                            text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    give_up = time.monotonic() + 60.0
-    while not bench.exists():
-        assert twin.poll() is None, twin.communicate()
-        assert time.monotonic() < give_up, "the twin did not write its bench file"
-        time.sleep(0.05)
-    return twin
+    return start_until_bench_file([sys.executable, "-c", PEER, motor, str(bench)], bench, "twin")
 
 
 def _held_off(log_path: Path) -> str:

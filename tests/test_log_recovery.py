@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import small_tmpfs
 from mcap.reader import make_reader
 
 from rrsea_bench.errors import DataError, RunAborted
@@ -205,19 +206,8 @@ def test_a_killed_writer_aborts_the_run_and_the_log_reads_back(tmp_path: Path) -
     assert (metrics["samples"] - len(ticks) - in_pipe) * TICK_S <= 0.5
 
 
-def _mount_small_disk(where: Path, size: str) -> None:
-    where.mkdir()
-    try:
-        subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(where)], check=True,
-                       capture_output=True, timeout=10)
-    except (OSError, subprocess.CalledProcessError) as e:
-        pytest.skip(f"cannot mount a small tmpfs here ({e}); the disk-full path needs a real full disk")
-
-
 def test_a_full_disk_aborts_safely_and_keeps_every_sample_written(tmp_path: Path) -> None:
-    disk = tmp_path / "disk"
-    _mount_small_disk(disk, "1m")
-    try:
+    with small_tmpfs(tmp_path / "disk", "size=1m") as disk:
         result = cli("run", str(DATA / "slow_quasi_static.toml"), "--out", str(disk / "run"), "-q")
         assert result.returncode == 3, result.stderr
         line = one_line(result.stderr)
@@ -236,5 +226,3 @@ def test_a_full_disk_aborts_safely_and_keeps_every_sample_written(tmp_path: Path
             run_protocol(protocol, params, backend, disk / "again")
         assert backend.last_command is not None and backend.last_command.current_a == 0.0
         assert len(load_run(disk / "again" / "run.mcap").samples) > 1000
-    finally:
-        subprocess.run(["umount", "-l", str(disk)], check=False, capture_output=True, timeout=10)

@@ -15,7 +15,6 @@ import math
 import signal
 import subprocess
 import sys
-import time
 import uuid
 from pathlib import Path
 from typing import Any
@@ -23,6 +22,7 @@ from typing import Any
 import can
 import numpy as np
 import pytest
+from conftest import start_until_bench_file
 from test_bench_tools import bench_cli
 from test_firmware_peers import lenient
 from test_hw import PEER_QUASI_STATIC, held_off, run_on_twin
@@ -81,14 +81,7 @@ twin.serve(load_params("high"), Path(sys.argv[1]), motor="mit", fixture="locked"
 
 
 def _peer_process(bench: Path) -> subprocess.Popen[str]:
-    peer = subprocess.Popen([sys.executable, "-c", PEER, str(bench)], text=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    give_up = time.monotonic() + 60.0
-    while not bench.exists():
-        assert peer.poll() is None, peer.communicate()
-        assert time.monotonic() < give_up, "the peer did not write its bench file"
-        time.sleep(0.05)
-    return peer
+    return start_until_bench_file([sys.executable, "-c", PEER, str(bench)], bench, "peer")
 
 
 DROPPED_TICKS = round(COMMAND_TIMEOUT_S * 1e3)   # a command not renewed this long: zero torque

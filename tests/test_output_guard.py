@@ -16,11 +16,11 @@ import stat
 import subprocess
 import sys
 import threading
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from conftest import interrupt_while, small_tmpfs
 
 from rrsea_bench.runfolder import write_atomic
 from rrsea_bench.runlog import load_run
@@ -238,13 +238,7 @@ def test_a_successful_run_says_nothing_on_stderr_where_it_is_not_a_terminal(tmp_
 
 def test_a_sweep_onto_a_full_disk_is_one_line_and_keeps_what_it_wrote(tmp_path: Path) -> None:
     """A tmpfs of one page: sweep.toml fits, the journal of its points does not."""
-    disk = tmp_path / "disk"
-    disk.mkdir()
-    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=4k", "tmpfs", str(disk)],
-                             capture_output=True, timeout=10)
-    if mounted.returncode != 0:
-        pytest.skip(f"cannot mount a small tmpfs here ({mounted.stderr.strip()!r})")
-    try:
+    with small_tmpfs(tmp_path / "disk", "size=4k") as disk:
         data = Path(__file__).parent / "data"
         result = _cli(["sweep", str(data / "sweep_tiny.toml"), "--out", str(disk / "S"), "--workers", "1"],
                       tmp_path)
@@ -252,8 +246,6 @@ def test_a_sweep_onto_a_full_disk_is_one_line_and_keeps_what_it_wrote(tmp_path: 
         lines = result.stderr.strip().splitlines()
         assert len(lines) == 1 and "disk full" in lines[0] and str(disk / "S") in lines[0], lines
         assert (disk / "S" / "sweep.toml").is_file() and not list((disk / "S").glob("*.tmp"))
-    finally:
-        subprocess.run(["umount", "-l", str(disk)], check=False, capture_output=True, timeout=10)
 
 
 def test_a_hard_link_to_a_runs_file_is_refused_before_an_in_place_writer_changes_it(lab: Path) -> None:
@@ -292,18 +284,10 @@ def test_the_twin_keeps_a_bench_file_someone_changed_and_removes_its_own(tmp_pat
 
 def test_view_save_is_whole_or_not_there_after_a_ctrl_c(lab: Path) -> None:
     """Interrupted halfway, `view --save` leaves neither a truncated .rrd nor its temporary."""
-    for _ in range(10):   # a machine that saves it all before the signal lands: try again
-        proc = subprocess.Popen([CLI, "view", "S/run.mcap", "--save", "v.rrd"], cwd=lab, text=True,
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-        while proc.poll() is None and not list(lab.glob(".v.rrd.*")):   # until it is saving
-            time.sleep(0.001)
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=120)
-        if proc.returncode != 0:
-            break
-        (lab / "v.rrd").unlink()
-    assert proc.returncode == 3 and "interrupted" in err, (proc.returncode, err)
+    code, err = interrupt_while([CLI, "view", "S/run.mcap", "--save", "v.rrd"], lab,
+                                busy=lambda s: bool(list(lab.glob(".v.rrd.*"))),   # it is saving
+                                again=(lab / "v.rrd").unlink)
+    assert code == 3 and "interrupted" in err, (code, err)
     assert not (lab / "v.rrd").exists() and not list(lab.glob(".v.rrd.*"))
     whole = _cli(["view", "S/run.mcap", "--save", "v.rrd"], lab)
     assert whole.returncode == 0 and (lab / "v.rrd").stat().st_size > 0 and not list(lab.glob(".v.rrd.*"))

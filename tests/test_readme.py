@@ -91,7 +91,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from conftest import RUN_ALL_ARGV, SuiteRun
+from conftest import RUN_ALL_ARGV, SuiteRun, processes_with
 
 # With the suite spread over workers (pytest -n), the tests of the one `run all` run on one.
 pytestmark = pytest.mark.xdist_group("run_all")
@@ -329,13 +329,7 @@ def _served_then_interrupted(c: Command, s: Session) -> Ran:
 def _stop_processes_with(fragment: str) -> list[int]:
     """Stop (SIGTERM, then SIGKILL) the processes whose command line holds `fragment` (Linux /proc):
     what a command started and left behind; their pids."""
-    found = []
-    for cmdline in Path("/proc").glob("[0-9]*/cmdline"):
-        try:
-            if fragment in cmdline.read_bytes().replace(b"\0", b" ").decode(errors="replace"):
-                found.append(int(cmdline.parent.name))
-        except OSError:
-            continue
+    found = processes_with(fragment)
     if not found:
         return found
     for sig in (signal.SIGTERM, signal.SIGKILL):

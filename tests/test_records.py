@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+from conftest import small_tmpfs
 from google.protobuf import descriptor_pb2
 from mcap.reader import make_reader
 
@@ -306,14 +307,7 @@ DOUBLE_FIELDS = [f.type == descriptor_pb2.FieldDescriptorProto.TYPE_DOUBLE for f
 
 
 def test_a_verdict_the_full_disk_refuses_leaves_every_sample_and_the_end_readable(tmp_path: Path) -> None:
-    disk = tmp_path / "disk"
-    disk.mkdir()
-    try:
-        subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(disk)], check=True,
-                       capture_output=True, timeout=10)
-    except (OSError, subprocess.CalledProcessError) as e:
-        pytest.skip(f"cannot mount a small tmpfs here ({e}); this needs a real full disk")
-    try:
+    with small_tmpfs(tmp_path / "disk", "size=1m") as disk:
         path = disk / "r.mcap"
         rec = Recorder(path, metadata={}, attachments={}, config={"c": 1}, drop_when_full=False)
         for tick in range(2000):   # values that do not compress away: the samples take room
@@ -335,5 +329,3 @@ def test_a_verdict_the_full_disk_refuses_leaves_every_sample_and_the_end_readabl
         assert "metrics.json" not in log.attachments and log.damage is not None   # unfinished, not lost
         _, kept, _ = recover_log(path, tmp_path / "recovered.mcap")
         assert kept == 2000 and load_run(tmp_path / "recovered.mcap").damage is None
-    finally:
-        subprocess.run(["umount", "-l", str(disk)], check=False, capture_output=True, timeout=10)
