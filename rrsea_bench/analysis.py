@@ -36,6 +36,12 @@ from rrsea_bench.params import ActuatorParams, recorded_params
 from rrsea_bench.runlog import RunLog
 
 Analyzer = Callable[[RunLog, ActuatorParams], dict[str, float]]
+# Measured on every bench, every tick (the torque sensor is not: a bench may have none). A
+# column without one finite sample makes every comparison in an analysis false, and metrics
+# such as an overshoot of 0 % out of nothing.
+MEASURED_COLUMNS = ("t_s", "tau_model_nm", "deflection_rad", "inner_angle_rad", "outer_angle_rad",
+                    "motor_angle_rad", "motor_current_a")
+
 METRICS_SCHEMA = "rrsea-bench.metrics/3"  # 2: strict JSON, units, failures, not_finite; 3: record
 
 
@@ -283,12 +289,21 @@ def params_from_log(log: RunLog) -> ActuatorParams:
 
 
 def analyze(log: RunLog) -> Analysis:
-    """Metrics of a run, recomputed from its samples and the configuration it recorded."""
+    """Metrics of a run, recomputed from its samples and the configuration it recorded.
+
+    Raises DataError for a log the analysis cannot run on (no analysis, parameters or finite
+    measurements recorded)."""
     protocol = log.config.get("protocol", {})
     name = protocol.get("analysis")
     if name not in ANALYSES:
         raise DataError(f"{log.path}: no analysis named {name!r} (known: {', '.join(ANALYSES)})")
     params = params_from_log(log)
+    if len(log.samples):
+        empty = [c for c in MEASURED_COLUMNS
+                 if c in log.samples and not np.isfinite(log.samples[c].to_numpy(dtype=float)).any()]
+        if empty:
+            raise DataError(f"{log.path}: no finite sample of {', '.join(empty)} in the log: "
+                            "nothing to analyse")
     responses = None
     if name == "frequency_response":
         metrics, responses = _chirp(log, params)

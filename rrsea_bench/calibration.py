@@ -557,15 +557,25 @@ def calibrated_params(result: FitResult, base: ActuatorParams, data: Calibration
 def write_calibration(result: FitResult, base: ActuatorParams, data: CalibrationData,
                       out: Path, unit: str = "") -> list[Path]:
     """Write the parameter file (the base file's comments kept) and, beside it, the fit's
-    torque–deflection and residual plot."""
+    torque–deflection and residual plot.
+
+    The figure is written first and the calibration last, atomically: a fit stopped part way
+    (a signal, a full disk) leaves both or neither, so a retry under the same name is not
+    refused. Raises OutputError where either cannot be written."""
     out.parent.mkdir(parents=True, exist_ok=True)
     source = Path(base.source) if base.source else None
     comments = source.read_text() if source is not None and source.is_file() else ""
     # A value fixed by a convention is said at the top, where a reader of the file looks first.
     notes = "".join(f"# {name}: {note}\n" for name, note in result.conventions.items())
-    write_atomic(out, "# Written by `rrsea-bench calib fit`; [calibration] says how.\n" + notes
-                 + to_toml(calibrated_params(result, base, data, out.stem, unit), comments), "-o")
-    return [out, plot_fit(result, base.spring, data, fit_plot_path(out))]
+    text = ("# Written by `rrsea-bench calib fit`; [calibration] says how.\n" + notes
+            + to_toml(calibrated_params(result, base, data, out.stem, unit), comments))
+    figure = plot_fit(result, base.spring, data, fit_plot_path(out))
+    try:
+        write_atomic(out, text, "-o")
+    except BaseException:
+        figure.unlink(missing_ok=True)
+        raise
+    return [out, figure]
 
 
 def fit_plot_path(out: Path) -> Path:

@@ -63,6 +63,7 @@ from rrsea_bench.inputs import open_input
 from rrsea_bench.runfolder import (
     RunFolder,
     check_writable_file,
+    folder_path,
     output_path,
     refuse_inputs,
     same_file,
@@ -297,7 +298,7 @@ def run(
         from rrsea_bench.params import load_params, with_controller
         from rrsea_bench.protocol import load_protocol
 
-        out_given = output_path(out, "--out")
+        out_given = folder_path(out, "--out")
         rrd_given = output_path(rerun_file, "--rerun-file")
         for given, option in ((protocol, "protocol"), (config, "--config"), *files):
             _text_input(given, option)
@@ -571,7 +572,7 @@ def _run_all(backend: str, out: str | None, settings: dict[str, Any], quiet: boo
             raise ConfigError(f"--profile: '{profile}' is not one of: {', '.join(PROFILES)}")
         if profile is not None and backend != "sim":
             raise ConfigError(f"--profile: a profile is of the simulator, not of the {backend} backend")
-        out_dir = output_path(out, "--out") or default_out_dir("all")
+        out_dir = folder_path(out, "--out") or default_out_dir("all")
     except BenchError as e:
         raise fail(str(e)) from None
     _crash_dir = out_dir
@@ -626,7 +627,7 @@ def analyze(log: Annotated[Path, typer.Argument(help="a run.mcap file")],
     from rrsea_bench.plots import plot_run
 
     try:
-        out_dir = output_path(out, "--out") or log.parent
+        out_dir = folder_path(out, "--out") or log.parent
         if out_dir.exists() and not out_dir.is_dir():
             raise ConfigError(f"--out: {out_dir} is a file, not a folder")
         # Its purpose is to (re)write its own log's metrics.json: a folder's run.mcap owns the

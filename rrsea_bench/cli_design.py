@@ -54,9 +54,10 @@ def design(
 
     from rrsea_bench import design as ds
     from rrsea_bench.params import load_params
-    from rrsea_bench.runfolder import check_writable_file, output_path, refuse_inputs
+    from rrsea_bench.runfolder import check_writable_file, folder_path, output_path, refuse_inputs
 
     try:
+        folder_path(figures, "--figures")
         for option, value in (("--k0-max", k0_max), ("--k0-min", k0_min), ("--torque-min", torque_min),
                               ("--working-space-min", working_space_min),
                               ("--stiffness-tolerance", stiffness_tolerance)):
@@ -162,6 +163,7 @@ def sweep(
     )
 
     from rrsea_bench import sweep as sw
+    from rrsea_bench.runfolder import folder_path
 
     if resume is not None and out is not None and resume != out:
         raise fail("--out and --resume name different folders; --resume DIR alone goes on in DIR")
@@ -169,6 +171,7 @@ def sweep(
     if folder is None:
         raise fail("sweep: --out DIR for a new sweep, or --resume DIR")
     try:
+        folder_path(folder, "--resume" if resume is not None else "--out")
         if keep not in sw.KEEP:
             raise BenchError(f"--keep: '{keep}' is not one of: {', '.join(sw.KEEP)}")
         checked = sw.open_sweep(folder, sweep_file, resume is not None, create=False)

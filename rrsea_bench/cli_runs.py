@@ -18,7 +18,7 @@ import typer
 
 from rrsea_bench.cli_output import EXIT_USAGE, console, err_console, fail, shown
 from rrsea_bench.errors import BenchError, ConfigError, DataError
-from rrsea_bench.runfolder import check_writable_file, output_path, refuse_inputs, write_atomic
+from rrsea_bench.runfolder import check_writable_file, folder_path, output_path, refuse_inputs, write_atomic
 
 if TYPE_CHECKING:  # the catalogue (SQLAlchemy), JUnit XML, tables: imported when a `runs` command runs
     from rrsea_bench.catalog import Catalog, Metric, RunEntry
@@ -240,8 +240,7 @@ def export(
 ) -> None:
     """The catalogue's tables as Parquet files (for pandas, DuckDB, Polars, a spreadsheet)."""
     try:
-        if str(parquet).strip() == "":
-            raise ConfigError("--parquet: empty path")
+        folder_path(parquet, "--parquet")
         from rrsea_bench.catalog import to_parquet
 
         with _open(catalog) as cat:

@@ -107,6 +107,10 @@ ANALYSIS_NEEDS: dict[str, dict[str, tuple[float, float]]] = {
     "interaction": {"motion_frequency_hz": (1e-3, 100.0)},  # the person's motion, for whole periods
 }
 
+# Analyses of the actuator's response to its own excitation: with the drive off (mode "off")
+# there is none to analyse, which a protocol file is told before anything runs.
+DRIVEN_ANALYSES: frozenset[str] = frozenset({"quasi_static", "frequency_response", "tracking", "steps"})
+
 TIMING: tuple[Measurement, ...] = (
     M("timing.lateness_median_us", "µs", "median lateness of a tick against its deadline"),
     M("timing.lateness_p99_us", "µs", "99th percentile of tick lateness"),

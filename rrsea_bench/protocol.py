@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 from rrsea_bench.config import data_dir, field, from_table, read_toml
 from rrsea_bench.errors import ConfigError
 from rrsea_bench.limits import Limit
-from rrsea_bench.measurements import ANALYSIS_NEEDS, declared
+from rrsea_bench.measurements import ANALYSIS_NEEDS, DRIVEN_ANALYSES, declared
 from rrsea_bench.setpoint import SetpointMode
 
 # numpy is imported by the methods that compute a signal: reading, listing and checking protocol
@@ -305,6 +305,10 @@ def load_protocol(name_or_path: str | Path) -> Protocol:
     source = str(path)
     spec, excitation = spec_from_table(_analysis_table(read_toml(path), source), source)
     _check_limits_are_declared(spec, excitation, source)
+    if spec.mode == "off" and spec.analysis in DRIVEN_ANALYSES:
+        raise ConfigError(f"{source}: 'mode' = \"off\" leaves the drive unpowered, so analysis "
+                          f"'{spec.analysis}' would have no response to analyse (use a driven mode: "
+                          f"{', '.join(m for m in MODES if m != 'off')})")
     for need in ANALYSIS_NEEDS.get(spec.analysis, {}):
         if need not in spec.analysis_options and need not in spec.fixture_options:
             raise ConfigError(f"{source}: analysis '{spec.analysis}' needs 'analysis.{need}' "

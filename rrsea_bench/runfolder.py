@@ -41,6 +41,15 @@ def output_path(raw: str | Path | None, option: str) -> Path | None:
     return Path(raw)
 
 
+def folder_path(raw: str | Path | None, option: str) -> Path | None:
+    """A folder output as given: None stays None; empty, or `-` (standard output, which a
+    folder cannot be), is refused with a ConfigError."""
+    path = output_path(raw, option)
+    if path is not None and str(raw).strip() == "-":
+        raise ConfigError(f"{option}: '-' is standard output, and {option} names a folder")
+    return path
+
+
 def holds_run(folder: Path) -> bool:
     """True where `folder` holds a run's log, metrics or a suite's summary."""
     return folder.is_dir() and any((folder / name).exists() for name in RUN_FILES)

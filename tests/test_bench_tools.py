@@ -334,6 +334,9 @@ def test_a_fault_mid_jog_is_a_safe_stop_and_exit_3(tmp_path: Path, motor: str) -
     (("--torque", "2"), Faults(FaultKind.DRIVE_FAULT, after_s=0.0), "LOCKED_ROTOR"),
     (("--by", "45"), None, "more than a jog"),
     (("--torque", "900"), None, "beyond the bench's limits.torque_nm"),
+    # 30 N·m is inside limits.torque_nm, but needs 34.1 A: beyond the twin's Current_Max of 33 A,
+    # which the drive (not our clamp of 35 A) would have cut the command to.
+    (("--torque", "30"), None, "needs 34.1 A at the drive, beyond its 33 A"),
     (("--by", "2", "--torque", "1"), None, "exactly one of"),
     (("--by", "nan"), None, "not a finite number"),
 ])

@@ -221,3 +221,28 @@ def test_dynamics_fit_refuses_a_closed_loop_run(tmp_path: Path) -> None:
     step = run_protocol(load_protocol("step"), load_params("high"), "sim", tmp_path)
     with pytest.raises(DataError, match="needs an open-loop current chirp"):
         fit_dynamics(load_run(step.mcap_path), load_params("high"))
+
+
+def test_a_calibration_that_cannot_land_takes_its_figure_with_it(runs: dict[str, Path],
+                                                                 tmp_path: Path) -> None:
+    """The figure used to be written after the calibration: a fit stopped between the two left a
+    .toml without its plot; now a calibration that does not land leaves no figure either, so
+    a retry under the same name is not refused for an orphan plot."""
+    from rrsea_bench.calibration import fit_plot_path, write_calibration
+    from rrsea_bench.errors import BenchError
+
+    result, params = fitted(runs["high"])
+    data = data_from_log(load_run(runs["high"]))
+    out = tmp_path / "unit.toml"
+    fit_plot_path(out).mkdir()  # what no file can replace: the figure's write fails
+    with pytest.raises(BenchError, match=r"unit_fit\.png"):
+        write_calibration(result, params, data, out)
+    assert not out.exists()
+    fit_plot_path(out).rmdir()
+    out.mkdir()  # the calibration's write fails after the figure's
+    with pytest.raises(BenchError, match=r"unit\.toml"):
+        write_calibration(result, params, data, out)
+    assert not fit_plot_path(out).exists()
+    out.rmdir()
+    written = write_calibration(result, params, data, out)
+    assert written == [out, fit_plot_path(out)] and all(p.is_file() for p in written)

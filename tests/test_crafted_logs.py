@@ -309,3 +309,32 @@ def test_ctrl_c_of_a_command_that_does_not_catch_it_is_one_line_and_exit_3(tmp_p
     code, err = interrupt_while([CLI, "analyze", str(good_log), "--out", str(tmp_path / "A")], tmp_path,
                                 busy=lambda s: s > 0.3, again=lambda: shutil.rmtree(tmp_path / "A"), tries=5)
     assert code == 3 and err.strip() == "error: interrupted", (code, err)
+
+
+def test_a_log_without_one_finite_measurement_is_one_line_not_metrics_out_of_nothing(
+        tmp_path: Path, good_log: Path) -> None:
+    """Every measured float NaN: comparisons with NaN are all false, so the step analysis gave
+    an overshoot and a settling time of 0 and `calib fit-bench` fitted them, exit 0."""
+    import math
+
+    from rrsea_bench.log_schema import state_message_class
+
+    message, _ = state_message_class()
+
+    def no_number(topic: str, data: bytes) -> bytes:
+        if topic != "/sea/state":
+            return data
+        state = message()
+        state.ParseFromString(data)
+        for f in state.DESCRIPTOR.fields:
+            if f.type == f.TYPE_DOUBLE and f.name != "t_s":
+                setattr(state, f.name, math.nan)
+        return state.SerializeToString()
+
+    log = rewrite(good_log, tmp_path / "nan" / "run.mcap", no_number)
+    for argv in (["analyze", str(log), "--out", "A"],
+                 ["calib", "fit-bench", str(log), "--config", "medium", "-o", "fitted.toml"]):
+        result = _cli(argv, tmp_path)
+        line = _one_line(result)
+        assert result.returncode == 2 and "no finite sample of tau_model_nm" in line, (argv, result.stderr)
+    assert not (tmp_path / "fitted.toml").exists()

@@ -163,3 +163,19 @@ def test_run_all_refuses_what_only_one_run_can_carry(tmp_path: Path) -> None:
         line = _one_line(["run", "all", option, value, "--out", str(tmp_path / "suite")], tmp_path)
         assert f"run all: {option} does not apply" in line
     assert not (tmp_path / "suite").exists() and not (tmp_path / "suite.xml").exists()
+
+
+def test_a_driven_analysis_of_an_unpowered_drive_is_refused_before_it_runs(tmp_path: Path) -> None:
+    """mode = "off" with quasi_static ran the whole protocol and then ended in exit 3 with "the
+    deflection spans 0.0000° only"; passive pHRI is the one protocol where "off" is the point."""
+    from rrsea_bench.errors import ConfigError
+    from rrsea_bench.protocol import builtin_protocol_dir, load_protocol
+
+    for name in ("quasi_static", "sine_tracking", "step", "chirp_open_loop"):
+        text = (builtin_protocol_dir() / f"{name}.toml").read_text()
+        lines = [('mode = "off"' if line.startswith("mode = ") else line) for line in text.splitlines()]
+        path = tmp_path / f"{name}_off.toml"
+        path.write_text("\n".join(lines) + "\n")
+        with pytest.raises(ConfigError, match=r"_off\.toml: 'mode' = \"off\" leaves the drive unpowered"):
+            load_protocol(path)
+    assert load_protocol("phri_passive").spec.mode == "off"

@@ -104,6 +104,13 @@ def test_twin_bench_file_round_trips(tmp_path: Path) -> None:
     (('ramp_s = 0.1', 'ramp_s = "slow"'), r"'motor.ramp_s' must be a number"),
     (("[limits]", "[limits]\nbrake = true"), r"unknown key 'limits.brake'"),
     (("baudrate = 1000000", "baudrate = 12"), r"'encoders.inner.baudrate' = 12 is out of range"),
+    # A range of zero width divided by zero in every MIT frame (exit 4); a negative one swapped signs.
+    (("t_max_nm = 18.0", "t_max_nm = 0.0"), r"'motor.mit.limits.t_max_nm' = 0.0 is out of range"),
+    (("v_max_rad_s = 50.0", "v_max_rad_s = -50.0"),
+     r"'motor.mit.limits.v_max_rad_s' = -50.0 is out of range"),
+    # A gain beyond the drive's range was sent as the range's end.
+    (("kp_max = 500.0", "kp_max = 100.0"),
+     r"'motor.mit.position_kp_nm_per_rad' = 200 is beyond the drive's 'motor.mit.limits.kp_max' = 100"),
 ])
 def test_bench_file_errors_name_the_file_and_field(tmp_path: Path, edit: tuple[str, str],
                                                    message: str) -> None:
@@ -511,3 +518,29 @@ def test_a_bus_that_dies_mid_run_is_reported_and_never_logged_as_a_safe_stop(tmp
     end = load_run(folder / "run" / "run.mcap").event("end")
     assert end is not None and "could not command zero current" in end["reason"]
     assert end["last_command"]["current_a"] != 0.0
+
+
+@pytest.mark.parametrize(("motor", "changes", "range_a"), [
+    ("innfos", {}, 33.0),                                   # the twin's Current_Max, read at start-up
+    ("mit", {"motor.mit.limits.t_max_nm": 13.2}, 13.2 / 0.44),  # t_max over the torque constant
+    ("mit", {}, 35.0),                                      # 18 / 0.44 = 40.9 A: the bench's 35 A holds
+])
+def test_the_current_clamp_is_the_drives_own_range_where_that_is_the_least(
+        tmp_path: Path, motor: str, changes: dict[str, Any], range_a: float) -> None:
+    """The bench's 35 A was the clamp whatever the drive: INNFOS cut a 35 A command to its
+    Current_Max of 33 A, MIT's frame to ±t_max, and the controller and the current checks
+    judged a current never sent."""
+    assert PARAMS.drive.torque_constant_nm_per_a == 0.44 and PARAMS.drive.current_limit_a == 35.0
+    proto = load_protocol(HW_SHORT)
+    with Twin(PARAMS, motor=motor) as twin:
+        bench = tmp_path / "bench.toml"
+        twin.write_bench(bench, **changes)
+        backend = create_backend("hw", backend_options(proto, PARAMS, bench_path=bench))
+        assert isinstance(backend, HardwareBackend) and backend.safety is not None
+        assert backend.safety.current_a == 35.0        # before the drive has said its range
+        try:
+            backend.configure()
+            assert backend.safety.current_a == pytest.approx(range_a)
+            assert backend.safety.clamp_current(-100.0) == pytest.approx(-range_a)
+        finally:
+            backend.close()

@@ -162,6 +162,16 @@ def test_dash_is_standard_output(lab: Path) -> None:
     assert "<testsuites" in result.stdout and not (lab / "-").exists()
 
 
+@pytest.mark.parametrize("argv", [["analyze", "S/run.mcap", "--out", "-"], ["run", "step", "--out", "-"],
+                                  ["run", "all", "--out", "-"], ["runs", "export", "--parquet", "-"],
+                                  ["design", "--figures", "-"], ["sweep", "s.toml", "--out", "-"]])
+def test_dash_is_never_a_folder(lab: Path, argv: list[str]) -> None:
+    """`analyze --out -` made a folder named "-"."""
+    result = _cli(argv, lab)
+    assert result.returncode == 2 and "'-' is standard output" in result.stderr, result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1 and not (lab / "-").exists()
+
+
 def test_new_files_get_the_umasks_mode_and_a_replaced_file_keeps_its_own(tmp_path: Path) -> None:
     old = os.umask(0o027)
     try:

@@ -15,7 +15,7 @@ not clamp: beyond ±p_max the position field wraps, with a period of 2·p_max·6
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -32,15 +32,21 @@ CUBEMARS_ERRORS = {1: "over temperature", 2: "over current", 3: "over voltage", 
 _F32 = np.float32
 
 
+def _range(default: float, lo: float, hi: float) -> float:
+    # The bench file's loader (config.from_table) checks a field's "range"; a range of zero
+    # width would divide by zero in every conversion, a negative one swap every sign.
+    return field(default=default, metadata={"range": (lo, hi)})
+
+
 @dataclass(frozen=True)
 class MitLimits:
     """A model's ranges; the defaults are the common ones (check the drive's manual)."""
 
-    p_max_rad: float = 12.5
-    v_max_rad_s: float = 50.0
-    kp_max: float = 500.0
-    kd_max: float = 5.0
-    t_max_nm: float = 18.0
+    p_max_rad: float = _range(12.5, 0.1, 1e4)
+    v_max_rad_s: float = _range(50.0, 0.1, 1e4)
+    kp_max: float = _range(500.0, 0.1, 1e5)
+    kd_max: float = _range(5.0, 0.01, 1e4)
+    t_max_nm: float = _range(18.0, 0.01, 1e4)
 
 
 @dataclass(frozen=True)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import logging
 import math
 import time
 from collections.abc import Callable
@@ -27,6 +28,8 @@ from rrsea_bench.hw.plugin import OPTIONS
 from rrsea_bench.hw.realtime import apply as apply_realtime
 from rrsea_bench.model import SpringModel
 from rrsea_bench.safety import FollowingWatchdog, SafetyLimits
+
+logger = logging.getLogger(__name__)
 
 _AT_REST_RAD_S = 0.5   # start-up: the motor must be (nearly) still before the sensor is biased
 
@@ -206,12 +209,26 @@ class HardwareBackend(Backend):
 
     # -- checks -----------------------------------------------------------------------------
 
+    def _narrow_to_drive(self) -> None:
+        """The current clamp becomes the strictest of the bench file's limits.current_a, the
+        parameter file's drive.current_limit_a and the drive's own range (INNFOS Current_Max,
+        MIT t_max / k_t): a command beyond that range would be clipped by the drive, so the
+        controller's limit and the current checks would judge a current never sent."""
+        drive_a, safety = self.motor.current_range_a, self.safety
+        assert safety is not None  # set in __init__
+        if drive_a < safety.current_a:
+            logger.info("%s: its range is %.4g A, below the bench's current limit %.4g A: commands "
+                        "are clamped to %.4g A", self.motor.label, drive_a, safety.current_a, drive_a)
+            self.safety = dataclasses.replace(safety, current_a=drive_a)
+            self._feed_forward_limit_nm = drive_a * self.motor.k_m
+
     def _start_up_checks(self) -> None:
         """Every device answers, nothing is loaded, motor and inner plate agree, the torque
         sensor reads zero after its bias. One line naming the device if not; the drive stays off."""
         b = self.bench
         motor, inner, outer, sensor = self.motor, self.inner, self.outer, self.sensor
         motor.start(b.start_timeout_s)
+        self._narrow_to_drive()
         if motor.error:
             raise BackendError(f"{motor.label}: {motor.describe_error()} at start-up; the drive stays off")
         inner.wait_for_reading(b.start_timeout_s)

@@ -13,6 +13,7 @@ from typing import Any
 
 from rrsea_bench.config import field, from_table, read_toml, to_toml
 from rrsea_bench.devices.mit import MitLimits
+from rrsea_bench.errors import ConfigError
 from rrsea_bench.hw.realtime import RealtimeBench
 from rrsea_bench.metrics import TimingLimits
 
@@ -40,6 +41,18 @@ class MitSettings:
                                           doc="the drive's PD in position mode, N·m per rad at its output")
     position_kd_nms_per_rad: float = field(0.5, range=(0.0, 5.0))
     velocity_kd_nms_per_rad: float = field(0.5, range=(0.0, 5.0))
+
+    def __post_init__(self) -> None:
+        # A gain beyond the drive's range is sent as the range's end: not the gain asked for.
+        for key, gain, top, name in (("position_kp_nm_per_rad", self.position_kp_nm_per_rad,
+                                      self.limits.kp_max, "kp_max"),
+                                     ("position_kd_nms_per_rad", self.position_kd_nms_per_rad,
+                                      self.limits.kd_max, "kd_max"),
+                                     ("velocity_kd_nms_per_rad", self.velocity_kd_nms_per_rad,
+                                      self.limits.kd_max, "kd_max")):
+            if gain > top:
+                raise ConfigError(f"'motor.mit.{key}' = {gain:g} is beyond the drive's "
+                                  f"'motor.mit.limits.{name}' = {top:g}")
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -145,6 +145,15 @@ def _jog_signal(backend: HardwareBackend, params: ActuatorParams, request: JogRe
     belt = params.drive.belt_ratio
     if request.torque_nm is not None:
         tau = request.torque_nm
+        # Held on a locked output, the spring's torque is the drive's through the belt: a
+        # torque the clamped current cannot make would never be reached, only pushed against.
+        needed_a = abs(tau) / (belt * params.drive.torque_constant_nm_per_a)
+        clamp_a = backend.safety.current_a if backend.safety is not None else math.inf
+        if needed_a > clamp_a:
+            raise ConfigError(f"bench jog: --torque {tau:g} N·m needs {needed_a:.3g} A at the drive, beyond "
+                              f"its {clamp_a:.3g} A (the least of the bench's "
+                              "limits.current_a, the parameter file's drive.current_limit_a and the "
+                              "drive's own range)")
         ramp = max(1, round(request.ramp_s / dt_s))
         hold = max(1, round(request.for_s / dt_s))
         rest = max(1, round(0.1 / dt_s))

@@ -47,6 +47,12 @@ class MotorDriver(ABC):
         s = self.settings
         return f"motor '{s.protocol}' id {s.id} ({s.interface} {s.channel})"
 
+    @property
+    def current_range_a(self) -> float:
+        """The largest current a command to this drive can carry, A: beyond it the drive (or
+        its frame's encoding) clips. Infinite where the drive has not said."""
+        return math.inf
+
     def open(self) -> None:
         s = self.settings
         try:
@@ -168,6 +174,11 @@ class InnfosDriver(MotorDriver):
         self.powered = False
         self._requests = 0
         self._acks: dict[int, int] = {}
+
+    @property
+    def current_range_a(self) -> float:
+        """Current_Max, once read (`start`): the full scale of every current frame."""
+        return self.current_max_a if math.isfinite(self.current_max_a) else math.inf
 
     def start(self, timeout_s: float) -> None:
         give_up = time.perf_counter() + timeout_s
@@ -361,6 +372,11 @@ class MitDriver(MotorDriver):
         self.reply_ids = frozenset((settings.mit.master_id, settings.id))
         # The reply length: the bench file's, or (0) the first reply's, held from then on.
         self.reply_dlc: int | None = settings.mit.reply_dlc or None
+
+    @property
+    def current_range_a(self) -> float:
+        """t_max of the frame's torque field, as current through the torque constant."""
+        return self.limits.t_max_nm / self.k_m
 
     def start(self, timeout_s: float) -> None:
         try:
