@@ -11,10 +11,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from rrsea_bench.calibration import data_from_log, fit
-from rrsea_bench.params import load_params
+from rrsea_bench.calibration.spring import data_from_log, fit
+from rrsea_bench.log.reader import load_run
+from rrsea_bench.model.params import load_params
 from rrsea_bench.protocol import load_protocol
-from rrsea_bench.runlog import load_run
 from rrsea_bench.runner import run_protocol
 
 PROTOCOL = """

@@ -30,14 +30,14 @@ import tempfile
 import time
 from pathlib import Path
 
-from rrsea_bench.analysis import run_timing
+from rrsea_bench.analysis.analyses import run_timing
 from rrsea_bench.errors import RunAborted
 from rrsea_bench.hw import slcan
 from rrsea_bench.hw.bench import load_bench, write_bench
 from rrsea_bench.hw.realtime import RealtimeBench
-from rrsea_bench.params import ActuatorParams, load_params
+from rrsea_bench.log.reader import load_run
+from rrsea_bench.model.params import ActuatorParams, load_params
 from rrsea_bench.protocol import Protocol, load_protocol
-from rrsea_bench.runlog import load_run
 from rrsea_bench.runner import run_protocol
 
 PROTOCOL = """

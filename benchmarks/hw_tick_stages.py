@@ -23,12 +23,13 @@ from pathlib import Path
 
 import numpy as np
 
-from rrsea_bench.hal import Command, DriveMode, create_backend
+from rrsea_bench.backend.base import create_backend
 from rrsea_bench.hw.backend import HardwareBackend
 from rrsea_bench.hw.bench import load_bench, write_bench
-from rrsea_bench.params import ActuatorParams, load_params
+from rrsea_bench.model.params import ActuatorParams, load_params
 from rrsea_bench.protocol import load_protocol
 from rrsea_bench.runner import backend_options
+from rrsea_bench.types import Command, DriveMode
 
 PROTOCOL = Path(__file__).resolve().parent.parent / "tests" / "data" / "hw_short.toml"
 STAGES = ("requests", "drive reply", "inner encoder", "outer encoder", "torque sensor", "command",
@@ -80,7 +81,7 @@ def measure(args: argparse.Namespace, params: ActuatorParams, bench: Path,
     assert isinstance(backend, HardwareBackend)
     recorder = None
     if args.record:
-        from rrsea_bench.recording import Recorder
+        from rrsea_bench.log.writer import Recorder
 
         recorder = Recorder(folder / "stages.mcap", metadata={}, attachments={}, config={})
         recorder.wait_ready()

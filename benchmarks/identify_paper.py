@@ -9,7 +9,7 @@ predicted: quasi-static, sine tracking, collision, passive and assistive. The pa
 physical quantities within published or makers' ranges (calib/paper.toml, sim_backend/effects.py,
 human.py); the optimiser is Levenberg-Marquardt on ln(sim / paper) with forward differences,
 each evaluation a handful of simulated runs (a CPU-scarce machine: few, coarse first): the
-machinery of rrsea_bench/identify.py, which `calib fit-bench` uses on a user's own logs.
+machinery of rrsea_bench/calibration/identify.py, which `calib fit-bench` uses on a user's own logs.
 `--write` puts the fitted values into calib/paper.toml (comments kept).
 """
 
@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from rrsea_bench.identify import (
+from rrsea_bench.calibration.identify import (
     PAPER_PARAMS,
     PROBE_STEP,
     LMResult,
@@ -37,13 +37,13 @@ from rrsea_bench.identify import (
     to_unit,
     to_value,
 )
-from rrsea_bench.paper import PROFILE_FITTED, role_in_profile
+from rrsea_bench.model.paper import PROFILE_FITTED, role_in_profile
 
 ROOT = Path(__file__).resolve().parent.parent
 PROFILE = ROOT / "calib" / "paper.toml"
 
-PARAMS = PAPER_PARAMS  # rrsea_bench/identify.py: each with its unit, range and why
-# (protocol, metric, config): the figures fitted; the rest of rrsea_bench.paper.FIGURES is predicted.
+PARAMS = PAPER_PARAMS  # rrsea_bench/calibration/identify.py: each with its unit, range and why
+# (protocol, metric, config): the figures fitted; the rest of rrsea_bench.model.paper.FIGURES is predicted.
 FITTED = tuple(sorted(PROFILE_FITTED))
 # The minima over all three configurations: a friction that sticks one of them is no fit.
 FIT_RUNS = (("chirp_open_loop", "high"), ("chirp_open_loop", "medium"), ("chirp_open_loop", "low"),
@@ -62,12 +62,13 @@ def figure(metrics: dict[tuple[str, str], dict[str, float]], protocol: str, metr
 
 
 def paper_value(protocol: str, metric: str, config: str) -> float:
-    from rrsea_bench.paper import FIGURES
+    from rrsea_bench.model.paper import FIGURES
     return next(f.value for f in FIGURES if (f.protocol, f.metric, f.config) == (protocol, metric, config))
 
 
 class Fit:
-    """The objective over simulated runs, evaluated in batches (rrsea_bench.identify.Simulator)."""
+    """The objective over simulated runs, evaluated in batches
+    (rrsea_bench.calibration.identify.Simulator)."""
 
     def __init__(self, workers: int) -> None:
         self.sim = Simulator(workers)
@@ -93,8 +94,8 @@ class Fit:
 
 def predictions(fitted: dict[str, float], workers: int) -> dict[str, Any]:
     """Every figure of the paper: nominal sim, paper-profile sim (fitted values), fitted/predicted."""
-    from rrsea_bench.paper import FIGURES
-    from rrsea_bench.suite import CONFIGS, paper_trends
+    from rrsea_bench.model.paper import FIGURES
+    from rrsea_bench.sweep.suite import CONFIGS, paper_trends
 
     runs = sorted({(f.protocol, c) for f in FIGURES for c in (CONFIGS if f.config == "min" else (f.config,))})
     jobs = [SimJob(p, c) for p, c in runs] + [SimJob(p, f"paper-{c}", fitted) for p, c in runs]
@@ -160,7 +161,7 @@ def main() -> None:
     ap.add_argument("--predict-only", action="store_true",
                     help="no fit: predict with calib/paper.toml as it is")
     args = ap.parse_args()
-    from rrsea_bench.params import load_profile
+    from rrsea_bench.model.params import load_profile
 
     start = time.time()
     profile = load_profile("paper")

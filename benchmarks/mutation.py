@@ -5,7 +5,7 @@
     python benchmarks/mutation.py --rev HEAD           # on a commit (git archive), e.g. for "before"
     python benchmarks/mutation.py safety --survivors   # also list the mutants no test killed
     python benchmarks/mutation.py recording --tests-rev HEAD   # today's code against a commit's tests
-    python benchmarks/mutation.py recording --only 'rrsea_bench.recording.xǁRecorderǁ*'   # some functions
+    python benchmarks/mutation.py recording --only 'rrsea_bench.log.writer.xǁRecorderǁ*'   # some functions
 
 mutmut (3.x) does the mutating: it mutates a copy (never the work tree), finds which tests reach
 each mutated function and forks a warm pytest process per mutant, so a mutant costs a fraction of
@@ -45,15 +45,16 @@ class Target:
 TARGETS: dict[str, Target] = {
     # test_hw's own limit test keeps the twins' 50 ms watchdogs, which a mutation run at nice 15
     # can trip; test_oracles reaches every limit with patient watchdogs.
-    "safety": Target(("rrsea_bench/safety.py",),
+    "safety": Target(("rrsea_bench/backend/safety.py",),
                      ("tests/test_oracles.py", "tests/test_safety.py", "-k", "limit or watchdog")),
-    "metrics": Target(("rrsea_bench/metrics.py",), ("tests/test_metrics.py",)),
-    "model": Target(("rrsea_bench/model.py",), ("tests/test_model.py",)),
-    "control": Target(("rrsea_bench/control.py",), ("tests/test_control.py", "tests/test_oracles.py", "-k",
+    "metrics": Target(("rrsea_bench/analysis/metrics.py",), ("tests/test_metrics.py",)),
+    "model": Target(("rrsea_bench/model/spring.py",), ("tests/test_model.py",)),
+    "control": Target(("rrsea_bench/control/cascade.py",),
+                      ("tests/test_control.py", "tests/test_oracles.py", "-k",
                                                      "not recorder and not test_limit and not watchdog")),
     # The signal tests send SIGINT to the test process, which under mutmut is the tool's own; the
     # killed-run test starts the `rrsea-bench` script, which imports the work tree, not the mutant.
-    "recording": Target(("rrsea_bench/recording.py",),
+    "recording": Target(("rrsea_bench/log/writer.py",),
                         ("tests/test_recording.py", "tests/test_oracles.py", "tests/test_perf_paths.py",
                          "tests/test_run_processes.py", "-k",
                          "not deflection and not limit and not signal and not sigterm and not killed_run")),
@@ -198,7 +199,8 @@ def main() -> None:
     parser.add_argument("--rev", help="a git revision to measure instead of the work tree")
     parser.add_argument("--tests-rev", help="the modules' test files from this git revision (a 'before')")
     parser.add_argument("--only", action="append", default=[],
-                        help="mutant names to run (mutmut globs, e.g. 'rrsea_bench.safety.x*'); repeatable")
+                        help="mutant names to run (mutmut globs, e.g. "
+                             "'rrsea_bench.backend.safety.x*'); repeatable")
     parser.add_argument("--timeout-min", type=float, default=15.0, help="per module (default 15)")
     parser.add_argument("--survivors", action="store_true", help="list the mutants that survived")
     args = parser.parse_args()

@@ -118,8 +118,8 @@ def anchor_loop(out: Path, c: dict[str, float]) -> float:
 
 def anchor_constants(protocol: str) -> dict[str, object]:
     """The anchor's numbers: the high configuration's, and the protocol's duration."""
-    from rrsea_bench.model import SpringModel
-    from rrsea_bench.params import load_params
+    from rrsea_bench.model.params import load_params
+    from rrsea_bench.model.spring import SpringModel
     from rrsea_bench.protocol import load_protocol
 
     p, proto = load_params("high"), load_protocol(protocol)
@@ -157,7 +157,7 @@ def our_loop(protocol: str, tmp: Path) -> tuple[float, float, float]:
     """(simulated s, loop wall s, post-loop wall s) of a run in this process: the loop with its
     MCAP finished, then the rest of run_protocol (recorder start, log read back, verdict appended,
     metrics.json, plots; modules already imported after the first round)."""
-    from rrsea_bench.params import load_params
+    from rrsea_bench.model.params import load_params
     from rrsea_bench.protocol import load_protocol
     from rrsea_bench.runner import run_protocol
 
@@ -169,10 +169,11 @@ def our_loop(protocol: str, tmp: Path) -> tuple[float, float, float]:
 def dashboard_loop(protocol: str, tmp: Path) -> float:
     """Loop wall s of the same run with `--rerun save`'s live dashboard (streamed by the
     recorder's writer process), in this process."""
-    from rrsea_bench.live import LiveSpec, start_viewer
-    from rrsea_bench.params import load_params
+    from rrsea_bench.model.params import load_params
     from rrsea_bench.protocol import load_protocol
     from rrsea_bench.runner import run_protocol
+    from rrsea_bench.viz.live import LiveSpec
+    from rrsea_bench.viz.viewer import start_viewer
 
     proto, params = load_protocol(protocol), load_params("high")
     spec = LiveSpec.of(start_viewer("save", tmp / "run.rrd"), proto.spec.analysis, params.spring)
@@ -183,7 +184,7 @@ def one_minute_log(path: Path) -> None:
     """A 60 s log in the recorder's format and chunking: 60 000 ticks of a simulated-looking run."""
     import numpy as np
 
-    from rrsea_bench.recording import McapSink
+    from rrsea_bench.log.writer import McapSink
 
     rng = np.random.default_rng(0)
     n = 60_000
@@ -201,7 +202,7 @@ def one_minute_log(path: Path) -> None:
 
 def read_back(path: Path) -> tuple[float, float]:
     """(wall s, CPU s) of reading the log into pandas."""
-    from rrsea_bench.runlog import load_run
+    from rrsea_bench.log.reader import load_run
 
     t0, c0 = time.perf_counter(), time.process_time()
     log = load_run(path)
@@ -214,7 +215,7 @@ def suite_phases() -> None:
     """`run all` in this process (as the command runs it): the runs, in parallel, against the
     time outside them (imports, then the summary: its figures and files)."""
     t0 = time.perf_counter()
-    from rrsea_bench.suite import run_all
+    from rrsea_bench.sweep.suite import run_all
 
     imported = time.perf_counter() - t0
     with tempfile.TemporaryDirectory() as tmp:

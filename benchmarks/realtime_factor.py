@@ -17,11 +17,11 @@ from pathlib import Path
 
 import rerun as rr
 
-from rrsea_bench.dashboard import Dashboard, open_viewer
-from rrsea_bench.model import SpringModel
-from rrsea_bench.params import load_params
+from rrsea_bench.model.params import load_params
+from rrsea_bench.model.spring import SpringModel
 from rrsea_bench.protocol import builtin_protocols, load_protocol
 from rrsea_bench.runner import run_protocol
+from rrsea_bench.viz.dashboard import Dashboard, open_viewer
 
 
 def measure(protocol: str, config: str, repeat: int, rerun_save: bool = False) -> tuple[float, float, float]:

@@ -15,13 +15,12 @@ import argparse
 import time
 from collections.abc import Callable
 
-from rrsea_bench.control import Commander, make_controller
-from rrsea_bench.hal import DriveMode
-from rrsea_bench.loop import ControlLoop
-from rrsea_bench.params import load_params
+from rrsea_bench.control.cascade import Commander, make_controller
+from rrsea_bench.control.loop import ControlLoop
+from rrsea_bench.model.params import load_params
 from rrsea_bench.protocol import load_protocol
 from rrsea_bench.runner import backend_options, reference_signal
-from rrsea_bench.setpoint import SetpointMode
+from rrsea_bench.types import DriveMode, SetpointMode
 from sim_backend.backend import SimBackend
 
 DEFLECTION = int(SetpointMode.DEFLECTION)  # as quasi_static commands it: the drive's position loop

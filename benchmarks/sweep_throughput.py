@@ -22,7 +22,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from rrsea_bench import sweep as sw
+from rrsea_bench.sweep import engine as sw
 
 DATA = Path(__file__).resolve().parent.parent / "tests" / "data"
 
@@ -143,9 +143,9 @@ def _same(a: dict[str, float], b: dict[str, float]) -> bool:
 
 def suite(folder: Path) -> None:
     """`run all`'s 27 + 15 runs as RunJobs: wall time with 1 and with 2 workers."""
-    from rrsea_bench.params import load_params, with_controller
+    from rrsea_bench.model.params import load_params, with_controller
     from rrsea_bench.protocol import builtin_protocols
-    from rrsea_bench.suite import CONFIGS, CONTROLLER_ROWS
+    from rrsea_bench.sweep.suite import CONFIGS, CONTROLLER_ROWS
 
     again = sorted({p for p, _, _ in CONTROLLER_ROWS})
     walls = {}

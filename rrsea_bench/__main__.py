@@ -1,5 +1,5 @@
 """`python -m rrsea_bench`: the same command line as `rrsea-bench`."""
 
-from rrsea_bench.cli_entry import main
+from rrsea_bench.cli.entry import main
 
 main()

@@ -17,9 +17,8 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 from rrsea_bench.config import data_dir, field, from_table, read_toml
 from rrsea_bench.errors import ConfigError
-from rrsea_bench.limits import Limit
 from rrsea_bench.measurements import ANALYSIS_NEEDS, DRIVEN_ANALYSES, declared
-from rrsea_bench.setpoint import SetpointMode
+from rrsea_bench.types import Limit, SetpointMode
 
 # numpy is imported by the methods that compute a signal: reading, listing and checking protocol
 # files (`rrsea-bench protocols`, a bad file named on the command line) need none of it.

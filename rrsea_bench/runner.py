@@ -19,23 +19,24 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from rrsea_bench import __version__
-from rrsea_bench.control import Commander, SetpointMode, make_controller
+from rrsea_bench.backend.base import Backend, BackendOptions, create_backend
+from rrsea_bench.control.cascade import Commander, make_controller
+from rrsea_bench.control.loop import ControlLoop, ProgressCallback
 from rrsea_bench.errors import STOP_SIGNALS, BenchError, ConfigError, DataError, RunAborted, Terminated
-from rrsea_bench.hal import Backend, BackendOptions, create_backend
-from rrsea_bench.log_schema import METRICS_ATTACHMENT, VERDICT_METADATA
-from rrsea_bench.loop import ControlLoop, ProgressCallback
+from rrsea_bench.log.folder import OutputError, RunFolder, safe_name, write_atomic
+from rrsea_bench.log.schema import METRICS_ATTACHMENT, VERDICT_METADATA
+from rrsea_bench.log.writer import InProcessRecorder, Recorder, RunRecorder
 from rrsea_bench.measurements import ANALYSIS_NAMES
-from rrsea_bench.model import SpringModel
-from rrsea_bench.params import ActuatorParams
+from rrsea_bench.model.params import ActuatorParams
+from rrsea_bench.model.spring import SpringModel
 from rrsea_bench.protocol import Protocol, Signal
-from rrsea_bench.recording import InProcessRecorder, Recorder, RunRecorder
-from rrsea_bench.runfolder import OutputError, RunFolder, safe_name, write_atomic
+from rrsea_bench.types import SetpointMode
 
 if TYPE_CHECKING:  # the dashboard brings rerun: imported only by who makes one
-    from rrsea_bench.analysis import Analysis
-    from rrsea_bench.dashboard import Dashboard
-    from rrsea_bench.live import LiveSpec
-    from rrsea_bench.runlog import RunLog
+    from rrsea_bench.analysis.analyses import Analysis
+    from rrsea_bench.log.reader import RunLog
+    from rrsea_bench.viz.dashboard import Dashboard
+    from rrsea_bench.viz.live import LiveSpec
 
 logger = logging.getLogger(__name__)
 
@@ -181,8 +182,8 @@ def _run(protocol: Protocol, params: ActuatorParams, backend: Backend, folder: R
         warnings = []
         # Imported here, once the loop is over: importing the runner (jog, a sweep's client) loads
         # neither pandas nor matplotlib, and the loop starts without waiting for them.
-        from rrsea_bench.analysis import analyze
-        from rrsea_bench.runlog import load_run
+        from rrsea_bench.analysis.analyses import analyze
+        from rrsea_bench.log.reader import load_run
 
         try:
             # Every sample and the end event are on disk; the verdict is computed from them, as
@@ -220,7 +221,7 @@ def _run(protocol: Protocol, params: ActuatorParams, backend: Backend, folder: R
             _write_metrics(out_dir, payload)
         except OutputError as e:
             raise RunAborted(f"{e}; the log is whole in {mcap_path}") from None
-        from rrsea_bench.plots import plot_run
+        from rrsea_bench.analysis.plots import plot_run
 
         try:
             plots = plot_run(log, analysis, out_dir)

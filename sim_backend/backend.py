@@ -13,12 +13,13 @@ from typing import Any
 
 import numpy as np
 
-from rrsea_bench.clock import Clock
+from rrsea_bench.backend.base import Backend, BackendOptions
+from rrsea_bench.backend.clock import Clock
+from rrsea_bench.backend.safety import FollowingWatchdog, SafetyLimits
 from rrsea_bench.errors import ConfigError
-from rrsea_bench.hal import ZERO_CURRENT, Backend, BackendOptions, Command, DriveMode, State
-from rrsea_bench.model import SpringModel
-from rrsea_bench.params import ActuatorParams
-from rrsea_bench.safety import FollowingWatchdog, SafetyLimits
+from rrsea_bench.model.params import ActuatorParams
+from rrsea_bench.model.spring import SpringModel
+from rrsea_bench.types import ZERO_CURRENT, Command, DriveMode, State
 from sim_backend.fixtures import make_fixture
 from sim_backend.plant import Plant
 from sim_backend.plugin import OPTIONS

@@ -24,7 +24,7 @@ from typing import Any
 import can
 
 from rrsea_bench.devices import aksim2, innfos, mit, netft
-from rrsea_bench.hal import Command, DriveMode
+from rrsea_bench.types import Command, DriveMode
 from sim_backend.twin_plant import PdCommand, TwinPlant
 
 

@@ -20,7 +20,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Generic, TypeVar
 
-from rrsea_bench.params import ActuatorParams
+from rrsea_bench.model.params import ActuatorParams
 
 T = TypeVar("T")
 

@@ -13,9 +13,9 @@ from __future__ import annotations
 import math
 from collections import Counter
 
-from rrsea_bench.hal import DriveMode
-from rrsea_bench.model import SpringModel
-from rrsea_bench.params import ActuatorParams, SpringParams, simulated_spring
+from rrsea_bench.model.params import ActuatorParams, SpringParams, simulated_spring
+from rrsea_bench.model.spring import SpringModel
+from rrsea_bench.types import DriveMode
 from sim_backend.effects import DriveEffects, FirstOrderLag, TransportDelay, periodic_torque
 from sim_backend.fixtures import Fixture
 

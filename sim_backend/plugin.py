@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from rrsea_bench.hal import BackendOption, BackendPlugin
+from rrsea_bench.backend.base import BackendOption, BackendPlugin
 
 OPTIONS = (BackendOption("seed", int, "simulator seed: the sensors' noise", default=0, minimum=0),)
 

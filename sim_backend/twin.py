@@ -34,8 +34,8 @@ from rrsea_bench.hw.bench import (
     TorqueSensorBench,
     write_bench,
 )
-from rrsea_bench.model import SpringModel
-from rrsea_bench.params import ActuatorParams
+from rrsea_bench.model.params import ActuatorParams
+from rrsea_bench.model.spring import SpringModel
 from sim_backend.devices import (
     AksimEncoders,
     DeviceTwin,

@@ -13,15 +13,15 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
-from rrsea_bench.cli_output import finite
+from rrsea_bench.cli.output import finite
 from rrsea_bench.errors import BenchError, ConfigError
-from rrsea_bench.runfolder import check_writable_file, output_path, refuse_inputs
+from rrsea_bench.log.folder import check_writable_file, output_path, refuse_inputs
 
 if TYPE_CHECKING:
     from rrsea_bench.hw.bench import Bench
 
 TWIN_MARK = "written by `rrsea-bench twin`"   # the first lines of every bench file a twin writes
-EXIT_USAGE = 2  # as rrsea_bench.cli
+EXIT_USAGE = 2  # as rrsea_bench.cli.app
 
 console = Console()
 err_console = Console(stderr=True)
@@ -60,7 +60,7 @@ def twin(
             raise ConfigError(f"--write-bench: {bench_file} exists and is not a twin's bench file; the twin "
                               f"removes its file when it stops")
         check_writable_file(bench_file, "--write-bench")
-        from rrsea_bench.params import load_params
+        from rrsea_bench.model.params import load_params
         from rrsea_bench.protocol import load_protocol
         from sim_backend import twin as twins
 

@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rrsea_bench.hal import Command, DriveMode
-from rrsea_bench.params import ActuatorParams
+from rrsea_bench.model.params import ActuatorParams
+from rrsea_bench.types import Command, DriveMode
 from sim_backend.fixtures import make_fixture
 from sim_backend.plant import Plant
 

@@ -6,9 +6,10 @@ import dataclasses
 
 import numpy as np
 
-from rrsea_bench.control import Commander, SetpointMode, make_controller
-from rrsea_bench.hal import BackendOptions, Command, State, create_backend
-from rrsea_bench.params import ActuatorParams
+from rrsea_bench.backend.base import BackendOptions, create_backend
+from rrsea_bench.control.cascade import Commander, make_controller
+from rrsea_bench.model.params import ActuatorParams
+from rrsea_bench.types import Command, SetpointMode, State
 
 
 def with_sim(params: ActuatorParams, **changes: object) -> ActuatorParams:

@@ -1,5 +1,5 @@
 """The spring element written out from SPEC.md's equations (paper eq. 1-6) in plain Python, for
-tests that must not check rrsea_bench.model against itself: scalar math, the pairs summed one by
+tests that must not check rrsea_bench.model.spring against itself: scalar math, the pairs summed one by
 one, and the stiffness from the stored energy instead of from the torque formula."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from rrsea_bench.params import SpringParams
+from rrsea_bench.model.params import SpringParams
 
 
 def spec_geometry(p: SpringParams) -> tuple[float, float, float, float, list[tuple[float, float]]]:

@@ -22,14 +22,14 @@ from test_dashboard import rrd_contents
 from test_hw import assert_every_tick_recorded, held_off
 from typer.testing import CliRunner, Result
 
-from rrsea_bench.cli import app
+from rrsea_bench.cli.app import app
 from rrsea_bench.devices import innfos, mit
-from rrsea_bench.hal import Command, DriveMode
 from rrsea_bench.hw.bench import MotorBench, load_bench
 from rrsea_bench.hw.motors import InnfosDriver, MitDriver
-from rrsea_bench.model import SpringModel
-from rrsea_bench.params import load_params
-from rrsea_bench.runlog import load_run
+from rrsea_bench.log.reader import load_run
+from rrsea_bench.model.params import load_params
+from rrsea_bench.model.spring import SpringModel
+from rrsea_bench.types import Command, DriveMode
 from sim_backend.devices import FaultKind, Faults
 from sim_backend.twin import Twin
 

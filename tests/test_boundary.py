@@ -16,13 +16,13 @@ from pathlib import Path
 
 import pytest
 
-from rrsea_bench.analysis import analyze, params_from_log
-from rrsea_bench.calibration import DynamicsFit, data_from_log, dynamics_params, fit, write_calibration
+from rrsea_bench.analysis.analyses import analyze, params_from_log
+from rrsea_bench.calibration.spring import DynamicsFit, data_from_log, dynamics_params, fit, write_calibration
 from rrsea_bench.config import to_toml
+from rrsea_bench.design.linear import LoopModel
 from rrsea_bench.errors import ConfigError
-from rrsea_bench.linear import LoopModel
-from rrsea_bench.params import MOVED_KEYS, ActuatorParams, SimParams, apply_configuration, load_params
-from rrsea_bench.runlog import load_run
+from rrsea_bench.log.reader import load_run
+from rrsea_bench.model.params import MOVED_KEYS, ActuatorParams, SimParams, apply_configuration, load_params
 
 DATA = Path(__file__).parent / "data"
 OLD_FILE = DATA / "old_layout_params.toml"       # the prototype as it was before issue 14
@@ -49,7 +49,7 @@ def test_an_old_layout_file_is_the_same_actuator_with_one_warning_naming_the_fil
         old = load_params(OLD_FILE)
     (record,) = warnings_of(caplog)
     message = record.getMessage()
-    assert record.name == "rrsea_bench.params" and "\n" not in message
+    assert record.name == "rrsea_bench.model.params" and "\n" not in message
     assert message.startswith(str(OLD_FILE))
     for before, after in MOVED_KEYS.items():
         assert f"{before} → {after}" in message
@@ -165,10 +165,10 @@ def test_fit_dynamics_writes_friction_and_delay_into_the_actuators_tables(tmp_pa
 
 
 def test_the_core_reads_nothing_of_sim_but_where_it_builds_the_simulated_unit() -> None:
-    """Only params.py (the simulated unit's spring, same_unit) may reach into [sim]."""
+    """Only model/params.py (the simulated unit's spring, same_unit) may reach into [sim]."""
     readers = []
     for path in sorted(CORE.rglob("*.py")):
-        if path.name == "params.py":
+        if path.relative_to(CORE) == Path("model/params.py"):
             continue
         for node in ast.walk(ast.parse(path.read_text(), str(path))):
             if isinstance(node, ast.Attribute) and node.attr == "sim":
@@ -191,9 +191,9 @@ def test_the_calibration_plot_leaves_the_process_matplotlib_backend_alone(tmp_pa
     """A library draws on its own canvas: whoever imported it keeps the backend they chose."""
     script = f"""
 import matplotlib
-from rrsea_bench.analysis import params_from_log
-from rrsea_bench.calibration import data_from_log, fit, plot_fit
-from rrsea_bench.runlog import load_run
+from rrsea_bench.analysis.analyses import params_from_log
+from rrsea_bench.calibration.spring import data_from_log, fit, plot_fit
+from rrsea_bench.log.reader import load_run
 log = load_run({str(OLD_LOG)!r})
 data = data_from_log(log)
 spring = params_from_log(log).spring

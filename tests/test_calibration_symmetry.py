@@ -1,7 +1,7 @@
 """Calibration states only what the data can decide (issue 25, part 6): in configurations 2 and 3
 the springs sit in mirror pairs at ±φ, so +φ and -φ are one torque curve; the fit reports |φ| (the
 paper's convention φ ≥ 0), says so, and its 95 % interval covers the truth on blind data made from
-the paper's equations (tests/spec_spring.py, not rrsea_bench.model)."""
+the paper's equations (tests/spec_spring.py, not rrsea_bench.model.spring)."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ import pandas as pd
 import pytest
 from spec_spring import spec_torque_nm
 
-from rrsea_bench.calibration import (
+from rrsea_bench.calibration.spring import (
     SPRING_RANGES,
     FitResult,
     data_from_csv,
@@ -25,8 +25,8 @@ from rrsea_bench.calibration import (
     offset_enters,
     sign_unidentifiable,
 )
-from rrsea_bench.model import SpringModel
-from rrsea_bench.params import SpringParams, load_params
+from rrsea_bench.model.params import SpringParams, load_params
+from rrsea_bench.model.spring import SpringModel
 
 CLI = str(Path(sys.executable).with_name("rrsea-bench"))
 COUNTS = 2**17

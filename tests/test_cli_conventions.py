@@ -52,14 +52,14 @@ def test_the_library_prints_nothing_to_stderr_it_logs() -> None:
     """Only the command-line modules write to the terminal; the library goes through logging."""
     offenders = []
     for path in sorted(PACKAGE.rglob("*.py")):
-        if path.name.startswith("cli") or path.name == "__main__.py":
+        if path.relative_to(PACKAGE).parts[0] in ("cli", "__main__.py"):
             continue
         for node in ast.walk(ast.parse(path.read_text(), str(path))):
             if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "print":
-                offenders.append(f"{path.name}:{node.lineno} print()")
+                offenders.append(f"{path.relative_to(PACKAGE)}:{node.lineno} print()")
             if (isinstance(node, ast.Attribute) and node.attr == "stderr" and isinstance(node.value, ast.Name)
                     and node.value.id == "sys"):
-                offenders.append(f"{path.name}:{node.lineno} sys.stderr")
+                offenders.append(f"{path.relative_to(PACKAGE)}:{node.lineno} sys.stderr")
     assert offenders == []
 
 

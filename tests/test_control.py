@@ -9,18 +9,17 @@ import numpy as np
 import pytest
 from simloop import torque_loop
 
-from rrsea_bench.control import (
+from rrsea_bench.control.cascade import (
     CascadePI,
     Commander,
     Differentiator,
     ScheduledCascadePI,
-    SetpointMode,
     make_controller,
 )
 from rrsea_bench.errors import ConfigError
-from rrsea_bench.hal import DriveMode, State
-from rrsea_bench.model import SpringModel
-from rrsea_bench.params import load_params
+from rrsea_bench.model.params import load_params
+from rrsea_bench.model.spring import SpringModel
+from rrsea_bench.types import DriveMode, SetpointMode, State
 
 
 def at_rest(deflection_rad: float = 0.0) -> State:
@@ -72,7 +71,7 @@ def test_sine_tracking_error_against_the_spring_estimate_is_in_the_papers_range(
 
 
 def test_scheduled_gains_follow_the_table_fall_at_once_and_rise_rate_limited() -> None:
-    from rrsea_bench.control import ScheduledCascadePI
+    from rrsea_bench.control.cascade import ScheduledCascadePI
 
     p = load_params("high")
     model = SpringModel.from_params(p.spring)

@@ -22,7 +22,7 @@ from conftest import interrupt_while
 from mcap.reader import make_reader
 from mcap_copy import replace_first, rewrite
 
-from rrsea_bench.log_schema import CONFIG_SCHEMA, EVENT_SCHEMA, json_problem
+from rrsea_bench.log.schema import CONFIG_SCHEMA, EVENT_SCHEMA, json_problem
 
 CLI = str(Path(sys.executable).with_name("rrsea-bench"))
 
@@ -242,7 +242,7 @@ def test_a_sweep_says_its_size_at_once_and_refuses_one_beyond_the_bound(tmp_path
 
 
 def test_a_sweep_journal_line_not_as_written_runs_its_point_again(tmp_path: Path) -> None:
-    from rrsea_bench.sweep import JOURNAL, read_journal
+    from rrsea_bench.sweep.engine import JOURNAL, read_journal
 
     good = {"point": "g0000-s000", "protocol": "step", "outcome": "PASS"}
     lines = [json.dumps(good).encode(), b"[1, 2]", b"null", b'{"point": "g0001-s000", "protocol": "step"}',
@@ -317,7 +317,7 @@ def test_a_log_without_one_finite_measurement_is_one_line_not_metrics_out_of_not
     an overshoot and a settling time of 0 and `calib fit-bench` fitted them, exit 0."""
     import math
 
-    from rrsea_bench.log_schema import state_message_class
+    from rrsea_bench.log.schema import state_message_class
 
     message, _ = state_message_class()
 

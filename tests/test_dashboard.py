@@ -15,7 +15,7 @@ import pytest
 from conftest import processes_with
 from rerun.chunk import RrdReader
 
-from rrsea_bench.runlog import load_run, summarize
+from rrsea_bench.log.reader import load_run, summarize
 
 CLI = str(Path(sys.executable).with_name("rrsea-bench"))
 
@@ -104,6 +104,7 @@ def test_spawn_without_a_display_says_so_in_one_line_and_runs(tmp_path: Path) ->
 
 def test_the_cli_checks_the_dashboard_modes_the_dashboard_has() -> None:
     """The CLI validates --rerun without importing rerun at start-up: the same modes."""
-    from rrsea_bench import cli, live
+    from rrsea_bench.cli import app as cli
+    from rrsea_bench.viz import viewer
 
-    assert tuple(live.MODES) == cli.VIEWER_MODES
+    assert tuple(viewer.MODES) == cli.VIEWER_MODES

@@ -12,13 +12,13 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from rrsea_bench import design as ds
-from rrsea_bench.cli_design import app
+from rrsea_bench.analysis.metrics import binned_mean
+from rrsea_bench.cli.design import app
+from rrsea_bench.design import space as ds
 from rrsea_bench.errors import ConfigError
-from rrsea_bench.metrics import binned_mean
-from rrsea_bench.model import SpringModel
-from rrsea_bench.params import load_params
-from rrsea_bench.runlog import load_run
+from rrsea_bench.log.reader import load_run
+from rrsea_bench.model.params import load_params
+from rrsea_bench.model.spring import SpringModel
 
 DEG = math.pi / 180.0
 DATA = Path(__file__).parent / "data"
@@ -137,7 +137,7 @@ def test_found_design_is_a_parameter_file_that_the_simulator_confirms(tmp_path: 
     """`design --write FILE`, then `run PROTOCOL --config FILE` (the real CLI) on the sim: the
     torque sensor sees the element the spec asked for. Tolerances: the simulated unit differs
     from its drawing (k_s +2 %, Δl +0.05 mm, φ +0.2°, 0.1 N·m hysteresis), so 15 % on stiffness."""
-    from rrsea_bench.cli import app as main_app
+    from rrsea_bench.cli.app import app as main_app
 
     out = tmp_path / "found.toml"
     result = CliRunner().invoke(app, ["design", "--k0-max", "0.1", "--torque-min", "20",

@@ -11,8 +11,8 @@ import pytest
 from scipy import signal
 
 from rrsea_bench.errors import ConfigError
-from rrsea_bench.hal import DriveMode
-from rrsea_bench.params import BeltParams, load_params
+from rrsea_bench.model.params import BeltParams, load_params
+from rrsea_bench.types import DriveMode
 from sim_backend.effects import Belt, FirstOrderLag, TransportDelay, dead_band, periodic_torque
 from sim_backend.fixtures import Handle, LockedOutput
 from sim_backend.human import SeriesHandle, Tremor, VoluntaryMotion
@@ -184,7 +184,8 @@ def test_paper_profile_is_the_prototype_with_the_effects_laid_over() -> None:
 def test_the_motor_encoder_reads_the_belts_motor_end(current_a: float) -> None:
     """With a compliant belt the motor leads the inner plate by the belt's stretch, T/k plus half
     the backlash, and the sim backend's motor encoder says so; with a rigid one it reads n·θ."""
-    from rrsea_bench.hal import BackendOptions, Command
+    from rrsea_bench.backend.base import BackendOptions
+    from rrsea_bench.types import Command
     from sim_backend.backend import SimBackend
 
     for config in ("paper-high", "high"):

@@ -21,16 +21,16 @@ import numpy as np
 import pytest
 from conftest import start_until_bench_file
 
-from rrsea_bench.analysis import run_timing
+from rrsea_bench.analysis.analyses import run_timing
+from rrsea_bench.analysis.metrics import TimingLimits
+from rrsea_bench.backend.base import create_backend
 from rrsea_bench.devices import mit, netft
 from rrsea_bench.errors import BackendError, RunAborted
-from rrsea_bench.hal import create_backend
 from rrsea_bench.hw.bench import Bench, MotorBench, load_bench, write_bench
 from rrsea_bench.hw.motors import MitDriver
-from rrsea_bench.metrics import TimingLimits
-from rrsea_bench.params import load_params
+from rrsea_bench.log.reader import load_run
+from rrsea_bench.model.params import load_params
 from rrsea_bench.protocol import load_protocol
-from rrsea_bench.runlog import load_run
 from rrsea_bench.runner import RunResult, backend_options, run_protocol
 from sim_backend.devices import FaultKind, Faults
 from sim_backend.twin import MOTOR_OFFSET_RAD, Twin
@@ -242,7 +242,7 @@ def sim_metrics(tmp_path_factory: pytest.TempPathFactory) -> dict[Path, dict[str
 PEER = """
 import sys
 from pathlib import Path
-from rrsea_bench.params import load_params
+from rrsea_bench.model.params import load_params
 from sim_backend.twin import Faults, serve
 serve(load_params("high"), Path(sys.argv[2]), motor=sys.argv[1], fixture="locked", fixture_options={},
       seed=0, faults=Faults(), torque_sensor=True, on_ready=lambda bench: None)

@@ -17,11 +17,11 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from rrsea_bench.cli import app
+from rrsea_bench.calibration.identify import SimJob, read_bench_run, run_one, with_values
+from rrsea_bench.cli.app import app
 from rrsea_bench.config import to_toml
 from rrsea_bench.errors import RunAborted
-from rrsea_bench.identify import SimJob, read_bench_run, run_one, with_values
-from rrsea_bench.params import file_table, load_params
+from rrsea_bench.model.params import file_table, load_params
 from rrsea_bench.protocol import load_protocol
 from rrsea_bench.runner import run_protocol
 
@@ -227,8 +227,9 @@ def test_the_installed_command_says_one_line_and_exits_2(tmp_path: Path) -> None
 
 
 def test_the_cli_module_imports_no_numpy() -> None:
-    probe = ("import sys, rrsea_bench.cli_calib\n"
-             "print([m for m in ('numpy', 'scipy', 'pandas', 'rrsea_bench.identify') if m in sys.modules])")
+    probe = ("import sys, rrsea_bench.cli.calib\n"
+             "print([m for m in ('numpy', 'scipy', 'pandas', 'rrsea_bench.calibration.identify') "
+             "if m in sys.modules])")
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
 

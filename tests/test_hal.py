@@ -4,17 +4,10 @@ from __future__ import annotations
 
 import pytest
 
+from rrsea_bench.backend.base import Backend, BackendOptions, Lifecycle, available_backends, create_backend
 from rrsea_bench.errors import BackendError
-from rrsea_bench.hal import (
-    Backend,
-    BackendOptions,
-    Command,
-    DriveMode,
-    Lifecycle,
-    available_backends,
-    create_backend,
-)
-from rrsea_bench.params import load_params
+from rrsea_bench.model.params import load_params
+from rrsea_bench.types import Command, DriveMode
 
 
 def sim() -> Backend:

@@ -23,17 +23,18 @@ from typing import Any
 import numpy as np
 import pytest
 
-from rrsea_bench.analysis import run_timing
+from rrsea_bench.analysis.analyses import run_timing
+from rrsea_bench.analysis.metrics import TimingLimits
+from rrsea_bench.backend.base import create_backend
 from rrsea_bench.devices import innfos, mit
 from rrsea_bench.errors import BackendError, BenchError, ConfigError, RunAborted
-from rrsea_bench.hal import Fault, create_backend
 from rrsea_bench.hw.backend import HardwareBackend
 from rrsea_bench.hw.bench import load_bench
-from rrsea_bench.metrics import TimingLimits
-from rrsea_bench.params import load_params
+from rrsea_bench.log.reader import RunLog, load_run
+from rrsea_bench.model.params import load_params
 from rrsea_bench.protocol import load_protocol
-from rrsea_bench.runlog import RunLog, load_run
 from rrsea_bench.runner import RunResult, backend_options, run_protocol
+from rrsea_bench.types import Fault
 from sim_backend.devices import FaultKind, Faults
 from sim_backend.twin import Twin
 

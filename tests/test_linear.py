@@ -8,13 +8,13 @@ import math
 import numpy as np
 import pytest
 
-from rrsea_bench.linear import LoopModel
-from rrsea_bench.metrics import DEG
-from rrsea_bench.params import ActuatorParams, load_params
+from rrsea_bench.analysis.metrics import DEG
+from rrsea_bench.design.gains import predicted_at
+from rrsea_bench.design.linear import LoopModel
+from rrsea_bench.log.reader import load_run
+from rrsea_bench.model.params import ActuatorParams, load_params
 from rrsea_bench.protocol import load_protocol
-from rrsea_bench.runlog import load_run
 from rrsea_bench.runner import run_protocol
-from rrsea_bench.tuning import predicted_at
 
 
 def frictionless(p: ActuatorParams) -> ActuatorParams:
@@ -58,7 +58,7 @@ def test_the_gain_margin_is_where_the_poles_leave_the_unit_circle() -> None:
     loop = LoopModel(p)
     for k in (0.16 / DEG, 0.5 / DEG):
         gm = 10.0 ** (loop.figures(k).gain_margin_db / 20.0)
-        # Read between grid points (linear.py), the margin is where the poles leave, to 0.2 %.
+        # Read between grid points (design/linear.py), the margin is where the poles leave, to 0.2 %.
         assert loop.stable(k, 1.0, gm * 0.998) and not loop.stable(k, 1.0, gm * 1.002)
 
 

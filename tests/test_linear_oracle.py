@@ -1,6 +1,6 @@
 """The linearised loop against python-control, built independently from the same block diagram.
 
-linear.py keeps its own polynomial arithmetic (a figure in ~40 ms, which the tuner evaluates
+design/linear.py keeps its own polynomial arithmetic (a figure in ~40 ms, which the tuner evaluates
 hundreds of times; python-control takes ~200 ms and ~1-3 s to import): python-control's c2d,
 feedback, stability_margins and step_response are the oracle that it computes the same loop.
 """
@@ -12,10 +12,10 @@ import math
 import numpy as np
 import pytest
 
-from rrsea_bench.control import Differentiator, differentiator_coefficients
-from rrsea_bench.linear import LoopModel, _gain_margin_db, _phase_margin_deg
-from rrsea_bench.metrics import DEG
-from rrsea_bench.params import load_params
+from rrsea_bench.analysis.metrics import DEG
+from rrsea_bench.control.cascade import Differentiator, differentiator_coefficients
+from rrsea_bench.design.linear import LoopModel, _gain_margin_db, _phase_margin_deg
+from rrsea_bench.model.params import load_params
 
 ct = pytest.importorskip("control")
 

@@ -19,10 +19,10 @@ from conftest import small_tmpfs
 from mcap.reader import make_reader
 
 from rrsea_bench.errors import DataError, RunAborted
-from rrsea_bench.params import load_params
+from rrsea_bench.log.reader import iter_state_rows, load_run, read_log
+from rrsea_bench.log.writer import FLUSH_EVERY_S, STATE_FIELD_NAMES, McapSink, Recorder
+from rrsea_bench.model.params import load_params
 from rrsea_bench.protocol import load_protocol
-from rrsea_bench.recording import FLUSH_EVERY_S, STATE_FIELD_NAMES, McapSink, Recorder
-from rrsea_bench.runlog import iter_state_rows, load_run, read_log
 from rrsea_bench.runner import backend_options, run_protocol
 from sim_backend.backend import SimBackend
 

@@ -14,12 +14,11 @@ from google.protobuf import descriptor_pb2
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
-from rrsea_bench import log_schema
-from rrsea_bench.control import SetpointMode
-from rrsea_bench.hal import DriveMode, Fault
-from rrsea_bench.recording import KNOWN_SCHEMAS, STATE_FIELD_NAMES, STATE_TOPIC
-from rrsea_bench.runlog import load_run, read_records
+from rrsea_bench.log import schema as log_schema
+from rrsea_bench.log.reader import load_run, read_records
+from rrsea_bench.log.writer import KNOWN_SCHEMAS, STATE_FIELD_NAMES, STATE_TOPIC
 from rrsea_bench.runner import RunResult
+from rrsea_bench.types import DriveMode, Fault, SetpointMode
 
 OLD_LOG = Path(__file__).parent / "data" / "old_format_run.mcap"  # written by the recorder before the .proto
 _F = descriptor_pb2.FieldDescriptorProto

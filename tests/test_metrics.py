@@ -12,11 +12,9 @@ from numpy.typing import NDArray
 from scipy import signal
 from spec_spring import spec_energy_j, spec_stiffness_nm_per_rad, spec_torque_nm
 
-from rrsea_bench.analysis import analyze
-from rrsea_bench.errors import DataError
-from rrsea_bench.metrics import (
+from rrsea_bench.analysis.analyses import analyze
+from rrsea_bench.analysis.metrics import (
     DEG,
-    Limit,
     bandwidth_hz,
     binned_mean,
     collision_recovery,
@@ -34,11 +32,13 @@ from rrsea_bench.metrics import (
     trusted,
     whole_periods,
 )
-from rrsea_bench.model import SpringModel
-from rrsea_bench.params import load_params
+from rrsea_bench.errors import DataError
+from rrsea_bench.log.reader import load_run
+from rrsea_bench.model.params import load_params
+from rrsea_bench.model.spring import SpringModel
 from rrsea_bench.protocol import Chirp, load_protocol
-from rrsea_bench.runlog import load_run
 from rrsea_bench.runner import run_protocol
+from rrsea_bench.types import Limit
 
 FS = 1000.0
 

@@ -27,10 +27,10 @@ from test_bench_tools import bench_cli
 from test_firmware_peers import lenient
 from test_hw import PEER_QUASI_STATIC, held_off, run_on_twin
 
+from rrsea_bench.backend.base import BackendOptions, create_backend
 from rrsea_bench.config import data_dir
 from rrsea_bench.devices import mit
 from rrsea_bench.errors import RunAborted
-from rrsea_bench.hal import BackendOptions, Command, DriveMode, create_backend
 from rrsea_bench.hw.backend import HardwareBackend
 from rrsea_bench.hw.bench import (
     Bench,
@@ -43,11 +43,12 @@ from rrsea_bench.hw.bench import (
 )
 from rrsea_bench.hw.motors import MitDriver
 from rrsea_bench.hw.tools import peak_spring_torque_nm, position_gain_warning
-from rrsea_bench.model import SpringModel
-from rrsea_bench.params import load_params
+from rrsea_bench.log.reader import load_run
+from rrsea_bench.model.params import load_params
+from rrsea_bench.model.spring import SpringModel
 from rrsea_bench.protocol import load_protocol
-from rrsea_bench.runlog import load_run
 from rrsea_bench.runner import backend_options, run_protocol
+from rrsea_bench.types import Command, DriveMode
 from sim_backend.twin import Twin
 from sim_backend.twin_plant import COMMAND_TIMEOUT_S
 
@@ -73,7 +74,7 @@ PEER = """
 import sys
 from pathlib import Path
 import sim_backend.twin as twin
-from rrsea_bench.params import load_params
+from rrsea_bench.model.params import load_params
 twin.MOTOR_OFFSET_RAD = 0.0
 twin.serve(load_params("high"), Path(sys.argv[1]), motor="mit", fixture="locked", fixture_options={},
            seed=0, faults=twin.Faults(), torque_sensor=True, on_ready=lambda bench: None)

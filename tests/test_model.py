@@ -13,8 +13,8 @@ from scipy.optimize import brentq
 from spec_spring import spec_energy_j, spec_stiffness_nm_per_rad, spec_torque_nm
 
 from rrsea_bench.errors import ConfigError
-from rrsea_bench.model import SpringModel
-from rrsea_bench.params import SpringParams, load_params
+from rrsea_bench.model.params import SpringParams, load_params
+from rrsea_bench.model.spring import SpringModel
 
 DEG = math.pi / 180.0
 CONF1 = SpringParams(configuration=1, pairs=6, stiffness_n_per_m=20000.0, rest_length_m=0.0285,

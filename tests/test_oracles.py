@@ -15,14 +15,15 @@ from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 from test_hw import HW_SHORT, current_setpoints, run_on_twin
 
-from rrsea_bench.control import Commander, SetpointMode, make_controller
+from rrsea_bench.backend.base import BackendOptions, create_backend
+from rrsea_bench.backend.safety import SafetyLimits
+from rrsea_bench.control.cascade import Commander, make_controller
 from rrsea_bench.errors import RunAborted
-from rrsea_bench.hal import BackendOptions, Fault, State, create_backend
-from rrsea_bench.model import SpringModel
-from rrsea_bench.params import load_params
-from rrsea_bench.recording import STATE_FIELD_NAMES, McapSink, Recorder
-from rrsea_bench.runlog import load_run
-from rrsea_bench.safety import SafetyLimits
+from rrsea_bench.log.reader import load_run
+from rrsea_bench.log.writer import STATE_FIELD_NAMES, McapSink, Recorder
+from rrsea_bench.model.params import load_params
+from rrsea_bench.model.spring import SpringModel
+from rrsea_bench.types import Fault, SetpointMode, State
 
 PARAMS = load_params("high")
 DEG = math.pi / 180.0
@@ -292,8 +293,8 @@ def test_limit_following_watchdog_from_settings_and_its_edges() -> None:
     5° is still following; 0.999 s off is reported as 999 ms."""
     from types import SimpleNamespace
 
-    from rrsea_bench.hal import Command, DriveMode
-    from rrsea_bench.safety import FollowingWatchdog
+    from rrsea_bench.backend.safety import FollowingWatchdog
+    from rrsea_bench.types import Command, DriveMode
 
     settings = SimpleNamespace(current_a=1.0, torque_nm=1.0, deflection_fraction=0.5, velocity_rad_s=1.0,
                                following_error_deg=5.0, following_time_ms=400.0)

@@ -27,11 +27,11 @@ from pathlib import Path
 import can
 import pytest
 
-from rrsea_bench.hal import Command, DriveMode
 from rrsea_bench.hw.bench import MotorBench, load_bench
 from rrsea_bench.hw.motors import InnfosDriver, MitDriver, MotorDriver
 from rrsea_bench.hw.netft import NetFtSensor
-from rrsea_bench.params import ActuatorParams, load_params
+from rrsea_bench.model.params import ActuatorParams, load_params
+from rrsea_bench.types import Command, DriveMode
 from sim_backend.fixtures import LockedOutput
 from sim_backend.plant import Plant
 

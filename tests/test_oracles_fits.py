@@ -19,12 +19,12 @@ from numpy.typing import NDArray
 from scipy import optimize, stats
 from spec_spring import spec_stiffness_nm_per_rad, spec_torque_nm
 
-from rrsea_bench.analysis import analyze
-from rrsea_bench.calibration import DYNAMICS, DynamicsFit, dynamics_params, fit_dynamics
+from rrsea_bench.analysis.analyses import analyze
+from rrsea_bench.calibration.spring import DYNAMICS, DynamicsFit, dynamics_params, fit_dynamics
 from rrsea_bench.config import to_toml
-from rrsea_bench.params import ActuatorParams, file_table, load_params
+from rrsea_bench.log.reader import RunLog
+from rrsea_bench.model.params import ActuatorParams, file_table, load_params
 from rrsea_bench.protocol import Chirp, Protocol, load_protocol
-from rrsea_bench.runlog import RunLog
 
 # A short open-loop chirp: periods of 4 s (0.25 Hz resolution), the first of three dropped.
 SHORT_CHIRP = """
@@ -144,7 +144,7 @@ def test_dynamics_intervals_cover_the_truth_95_percent_and_50_percent_of_the_tim
     5 × 40 = 200 parameter-runs at 50 %, 60..140 (±5.7 binomial σ, P(outside) = 6e-9, room for
     the parameters' correlation within a run). Clean code: 38 of 40 each, 108 of 200.
 
-    Plant caught (rrsea_bench/calibration.py, fit_dynamics): the covariance not scaled by the
+    Plant caught (rrsea_bench/calibration/spring.py, fit_dynamics): the covariance not scaled by the
     residual variance,
         cov = float(np.sum(sol.fun**2)) / (n - k) * np.linalg.pinv(sol.jac.T @ sol.jac)
      →  cov = np.linalg.pinv(sol.jac.T @ sol.jac)
@@ -188,11 +188,11 @@ def test_fitted_motor_inertia_is_the_plate_inertia_over_the_square_of_the_belt_r
     is fitted; the fit's plate inertia must be J_s + N²·J_m, the file it writes must carry J_m
     back at the motor, (J_fit - J_s) / N², and that file must read back the plate inertia fitted.
 
-    Plant caught (rrsea_bench/calibration.py, dynamics_params):
+    Plant caught (rrsea_bench/calibration/spring.py, dynamics_params):
         motor_inertia_kg_m2=max(0.0, (v["inertia_kg_m2"] - d.structure_inertia_kg_m2) / d.belt_ratio**2)
      →  ... / d.belt_ratio)
     fails at both ratios (J_m written N times too large). Also caught: the same slip in
-    rrsea_bench/params.py, DriveParams.reflected_inertia_kg_m2 (self.belt_ratio**2 → self.belt_ratio).
+    rrsea_bench/model/params.py, DriveParams.reflected_inertia_kg_m2 (self.belt_ratio**2 → self.belt_ratio).
     """
     params = drive_file(tmp_path, belt_ratio, nominal_jm)
     j_s = params.drive.structure_inertia_kg_m2
@@ -215,7 +215,7 @@ def test_fitted_motor_inertia_is_the_plate_inertia_over_the_square_of_the_belt_r
 def test_the_nominal_plate_inertia_is_n_squared_times_the_motors() -> None:
     """The same closed form on the shipped file and a 6:1 variant, without a fit: J_s + N²·J_m.
 
-    Plant caught (rrsea_bench/params.py, DriveParams.reflected_inertia_kg_m2):
+    Plant caught (rrsea_bench/model/params.py, DriveParams.reflected_inertia_kg_m2):
         self.belt_ratio**2 * self.motor_inertia_kg_m2  →  self.belt_ratio * self.motor_inertia_kg_m2
     """
     drive = load_params("high").drive
@@ -242,9 +242,9 @@ def test_sine_tracking_error_is_the_rms_over_whole_periods_after_the_first_only(
     The window is computed here from the protocol's figures, not from the code: periods 2..5
     carry the same c, so the answer holds whether the last period counts or not.
 
-    Plant caught (rrsea_bench/metrics.py, tracking): the RMS over every sample handed in,
+    Plant caught (rrsea_bench/analysis/metrics.py, tracking): the RMS over every sample handed in,
         e = y - d  moved above  t, d, y = t[keep], d[keep], y[keep]
-    fails (0.92 N·m for c = 0.04). Also caught: rrsea_bench/analysis.py, _tracking taking
+    fails (0.92 N·m for c = 0.04). Also caught: rrsea_bench/analysis/analyses.py, _tracking taking
     s = log.samples, the settle phase included (0.116 N·m), and tracking's
     whole_periods(t, frequency_hz, skip=0), the first period kept (1.03 N·m).
     """

@@ -3,7 +3,7 @@ catalogue, each written from what the property means, each catching a bug plante
 once passed the whole suite (the plant is in each test's docstring).
 
 The recovered log's end against its last sample: tests/test_log_recovery.py
-(test_recover_writes_a_finished_indexed_copy; plant: recovery.py takes `iloc[0]` for the end)."""
+(test_recover_writes_a_finished_indexed_copy; plant: log/recovery.py takes `iloc[0]` for the end)."""
 
 from __future__ import annotations
 
@@ -16,12 +16,12 @@ import pytest
 from mcap.reader import make_reader
 from mcap_copy import rewrite
 
-from rrsea_bench.catalog import Catalog
 from rrsea_bench.errors import ConfigError, DataError
-from rrsea_bench.params import load_params
+from rrsea_bench.log.folder import RunFolder
+from rrsea_bench.log.reader import load_run, read_records
+from rrsea_bench.model.params import load_params
 from rrsea_bench.protocol import load_protocol
-from rrsea_bench.runfolder import RunFolder
-from rrsea_bench.runlog import load_run, read_records
+from rrsea_bench.records.catalog import Catalog
 from rrsea_bench.runner import RunRecord, run_protocol
 
 DATA = Path(__file__).parent / "data"
@@ -38,7 +38,7 @@ def a_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
 HOLDER = """
 import sys
 from pathlib import Path
-from rrsea_bench.runfolder import RunFolder
+from rrsea_bench.log.folder import RunFolder
 folder = RunFolder(Path(sys.argv[1])).open()
 print("holding", flush=True)
 sys.stdin.read()   # until the test closes our stdin
@@ -48,7 +48,7 @@ folder.close()
 
 def test_a_second_process_cannot_write_into_a_folder_another_holds(tmp_path: Path) -> None:
     """Two processes against one lock: while one holds a run folder, the other is refused;
-    once it lets go, the other gets it. Plant: runfolder.py takes fcntl.LOCK_SH for LOCK_EX
+    once it lets go, the other gets it. Plant: log/folder.py takes fcntl.LOCK_SH for LOCK_EX
     (two runs then write one folder)."""
     folder = tmp_path / "run"
     holder = subprocess.Popen([sys.executable, "-c", HOLDER, str(folder)], stdin=subprocess.PIPE,

@@ -22,8 +22,8 @@ from pathlib import Path
 import pytest
 from conftest import interrupt_while, small_tmpfs
 
-from rrsea_bench.runfolder import write_atomic
-from rrsea_bench.runlog import load_run
+from rrsea_bench.log.folder import write_atomic
+from rrsea_bench.log.reader import load_run
 
 CLI = str(Path(sys.executable).with_name("rrsea-bench"))
 BENCH = '[motor]\nprotocol = "mit"\nid = 1\ninterface = "virtual"\nchannel = "guard"\n' \

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from rrsea_bench.errors import ConfigError
-from rrsea_bench.params import builtin_calib_dir, load_params, recorded_params
+from rrsea_bench.model.params import builtin_calib_dir, load_params, recorded_params
 
 PROTOTYPE = builtin_calib_dir() / "rrseans_prototype.toml"
 

@@ -11,10 +11,10 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
-from rrsea_bench.hal import DriveMode
-from rrsea_bench.params import load_params
-from rrsea_bench.recording import STATE_FIELD_NAMES, STATE_TOPIC, McapSink, MessageAppender, SeaState
-from rrsea_bench.runlog import _decode_layout, load_run
+from rrsea_bench.log.reader import _decode_layout, load_run
+from rrsea_bench.log.writer import STATE_FIELD_NAMES, STATE_TOPIC, McapSink, MessageAppender, SeaState
+from rrsea_bench.model.params import load_params
+from rrsea_bench.types import DriveMode
 from sim_backend.fixtures import make_fixture
 from sim_backend.plant import Plant
 
@@ -173,7 +173,7 @@ def test_long_varints_read_as_protobuf_reads_them() -> None:
 def test_messages_outside_chunks_read_as_those_inside(tmp_path: Path) -> None:
     """An unchunked MCAP (message records straight in the data section) reads back as the same
     log does chunked; read_records' messages are the plain mcap reader's, field by field."""
-    from rrsea_bench.runlog import read_records
+    from rrsea_bench.log.reader import read_records
 
     logs = {}
     for chunked in (True, False):
@@ -201,7 +201,7 @@ def test_messages_outside_chunks_read_as_those_inside(tmp_path: Path) -> None:
 
 
 def _schema_bytes() -> bytes:
-    from rrsea_bench.recording import KNOWN_SCHEMAS
+    from rrsea_bench.log.writer import KNOWN_SCHEMAS
 
     return KNOWN_SCHEMAS[1].data
 
@@ -239,7 +239,7 @@ lead_s = 0.2
 def test_a_chirps_responses_are_computed_once_and_are_trusted_responses(tmp_path: Path) -> None:
     """The analysis keeps the responses its metrics came from, for the run's figure, the suite's
     and the dashboard: the same arrays trusted_responses computes from the log."""
-    from rrsea_bench.analysis import ANALYSES, analyze, params_from_log, trusted_responses
+    from rrsea_bench.analysis.analyses import ANALYSES, analyze, params_from_log, trusted_responses
     from rrsea_bench.measurements import ANALYSIS_NAMES
     from rrsea_bench.protocol import load_protocol
     from rrsea_bench.runner import run_protocol

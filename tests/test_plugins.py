@@ -16,8 +16,7 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from rrsea_bench.errors import BackendError
-from rrsea_bench.hal import (
+from rrsea_bench.backend.base import (
     ENTRY_POINT_GROUP,
     BackendOption,
     BackendOptions,
@@ -27,14 +26,15 @@ from rrsea_bench.hal import (
     load_plugin,
     resolve_options,
 )
-from rrsea_bench.params import load_params
+from rrsea_bench.errors import BackendError
+from rrsea_bench.model.params import load_params
 
 ROOT = Path(__file__).resolve().parent.parent
 CLI = str(Path(sys.executable).with_name("rrsea-bench"))
 TINY = Path(__file__).parent / "data" / "tiny_quasi_static.toml"
 
 EXTRA_BACKEND = '''
-from rrsea_bench.hal import BackendOption
+from rrsea_bench.backend.base import BackendOption
 from sim_backend.backend import SimBackend
 
 
@@ -125,7 +125,7 @@ def test_an_option_of_another_backend_is_one_line_naming_it(tmp_path: Path, extr
 
 def test_only_the_chosen_backend_is_imported() -> None:
     """`run --help` reads the default backend's plug-in object, never a backend's module."""
-    probe = ("import sys\nsys.argv = ['rrsea-bench', 'run', '--help']\nfrom rrsea_bench.cli import main\n"
+    probe = ("import sys\nsys.argv = ['rrsea-bench', 'run', '--help']\nfrom rrsea_bench.cli.app import main\n"
              "try:\n    main()\nexcept SystemExit:\n    pass\n"
              "print(sorted(m for m in sys.modules if m.startswith(('sim_backend', 'rrsea_bench.hw'))))")
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True).stdout
@@ -161,7 +161,7 @@ def test_a_broken_command_plugin_warns_one_line_and_the_cli_works(broken: Path) 
 def test_the_registry_skips_a_broken_plugin_in_process(broken: Path, monkeypatch: pytest.MonkeyPatch,
                                                       caplog: pytest.LogCaptureFixture) -> None:
     monkeypatch.syspath_prepend(str(broken))
-    with caplog.at_level(logging.WARNING, logger="rrsea_bench.hal"):
+    with caplog.at_level(logging.WARNING, logger="rrsea_bench.backend.base"):
         found = backend_plugins()
     assert {"sim", "hw"} <= set(found) and "broken" not in found
     assert [r.getMessage().count("\n") for r in caplog.records] == [0]
@@ -223,7 +223,7 @@ def test_nothing_in_the_core_imports_sim_backend() -> None:
 
 
 def test_importing_the_cli_imports_no_sim_backend() -> None:
-    probe = ("import sys, rrsea_bench.cli\n"
+    probe = ("import sys, rrsea_bench.cli.app\n"
              "print(sorted(m for m in sys.modules if m.split('.')[0] == 'sim_backend'))")
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"

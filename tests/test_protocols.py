@@ -12,11 +12,11 @@ import pytest
 from scipy.optimize import brentq
 from spec_spring import spec_torque_nm
 
-from rrsea_bench.control import SetpointMode
 from rrsea_bench.errors import ConfigError
-from rrsea_bench.params import load_params
+from rrsea_bench.model.params import load_params
 from rrsea_bench.protocol import builtin_protocols, load_protocol
 from rrsea_bench.runner import RunResult, reference_signal
+from rrsea_bench.types import SetpointMode
 
 CLI = str(Path(sys.executable).with_name("rrsea-bench"))
 PAPER_SUITE = {"quasi_static", "chirp_open_loop", "chirp_closed_loop", "sine_tracking", "step",

@@ -413,7 +413,7 @@ def _bench_csv(s: Session) -> None:
     import numpy as np
     import pandas as pd
 
-    from rrsea_bench.runlog import load_run
+    from rrsea_bench.log.reader import load_run
 
     samples = load_run(s.root / "runs" / "qs-medium" / "run.mcap").samples
     counts = 131072 / (2 * np.pi)
@@ -428,7 +428,7 @@ def _sweep_file(s: Session) -> None:
 
 
 def _catalogued(s: Session) -> set[str]:
-    from rrsea_bench.catalog import Catalog
+    from rrsea_bench.records.catalog import Catalog
 
     path = s.root / "runs" / "catalog.sqlite"
     if not path.exists():
@@ -517,8 +517,8 @@ RECORDS = {   # (block, protocol): the record its README command gives
 def test_readme_record_goes_into_the_log_metrics_json_and_the_catalogue(readme: Session) -> None:
     """"--unit SERIAL --operator NAME --station NAME --note TEXT … go into the log's `record`
     metadata, `metrics.json` and the catalogue" (README, the lab's workflow)."""
-    from rrsea_bench.catalog import Catalog
-    from rrsea_bench.runlog import load_run
+    from rrsea_bench.log.reader import load_run
+    from rrsea_bench.records.catalog import Catalog
 
     catalog = Catalog(readme.root / "runs" / "catalog.sqlite", create=False)
     try:
@@ -690,7 +690,7 @@ def test_readme_on_hw_the_station_defaults_to_the_bench_files_name(tmp_path: Pat
     # A busy machine may hold the loop off past [timing] (FAIL, 1) or a watchdog (ABORTED, 3):
     # the record is written either way, and it is what this test is about.
     assert done.returncode in (0, 1, 3), done.stderr
-    from rrsea_bench.runlog import load_run
+    from rrsea_bench.log.reader import load_run
 
     assert load_run(out / "run.mcap").metadata["record"]["station"] == name
     assert json.loads((out / "metrics.json").read_text()).get("record", {}).get("station") == name

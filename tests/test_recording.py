@@ -27,12 +27,10 @@ from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.decoder import DecoderFactory
 
+from rrsea_bench.backend.base import BackendOptions
 from rrsea_bench.errors import BackendError, DataError, DiskFull, RunAborted
-from rrsea_bench.hal import BackendOptions, State
-from rrsea_bench.model import SpringModel
-from rrsea_bench.params import load_params
-from rrsea_bench.protocol import load_protocol
-from rrsea_bench.recording import (
+from rrsea_bench.log.reader import load_run
+from rrsea_bench.log.writer import (
     KNOWN_CHANNELS,
     KNOWN_SCHEMAS,
     STATE_FIELD_NAMES,
@@ -45,8 +43,11 @@ from rrsea_bench.recording import (
     _writer_failed,
     writer_main,
 )
-from rrsea_bench.runlog import load_run
+from rrsea_bench.model.params import load_params
+from rrsea_bench.model.spring import SpringModel
+from rrsea_bench.protocol import load_protocol
 from rrsea_bench.runner import RunResult, backend_options, run_protocol
+from rrsea_bench.types import State
 from sim_backend.backend import SimBackend
 
 CLI = str(Path(sys.executable).with_name("rrsea-bench"))
@@ -549,7 +550,7 @@ def test_the_writer_failing_mid_run_says_why_and_keeps_what_it_wrote(
 def _warnings(caplog: pytest.LogCaptureFixture) -> list[str]:
     """What the recorder logged at WARNING or above (the writer process prints these on stderr)."""
     return [r.getMessage() for r in caplog.records
-            if r.name == "rrsea_bench.recording" and r.levelno >= logging.WARNING]
+            if r.name == "rrsea_bench.log.writer" and r.levelno >= logging.WARNING]
 
 
 class _Following(Journal):
@@ -1076,7 +1077,7 @@ def test_a_run_that_exits_without_closing_its_recorder_still_exits_and_the_log_i
     """A script whose recorder is never closed (it failed first): its process still exits (the
     feeder thread does not hold it), and the writer finishes the log saying the run was lost.
     The script imports rrsea_bench from where this test did (under mutmut, the mutant)."""
-    from rrsea_bench import recording
+    from rrsea_bench.log import writer as recording
 
     before = set(threading.enumerate())   # here too: the recorder's one thread is a daemon
     here = Recorder(tmp_path / "here.mcap", metadata={}, attachments={}, config={})
@@ -1086,7 +1087,7 @@ def test_a_run_that_exits_without_closing_its_recorder_still_exits_and_the_log_i
     path = tmp_path / "r.mcap"
     script = ("import sys\n"
               "from pathlib import Path\n"
-              "from rrsea_bench.recording import Recorder\n"
+              "from rrsea_bench.log.writer import Recorder\n"
               "rec = Recorder(Path(sys.argv[1]), metadata={}, attachments={}, config={},"
               " drop_when_full=False)\n"
               "rec.wait_ready()\n"
@@ -1161,7 +1162,7 @@ def test_a_disk_filling_mid_run_is_one_line_and_keeps_every_chunk_before(
     """The write that does not fit fails, and so does closing the file (its buffer cannot go
     out either): the writer still says "disk full" in one line with its exit code, no traceback,
     and the chunks already on disk read back, ticks from 0 without a gap."""
-    from rrsea_bench import recording
+    from rrsea_bench.log import writer as recording
 
     monkeypatch.setattr(recording, "open", lambda p, mode: io.BufferedWriter(_FillingDisk(p, mode)),
                         raising=False)
@@ -1186,7 +1187,7 @@ def test_a_file_size_limit_mid_run_is_one_line_from_the_writer_process(tmp_path:
         signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
 
     path = tmp_path / "w.mcap"
-    writer = "from rrsea_bench.recording import writer_main; writer_main()"
+    writer = "from rrsea_bench.log.writer import writer_main; writer_main()"
     proc = subprocess.Popen([sys.executable, "-c", writer], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, preexec_fn=limited)
     items = [(path, {"metadata": {}, "attachments": {}, "config": {}, "start_ns": 0}),

@@ -15,15 +15,16 @@ import pytest
 from mcap.reader import make_reader
 from rerun.chunk import RrdReader
 
-from rrsea_bench import recording
 from rrsea_bench.errors import ConfigError, DataError, DiskFull
-from rrsea_bench.live import LiveSpec, start_viewer
-from rrsea_bench.model import SpringModel
-from rrsea_bench.params import load_params
+from rrsea_bench.log import writer as recording
+from rrsea_bench.log.reader import load_run
+from rrsea_bench.log.writer import STATE_FIELD_NAMES, InProcessRecorder, McapSink, Recorder
+from rrsea_bench.model.params import load_params
+from rrsea_bench.model.spring import SpringModel
 from rrsea_bench.protocol import load_protocol
-from rrsea_bench.recording import STATE_FIELD_NAMES, InProcessRecorder, McapSink, Recorder
-from rrsea_bench.runlog import load_run
 from rrsea_bench.runner import backend_options, run_protocol
+from rrsea_bench.viz.live import LiveSpec
+from rrsea_bench.viz.viewer import start_viewer
 from sim_backend.backend import SimBackend
 
 DATA = Path(__file__).parent / "data"
@@ -89,8 +90,9 @@ def test_the_live_dashboard_is_streamed_by_the_writer_and_rerun_stays_out_of_the
     script = textwrap.dedent(f"""
         import sys
         from pathlib import Path
-        from rrsea_bench.live import LiveSpec, start_viewer
-        from rrsea_bench.params import load_params
+        from rrsea_bench.viz.live import LiveSpec
+        from rrsea_bench.viz.viewer import start_viewer
+        from rrsea_bench.model.params import load_params
         from rrsea_bench.protocol import load_protocol
         from rrsea_bench.runner import run_protocol
         protocol, params = load_protocol("step"), load_params("high")
@@ -188,7 +190,7 @@ def test_equal_spring_tables_share_one_model_and_its_memo_is_exact() -> None:
 def test_a_live_spec_crosses_to_the_writer_process() -> None:
     """The spec is pickled to the writer with the log's arguments."""
     spec = LiveSpec.of(start_viewer("save", Path("/tmp/x.rrd")), "stiffness", load_params("high").spring)
-    assert pickle.loads(pickle.dumps(spec.follower())) == ("rrsea_bench.live:LiveStream", spec)
+    assert pickle.loads(pickle.dumps(spec.follower())) == ("rrsea_bench.viz.live:LiveStream", spec)
 
 
 def test_the_seed_recorded_is_the_one_the_backend_was_made_with(tmp_path: Path) -> None:

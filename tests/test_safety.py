@@ -12,17 +12,18 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from rrsea_bench.analysis import analyze
+from rrsea_bench.analysis.analyses import analyze
+from rrsea_bench.analysis.metrics import TimingLimits
+from rrsea_bench.backend.base import BackendOptions, create_backend
+from rrsea_bench.backend.safety import FollowingWatchdog, SafetyLimits
 from rrsea_bench.errors import ConfigError, DataError, RunAborted
-from rrsea_bench.hal import BackendOptions, Command, DriveMode, State, create_backend
-from rrsea_bench.metrics import TimingLimits
-from rrsea_bench.model import SpringModel
-from rrsea_bench.params import ActuatorParams, load_params
+from rrsea_bench.log.reader import RunLog, load_run
+from rrsea_bench.log.writer import STATE_FIELD_NAMES
+from rrsea_bench.model.params import ActuatorParams, load_params
+from rrsea_bench.model.spring import SpringModel
 from rrsea_bench.protocol import Protocol, Steps, builtin_protocols, load_protocol
-from rrsea_bench.recording import STATE_FIELD_NAMES
-from rrsea_bench.runlog import RunLog, load_run
 from rrsea_bench.runner import run_protocol
-from rrsea_bench.safety import FollowingWatchdog, SafetyLimits
+from rrsea_bench.types import Command, DriveMode, State
 from sim_backend.twin import Twin
 
 PARAMS = load_params("high")

@@ -31,7 +31,7 @@ def _catches(pid: int, sig: int) -> bool:
 
 @pytest.mark.parametrize("sig", STOPS, ids=lambda s: signal.Signals(s).name)
 def test_a_stop_signal_during_start_up_is_one_line_and_exit_3(tmp_path: Path, sig: int) -> None:
-    """The moment the command has a handler (its first instruction: rrsea_bench.cli_entry, before the
+    """The moment the command has a handler (its first instruction: rrsea_bench.cli.entry, before the
     quarter-second of the command line's imports), a stop signal is one line and exit 3, never
     the interpreter's -15 or -1, a traceback, or 130."""
     proc = subprocess.Popen([CLI, "protocols"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,

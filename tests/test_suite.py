@@ -10,8 +10,8 @@ import pytest
 from conftest import SuiteRun
 from test_protocols import PAPER_SUITE
 
-from rrsea_bench.paper import FIGURES
-from rrsea_bench.suite import SuiteResult
+from rrsea_bench.model.paper import FIGURES
+from rrsea_bench.sweep.suite import SuiteResult
 
 # With the suite spread over workers (pytest -n), the tests of the one `run all` run on one.
 pytestmark = pytest.mark.xdist_group("run_all")
@@ -124,10 +124,10 @@ def test_the_summary_is_drawn_from_the_runs_results_without_reading_their_logs(t
     from the logs read again, and drawn with the logs moved away."""
     import dataclasses
 
-    from rrsea_bench.params import load_params
+    from rrsea_bench.model.params import load_params
     from rrsea_bench.protocol import load_protocol
     from rrsea_bench.runner import run_protocol
-    from rrsea_bench.summary_plots import summary_figures
+    from rrsea_bench.sweep.suite_plots import summary_figures
 
     step = tmp_path / "step_short.toml"
     step.write_text(SHORT_STEP)
@@ -149,8 +149,8 @@ def test_the_summary_is_drawn_from_the_runs_results_without_reading_their_logs(t
 def test_a_profile_is_set_beside_the_nominal_figures_and_says_fitted_or_predicted() -> None:
     """compare_with_paper and the summary with a profile's runs: the profile's figure, its ratio
     to the paper's, and whether the profile was fitted to it (paper.PROFILE_FITTED)."""
-    from rrsea_bench.paper import PROFILE_FITTED
-    from rrsea_bench.suite import compare_with_paper, summary_markdown
+    from rrsea_bench.model.paper import PROFILE_FITTED
+    from rrsea_bench.sweep.suite import compare_with_paper, summary_markdown
 
     nominal: dict[str, dict[str, dict[str, float]]] = {}
     profiled: dict[str, dict[str, dict[str, float]]] = {}

@@ -16,10 +16,12 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from rrsea_bench import sweep as sw
-from rrsea_bench.cli_design import app
+from rrsea_bench.cli.design import app
 from rrsea_bench.errors import ConfigError
-from rrsea_bench.sweep_report import pareto_front
+from rrsea_bench.sweep import engine as sw
+from rrsea_bench.sweep import report as sweep_report
+from rrsea_bench.sweep import spec as sweep_spec
+from rrsea_bench.sweep.report import pareto_front
 
 DATA = Path(__file__).parent / "data"
 TINY = DATA / "sweep_tiny.toml"
@@ -38,7 +40,7 @@ def _same_metrics(a: pd.DataFrame, b: pd.DataFrame) -> None:
 
 
 def _sweep(out: Path, engine: sw.Engine, keep: str = "failed", progress: sw.Progress | None = None,
-           sweep_file: Path = TINY) -> sw.SweepResult:
+           sweep_file: Path = TINY) -> sweep_report.SweepResult:
     spec = sw.open_sweep(out, sweep_file, resume=False)
     return sw.run_sweep(spec, out, engine, keep=keep, progress=progress)
 
@@ -86,7 +88,7 @@ def write(tmp_path: Path, text: str) -> Path:
 def test_a_bad_sweep_file_is_one_line_naming_file_and_key(tmp_path: Path, text: str, message: str) -> None:
     path = write(tmp_path, text)
     with pytest.raises(ConfigError) as e:
-        sw.load_sweep(path)
+        sweep_spec.load_sweep(path)
     assert str(path) in str(e.value) and message in str(e.value)
     result = CliRunner().invoke(app, ["sweep", str(path), "--out", str(tmp_path / "out"), "-q"])
     assert result.exit_code == 2
@@ -98,10 +100,10 @@ def test_bad_protocols_config_and_engine_are_refused(tmp_path: Path) -> None:
     bad = tmp_path / "s.toml"
     bad.write_text('name = "x"\nprotocols = ["no_such_protocol"]\nconfig = "high"\n')
     with pytest.raises(ConfigError, match=r"'protocols\[0\]'.*unknown protocol"):
-        sw.load_sweep(bad)
+        sweep_spec.load_sweep(bad)
     bad.write_text('name = "x"\nprotocols = ["quasi_static"]\nconfig = "extreme"\n')
     with pytest.raises(ConfigError, match=r"'config'.*unknown configuration 'extreme'"):
-        sw.load_sweep(bad)
+        sweep_spec.load_sweep(bad)
     with pytest.raises(ConfigError, match="--engine dask needs --address"):
         sw.make_engine("dask")
     with pytest.raises(ConfigError, match="--engine: 'ray'"):
@@ -115,10 +117,10 @@ def test_bad_protocols_config_and_engine_are_refused(tmp_path: Path) -> None:
 
 
 def test_points_and_seeds_are_deterministic_and_each_sample_is_one_unit() -> None:
-    spec = sw.load_sweep(DATA / "sweep_offset_tolerance.toml")
-    points = sw.point_values(spec)
+    spec = sweep_spec.load_sweep(DATA / "sweep_offset_tolerance.toml")
+    points = sweep_spec.point_values(spec)
     assert len(points) == 12
-    assert points == sw.point_values(sw.load_sweep(DATA / "sweep_offset_tolerance.toml"))
+    assert points == sweep_spec.point_values(sweep_spec.load_sweep(DATA / "sweep_offset_tolerance.toml"))
     by_sample: dict[int, set[tuple[float, float]]] = {}
     for _, _, s, values in points:
         by_sample.setdefault(s, set()).add((values["sim.plant.stiffness_scale"],
@@ -127,14 +129,15 @@ def test_points_and_seeds_are_deterministic_and_each_sample_is_one_unit() -> Non
     assert len({next(iter(d)) for d in by_sample.values()}) == 4  # four different units
     scale = [next(iter(d))[0] for d in by_sample.values()]
     assert all(0.88 <= v <= 1.12 for v in scale)
-    seeds = {(s, p): sw.run_seed(spec, s, p) for s in range(4) for p in ("quasi_static", "sine_tracking")}
+    seeds = {(s, p): sweep_spec.run_seed(spec, s, p)
+             for s in range(4) for p in ("quasi_static", "sine_tracking")}
     assert len(set(seeds.values())) == 8
-    tasks = sw.tasks(spec)
+    tasks = sweep_spec.tasks(spec)
     assert len(tasks) == 24 and len({t.key for t in tasks}) == 24
     assert tasks[0].params.spring.offset_deg == 0.0 and tasks[-1].params.spring.offset_deg == 20.0
-    other = sw.load_sweep(DATA / "sweep_offset_tolerance.toml")
-    other = sw.SweepSpec(**{**other.__dict__, "seed": 2})
-    assert sw.point_values(other)[0][3] != points[0][3]
+    other = sweep_spec.load_sweep(DATA / "sweep_offset_tolerance.toml")
+    other = sweep_spec.SweepSpec(**{**other.__dict__, "seed": 2})
+    assert sweep_spec.point_values(other)[0][3] != points[0][3]
 
 
 def test_pareto_front_keeps_the_points_nothing_beats_on_both() -> None:
@@ -265,7 +268,7 @@ def test_an_interrupted_sweep_keeps_what_finished_and_resume_runs_the_rest(local
 
 def test_run_jobs_runs_in_parallel_with_the_sequential_results(local_reference: Path, tmp_path: Path) -> None:
     """`run all`'s path: RunJobs into their own folders, the same figures as the sweep's runs."""
-    tasks = sw.tasks(sw.load_sweep(TINY))[:2]
+    tasks = sweep_spec.tasks(sweep_spec.load_sweep(TINY))[:2]
     jobs = [sw.RunJob(t.protocol, t.params, tmp_path / t.point, seed=t.seed) for t in tasks]
     seen: list[int] = []
     results = sw.run_jobs(jobs, workers=2, progress=lambda label, done, total: seen.append(done))

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from rrsea_bench.config import from_table, to_toml
-from rrsea_bench.params import ActuatorParams, file_table, load_params
+from rrsea_bench.model.params import ActuatorParams, file_table, load_params
 
 NASTY = ['line one\nline two', 'quotes " and \\ backslash', "non-ASCII: φ = 10°, ±5 %, 日本",
          "trailing space ", "tab\tseparated", "'single' and \"\"\"triple\"\"\""]

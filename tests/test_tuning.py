@@ -10,13 +10,9 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from rrsea_bench import tuning
-from rrsea_bench.cli import app
-from rrsea_bench.errors import ConfigError
-from rrsea_bench.params import CascadeGains, load_params, with_controller
-from rrsea_bench.protocol import load_protocol
-from rrsea_bench.runner import run_protocol
-from rrsea_bench.tuning import (
+from rrsea_bench.cli.app import app
+from rrsea_bench.design import gains as tuning
+from rrsea_bench.design.gains import (
     DEG,
     Requirement,
     operating_stiffness,
@@ -28,6 +24,10 @@ from rrsea_bench.tuning import (
     tuned_params,
     write_tuned,
 )
+from rrsea_bench.errors import ConfigError
+from rrsea_bench.model.params import CascadeGains, load_params, with_controller
+from rrsea_bench.protocol import load_protocol
+from rrsea_bench.runner import run_protocol
 
 ONE_INNER_LOOP = [CascadeGains(kpt=1.0, kit=1.0, kpv=0.2, kiv=4.0, velocity_filter_hz=450.0)]
 

@@ -18,16 +18,17 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from rrsea_bench.backend.base import Backend, BackendOptions
+from rrsea_bench.backend.safety import FollowingWatchdog, SafetyLimits
 from rrsea_bench.errors import BackendError
-from rrsea_bench.hal import ZERO_CURRENT, Backend, BackendOptions, Command, DriveMode, Fault, State
 from rrsea_bench.hw.bench import Bench, load_bench
 from rrsea_bench.hw.encoders import AksimEncoder
 from rrsea_bench.hw.motors import DRIVERS, MotorDriver
 from rrsea_bench.hw.netft import NetFtSensor
 from rrsea_bench.hw.plugin import OPTIONS
 from rrsea_bench.hw.realtime import apply as apply_realtime
-from rrsea_bench.model import SpringModel
-from rrsea_bench.safety import FollowingWatchdog, SafetyLimits
+from rrsea_bench.model.spring import SpringModel
+from rrsea_bench.types import ZERO_CURRENT, Command, DriveMode, Fault, State
 
 logger = logging.getLogger(__name__)
 
@@ -155,7 +156,7 @@ class HardwareBackend(Backend):
             # motor.angle_offset_rad aligns the drive with the inner plate only to within
             # motor.angle_tolerance_deg, and a degree of deflection is up to 2 N·m: the relation
             # is fixed from the readings when position mode begins, as the commander fixes its
-            # own (control.py), so that the deflection below is its β_d to rounding.
+            # own (control/cascade.py), so that the deflection below is its β_d to rounding.
             self._motor_minus_belt_inner_rad = state.motor_angle_rad - n * state.inner_angle_rad
         # The model knows the deflection only from the commanded angle and the outer encoder:
         # the inner plate where the target puts it (a rigid belt) minus the outer plate where it

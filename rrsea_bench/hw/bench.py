@@ -11,11 +11,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from rrsea_bench.analysis.metrics import TimingLimits
 from rrsea_bench.config import field, from_table, read_toml, to_toml
 from rrsea_bench.devices.mit import MitLimits
 from rrsea_bench.errors import ConfigError
 from rrsea_bench.hw.realtime import RealtimeBench
-from rrsea_bench.metrics import TimingLimits
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -12,15 +12,15 @@ from pathlib import Path
 
 import numpy as np
 
-from rrsea_bench.control import Commander, SetpointMode, make_controller
+from rrsea_bench.control.cascade import Commander, make_controller
+from rrsea_bench.control.loop import ControlLoop
 from rrsea_bench.errors import BenchError, ConfigError, RunAborted
-from rrsea_bench.hal import Command, DriveMode, State
 from rrsea_bench.hw.backend import HardwareBackend
 from rrsea_bench.hw.tools import bench_recorder, open_bench, record_bench
-from rrsea_bench.loop import ControlLoop
-from rrsea_bench.params import ActuatorParams
+from rrsea_bench.model.params import ActuatorParams
 from rrsea_bench.protocol import Signal
 from rrsea_bench.runner import StopSignals, close_log
+from rrsea_bench.types import Command, DriveMode, SetpointMode, State
 
 MAX_JOG_DEG = 30.0           # a jog is a short move; a longer one is a protocol
 MAX_JOG_S = 30.0

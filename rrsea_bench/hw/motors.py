@@ -17,10 +17,10 @@ import can
 
 from rrsea_bench.devices import innfos, mit
 from rrsea_bench.errors import BackendError
-from rrsea_bench.hal import Command, DriveMode
 from rrsea_bench.hw.bench import MotorBench
 from rrsea_bench.hw.slcan import buffered, open_bus
 from rrsea_bench.hw.watchdog import Watchdog
+from rrsea_bench.types import Command, DriveMode
 
 
 class MotorDriver(ABC):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from rrsea_bench.hal import BackendOption, BackendPlugin
+from rrsea_bench.backend.base import BackendOption, BackendPlugin
 
 OPTIONS = (BackendOption("bench_path", Path, "bench file: the devices and their settings "
                          "(`rrsea-bench twin --write-bench FILE` writes one for the twins)", flag="--bench"),)

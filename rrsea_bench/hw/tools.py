@@ -20,19 +20,19 @@ import numpy as np
 import tomlkit
 
 from rrsea_bench import __version__
+from rrsea_bench.backend.base import BackendOptions
 from rrsea_bench.config import read_toml
-from rrsea_bench.control import SetpointMode
 from rrsea_bench.devices import innfos, netft
 from rrsea_bench.errors import BackendError, ConfigError
-from rrsea_bench.hal import BackendOptions, DriveMode, State
 from rrsea_bench.hw.backend import HardwareBackend
 from rrsea_bench.hw.bench import LimitsBench, load_bench
 from rrsea_bench.hw.encoders import AksimEncoder
 from rrsea_bench.hw.motors import InnfosDriver, MitDriver
-from rrsea_bench.model import SpringModel
-from rrsea_bench.params import ActuatorParams
-from rrsea_bench.recording import STATE_FIELD_NAMES, Recorder
-from rrsea_bench.runfolder import write_atomic
+from rrsea_bench.log.folder import write_atomic
+from rrsea_bench.log.writer import STATE_FIELD_NAMES, Recorder
+from rrsea_bench.model.params import ActuatorParams
+from rrsea_bench.model.spring import SpringModel
+from rrsea_bench.types import DriveMode, SetpointMode, State
 
 AT_REST_RAD_S = 0.5          # motor velocity at rest, as the start-up check (hw/backend.py)
 REST_SPREAD_DEG = 0.1        # zero: a plate moving more than this over the window is not at rest

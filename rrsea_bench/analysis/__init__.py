@@ -1,0 +1,3 @@
+"""From a recorded log to metrics and figures: the analyses, the metrics as pure functions, the
+declared measurements, the plots.
+"""

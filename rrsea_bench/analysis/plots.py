@@ -1,0 +1,141 @@
+"""Figures of a run, as PNG files beside its log."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib.figure import Figure  # drawn on its own Agg canvas: no global backend
+
+from rrsea_bench.analysis.analyses import Analysis, params_from_log
+from rrsea_bench.analysis.metrics import DEG
+from rrsea_bench.log import folder as runfolder
+from rrsea_bench.log.reader import RunLog
+from rrsea_bench.model.spring import SpringModel
+
+Plotter = Callable[[RunLog, Analysis, Path], list[Path]]
+
+
+def _title(log: RunLog) -> str:
+    run = log.metadata.get("run", {})
+    return f"{run.get('protocol', '?')} · {run.get('configuration', '?')} · {run.get('backend', '?')}"
+
+
+def quasi_static(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path]:
+    """Torque against deflection: measured points, the nominal model, and the error."""
+    s = log.samples[log.samples.phase >= 1]
+    beta = s.deflection_rad.to_numpy()
+    tau = s.tau_sensor_nm.to_numpy()
+    model = SpringModel.from_params(params_from_log(log).spring)
+    grid = np.linspace(beta.min(), beta.max(), 400)
+    step = max(1, beta.size // 4000)
+    m = analysis.metrics
+
+    fig = Figure(figsize=(7.5, 7))
+    ax, ax_err = fig.subplots(2, 1, sharex=True,
+                               gridspec_kw={"height_ratios": [3, 1]})
+    ax.plot(beta[::step] / DEG, tau[::step], ".", ms=2, color="tab:blue", alpha=0.5,
+            label="torque sensor")
+    ax.plot(grid / DEG, model.torque_nm(grid), "k--", lw=1.5, label="nominal model τ_e(β)")
+    ax.set_ylabel("torque (N·m)")
+    ax.set_title(_title(log))
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper left")
+    ax.text(0.98, 0.04, f"RMS error {m['rms_error_nm']:.3f} N·m ({m['rms_error_pct_peak']:.1f} % of peak)\n"
+            f"stiffness {m['stiffness_min_nm_per_deg']:.3f}–{m['stiffness_max_nm_per_deg']:.3f} N·m/°",
+            transform=ax.transAxes, ha="right", va="bottom", fontsize=9,
+            bbox={"facecolor": "white", "alpha": 0.8, "edgecolor": "0.8"})
+    err = tau - model.torque_nm(beta)
+    ax_err.plot(beta[::step] / DEG, err[::step], ".", ms=2, color="tab:red", alpha=0.5)
+    ax_err.axhline(0.0, color="k", lw=0.8)
+    ax_err.set_xlabel("deflection β (°)")
+    ax_err.set_ylabel("sensor − model (N·m)")
+    ax_err.grid(alpha=0.3)
+    return [save_figure(fig, out_dir / "torque_deflection.png")]
+
+
+
+
+def phase_deg(h: np.ndarray) -> np.ndarray:
+    """Phase in (−270°, 90°]: unwrapping a noisy estimate past a resonance runs away."""
+    return 90.0 - np.mod(90.0 - np.degrees(np.angle(h)), 360.0)
+
+
+def save_figure(fig: Figure, path: Path, dpi: int = 120) -> Path:
+    fig.tight_layout()
+    return runfolder.save_figure(fig, path, "--out", dpi)
+
+
+def bode(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path]:
+    """Magnitude and phase per torque level, coherent and excited frequencies only."""
+    fig = Figure(figsize=(7.5, 7))
+    ax_m, ax_p = fig.subplots(2, 1, sharex=True)
+    for name, f, h in analysis.responses_of(log):
+        g0 = analysis.metrics.get(f"low_frequency_gain_{name}", 1.0)
+        bw = analysis.metrics.get(f"bandwidth_{name}_hz", float("nan"))
+        line, = ax_m.semilogx(f, 20 * np.log10(np.abs(h) / g0),
+                              label=f"{name} torque: −3 dB at {bw:.1f} Hz")
+        ax_p.semilogx(f, phase_deg(h), color=line.get_color())
+        if np.isfinite(bw):
+            ax_m.axvline(bw, color=line.get_color(), ls=":", lw=1)
+    ax_m.axhline(-3.0, color="k", lw=0.8, ls="--")
+    ax_m.set_ylabel("|H| / G0 (dB)")
+    ax_m.set_title(_title(log))
+    ax_m.legend()
+    ax_m.grid(alpha=0.3, which="both")
+    ax_p.set_ylabel("phase (°)")
+    ax_p.set_xlabel("frequency (Hz)")
+    ax_p.grid(alpha=0.3, which="both")
+    return [save_figure(fig, out_dir / "bode.png")]
+
+
+def time_traces(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path]:
+    """Desired, spring-estimated and sensor torque, the error, and the angles over the run."""
+    s = log.samples
+    t = s.t_s.to_numpy()
+    fig = Figure(figsize=(8, 8))
+    ax, ax_e, ax_a = fig.subplots(3, 1, sharex=True,
+                               gridspec_kw={"height_ratios": [3, 1.4, 1.4]})
+    desired = s.tau_desired_nm.to_numpy()
+    if np.isfinite(desired).any():
+        ax.plot(t, desired, "k--", lw=1.2, label="desired τ_d")
+    ax.plot(t, s.tau_model_nm, lw=1.0, label="spring estimate τ_e(β)")
+    ax.plot(t, s.tau_sensor_nm, lw=0.8, alpha=0.8, label="torque sensor")
+    ax.set_ylabel("torque (N·m)")
+    ax.set_title(_title(log))
+    ax.legend(loc="upper right", fontsize=8)
+    ax.grid(alpha=0.3)
+    reference = np.nan_to_num(desired, nan=0.0)
+    ax_e.plot(t, s.tau_model_nm - reference, lw=0.8, label="spring estimate − desired")
+    ax_e.plot(t, s.tau_sensor_nm - reference, lw=0.8, alpha=0.7, label="sensor − desired")
+    ax_e.set_ylabel("error (N·m)")
+    ax_e.legend(loc="upper right", fontsize=8)
+    ax_e.grid(alpha=0.3)
+    ax_a.plot(t, np.degrees(s.deflection_rad), lw=0.9, label="deflection β")
+    ax_a.plot(t, np.degrees(s.outer_angle_rad), lw=0.9, label="output q")
+    ax_a.set_ylabel("angle (°)")
+    ax_a.set_xlabel("time (s)")
+    ax_a.legend(loc="upper right", fontsize=8)
+    ax_a.grid(alpha=0.3)
+    _annotate(ax, analysis)
+    return [save_figure(fig, out_dir / "traces.png")]
+
+
+def _annotate(ax: Any, analysis: Analysis) -> None:
+    keys = [k for k in analysis.metrics if "rms" in k or "recovery" in k or "overshoot" in k][:4]
+    text = "\n".join(f"{k} = {analysis.metrics[k]:.3g}" for k in keys)
+    if text:
+        ax.text(0.01, 0.03, text, transform=ax.transAxes, fontsize=8, va="bottom",
+                bbox={"facecolor": "white", "alpha": 0.8, "edgecolor": "0.8"})
+
+
+PLOTS: dict[str, Plotter] = {"quasi_static": quasi_static, "frequency_response": bode,
+                             "tracking": time_traces, "steps": time_traces,
+                             "collision": time_traces, "interaction": time_traces}
+
+
+def plot_run(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path]:
+    plotter = PLOTS.get(analysis.analysis)
+    return plotter(log, analysis, out_dir) if plotter else []

@@ -1,0 +1,111 @@
+"""Safety limits checked every tick on every backend: current, torque, deflection, velocity,
+and a drive that does not follow its position or velocity setpoint."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol
+
+from rrsea_bench.model.spring import SpringModel
+from rrsea_bench.types import Command, DriveMode, State
+
+
+class LimitSettings(Protocol):
+    """What a parameter file's [safety] table and a bench file's [limits] table both give
+    (read-only: both are frozen dataclasses)."""
+
+    @property
+    def current_a(self) -> float: ...
+    @property
+    def torque_nm(self) -> float: ...
+    @property
+    def deflection_fraction(self) -> float: ...
+    @property
+    def velocity_rad_s(self) -> float: ...
+    @property
+    def following_error_deg(self) -> float: ...
+    @property
+    def following_time_ms(self) -> float: ...
+
+
+@dataclass(frozen=True)
+class SafetyLimits:
+    """Exceeding any of these is a safe stop; the commanded current is clamped to current_a."""
+
+    current_a: float
+    torque_nm: float
+    deflection_min_rad: float
+    deflection_max_rad: float
+    velocity_rad_s: float
+
+    @classmethod
+    def from_model(cls, model: SpringModel, *, current_a: float, torque_nm: float,
+                   deflection_fraction: float, velocity_rad_s: float) -> SafetyLimits:
+        """Deflection limits a fraction of the spring's working space (short of its extension limit)."""
+        lo, hi = model.deflection_limits_rad()
+        return cls(current_a, torque_nm, deflection_fraction * lo, deflection_fraction * hi, velocity_rad_s)
+
+    @classmethod
+    def from_settings(cls, model: SpringModel, settings: LimitSettings,
+                      drive_current_limit_a: float) -> SafetyLimits:
+        """A [safety] or [limits] table; the current never above what the drive itself allows."""
+        return cls.from_model(model, current_a=min(settings.current_a, drive_current_limit_a),
+                              torque_nm=settings.torque_nm, deflection_fraction=settings.deflection_fraction,
+                              velocity_rad_s=settings.velocity_rad_s)
+
+    def clamp_current(self, current_a: float) -> float:
+        limit = self.current_a
+        return limit if current_a > limit else -limit if current_a < -limit else current_a
+
+    def violation(self, state: State, tau_model_nm: float) -> str:
+        """What limit the state exceeds, '' if none. A non-finite reading exceeds every limit."""
+        beta = state.deflection_rad
+        if not self.deflection_min_rad <= beta <= self.deflection_max_rad:
+            lo, hi = math.degrees(self.deflection_min_rad), math.degrees(self.deflection_max_rad)
+            return f"deflection {math.degrees(beta):.2f}° outside [{lo:.2f}°, {hi:.2f}°]"
+        if not abs(tau_model_nm) <= self.torque_nm:
+            return f"spring torque {tau_model_nm:.2f} N·m beyond ±{self.torque_nm:g} N·m"
+        if not abs(state.motor_current_a) <= self.current_a * 1.1:  # measured: allow the drive's ripple
+            return f"motor current {state.motor_current_a:.2f} A beyond ±{self.current_a:g} A"
+        if not abs(state.motor_velocity_rad_s) <= self.velocity_rad_s:
+            return (f"motor velocity {state.motor_velocity_rad_s:.2f} rad/s "
+                    f"beyond ±{self.velocity_rad_s:g} rad/s")
+        return ""
+
+
+class FollowingWatchdog:
+    """A drive told to hold a position (or velocity) whose measured motion stays more than
+    `error_rad` (or `error_rad` per second) off the setpoint for longer than `time_s` is not
+    following: a stuck or disabled drive, a slipping belt, a wrong mode."""
+
+    def __init__(self, error_rad: float, time_s: float) -> None:
+        self.error_rad = error_rad
+        self.time_s = time_s
+        self._off_since_s = math.nan
+
+    @classmethod
+    def from_settings(cls, settings: LimitSettings) -> FollowingWatchdog:
+        return cls(math.radians(settings.following_error_deg), settings.following_time_ms * 1e-3)
+
+    def check(self, command: Command | None, state: State) -> str:
+        """'' while the drive follows; else what it was told and what it did, in degrees."""
+        if command is None or command.mode not in (DriveMode.POSITION, DriveMode.VELOCITY):
+            self._off_since_s = math.nan
+            return ""
+        if command.mode == DriveMode.POSITION:
+            wanted, got, unit = command.position_rad, state.motor_angle_rad, "°"
+        else:
+            wanted, got, unit = command.velocity_rad_s, state.motor_velocity_rad_s, "°/s"
+        if abs(wanted - got) <= self.error_rad:  # NaN is never within: a silent encoder is off
+            self._off_since_s = math.nan
+            return ""
+        if self._off_since_s != self._off_since_s:
+            self._off_since_s = state.t_s
+        off_for_s = state.t_s - self._off_since_s
+        if off_for_s <= self.time_s:
+            return ""
+        return (f"drive not following: commanded {math.degrees(wanted):.1f}{unit}, measured "
+                f"{math.degrees(got):.1f}{unit} for {off_for_s * 1e3:.0f} ms "
+                f"(following_error_deg {math.degrees(self.error_rad):g}, following_time_ms "
+                f"{self.time_s * 1e3:g})")

@@ -1,0 +1,42 @@
+"""The `rrsea-bench` script's entry: stop signals are caught from its first instruction, before
+the command line's imports (a quarter of a second) would leave SIGTERM or SIGHUP to kill it."""
+
+import signal
+import sys
+
+_started = False   # main() runs: a stop signal may raise where the import is
+_stopped = False   # a stop signal came while this module itself was being imported
+
+
+def _stop(signum: int, frame: object) -> None:
+    global _stopped
+    if not _started:   # the script's own `from rrsea_bench.cli.entry import main`: no place to raise
+        _stopped = True
+        return
+    raise KeyboardInterrupt
+
+
+for _name in ("SIGTERM", "SIGHUP", "SIGQUIT"):
+    if hasattr(signal, _name):
+        signal.signal(getattr(signal, _name), _stop)
+signal.signal(signal.SIGINT, _stop)
+
+
+def _interrupted() -> None:
+    sys.stderr.write("error: interrupted during start-up; nothing ran\n")
+    sys.exit(3)
+
+
+def main() -> None:
+    """Import the command line and run it; a stop signal before it runs is one line, exit 3
+    (nothing ran)."""
+    global _started
+    _started = True
+    if _stopped:
+        _interrupted()
+    try:
+        from rrsea_bench.cli.app import main as cli_main
+    except KeyboardInterrupt:
+        _interrupted()
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    cli_main()

@@ -1,0 +1,87 @@
+"""What every command prints and exits with: the two consoles, the exit codes, an error line and
+a warning line. One copy for rrsea_bench.cli.app and the command modules it mounts."""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import re
+import sys
+
+import typer
+from rich.console import Console
+from rich.markup import escape
+
+from rrsea_bench.errors import redact
+
+
+class _Console(Console):
+    def on_broken_pipe(self) -> None:
+        # The reader of our output went away (`| head`): a stop, as a signal is (exit 3, the
+        # drive safe, the log closed); rich's own answer would be exit 1 mid-run.
+        quiet_output()
+        raise BrokenPipeError("the output's reader went away")
+
+
+console = _Console()
+err_console = _Console(stderr=True)
+
+EXIT_FAIL = 1      # the run completed, a metric is outside its limits (or nothing meets a spec)
+EXIT_USAGE = 2     # bad input (nothing ran), or a log an analysis cannot run on
+EXIT_ABORTED = 3   # the run stopped after the drive was activated; the log holds what happened
+EXIT_BUG = 4       # an unexpected error: the traceback is in a file, its path printed
+
+
+# C0 controls but tab, DEL and C1: an ESC from a log's note would reach the terminal as a command.
+_CONTROL = re.compile(r"[\x00-\x08\x0a-\x1f\x7f-\x9f]")
+
+
+def printable(text: object) -> str:
+    """`text` safe for a terminal and a shared screen: control characters as \\xNN (a newline
+    too: a message is one line), credentials redacted; rich markup is not escaped here."""
+    return _CONTROL.sub(lambda m: f"\\x{ord(m.group()):02x}", redact(str(text)))
+
+
+def fail(message: str, code: int = EXIT_USAGE) -> typer.Exit:
+    """Print `message` as the one error line; the Exit to raise with `code`."""
+    error(message)
+    return typer.Exit(code)
+
+
+def error(message: str) -> None:
+    """The one error line: printable, markup escaped, never wrapped."""
+    err_console.print(f"[bold red]error:[/] {shown(message)}", highlight=False, soft_wrap=True)
+
+
+def warn(message: str) -> None:
+    err_console.print(f"[yellow]warning:[/] {shown(message)}", highlight=False, soft_wrap=True)
+
+
+def shown(value: object) -> str:
+    """`value` as text for the terminal: printable, and rich markup escaped (a note holding
+    "[red]" is shown as typed)."""
+    return escape(printable(value))
+
+
+def quiet_output() -> None:
+    """Point stdout and stderr at /dev/null: what is left to print after the reader went away,
+    the interpreter's own flush at exit included, would meet the closed pipe again."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(OSError, ValueError):
+            os.dup2(devnull, stream.fileno())
+
+
+def finite(value: float | None) -> float | None:
+    """An option's callback: NaN and infinity are refused as bad input (a range check lets NaN
+    through: every comparison with it is false). Raises typer.BadParameter."""
+    if value is not None and not math.isfinite(value):
+        raise typer.BadParameter(f"{value} is not a number")
+    return value
+
+
+def no_bar(quiet: bool) -> bool:
+    """No progress bar when asked, or when stderr is not a terminal (a log file, CI): there rich
+    would leave an empty line, and a one-line error would be two."""
+    return quiet or not err_console.is_terminal
