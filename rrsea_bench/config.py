@@ -43,14 +43,14 @@ def read_toml(path: Path) -> dict[str, Any]:
     try:
         with open_input(path, ConfigError, "a parameter or protocol file", TOML_MAX_BYTES) as f:
             return tomllib.load(f)
-    except RecursionError:   # arrays or inline tables nested thousands deep
-        raise ConfigError(f"{path}: nested too deeply to be a parameter or protocol file") from None
+    except RecursionError as cause:   # arrays or inline tables nested thousands deep
+        raise ConfigError(f"{path}: nested too deeply to be a parameter or protocol file") from cause
     except UnicodeDecodeError as e:
-        raise ConfigError(f"{path}: not a UTF-8 text file (byte {e.start}); is it the right file?") from None
+        raise ConfigError(f"{path}: not a UTF-8 text file (byte {e.start}); is it the right file?") from e
     except OSError as e:
-        raise ConfigError(f"{path}: cannot be read ({e.strerror or e})") from None
+        raise ConfigError(f"{path}: cannot be read ({e.strerror or e})") from e
     except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path}: not valid TOML: {e}") from None
+        raise ConfigError(f"{path}: not valid TOML: {e}") from e
 
 
 def field(default: Any = dataclasses.MISSING, *, range: tuple[float, float] | None = None,
@@ -92,7 +92,7 @@ def from_table(cls: type[T], table: Any, source: str, where: str = "") -> T:
     try:
         return cls(**values)
     except ConfigError as e:  # a check across fields: say which file
-        raise ConfigError(f"{source}: {e}") from None
+        raise ConfigError(f"{source}: {e}") from e
 
 
 def _dotted(where: str, key: str) -> str:

@@ -10,12 +10,26 @@ STOP_SIGNALS: tuple[signal.Signals, ...] = tuple(
 
 
 class BenchError(Exception):
-    """Base of every error the CLI reports as one line with exit code 2."""
+    """Base of every error the CLI reports as one line (exit 2; RunAborted: exit 3). Split by
+    the phase it comes from, as python-can splits its errors (initialisation, operation,
+    timeout): a caller catches what it can act on, and the cause is chained (`-vv` shows it)."""
 
+
+# -- configuration: a file, field or option is wrong; nothing ran --------------------------------
 
 class ConfigError(BenchError):
-    """A parameter, protocol or bench file is malformed or holds an out-of-range value."""
+    """A parameter, protocol, bench or sweep file or an option is malformed or out of range."""
 
+
+class OutputError(ConfigError):
+    """An output could not be written (a full disk, a read-only place); nothing was replaced."""
+
+    def __init__(self, path: object, error: OSError, option: str = "output") -> None:
+        what = "disk full" if error.errno in (28, 122) else error.strerror or type(error).__name__
+        super().__init__(f"{option}: cannot write {path} ({what})")
+
+
+# -- data: a recorded or imported file cannot be used for what was asked -------------------------
 
 class DataError(BenchError):
     """Recorded or imported data cannot be used for what was asked."""
@@ -25,12 +39,51 @@ class DiskFull(DataError):
     """The disk filled while writing; what was written before is intact."""
 
 
-class BackendError(BenchError):
-    """A backend cannot be found, configured, or refuses a command."""
+# -- backends and their devices --------------------------------------------------------------------
 
+class BackendError(BenchError):
+    """Base of what a backend or its devices report."""
+
+
+class BackendConfigError(BackendError, ConfigError):
+    """No such backend, a plug-in that does not load, an option it does not take or a value it
+    refuses, a bench-file request the machine cannot grant (real-time scheduling)."""
+
+
+class LifecycleError(BackendError):
+    """A backend used out of its lifecycle: read before configure, a command while inactive."""
+
+
+class DeviceOpenError(BackendError):
+    """A device cannot be opened: a CAN bus, a serial port, a UDP socket."""
+
+
+class DeviceTimeout(BackendError):
+    """A device did not answer in time."""
+
+
+class DeviceOperationError(BackendError):
+    """A device answered wrongly or refused: a send or receive failed, a drive refused a command
+    or a parameter, a reply of the wrong length."""
+
+
+class StartUpCheckError(BackendError):
+    """A check before the drive is enabled failed (a load on the actuator, a motor moving, the
+    drive and encoders disagreeing, a sensor not at zero); the drive stays off."""
+
+
+class ViewerError(BenchError):
+    """A dashboard viewer cannot be started or reached."""
+
+
+# -- runs ------------------------------------------------------------------------------------------
 
 class RunAborted(BenchError):
     """A run ended before its protocol did; the reason is in the log."""
+
+
+class AnalysisError(RunAborted):
+    """The run completed, but its analysis cannot run on the log (kept, with the reason)."""
 
 
 class Terminated(BaseException):
@@ -47,8 +100,40 @@ _USERINFO = re.compile(r"((?:^|[\s/])[^\s:/@]+:)(?!/|\*\*\*@)[^\s]*(@)")   # use
 _KEY_PASSWORD = re.compile(r"(\b\w*pass(?:word|phrase)?=)[^\s&;]*", re.IGNORECASE)   # sslpassword= too
 
 
+# A URL's userinfo without an "@" (a mistyped URL): "user:secret" reads as host:port, and a
+# port is digits; and the passwords a command was given, in whole and in pieces (below).
+_NO_AT_PASSWORD = re.compile(r"(\b[A-Za-z][A-Za-z0-9+.\-]*://[^\s:/@'\"]*:)(?!\d+(?:[/\s'\"]|$))[^\s/'\"@]+")
+_SECRETS: set[str] = set()
+_PIECE = 4   # a piece of a password shorter than this would redact ordinary words
+
+
+def remember_secrets(text: str) -> None:
+    """Note the passwords `text` holds (a command line, PGPASSWORD): `redact` then removes them
+    wherever they turn up, also in part, as in a driver's "failed to resolve host 'cret@…'" of
+    a password holding an "@". Never raises."""
+    for match in re.finditer(r"\b[A-Za-z][A-Za-z0-9+.\-]*://([^\s/]*)", text):
+        userinfo = match.group(1)
+        if ":" not in userinfo:
+            continue
+        secret = userinfo.split(":", 1)[1]
+        secret = secret.rsplit("@", 1)[0] if "@" in secret else secret
+        if secret and not secret.isdigit():
+            _remember(secret)
+    for match in _KEY_PASSWORD.finditer(text):
+        _remember(match.group(0)[len(match.group(1)):])
+
+
+def _remember(secret: str) -> None:
+    if len(secret) >= 2:
+        _SECRETS.add(secret)
+        _SECRETS.update(piece for piece in re.split(r"[@:/]", secret) if len(piece) >= _PIECE)
+
+
 def redact(text: str) -> str:
     """`text` with every credential it may hold replaced by ***: for every message, log line and
     crash file that may quote a --catalog URL or a command line. Never raises."""
     text = _USERINFO.sub(r"\1***\2", _URL_PASSWORD.sub(r"\1***\2", text))
-    return _KEY_PASSWORD.sub(r"\1***", text)
+    text = _NO_AT_PASSWORD.sub(r"\1***", _KEY_PASSWORD.sub(r"\1***", text))
+    for secret in sorted(_SECRETS, key=len, reverse=True):
+        text = text.replace(secret, "***")
+    return text

@@ -22,10 +22,10 @@ def open_input(path: str | Path, error: type[BenchError], what: str,
     a file over `max_bytes`."""
     try:
         fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)   # a FIFO opens at once, and is refused below
-    except FileNotFoundError:
-        raise error(f"{path}: no such file") from None
+    except FileNotFoundError as cause:
+        raise error(f"{path}: no such file") from cause
     except OSError as e:
-        raise error(f"{path}: cannot be read ({e.strerror or e})") from None
+        raise error(f"{path}: cannot be read ({e.strerror or e})") from e
     try:
         mode = os.fstat(fd).st_mode
         if not stat.S_ISREG(mode):

@@ -22,15 +22,24 @@ from rrsea_bench import __version__
 from rrsea_bench.backend.base import Backend, BackendOptions, create_backend
 from rrsea_bench.control.cascade import Commander, make_controller
 from rrsea_bench.control.loop import ControlLoop, ProgressCallback
-from rrsea_bench.errors import STOP_SIGNALS, BenchError, ConfigError, DataError, RunAborted, Terminated
-from rrsea_bench.log.folder import OutputError, RunFolder, safe_name, write_atomic
+from rrsea_bench.errors import (
+    STOP_SIGNALS,
+    AnalysisError,
+    BenchError,
+    ConfigError,
+    DataError,
+    OutputError,
+    RunAborted,
+    Terminated,
+)
+from rrsea_bench.log.folder import RunFolder, safe_name, write_atomic
 from rrsea_bench.log.schema import METRICS_ATTACHMENT, VERDICT_METADATA
 from rrsea_bench.log.writer import InProcessRecorder, Recorder, RunRecorder
 from rrsea_bench.measurements import ANALYSIS_NAMES
 from rrsea_bench.model.params import ActuatorParams
 from rrsea_bench.model.spring import SpringModel
 from rrsea_bench.protocol import Protocol, Signal
-from rrsea_bench.types import SetpointMode
+from rrsea_bench.types import Outcome, SetpointMode
 
 if TYPE_CHECKING:  # the dashboard brings rerun: imported only by who makes one
     from rrsea_bench.analysis.analyses import Analysis
@@ -192,14 +201,14 @@ def _run(protocol: Protocol, params: ActuatorParams, backend: Backend, folder: R
             try:
                 analysis = analyze(log)
             except DataError as e:  # the run happened: its log is kept, and the reason in and beside it
-                payload = {"outcome": "ERROR", "reason": str(e), "log": mcap_path.name,
+                payload = {"outcome": Outcome.ERROR, "reason": str(e), "log": mcap_path.name,
                            "record": dataclasses.asdict(record)}
                 with contextlib.suppress(BenchError):
                     recorder.finish(*verdict_records(payload, record))
                 with contextlib.suppress(BenchError):
                     _write_metrics(out_dir, payload)
                 raise AnalysisError(f"{mcap_path}: the run completed but its analysis cannot run: "
-                                    f"{e}") from None
+                                    f"{e}") from e
             payload = analysis.to_dict()
             if dashboard is not None:
                 # The dashboard's failure is a warning, never the run's.
@@ -220,7 +229,7 @@ def _run(protocol: Protocol, params: ActuatorParams, backend: Backend, folder: R
         try:
             _write_metrics(out_dir, payload)
         except OutputError as e:
-            raise RunAborted(f"{e}; the log is whole in {mcap_path}") from None
+            raise RunAborted(f"{e}; the log is whole in {mcap_path}") from e
         from rrsea_bench.analysis.plots import plot_run
 
         try:
@@ -230,10 +239,6 @@ def _run(protocol: Protocol, params: ActuatorParams, backend: Backend, folder: R
             warnings.append(f"plots not written in {out_dir} ({e.strerror or e})")
         return RunResult(out_dir, mcap_path, analysis, plots, wall_s, loop.tick * dt_s if loop else 0.0,
                          warnings, log)
-
-
-class AnalysisError(RunAborted):
-    """The run completed, but its analysis cannot run on the log (kept, with the reason)."""
 
 
 def close_log(recorder: RunRecorder, reason: str, loop: ControlLoop | None, backend: Backend,
@@ -297,7 +302,7 @@ def _write_aborted(out_dir: Path, reason: str, recorder: RunRecorder, record: Ru
     """For a run that did not finish, once the drive was activated: metrics.json and the log's
     verdict say what ended it and how much the log holds. The log is finished in every case.
     A disk too full for them leaves the reason in the end event (or nowhere, if it is that full)."""
-    payload = {"outcome": "ABORTED", "reason": reason, "samples": recorder.samples,
+    payload = {"outcome": Outcome.ABORTED, "reason": reason, "samples": recorder.samples,
                "dropped_samples": recorder.dropped, "log": "run.mcap", "record": dataclasses.asdict(record)}
     with contextlib.suppress(BenchError):
         recorder.finish(*(verdict_records(payload, record) if started else ()))

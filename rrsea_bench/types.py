@@ -1,5 +1,5 @@
 """The types every stage of the pipeline passes on: what a protocol's reference means, what a
-backend reads and is told, the faults it reports, a pass/fail band on one metric.
+backend reads and is told, the faults it reports, a pass/fail band on one metric, how a run ended.
 
 Without numpy (and with nothing but the config loader of this package), so that reading a
 protocol file or starting the command line imports no numerical library.
@@ -12,6 +12,16 @@ import math
 from dataclasses import dataclass
 
 from rrsea_bench.config import field
+
+
+class Outcome(enum.StrEnum):
+    """How a run ended, as metrics.json, the log's verdict, the catalogue and JUnit say it. A str:
+    it is written, compared and stored as its name."""
+
+    PASS = "PASS"        # completed, every metric within its limits
+    FAIL = "FAIL"        # completed, a metric outside its limits
+    ABORTED = "ABORTED"  # stopped before the protocol's end: a fault, a limit, a signal
+    ERROR = "ERROR"      # completed, but the analysis could not run on the log
 
 
 class SetpointMode(enum.IntEnum):

@@ -142,4 +142,4 @@ def make_fixture(name: str, options: dict[str, Any], params: FixtureParams) -> F
     try:
         return FIXTURES[name](params, **options)  # type: ignore[call-arg]
     except TypeError as e:
-        raise ConfigError(f"fixture_options for '{name}': {e}") from None
+        raise ConfigError(f"fixture_options for '{name}': {e}") from e

@@ -209,7 +209,7 @@ def serve(params: ActuatorParams, bench_path: Path, *, motor: str, fixture: str,
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(realtime_priority))
         except OSError as e:
             raise ConfigError(f"--realtime-priority {realtime_priority}: refused ({e.strerror}; needs root, "
-                              "CAP_SYS_NICE or an rtprio limit)") from None
+                              "CAP_SYS_NICE or an rtprio limit)") from e
     twin = Twin(params, motor=motor, transport="slcan", fixture=fixture, fixture_options=fixture_options,
                 seed=seed, faults=faults, torque_sensor=torque_sensor)
     signals = {signal.SIGINT, signal.SIGTERM}

@@ -82,6 +82,6 @@ def twin(
                     faults=twins.faults_from(fault, fault_after), torque_sensor=torque_sensor, on_ready=ready,
                     realtime_priority=realtime_priority)
     except BenchError as e:
-        raise _fail(str(e)) from None
+        raise _fail(str(e)) from e
     except OSError as e:
-        raise _fail(f"--write-bench: cannot write {write_bench} ({e.strerror})") from None
+        raise _fail(f"--write-bench: cannot write {write_bench} ({e.strerror})") from e

@@ -105,6 +105,10 @@ CASES: list[tuple[str, list[str], str, int]] = [
         "--rerun-file: ",
         2,
     ),
+    ("--rerun-file without --rerun save (it did nothing)",
+     ["run", "{tiny}", "--rerun-file", "{tmp}/x.rrd", "--out", "{tmp}/D3"], "only with --rerun save", 2),
+    ("--serve-seconds without --rerun serve (it did nothing)",
+     ["run", "{tiny}", "--serve-seconds", "5", "--out", "{tmp}/D4"], "only with --rerun serve", 2),
     (
         "--rerun-file onto the run's own log",
         ["run", "{tiny}", "--rerun", "save", "--rerun-file", "{tmp}/D2/run.mcap", "--out", "{tmp}/D2"],

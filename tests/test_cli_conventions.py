@@ -48,6 +48,17 @@ def test_verbose_logs_what_the_run_does_one_line_a_record(tmp_path: Path) -> Non
     assert quiet.returncode == 0 and "info:" not in quiet.stderr
 
 
+def test_debug_shows_the_errors_causes_after_its_one_line(tmp_path: Path) -> None:
+    """Errors used to be raised `from None`: even -vv could not show the OSError (or
+    python-can's own error) behind the line."""
+    missing = tmp_path / "missing.toml"
+    plain = _run(CLI, "run", "step", "--config", str(missing), "--out", str(tmp_path / "r"))
+    assert plain.returncode == 2 and plain.stderr.strip() == f"error: {missing}: no such file"
+    loud = _run(CLI, "-vv", "run", "step", "--config", str(missing), "--out", str(tmp_path / "r"))
+    assert loud.returncode == 2 and loud.stderr.splitlines()[0] == f"error: {missing}: no such file"
+    assert "FileNotFoundError" in loud.stderr and "direct cause" in loud.stderr, loud.stderr
+
+
 def test_the_library_prints_nothing_to_stderr_it_logs() -> None:
     """Only the command-line modules write to the terminal; the library goes through logging."""
     offenders = []

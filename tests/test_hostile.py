@@ -98,6 +98,14 @@ def test_a_malformed_catalog_url_is_one_line_without_its_password(tmp_path: Path
         assert result.returncode == 2, result.stderr
         assert len(result.stderr.strip().splitlines()) == 1 and "Traceback" not in result.stderr
         assert "s3cret" not in result.stderr + result.stdout and "ann:***@" in result.stderr
+    # No "@" (user:secret reads as host:port), and an "@" in the password: the driver's message
+    # quoted the password's tail as the host ("failed to resolve host 'cret4u@127.0.0.1'").
+    for url, secret in (("postgresql://ann:s3cretXX", "s3cretXX"),
+                        ("postgresql://ann:s3@cret4u@127.0.0.1:1/lab", "cret4u")):
+        for argv in (["runs", "list", "--catalog", url], ["run", "step", "--out", secret, "--catalog", url]):
+            result = subprocess.run([CLI, *argv], capture_output=True, text=True, cwd=tmp_path, timeout=120)
+            said = result.stderr + result.stdout
+            assert secret not in said and "***" in result.stderr, (argv, result.stderr)
 
 
 def test_escape_sequences_in_a_runs_record_reach_no_terminal(tmp_path: Path) -> None:
@@ -179,3 +187,17 @@ def test_a_driven_analysis_of_an_unpowered_drive_is_refused_before_it_runs(tmp_p
         with pytest.raises(ConfigError, match=r"_off\.toml: 'mode' = \"off\" leaves the drive unpowered"):
             load_protocol(path)
     assert load_protocol("phri_passive").spec.mode == "off"
+
+
+def test_a_sweeps_name_reaches_the_terminal_escaped_and_its_workers_warn_nothing(tmp_path: Path) -> None:
+    """A sweep file's name holding ESC and BEL went to the terminal raw, and each worker drawing
+    it printed matplotlib's multi-line "Glyph 27 missing" warning."""
+    tiny = Path(__file__).parent / "data" / "tiny_quasi_static.toml"
+    sweep = tmp_path / "evil.toml"
+    sweep.write_text(f'name = "\\u001b[31mEVIL\\u0007"\nprotocols = ["{tiny}"]\nconfig = "high"\n'
+                     '[grid]\n"spring.offset_deg" = [0.0]\n')
+    result = subprocess.run([CLI, "sweep", str(sweep), "--out", "S", "-q"], capture_output=True, text=True,
+                            cwd=tmp_path, timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert "\x1b" not in result.stdout + result.stderr and "\x07" not in result.stdout + result.stderr
+    assert "\\x1b[31mEVIL\\x07" in result.stdout and "Warning" not in result.stderr, result.stderr

@@ -22,12 +22,23 @@ from typing import Any
 
 import numpy as np
 import pytest
+import serial
 
 from rrsea_bench.analysis.analyses import run_timing
 from rrsea_bench.analysis.metrics import TimingLimits
 from rrsea_bench.backend.base import create_backend
 from rrsea_bench.devices import innfos, mit
-from rrsea_bench.errors import BackendError, BenchError, ConfigError, RunAborted
+from rrsea_bench.errors import (
+    BackendConfigError,
+    BackendError,
+    BenchError,
+    ConfigError,
+    DeviceOpenError,
+    DeviceOperationError,
+    DeviceTimeout,
+    RunAborted,
+    StartUpCheckError,
+)
 from rrsea_bench.hw.backend import HardwareBackend
 from rrsea_bench.hw.bench import load_bench
 from rrsea_bench.log.reader import RunLog, load_run
@@ -136,20 +147,29 @@ def _never_powered(twin: Twin) -> bool:
     return innfos.set_power(True) not in twin.drive.received
 
 
-@pytest.mark.parametrize(("bench_changes", "faults", "message"), [
-    ({"motor.id": 7}, None, r"motor 'innfos' id 7 .*: no answer"),
-    ({"motor.angle_offset_rad": 0.0}, None, r"motor 'innfos' id 1 .*disagrees with encoder 'inner'"),
-    ({"encoders.outer.port": "/dev/rrsea-x"}, None, r"encoder 'outer' \(/dev/rrsea-x\): cannot open"),
-    ({}, Faults(FaultKind.ENCODER_ERROR, after_s=0.0), r"encoder 'outer' .*error bit set"),
-    ({}, Faults(FaultKind.DRIVE_FAULT, after_s=0.0), r"0x0004 .*LOCKED_ROTOR.* at start-up; the drive stays"),
-    ({}, Faults(FaultKind.UDP_LOSS, after_s=0.0), r"torque sensor '127.0.0.1:\d+': no RDT records"),
-    ({"realtime.cpus": (4095,)}, None, r"bench.toml: realtime.cpus = \[4095\]: refused"),
+@pytest.mark.parametrize(("bench_changes", "faults", "message", "kind"), [
+    ({"motor.id": 7}, None, r"motor 'innfos' id 7 .*: no answer", DeviceTimeout),
+    ({"motor.angle_offset_rad": 0.0}, None, r"motor 'innfos' id 1 .*disagrees with encoder 'inner'",
+     StartUpCheckError),
+    ({"encoders.outer.port": "/dev/rrsea-x"}, None, r"encoder 'outer' \(/dev/rrsea-x\): cannot open",
+     DeviceOpenError),
+    ({}, Faults(FaultKind.ENCODER_ERROR, after_s=0.0), r"encoder 'outer' .*error bit set",
+     DeviceOperationError),
+    ({}, Faults(FaultKind.DRIVE_FAULT, after_s=0.0), r"0x0004 .*LOCKED_ROTOR.* at start-up; the drive stays",
+     StartUpCheckError),
+    ({}, Faults(FaultKind.UDP_LOSS, after_s=0.0), r"torque sensor '127.0.0.1:\d+': no RDT records",
+     DeviceTimeout),
+    ({"realtime.cpus": (4095,)}, None, r"bench.toml: realtime.cpus = \[4095\]: refused", BackendConfigError),
 ])
 def test_a_failed_start_up_check_is_one_line_and_the_drive_stays_off(
-        tmp_path: Path, bench_changes: dict[str, Any], faults: Faults | None, message: str) -> None:
+        tmp_path: Path, bench_changes: dict[str, Any], faults: Faults | None, message: str,
+        kind: type[BackendError]) -> None:
+    """One line each, of the phase it came from (errors.py); a device's own error is its cause."""
     run = run_on_twin(tmp_path, faults=faults, start_timeout_s=0.3, **bench_changes)
-    assert isinstance(run.error, BackendError) and not isinstance(run.error, RunAborted)
+    assert isinstance(run.error, kind) and not isinstance(run.error, RunAborted), repr(run.error)
     assert re.search(message, str(run.error)) and "\n" not in str(run.error)
+    if kind is DeviceOpenError:
+        assert isinstance(run.error.__cause__, serial.SerialException)
     assert _never_powered(run.twin)
     log = load_run(run.mcap)  # the log is finished, with the reason
     assert log.end_reason is not None and re.search(message, log.end_reason)

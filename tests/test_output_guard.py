@@ -338,5 +338,66 @@ def test_a_fit_never_replaces_a_calibration(lab: Path) -> None:
     assert first.returncode == 0, first.stderr
     before = (lab / "unit.toml").read_bytes()
     again = _cli(["calib", "fit", "Q/run.mcap", "-o", "unit.toml"], lab)
-    assert again.returncode == 2 and "unit.toml exists" in again.stderr, again.stderr
+    assert again.returncode == 2 and "unit.toml holds a calibration" in again.stderr, again.stderr
     assert (lab / "unit.toml").read_bytes() == before
+
+
+@pytest.mark.parametrize("argv", [
+    ["runs", "list", "--catalog", "runs/catalog.sqlite", "--junit", "runs/catalog.sqlite"],
+    ["runs", "show", "1", "--junit", "runs/catalog.sqlite"],
+    ["runs", "trend", "overshoot_pct_6nm", "--catalog", "cat.png", "-o", "cat.png"],
+    ["runs", "compare", "1", "1", "--catalog", "cat.png", "-o", "cat.png"],
+    ["runs", "export", "--catalog", "E/runs.parquet", "--parquet", "E"],
+    ["run", "step", "--out", "N", "--catalog", "runs/catalog.sqlite", "--junit", "runs/catalog.sqlite"],
+    ["run", "step", "--out", "runs/N", "--junit", "runs/catalog.sqlite"],   # the default catalogue
+])
+def test_no_output_replaces_the_catalogue_it_reads(lab: Path, argv: list[str]) -> None:
+    """The catalogue was no input: a JUnit file, a figure or an export written over it, exit 0."""
+    for copy in ("cat.png", "E/runs.parquet"):
+        (lab / copy).parent.mkdir(exist_ok=True)
+        shutil.copy(lab / "runs" / "catalog.sqlite", lab / copy)
+    before = {p: hashlib.sha256((lab / p).read_bytes()).hexdigest()
+              for p in ("runs/catalog.sqlite", "cat.png", "E/runs.parquet")}
+    result = _cli(argv, lab)
+    assert result.returncode == 2 and "also an input" in result.stderr, (argv, result.stderr)
+    assert before == {p: hashlib.sha256((lab / p).read_bytes()).hexdigest() for p in before}
+
+
+@pytest.mark.parametrize("argv", [
+    ["tune", "--config", "low", "--controller", "pi", "--no-check", "-o", "unit.toml"],
+    ["design", "--k0-max", "0.1", "--write", "unit.toml"],
+])
+def test_a_calibration_is_never_replaced_by_another_commands_output(lab: Path, argv: list[str]) -> None:
+    """`tune -o` or `design --write` onto a fitted unit's file replaced it, its [calibration] gone."""
+    calibrated = lab / "unit.toml"
+    calibrated.write_text((Path(__file__).parent.parent / "calib" / "rrseans_prototype.toml").read_text()
+                          + '\n[calibration]\nmethod = "calib fit"\nunit = "SN-7"\n')
+    before = calibrated.read_bytes()
+    result = _cli(argv, lab)
+    assert result.returncode == 2 and "holds a calibration" in result.stderr, result.stderr
+    assert calibrated.read_bytes() == before
+
+
+@pytest.mark.parametrize("command", ["run --junit", "view --save", "recover -o", "tune -o",
+                                     "runs show --junit"])
+def test_a_loop_of_symbolic_links_as_an_output_is_one_line(lab: Path, command: str) -> None:
+    """It was Path.resolve's RuntimeError: exit 4, "a bug"."""
+    (lab / "loopA").symlink_to("loopB")
+    (lab / "loopB").symlink_to("loopA")
+    result = _cli([("loopA" if a == "{T}" else a) for a in WRITERS[command]], lab)
+    assert result.returncode == 2 and "loopA is a loop of symbolic links" in result.stderr, result.stderr
+
+
+def test_view_save_keeps_the_mode_of_the_file_it_replaces(lab: Path) -> None:
+    """Rerun writes its own temporary (0644 whatever the file was): a 0600 dashboard became 0644."""
+    kept = lab / "private.rrd"
+    kept.write_bytes(b"old")
+    kept.chmod(0o600)
+    (lab / "link.rrd").symlink_to("target.rrd")
+    (lab / "target.rrd").write_bytes(b"old")
+    (lab / "target.rrd").chmod(0o640)
+    for name in ("private.rrd", "link.rrd"):
+        result = _cli(["view", "S/run.mcap", "--save", name], lab)
+        assert result.returncode == 0, result.stderr
+    assert stat.S_IMODE(kept.stat().st_mode) == 0o600 and kept.stat().st_size > 3
+    assert (lab / "link.rrd").is_symlink() and stat.S_IMODE((lab / "target.rrd").stat().st_mode) == 0o640

@@ -1096,7 +1096,7 @@ def test_a_run_that_exits_without_closing_its_recorder_still_exits_and_the_log_i
               "sys.exit('the run failed before it closed its log')\n")
     rows = repr([_row(k) for k in range(150)])
     proc = subprocess.run([sys.executable, "-c", script, str(path), rows], capture_output=True,
-                          cwd=Path(recording.__file__).parents[1], timeout=60)
+                          cwd=Path(recording.__file__).parents[2], timeout=60)
     assert (proc.returncode, proc.stderr) == (1, b"the run failed before it closed its log\n")
     _wait_until(lambda: finished(path), "the writer never finished the log", poll_s=0.05)
     states, events, _ = plain_read(path)

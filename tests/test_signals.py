@@ -50,18 +50,37 @@ def test_a_stop_signal_during_start_up_is_one_line_and_exit_3(tmp_path: Path, si
     assert len(lines) == 1 and lines[0].startswith("error: interrupted") and "Traceback" not in err, err
 
 
-def test_a_closed_output_pipe_is_exit_3_without_a_traceback(tmp_path: Path) -> None:
-    """`rrsea-bench … | head -1` once head has gone: the write fails (Python ignores SIGPIPE, so
-    it is a BrokenPipeError), and the command ends as a stop signal ends it, silently."""
+def _closed_stdout(argv: list[str], cwd: Path) -> subprocess.CompletedProcess[str]:
+    """`rrsea-bench … | head -1` once head has gone: the command's first write meets a closed
+    pipe (Python ignores SIGPIPE, so it is a BrokenPipeError)."""
     read, write = os.pipe()
-    os.close(read)   # nobody will read: the command's first write meets a closed pipe
+    os.close(read)
     try:
-        done = subprocess.run([CLI, "protocols"], stdout=write, stderr=subprocess.PIPE, text=True,
-                              cwd=tmp_path, timeout=120)
+        return subprocess.run([CLI, *argv], stdout=write, stderr=subprocess.PIPE, text=True, cwd=cwd,
+                              timeout=120)
     finally:
         os.close(write)
-    assert done.returncode == 3, done.stderr
-    assert "Traceback" not in done.stderr and "BrokenPipe" not in done.stderr, done.stderr
+
+
+def test_a_closed_output_pipe_changes_no_outcome_and_prints_no_traceback(tmp_path: Path) -> None:
+    """A listing cut short is exit 0; a run whose table meets the closed pipe keeps its verdict
+    (exit 0 for a PASS, 1 for a FAIL) and its catalogue entry: it used to be a silent exit 3
+    beside a PASS metrics.json."""
+    listed = _closed_stdout(["protocols"], tmp_path)
+    assert listed.returncode == 0 and listed.stderr == "", listed.stderr
+    ran = _closed_stdout(["run", str(DATA / "tiny_quasi_static.toml"), "--out", "R", "--catalog", "c.sqlite"],
+                         tmp_path)
+    assert ran.returncode == 0 and "Traceback" not in ran.stderr, ran.stderr
+    assert "BrokenPipe" not in ran.stderr, ran.stderr
+    assert json.loads((tmp_path / "R" / "metrics.json").read_text())["outcome"] == "PASS"
+    shown = subprocess.run([CLI, "runs", "list", "--json", "--catalog", "c.sqlite"], capture_output=True,
+                           text=True, cwd=tmp_path, timeout=120)
+    assert [r["outcome"] for r in json.loads(shown.stdout)] == ["PASS"], shown.stderr
+    strict = tmp_path / "strict.toml"   # the same run with a limit nobody meets: FAIL, exit 1
+    strict.write_text((DATA / "tiny_quasi_static.toml").read_text()
+                      + "[limits]\nrms_error_pct_peak = { max = 1e-9 }\n")
+    failed = _closed_stdout(["run", str(strict), "--out", "F", "--catalog", "none"], tmp_path)
+    assert failed.returncode == 1, failed.stderr
 
 
 def test_a_signal_after_the_verdict_neither_changes_it_nor_claims_an_abort(tmp_path: Path) -> None:
@@ -141,6 +160,47 @@ def _start_sweep(tmp_path: Path) -> tuple[subprocess.Popen[str], set[int]]:
     return proc, below
 
 
+def _start_fit_bench(tmp_path: Path) -> tuple[subprocess.Popen[str], set[int]]:
+    """`calib fit-bench --workers 2` on a step run, its workers running; its processes below it."""
+    tmp_path.mkdir()
+    made = subprocess.run([CLI, "run", "step", "--out", "S", "--catalog", "none", "-q"], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=300)
+    assert made.returncode == 0, made.stderr
+    # Output to files, not pipes: a worker left behind must fail the test, not hang it.
+    proc = subprocess.Popen([CLI, "calib", "fit-bench", "S", "--config", "high", "-o", "fit.toml",
+                             "--iterations", "20", "--workers", "2"], stdout=(tmp_path / "out").open("w"),
+                            stderr=(tmp_path / "err").open("w"), text=True, cwd=tmp_path,
+                            start_new_session=True)
+    deadline = time.monotonic() + 180
+    while len(below := _descendants(proc.pid)) < 4:   # resource tracker, forkserver, two workers
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, below
+        time.sleep(0.05)
+    return proc, below
+
+
+def test_fit_bench_workers_die_with_it_and_leave_ctrl_c_to_it(tmp_path: Path) -> None:
+    """Its pool's workers were plain ones: Ctrl-C printed a worker's KeyboardInterrupt traceback,
+    and a SIGKILLed fit left both workers running under init."""
+    for case in ("a", "b"):
+        proc, below = _start_fit_bench(tmp_path / case)
+        if case == "a":
+            os.killpg(proc.pid, signal.SIGINT)
+            proc.wait(timeout=120)
+            stderr = (tmp_path / case / "err").read_text()
+            assert proc.returncode == 3 and "Traceback" not in stderr, stderr
+            errors = [line for line in stderr.splitlines() if line.startswith("error:")]
+            assert errors == ["error: interrupted"], stderr
+        else:
+            proc.kill()
+            proc.wait(timeout=60)
+        deadline = time.monotonic() + 60
+        while (left := {pid for pid in below if _alive(pid)}) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not left, (case, [Path(f"/proc/{p}/cmdline").read_bytes()[:120] for p in left if _alive(p)])
+    assert not (tmp_path / "a" / "fit.toml").exists() and not (tmp_path / "b" / "fit.toml").exists()
+
+
 def test_a_killed_sweep_leaves_no_worker_forkserver_or_resource_tracker_running(tmp_path: Path) -> None:
     """SIGKILL of a sweep (nothing it can catch): its forkserver dies with it (the parent-death
     signal its preload sets), each worker with the forkserver, and the resource tracker once
@@ -168,3 +228,27 @@ def test_ctrl_c_of_a_sweep_is_its_own_one_line_and_the_workers_print_nothing(tmp
     while {pid for pid in below if _alive(pid)} and time.monotonic() < deadline:
         time.sleep(0.1)
     assert not {pid for pid in below if _alive(pid)}
+
+
+def test_an_aborted_run_is_in_the_catalogue_and_its_junit_file(tmp_path: Path) -> None:
+    """Ctrl-C mid-run: exit 3 and an ABORTED metrics.json, and, as for a PASS, the catalogue entry
+    and the JUnit file asked for (the abort used to leave before either was written)."""
+    import shutil
+
+    from conftest import interrupt_while
+
+    long = tmp_path / "long.toml"
+    long.write_text((Path(__file__).parent.parent / "protocols" / "sine_tracking.toml").read_text()
+                    .replace("cycles = 5", "cycles = 400"))
+    log = tmp_path / "R" / "run.mcap"
+    code, err = interrupt_while(
+        [CLI, "run", str(long), "--out", "R", "--catalog", "c.sqlite", "--junit", "j.xml", "--unit", "SN-9"],
+        tmp_path, busy=lambda s: log.exists() and log.stat().st_size > 100_000,
+        again=lambda: shutil.rmtree(tmp_path / "R"))
+    assert code == 3 and "interrupted" in err, (code, err)
+    assert json.loads((tmp_path / "R" / "metrics.json").read_text())["outcome"] == "ABORTED"
+    listed = subprocess.run([CLI, "runs", "list", "--json", "--catalog", "c.sqlite", "--unit", "SN-9"],
+                            capture_output=True, text=True, cwd=tmp_path, timeout=120)
+    assert [r["outcome"] for r in json.loads(listed.stdout)] == ["ABORTED"], listed.stderr
+    junit = (tmp_path / "j.xml").read_text()
+    assert '<error type="ABORTED"' in junit and 'errors="1"' in junit, junit

@@ -33,7 +33,7 @@ from rrsea_bench.log.reader import RunLog
 from rrsea_bench.measurements import declared
 from rrsea_bench.model.params import ActuatorParams, recorded_params
 from rrsea_bench.model.spring import SpringModel
-from rrsea_bench.types import Limit
+from rrsea_bench.types import Limit, Outcome
 
 Analyzer = Callable[[RunLog, ActuatorParams], dict[str, float]]
 # Measured on every bench, every tick (the torque sensor is not: a bench may have none). A
@@ -245,8 +245,8 @@ class Analysis:
     @property
     def outcome(self) -> str:
         if self.end_reason != "completed":
-            return "ABORTED"
-        return "PASS" if all(c["pass"] for c in self.checks.values()) else "FAIL"
+            return Outcome.ABORTED
+        return Outcome.PASS if all(c["pass"] for c in self.checks.values()) else Outcome.FAIL
 
     def failures(self) -> list[str]:
         """Why the run did not PASS, one phrase a reason."""

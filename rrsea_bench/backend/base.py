@@ -24,7 +24,7 @@ from types import TracebackType
 from typing import TYPE_CHECKING, Any, ClassVar
 
 from rrsea_bench.backend.clock import Clock, RealTimeClock
-from rrsea_bench.errors import BackendError, RunAborted
+from rrsea_bench.errors import BackendConfigError, BackendError, LifecycleError, RunAborted
 from rrsea_bench.types import ZERO_CURRENT, Command, DriveMode, Fault, State, non_finite_field
 
 if TYPE_CHECKING:  # params (numpy) is not needed to name it
@@ -59,11 +59,12 @@ class BackendOption:
         """The value as this option's type; a wrong one is a one-line error naming the option."""
         try:
             converted: Any = value if isinstance(value, self.type) else self.type(value)
-        except (TypeError, ValueError):
-            raise BackendError(f"{self.cli_flag}: {value!r} is not a {self.type.__name__} "
-                               f"(backend {backend})") from None
+        except (TypeError, ValueError) as cause:
+            raise BackendConfigError(f"{self.cli_flag}: {value!r} is not a {self.type.__name__} "
+                               f"(backend {backend})") from cause
         if self.minimum is not None and converted < self.minimum:
-            raise BackendError(f"{self.cli_flag}: {converted} is below {self.minimum:g} (backend {backend})")
+            raise BackendConfigError(f"{self.cli_flag}: {converted} is below {self.minimum:g} "
+                                     f"(backend {backend})")
         return converted
 
 
@@ -97,7 +98,7 @@ def resolve_options(declared: tuple[BackendOption, ...], given: Mapping[str, Any
         if option is None:
             flag = "--" + name.replace("_", "-")
             takes = ", ".join(o.cli_flag for o in declared) or "none"
-            raise BackendError(f"{flag}: not an option of the {backend} backend (its options: {takes})")
+            raise BackendConfigError(f"{flag}: not an option of the {backend} backend (its options: {takes})")
         values[name] = option.convert(value, backend)
     return values
 
@@ -151,7 +152,7 @@ class Backend(ABC):
         """The sensors now; while active, with LIMIT set if a safety limit or the following
         watchdog is tripped (and fault_detail saying which)."""
         if self.lifecycle not in (Lifecycle.INACTIVE, Lifecycle.ACTIVE):
-            raise BackendError(f"{self.name}: read while {self.lifecycle.value}")
+            raise LifecycleError(f"{self.name}: read while {self.lifecycle.value}")
         state = self._read()
         if state.faults:
             self.note_fault(state.t_s, self.fault_detail)
@@ -166,7 +167,7 @@ class Backend(ABC):
         """Send a command; returns what was sent (the current clamped to the safety limit).
         A non-finite value is a fault: nothing is sent and the run aborts to zero current."""
         if self.lifecycle is not Lifecycle.ACTIVE:
-            raise BackendError(f"{self.name}: command refused while {self.lifecycle.value}")
+            raise LifecycleError(f"{self.name}: command refused while {self.lifecycle.value}")
         bad = non_finite_field(command)
         if bad:
             detail = (f"{self.name}: {command.mode.name.lower()} command with {bad} = "
@@ -238,7 +239,7 @@ class Backend(ABC):
 
     def _require(self, state: Lifecycle, action: str) -> None:
         if self.lifecycle is not state:
-            raise BackendError(f"{self.name}: cannot {action} while {self.lifecycle.value}")
+            raise LifecycleError(f"{self.name}: cannot {action} while {self.lifecycle.value}")
 
     @abstractmethod
     def _on_configure(self) -> None: ...
@@ -280,7 +281,7 @@ class BackendPlugin:
             module, _, attr = target.partition(":")
             target = getattr(importlib.import_module(module), attr)
         if not (isinstance(target, type) and issubclass(target, Backend)):
-            raise BackendError(f"--backend: {self.target!r} is not a Backend subclass")
+            raise BackendConfigError(f"--backend: {self.target!r} is not a Backend subclass")
         return target
 
 
@@ -300,13 +301,13 @@ def load_plugin(ep: EntryPoint) -> BackendPlugin:
     try:
         obj = ep.load()
     except Exception as e:  # a broken plug-in is any error of its import, not only ImportError
-        raise BackendError(f"backend plug-in '{ep.name}' ({ep.value}) does not load: "
-                           f"{type(e).__name__}: {e}".splitlines()[0]) from None
+        raise BackendConfigError(f"backend plug-in '{ep.name}' ({ep.value}) does not load: "
+                           f"{type(e).__name__}: {e}".splitlines()[0]) from e
     if isinstance(obj, BackendPlugin):
         return obj
     if isinstance(obj, type) and issubclass(obj, Backend):
         return BackendPlugin(obj, description=(obj.__doc__ or "").strip().split("\n")[0])
-    raise BackendError(f"--backend: entry point '{ep.name}' is not a Backend subclass")
+    raise BackendConfigError(f"--backend: entry point '{ep.name}' is not a Backend subclass")
 
 
 def backend_plugin(name: str) -> BackendPlugin:
@@ -314,7 +315,7 @@ def backend_plugin(name: str) -> BackendPlugin:
     matches = [ep for ep in _entry_points(ENTRY_POINT_GROUP) if ep.name == name]
     if not matches:
         known = ", ".join(available_backends()) or "none installed"
-        raise BackendError(f"--backend: unknown backend '{name}' (available: {known})")
+        raise BackendConfigError(f"--backend: unknown backend '{name}' (available: {known})")
     return load_plugin(matches[0])
 
 

@@ -147,22 +147,48 @@ def run_one(job: SimJob) -> dict[str, float]:
         return dict(result.analysis.metrics)
 
 
+# What the forkserver of the pool imports first: it dies with the command (worker_preload),
+# and the workers it forks start with the run's code imported.
+WORKER_PRELOAD = ["rrsea_bench.sweep.worker_preload", "rrsea_bench.runner"]
+
+
+def _worker_start() -> None:
+    """A pool worker dies with its parent and leaves the terminal's Ctrl-C to it (the command
+    stops the fit and says so once), as a sweep's workers do."""
+    from rrsea_bench.sweep.worker_process import die_with_parent
+
+    die_with_parent()
+
+
+def _run_in_worker(job: SimJob) -> dict[str, float]:
+    from rrsea_bench.sweep.worker_process import orphan_exits
+
+    with orphan_exits():   # the command gone meanwhile (SIGKILL): this worker ends too
+        return run_one(job)
+
+
 class Simulator:
     """Simulated runs in batches: on a process pool for workers > 1, else in this process."""
 
     def __init__(self, workers: int) -> None:
-        self.pool = ProcessPoolExecutor(workers) if workers > 1 else None
+        self.pool: ProcessPoolExecutor | None = None
+        if workers > 1:
+            import multiprocessing as mp
+
+            ctx = mp.get_context("forkserver")
+            ctx.set_forkserver_preload(WORKER_PRELOAD)
+            self.pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_start)
         self.runs = 0
 
     def run(self, jobs: Sequence[SimJob]) -> list[dict[str, float]]:
         self.runs += len(jobs)
         if self.pool is None:
             return [run_one(j) for j in jobs]
-        return list(self.pool.map(run_one, jobs))
+        return list(self.pool.map(_run_in_worker, jobs))
 
     def close(self) -> None:
         if self.pool is not None:
-            self.pool.shutdown()
+            self.pool.shutdown(cancel_futures=True)   # stopped part way: no batch left to start
 
     def __enter__(self) -> Simulator:
         return self
@@ -348,7 +374,7 @@ def read_bench_run(given: Path) -> BenchRun:
     try:
         result = analyze(log)
     except (ValueError, IndexError, KeyError, ZeroDivisionError, TypeError) as e:
-        raise DataError(f"{path}: the analysis cannot run on this log ({type(e).__name__}: {e})") from None
+        raise DataError(f"{path}: the analysis cannot run on this log ({type(e).__name__}: {e})") from e
     rules = fitted_metrics(analysis, result.metrics)
     if not rules:
         patterns = ", ".join(r.pattern for r in FIT_METRICS[analysis])
@@ -371,7 +397,7 @@ def protocol_from_log(log: Any) -> Protocol:
     try:
         spec, made = spec_from_table(table, source, "protocol")
     except ConfigError as e:
-        raise DataError(str(e)) from None
+        raise DataError(str(e)) from e
     where = log.metadata.get("run", {}).get("protocol_file") or f"{spec.name}.toml"
     return Protocol(spec, made, Path(where))
 

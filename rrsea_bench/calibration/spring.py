@@ -518,7 +518,7 @@ def data_from_csv(path: Path, *, time: str, inner: str, outer: str, torque: str,
         with open_input(path, DataError, "a CSV file") as f:
             frame = pd.read_csv(f)
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as e:
-        raise DataError(f"{path}: not a readable CSV file ({e})") from None
+        raise DataError(f"{path}: not a readable CSV file ({e})") from e
     missing = [c for c in (time, inner, outer, torque) if c not in frame.columns]
     if missing:
         raise DataError(f"{path}: no column {missing[0]!r} (columns: {', '.join(map(str, frame.columns))})")

@@ -35,11 +35,13 @@ from rrsea_bench.backend.base import (
 from rrsea_bench.cli import bench as cli_bench
 from rrsea_bench.cli import calib as cli_calib
 from rrsea_bench.cli import design as cli_design
+from rrsea_bench.cli import output as cli_output
 from rrsea_bench.cli import runs as cli_runs
 from rrsea_bench.cli.output import (
     EXIT_ABORTED,
     EXIT_BUG,
     EXIT_FAIL,
+    EXIT_OK,
     EXIT_USAGE,
     console,
     err_console,
@@ -49,30 +51,37 @@ from rrsea_bench.cli.output import (
     no_bar,
     quiet_output,
     shown,
+    verdict_given,
     warn,
 )
 from rrsea_bench.config import TOML_MAX_BYTES
 from rrsea_bench.errors import (
     STOP_SIGNALS,
+    AnalysisError,
+    BackendConfigError,
     BackendError,
     BenchError,
     ConfigError,
     DataError,
     RunAborted,
     Terminated,
+    ViewerError,
     redact,
+    remember_secrets,
 )
 from rrsea_bench.inputs import open_input
 from rrsea_bench.log.folder import (
     RunFolder,
     check_writable_file,
     folder_path,
+    kept_mode,
     output_path,
     refuse_inputs,
     same_file,
     write_atomic,
     write_target,
 )
+from rrsea_bench.types import Outcome
 
 # What only some commands need (pandas, matplotlib, scipy, rerun come with it) is imported in
 # those commands: `--help`, `version`, `protocols` and a bad argument answer at once.
@@ -163,9 +172,9 @@ def _text_input(given: str | Path | None, option: str) -> None:
         with open_input(path, ConfigError, "a text file", TOML_MAX_BYTES) as f:
             f.read().decode("utf-8")
     except UnicodeDecodeError as e:
-        raise ConfigError(f"{path}: not a UTF-8 text file (byte {e.start}); is it the right file?") from None
+        raise ConfigError(f"{path}: not a UTF-8 text file (byte {e.start}); is it the right file?") from e
     except OSError as e:
-        raise ConfigError(f"{option}: cannot read {path} ({e.strerror})") from None
+        raise ConfigError(f"{option}: cannot read {path} ({e.strerror})") from e
 
 
 class BackendOptionsCommand(typer.core.TyperCommand):
@@ -190,7 +199,7 @@ class BackendOptionsCommand(typer.core.TyperCommand):
         extra = _backend_params(name, plugin) if plugin is not None else []
         clash = {p.name for p in extra} & {p.name for p in own}
         if clash:
-            raise BackendError(f"backend {name}: its option {sorted(clash)[0]} is one of "
+            raise BackendConfigError(f"backend {name}: its option {sorted(clash)[0]} is one of "
                                f"`{ctx.info_name}`'s own")
         self.params = [*own, *extra]
         ctx.meta[BACKEND_SETTINGS] = {p.name: None for p in extra}
@@ -200,8 +209,8 @@ class BackendOptionsCommand(typer.core.TyperCommand):
             flag = getattr(e, "option_name", None)
             if flag is not None and (owners := _backends_owning(flag, name)):
                 which = f"{', '.join(owners)} backend" + ("s" if len(owners) > 1 else "")
-                raise BackendError(f"{flag}: an option of the {which}, not of {name} "
-                                   f"(--backend {owners[0]} takes it)") from None
+                raise BackendConfigError(f"{flag}: an option of the {which}, not of {name} "
+                                   f"(--backend {owners[0]} takes it)") from e
             raise
 
     def invoke(self, ctx: Any) -> Any:
@@ -298,6 +307,7 @@ def run(
                    "(or -medium, -low)")
     viewer = None
     folder: RunFolder | None = None
+    record: RunRecord | None = None
     try:
         from rrsea_bench.model.params import load_params, with_controller
         from rrsea_bench.protocol import load_protocol
@@ -314,12 +324,19 @@ def run(
         from rrsea_bench.runner import RunRecord, default_out_dir, run_protocol
 
         out_dir = out_given or default_out_dir(proto.name)
-        inputs = [proto.path, Path(params.source) if params.source else None, *(path for path, _ in files)]
+        # The catalogue is an input too: the run is added to it, never written over it.
+        inputs = [proto.path, Path(params.source) if params.source else None, *(path for path, _ in files),
+                  cli_runs.catalog_file(catalog, out_dir.parent / "catalog.sqlite")]
         for name in ("run.mcap", "metrics.json"):
             refuse_inputs(out_dir / name, inputs, "--out", run_log_ok=True)
         rrd = rrd_given or out_dir / "run.rrd"
         if rerun is not None and rerun not in VIEWER_MODES:
             raise ConfigError(f"--rerun: '{rerun}' is not one of: {', '.join(VIEWER_MODES)}")
+        # An option that would do nothing is refused, not dropped without a word.
+        if rerun_file is not None and rerun != "save":
+            raise ConfigError("--rerun-file: only with --rerun save (the file a saved dashboard goes to)")
+        if serve_seconds is not None and rerun != "serve":
+            raise ConfigError("--serve-seconds: only with --rerun serve (how long the web viewer stays up)")
         if rerun is not None:
             refuse_inputs(rrd, inputs, "--rerun-file")
             if any(same_file(rrd, out_dir / name) for name in ("run.mcap", "metrics.json")):
@@ -357,17 +374,19 @@ def run(
         started = folder is not None and folder.started
         if folder is not None:
             folder.close()
-        if isinstance(e, _runner_class("AnalysisError")):
-            raise fail(str(e), EXIT_ABORTED) from None
+        if started and record is not None:   # an ABORTED or ERROR run is kept as a PASS is
+            _keep_records(out_dir, catalog, junit, proto.name, record)
+        if isinstance(e, AnalysisError):
+            raise fail(str(e), EXIT_ABORTED) from e
         if isinstance(e, RunAborted):
-            raise fail(f"run aborted: {e}; log in {out_dir}/run.mcap", EXIT_ABORTED) from None
+            raise fail(f"run aborted: {e}; log in {out_dir}/run.mcap", EXIT_ABORTED) from e
         if isinstance(e, BenchError):
             raise fail(str(e) + ("" if folder is None or started else
-                                  f" (nothing ran; the start-up log is in {out_dir}/run.mcap)")) from None
+                                  f" (nothing ran; the start-up log is in {out_dir}/run.mcap)")) from e
         if not started:
-            raise fail("interrupted before the run started; nothing ran", EXIT_ABORTED) from None
+            raise fail("interrupted before the run started; nothing ran", EXIT_ABORTED) from e
         raise fail(f"interrupted; the drive was set to zero current and the log closed in "
-                   f"{out_dir}/run.mcap", EXIT_ABORTED) from None
+                   f"{out_dir}/run.mcap", EXIT_ABORTED) from e
     except BaseException:
         if viewer:
             viewer.close()
@@ -380,20 +399,9 @@ def run(
                       highlight=False, soft_wrap=True)
     for warning in result.warnings:
         warn(warning)
-    # Imported here, and only when asked for: a command that does not need them does not wait
-    # for them (the catalogue's SQLAlchemy alone takes 0.2-0.3 s).
-    if catalog != "none":
-        from rrsea_bench.records.catalog import record_run
-
-        where = catalog if catalog is not None else result.out_dir.parent / "catalog.sqlite"
-        if not_recorded := record_run(result.out_dir, where, log=result.log):
-            warn(not_recorded)
-    if junit is not None:
-        from rrsea_bench.records.junit import from_metrics, write_junit
-
-        verdict = from_metrics(result.analysis.to_dict(), name=proto.name, time_s=result.wall_s,
-                               properties={**dataclasses.asdict(record), "log": str(result.mcap_path)})
-        write_junit([verdict], junit)
+    verdict_given(EXIT_OK if result.analysis.outcome == Outcome.PASS else EXIT_FAIL)
+    _keep_records(result.out_dir, catalog, junit, proto.name, record, result.analysis.to_dict(),
+                  result.wall_s, result.log)
     _print_metrics(result.analysis.to_dict())
     for failure in result.analysis.failures():
         err_console.print(f"[red]not met:[/] {shown(failure)}", highlight=False, soft_wrap=True)
@@ -412,7 +420,7 @@ def run(
                   highlight=False)
     if viewer:
         _keep_serving(viewer, serve_seconds)
-    if result.analysis.outcome != "PASS":
+    if result.analysis.outcome != Outcome.PASS:
         raise typer.Exit(EXIT_FAIL)
 
 
@@ -434,7 +442,7 @@ def _dashboard(mode: str, rrd: Path, analysis: str,
 
     try:
         viewer = start_viewer(mode, rrd)
-    except BackendError as e:
+    except ViewerError as e:
         if mode != "spawn":
             raise
         warn(f"{e}; running without a dashboard")
@@ -506,10 +514,10 @@ def view(
         partial = target.with_name(f".{target.name}.{os.getpid()}.tmp") if target else None
         try:
             viewer = open_viewer(rec, mode, partial)
-        except BackendError as e:
+        except ViewerError as e:
             if mode != "spawn":
                 raise
-            raise BackendError("view: no display here; use --serve (a web viewer on 127.0.0.1) or "
+            raise ViewerError("view: no display here; use --serve (a web viewer on 127.0.0.1) or "
                                "--save FILE.rrd") from e
         if mode == "serve":
             err_console.print(f"dashboard: {viewer.address}", highlight=False, soft_wrap=True)
@@ -520,13 +528,14 @@ def view(
         finish_dashboard(dashboard, run_log, analysis)
         if partial is not None and target is not None and save_path is not None:
             rec.flush()
-            rec.disconnect()   # the file closed: then it takes its name
+            rec.disconnect()   # the file closed: then it takes its name (and the mode it had)
+            os.chmod(partial, kept_mode(target))
             os.replace(partial, target)
             viewer.address = str(save_path)
     except BenchError as e:
-        raise fail(str(e)) from None
+        raise fail(str(e)) from e
     except OSError as e:
-        raise fail(f"--save: cannot write {save} ({e.strerror})") from None
+        raise fail(f"--save: cannot write {save} ({e.strerror})") from e
     finally:
         if partial is not None:
             with contextlib.suppress(OSError):
@@ -548,7 +557,7 @@ def _analysis(log: RunLog) -> Any:
     except (ValueError, IndexError, KeyError, ZeroDivisionError, TypeError) as e:
         why = f"ended: {log.end_reason}; " if log.end_reason not in (None, "completed") else ""
         raise DataError(f"{log.path}: the analysis cannot run on this log ({why}{type(e).__name__}: {e})"
-                        ) from None
+                        ) from e
 
 
 def _run_all(backend: str, out: str | None, settings: dict[str, Any], quiet: bool, overwrite: bool,
@@ -579,7 +588,7 @@ def _run_all(backend: str, out: str | None, settings: dict[str, Any], quiet: boo
             raise ConfigError(f"--profile: a profile is of the simulator, not of the {backend} backend")
         out_dir = folder_path(out, "--out") or default_out_dir("all")
     except BenchError as e:
-        raise fail(str(e)) from None
+        raise fail(str(e)) from e
     _crash_dir = out_dir
     try:
         with Progress(TextColumn("[bold]{task.description}"), BarColumn(),
@@ -592,12 +601,12 @@ def _run_all(backend: str, out: str | None, settings: dict[str, Any], quiet: boo
 
             suite = run_all(out_dir, backend=backend, seed=seed, progress=progress, bench_path=bench,
                             overwrite=overwrite, profile=profile or "")
-    except (KeyboardInterrupt, Terminated):
-        raise fail(f"interrupted; finished runs are in {out_dir}", EXIT_ABORTED) from None
+    except (KeyboardInterrupt, Terminated) as cause:
+        raise fail(f"interrupted; finished runs are in {out_dir}", EXIT_ABORTED) from cause
     except RunAborted as e:
-        raise fail(f"run aborted: {e}; logs in {out_dir}", EXIT_ABORTED) from None
+        raise fail(f"run aborted: {e}; logs in {out_dir}", EXIT_ABORTED) from e
     except BenchError as e:
-        raise fail(str(e)) from None
+        raise fail(str(e)) from e
     extra = (f"{profile} profile", "ratio", "profile was") if profile else ()
     table = Table("paper's figure", "config", "paper", "ours", "ratio", *extra, box=None)
     for row in suite.comparison:
@@ -613,7 +622,7 @@ def _run_all(backend: str, out: str | None, settings: dict[str, Any], quiet: boo
         console.print(f"{mark}: {shown(t['claim'])} ({shown(t['evidence'])})", highlight=False)
     for run in suite.not_passed():
         err_console.print(f"[red]not PASS:[/] {shown(run)}", highlight=False, soft_wrap=True)
-    verdict = "PASS" if suite.all_passed else "FAIL"
+    verdict = Outcome.PASS if suite.all_passed else Outcome.FAIL
     console.print(f"[bold]{verdict}[/]  {shown(str(out_dir))}/summary.md  ({suite.sim_s:.0f} s simulated)",
                   highlight=False)
     if not suite.all_passed:
@@ -647,10 +656,11 @@ def analyze(log: Annotated[Path, typer.Argument(help="a run.mcap file")],
         try:
             out_dir.mkdir(parents=True, exist_ok=True)
         except OSError as e:
-            raise ConfigError(f"--out: cannot create {out_dir} ({e.strerror})") from None
+            raise ConfigError(f"--out: cannot create {out_dir} ({e.strerror})") from e
         write_atomic(out_dir / "metrics.json", json.dumps(analysis.to_dict(), indent=2) + "\n", "--out")
     except BenchError as e:
-        raise fail(str(e)) from None
+        raise fail(str(e)) from e
+    verdict_given(EXIT_OK if analysis.outcome == Outcome.PASS else EXIT_FAIL)
     if plots:
         try:
             plot_run(run_log, analysis, out_dir)
@@ -662,7 +672,7 @@ def analyze(log: Annotated[Path, typer.Argument(help="a run.mcap file")],
         _print_metrics(analysis.to_dict())
         written = shown(str(out_dir / "metrics.json"))
         console.print(f"[bold]{analysis.outcome}[/]  {written}", highlight=False)
-    if analysis.outcome != "PASS":
+    if analysis.outcome != Outcome.PASS:
         raise typer.Exit(EXIT_FAIL)
 
 
@@ -711,7 +721,7 @@ def inspect(log: Annotated[Path, typer.Argument(help="a run.mcap file")],
     try:
         run_log, summary = read_log(log, recover=recover)
     except BenchError as e:
-        raise fail(str(e)) from None
+        raise fail(str(e)) from e
     if (warning := run_log.warning()) is not None:
         warn(warning)
     end = run_log.event("end")
@@ -760,8 +770,37 @@ def recover_cmd(log: Annotated[Path, typer.Argument(help="a damaged or unfinishe
         check_writable_file(out, "-o")
         _, samples, note = recover_log(log, out)
     except BenchError as e:
-        raise fail(str(e)) from None
+        raise fail(str(e)) from e
     console.print(f"wrote {shown(str(out))}: {samples} samples; {shown(note)}", highlight=False)
+
+
+def _keep_records(out_dir: Path, catalog: str | None, junit: Path | None, name: str, record: Any,
+                  payload: dict[str, Any] | None = None, wall_s: float = 0.0, log: Any = None) -> None:
+    """The run in the catalogue and, if asked, in JUnit: a PASS or FAIL from its analysis, an
+    ABORTED or ERROR run from the metrics.json beside its log. A catalogue or JUnit file that
+    cannot be written is a warning: the run's log holds it all."""
+    # Imported here, and only when asked for: a command that does not need them does not wait
+    # for them (the catalogue's SQLAlchemy alone takes 0.2-0.3 s).
+    if payload is None:
+        try:
+            payload = json.loads((out_dir / "metrics.json").read_text())
+        except (OSError, ValueError):
+            return   # nothing judged to keep: the log alone says what happened
+    if catalog != "none":
+        from rrsea_bench.records.catalog import record_run
+
+        where = catalog if catalog is not None else out_dir.parent / "catalog.sqlite"
+        if not_recorded := record_run(out_dir, where, log=log):
+            warn(not_recorded)
+    if junit is not None:
+        from rrsea_bench.records.junit import from_metrics, write_junit
+
+        verdict = from_metrics(payload, name=name, time_s=wall_s,
+                               properties={**dataclasses.asdict(record), "log": str(out_dir / "run.mcap")})
+        try:
+            write_junit([verdict], junit)
+        except BenchError as e:
+            warn(f"{e}; the verdict is in {out_dir}/metrics.json")
 
 
 def _print_metrics(result: dict[str, object]) -> None:
@@ -831,7 +870,7 @@ def calib_fit(
         result = fit(measured, base.spring, sensor_resolution_nm=base.sensors.torque_sensor_resolution_nm)
         written = write_calibration(result, base, measured, out, unit or "")
     except BenchError as e:
-        raise fail(str(e)) from None
+        raise fail(str(e)) from e
     table = Table("parameter", "nominal", "fitted", "± 95 %", "", box=None)
     for name, value in result.values.items():
         held = "held" if name in result.held else ""
@@ -886,7 +925,7 @@ def calib_fit_dynamics(
         result = fit_dynamics(run_log, base)
         written = write_dynamics(result, base, str(log), out)
     except BenchError as e:
-        raise fail(str(e)) from None
+        raise fail(str(e)) from e
     table = Table("parameter", "nominal", "fitted", "± 95 %", box=None)
     for name, value in result.values.items():
         table.add_row(name, f"{result.nominal[name]:.5g}", f"{value:.5g}", f"{result.ci95[name]:.2g}")
@@ -970,7 +1009,7 @@ def tune(
             with console.status(f"tuning {controller} gains at {len(k)} stiffnesses"):
                 result = tuning.tune(params, controller, req, k)
     except BenchError as e:
-        raise fail(str(e)) from None
+        raise fail(str(e)) from e
     table = Table("K_eq N·m/°", "kpt", "kit", "target Hz", "bandwidth Hz", "GM dB", "PM °", "peak dB",
                   "friction", "overshoot %", box=None, title=f"{controller}: kpv {result.inner.kpv:.3g}, kiv "
                   f"{result.inner.kiv:.3g}, ω_c {result.inner.velocity_filter_hz:.0f} Hz (linearised loop)")
@@ -1052,6 +1091,10 @@ def main() -> None:
     """Entry point: every error is one line on stderr and its exit code (see EXIT_*)."""
     global _script
     _script = True
+    # A password given is redacted wherever it turns up, whole or in part (a driver's message).
+    remember_secrets(" ".join(sys.argv))
+    if password := os.environ.get("PGPASSWORD"):
+        remember_secrets(f"password={password}")
     for sig in STOP_SIGNALS:   # outside a run too: one line and exit 3, not -15 or -1
         if sig != signal.SIGINT:
             signal.signal(sig, _terminated)
@@ -1087,7 +1130,7 @@ def _main() -> None:
         sys.exit(EXIT_USAGE)
     except BrokenPipeError:   # the reader of our output went away (`| head`): nobody to tell
         quiet_output()
-        sys.exit(EXIT_ABORTED)
+        sys.exit(cli_output.closed_output_exit)
     except _stopped(typer.Abort):
         error("interrupted")
         sys.exit(EXIT_ABORTED)
@@ -1123,13 +1166,6 @@ def _utf8(text: str) -> bool:
     except UnicodeEncodeError:
         return False
     return True
-
-
-def _runner_class(name: str) -> tuple[type[BaseException], ...]:
-    """The runner's exception `name` (Terminated, AnalysisError) once a command has imported the
-    runner; before that none can have been raised, and importing it would cost the start-up."""
-    cls = getattr(sys.modules.get("rrsea_bench.runner"), name, None)
-    return (cls,) if cls is not None else ()
 
 
 def _stopped(*more: type[BaseException]) -> tuple[type[BaseException], ...]:

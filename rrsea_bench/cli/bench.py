@@ -72,7 +72,7 @@ def check(
     try:
         report = run_check(bench, _params(config, bench), window)
     except BenchError as e:
-        raise fail(str(e)) from None
+        raise fail(str(e)) from e
     if as_json:
         typer.echo(json.dumps(report.to_dict(), indent=2, ensure_ascii=False, default=str))
     else:
@@ -95,7 +95,7 @@ def stop(bench: BenchOption, config: ConfigOption = "high") -> None:
     try:
         _say(run_stop(bench, _params(config, bench)))
     except BenchError as e:
-        raise fail(str(e)) from None
+        raise fail(str(e)) from e
 
 
 @app.command()
@@ -139,11 +139,11 @@ def jog(
         result = run_jog(bench, params, request, path)
     except RunAborted as e:
         raise fail(f"jog aborted: {e}; the drive was set to zero current and powered off; log in {path}",
-                   EXIT_ABORTED) from None
+                   EXIT_ABORTED) from e
     except BenchError as e:
-        raise fail(str(e)) from None
-    except KeyboardInterrupt:
-        raise fail("interrupted; the drive was set to zero current and powered off", EXIT_ABORTED) from None
+        raise fail(str(e)) from e
+    except KeyboardInterrupt as cause:
+        raise fail("interrupted; the drive was set to zero current and powered off", EXIT_ABORTED) from cause
     what = (f"inner plate {result.start_inner_deg:.2f}° → {result.target_inner_deg:.2f}°"
             if math.isfinite(result.target_inner_deg) else f"{torque:g} N·m for {for_s:g} s")
     _say(f"jog {result.reason}: {what}, {result.ticks} ticks; log {result.mcap}")
@@ -234,7 +234,7 @@ def monitor(
                 n = run_monitor(bench, params, redraw, seconds=seconds, rate_hz=rate, record=path,
                                 bias=bias, on_rows=on_rows)
     except BenchError as e:
-        raise fail(str(e)) from None
+        raise fail(str(e)) from e
     finally:
         if dashboard is not None:
             dashboard.rec.flush()
@@ -270,7 +270,7 @@ def zero(bench: BenchOption, config: ConfigOption = "high",
     try:
         result = run_zero(bench, _params(config, bench), window)
     except BenchError as e:
-        raise fail(str(e)) from None
+        raise fail(str(e)) from e
     for key, (old, new) in result.changes.items():
         _say(f"{key}: {old:.6g} → {new:.6g}")
     if math.isfinite(result.sensor_offset_nm):
@@ -292,7 +292,7 @@ def dump_config(bench: BenchOption,
         check_writable_file(path, "-o")
         values = run_dump(bench, _params(config, bench), path)
     except BenchError as e:
-        raise fail(str(e)) from None
+        raise fail(str(e)) from e
     _say(f"{len(values)} parameters written to {path}")
 
 
@@ -311,7 +311,7 @@ def restore_config(bench: BenchOption,
     try:
         result = run_restore(bench, _params(config, bench), file, save=save, any_drive=any_drive)
     except BenchError as e:
-        raise fail(str(e)) from None
+        raise fail(str(e)) from e
     for name, (old, new) in result.written.items():
         _say(f"{name}: {old:.6g} → {new:.6g}")
     saved = "; saved in the drive" if result.saved else (

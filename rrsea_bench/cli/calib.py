@@ -52,7 +52,7 @@ def fit_bench(
         params, left_out = _chosen(fit, base)
         bench = [identify.read_bench_run(r) for r in runs]
     except BenchError as e:
-        raise fail(str(e)) from None
+        raise fail(str(e)) from e
     for why in left_out:
         warn(why)
     unique: dict[Path, BenchRun] = {}
@@ -82,7 +82,7 @@ def fit_bench(
         write_atomic(out, text, "-o")
         write_atomic(report_path, json.dumps(report, indent=2, default=float) + "\n", "-o")
     except BenchError as e:
-        raise fail(str(e)) from None
+        raise fail(str(e)) from e
     _print(result, bench)
     console.print(f"cost {result.lm.cost0:.4g} → {result.lm.cost:.4g} over {metrics} metrics "
                   f"({result.runs} simulated runs); wrote {shown(str(out))}, {shown(str(report_path))}",
@@ -129,7 +129,7 @@ def _chosen(fit: str | None, base: ActuatorParams) -> tuple[list[Param], list[st
             with_values(base, start([p]))
         except BenchError as e:
             if keys:
-                raise ConfigError(f"--fit: {p.key} cannot be set on this BASE ({e})") from None
+                raise ConfigError(f"--fit: {p.key} cannot be set on this BASE ({e})") from e
             left_out.append(f"{p.key} left out of the fit: {e}")
             continue
         usable.append(p)

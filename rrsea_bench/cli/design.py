@@ -12,6 +12,7 @@ import typer
 
 from rrsea_bench.cli.output import EXIT_ABORTED, EXIT_FAIL, console, err_console, fail, no_bar, shown
 from rrsea_bench.errors import BenchError, ConfigError
+from rrsea_bench.types import Outcome
 
 if TYPE_CHECKING:  # the design grid (numpy) is imported when `design` runs, not at start-up
     from rrsea_bench.design import space as ds
@@ -86,7 +87,7 @@ def design(
         found = ds.find(spring, table, spec, rank)
         took = time.perf_counter() - t0
     except BenchError as e:
-        raise fail(str(e)) from None
+        raise fail(str(e)) from e
     console.print(f"{len(designs)} designs evaluated in {took:.2f} s on {shown(base.source)} "
                   f"(k_s {spring.stiffness_n_per_m:g} N/m, l0 {spring.rest_length_m * 1e3:g} mm, "
                   f"extension ≤ {spring.max_extension_m * 1e3:g} mm)", highlight=False)
@@ -124,7 +125,7 @@ def design(
             ds.write_design(write, base, designs, int(found.order[0]),
                             f"design for {spec.describe()}; ranked {ds.RANKINGS[rank]}")
         except BenchError as e:
-            raise fail(str(e)) from None
+            raise fail(str(e)) from e
         console.print(f"wrote {write}: rrsea-bench run quasi_static --config {write}", highlight=False)
 
 
@@ -182,31 +183,31 @@ def sweep(
         runner = sw.make_engine(engine, address, workers)  # a cluster out of reach: no folder made
         spec = sw.open_sweep(folder, sweep_file, resume is not None)
     except BenchError as e:
-        raise fail(str(e)) from None
+        raise fail(str(e)) from e
     total = len(spec.protocols) * len(sweep_spec.point_values(spec))
     already = len(sw.read_journal(folder))
-    console.print(f"sweep {spec.name}: {total} runs on {engine} ({runner.workers} workers)"
+    console.print(f"sweep {shown(spec.name)}: {total} runs on {engine} ({runner.workers} workers)"
                   + (f", {already} already done" if already else ""), highlight=False)
     failed = 0
     try:
         with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                       TimeElapsedColumn(), TimeRemainingColumn(), console=err_console,
                       disable=no_bar(quiet)) as bar:
-            task = bar.add_task(spec.name, total=total, completed=already)
+            task = bar.add_task(shown(spec.name), total=total, completed=already)
 
             def progress(done: int, total_: int, row: dict) -> None:
                 nonlocal failed
-                failed += row["outcome"] != "PASS"
-                bar.update(task, completed=done,
-                           description=f"{spec.name} · {row['point']} {row['protocol']} {row['outcome']}")
+                failed += row["outcome"] != Outcome.PASS
+                said = f"{spec.name} · {row['point']} {row['protocol']} {row['outcome']}"
+                bar.update(task, completed=done, description=shown(said))
 
             result = sw.run_sweep(spec, folder, runner, keep=keep, progress=progress)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as cause:
         raise fail(f"interrupted: every finished run is in {folder}/results.parquet; "
-                   f"--resume {folder} runs the rest", EXIT_ABORTED) from None
+                   f"--resume {folder} runs the rest", EXIT_ABORTED) from cause
     except BenchError as e:
-        raise fail(str(e)) from None
-    passed = sum(r["outcome"] == "PASS" for r in result.rows)
+        raise fail(str(e)) from e
+    passed = sum(r["outcome"] == Outcome.PASS for r in result.rows)
     console.print(f"{passed} of {len(result.rows)} runs PASS ({result.ran} run now, {result.wall_s:.0f} s); "
                   f"{folder}/results.parquet, {folder}/summary.md", highlight=False)
     if not result.all_passed:

@@ -4,6 +4,7 @@ a warning line. One copy for rrsea_bench.cli.app and the command modules it moun
 from __future__ import annotations
 
 import contextlib
+import logging
 import math
 import os
 import re
@@ -27,25 +28,47 @@ class _Console(Console):
 console = _Console()
 err_console = _Console(stderr=True)
 
+EXIT_OK = 0
 EXIT_FAIL = 1      # the run completed, a metric is outside its limits (or nothing meets a spec)
 EXIT_USAGE = 2     # bad input (nothing ran), or a log an analysis cannot run on
 EXIT_ABORTED = 3   # the run stopped after the drive was activated; the log holds what happened
 EXIT_BUG = 4       # an unexpected error: the traceback is in a file, its path printed
 
+# What a command exits with should the reader of its output go away (`| head -1`): a verdict
+# once there is one (the output cut short changes no outcome), else 0. A stop before a run's
+# verdict is the run's own (exit 3, the drive at zero, said on stderr).
+closed_output_exit = 0
 
-# C0 controls but tab, DEL and C1: an ESC from a log's note would reach the terminal as a command.
-_CONTROL = re.compile(r"[\x00-\x08\x0a-\x1f\x7f-\x9f]")
+
+def verdict_given(code: int) -> None:
+    """The exit code the command's verdict stands for, whatever happens to its output."""
+    global closed_output_exit
+    closed_output_exit = code
+
+
+# C0 controls but tab, DEL and C1: an ESC from a log's note would reach the terminal as a command;
+# the bidirectional overrides and isolates, which make a line read as something else.
+_CONTROL = re.compile(r"[\x00-\x08\x0a-\x1f\x7f-\x9f\u061c\u200e\u200f\u202a-\u202e\u2066-\u2069]")
 
 
 def printable(text: object) -> str:
     """`text` safe for a terminal and a shared screen: control characters as \\xNN (a newline
     too: a message is one line), credentials redacted; rich markup is not escaped here."""
-    return _CONTROL.sub(lambda m: f"\\x{ord(m.group()):02x}", redact(str(text)))
+    return _CONTROL.sub(_escaped, redact(str(text)))
+
+
+def _escaped(match: re.Match[str]) -> str:
+    code = ord(match.group())
+    return f"\\x{code:02x}" if code < 0x100 else f"\\u{code:04x}"
 
 
 def fail(message: str, code: int = EXIT_USAGE) -> typer.Exit:
-    """Print `message` as the one error line; the Exit to raise with `code`."""
+    """Print `message` as the one error line; the Exit to raise with `code`. Called while an
+    error is handled, that error and its causes (python-can's or pyserial's own, say) are
+    logged at DEBUG: `-vv` shows them after the line."""
     error(message)
+    if sys.exc_info()[1] is not None:
+        logging.getLogger("rrsea_bench").debug("what led to the error above:", exc_info=True)
     return typer.Exit(code)
 
 

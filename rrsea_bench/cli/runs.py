@@ -19,6 +19,7 @@ import typer
 from rrsea_bench.cli.output import EXIT_USAGE, console, err_console, fail, shown
 from rrsea_bench.errors import BenchError, ConfigError, DataError
 from rrsea_bench.log.folder import check_writable_file, folder_path, output_path, refuse_inputs, write_atomic
+from rrsea_bench.types import Outcome
 
 if TYPE_CHECKING:  # the catalogue (SQLAlchemy), JUnit XML, tables: imported when a `runs` command runs
     from rrsea_bench.records.catalog import Catalog, Metric, RunEntry
@@ -69,7 +70,7 @@ def import_(
             report = cat.import_tree(folder)
             name = cat.name
     except BenchError as e:
-        raise fail(str(e)) from None
+        raise fail(str(e)) from e
     if as_json:
         print_json({"catalog": name, "runs": report.runs, "calibrations": report.calibrations,
                      "skipped": report.skipped, "pruned": report.pruned})
@@ -104,7 +105,7 @@ def list_(
     from rrsea_bench.records.junit import write_junit
 
     try:
-        junit_path = _output(junit, "--junit")
+        junit_path = _output(junit, "--junit", catalog)
         from rrsea_bench.records.catalog import parse_since
 
         when = parse_since(since) if since is not None else None
@@ -115,7 +116,7 @@ def list_(
         if junit_path is not None:
             write_junit([verdict_of(e) for e in found], junit_path)
     except BenchError as e:
-        raise fail(str(e)) from None
+        raise fail(str(e)) from e
     if as_json:
         print_json([e.to_dict() for e in found])
         return
@@ -142,13 +143,13 @@ def show(
     from rrsea_bench.records.junit import write_junit
 
     try:
-        junit_path = _output(junit, "--junit")
+        junit_path = _output(junit, "--junit", catalog)
         with _open(catalog) as cat:
             entry = cat.get(run_id)
         if junit_path is not None:
             write_junit([verdict_of(entry)], junit_path)
     except BenchError as e:
-        raise fail(str(e)) from None
+        raise fail(str(e)) from e
     if as_json:
         print_json(entry.to_dict())
         return
@@ -177,14 +178,14 @@ def compare(
     try:
         if len(run_ids) < 2:
             raise ConfigError("compare: give two or more run ids")
-        figure = _output(out, "-o")
+        figure = _output(out, "-o", catalog)
         with _open(catalog) as cat:
             entries = [cat.get(i) for i in dict.fromkeys(run_ids)]
         if figure is not None:
             refuse_inputs(figure, [Path(e.path) for e in entries], "-o")
             _save(plot_compare(entries), figure)
     except BenchError as e:
-        raise fail(str(e)) from None
+        raise fail(str(e)) from e
     if as_json:
         print_json([e.to_dict() for e in entries])
         return
@@ -215,14 +216,13 @@ def trend(
 ) -> None:
     """A metric across units and time: how stiffness or tracking error drifts."""
     try:
-        figure = _output(out, "-o")
+        figure = _output(out, "-o", catalog)
         assert figure is not None
-        refuse_inputs(figure, [], "-o")
         with _open(catalog) as cat:
             points = cat.trend(metric, unit or ())
         _save(plot_trend(metric, points), figure)
     except BenchError as e:
-        raise fail(str(e)) from None
+        raise fail(str(e)) from e
     if as_json:
         print_json([{"id": e.id, "started_utc": e.to_dict()["started_utc"], "unit_serial": e.unit_serial,
                       "value": m.value, "unit": m.unit, "passed": m.passed} for e, m in points])
@@ -241,12 +241,15 @@ def export(
     """The catalogue's tables as Parquet files (for pandas, DuckDB, Polars, a spreadsheet)."""
     try:
         folder_path(parquet, "--parquet")
+        if (own := catalog_file(catalog)) is not None:
+            for name in PARQUET_TABLES:
+                refuse_inputs(parquet / f"{name}.parquet", [own], "--parquet")
         from rrsea_bench.records.catalog import to_parquet
 
         with _open(catalog) as cat:
             written = to_parquet(cat, parquet)
     except BenchError as e:
-        raise fail(str(e)) from None
+        raise fail(str(e)) from e
     for path in written:
         console.print(f"wrote {shown(str(path))}", highlight=False)
 
@@ -260,9 +263,9 @@ def verdict_of(entry: RunEntry) -> RunVerdict:
     checks = [CheckResult(m.name, m.value, bool(m.passed), m.unit, m.limit_min, m.limit_max)
               for m in entry.metrics.values() if m.passed is not None]
     failed = [c.describe() for c in checks if not c.passed]
-    outcome = entry.outcome or "ERROR"
-    reason = ("" if outcome == "PASS" else
-              "; ".join(failed) if outcome == "FAIL" and failed else
+    outcome = entry.outcome or Outcome.ERROR
+    reason = ("" if outcome == Outcome.PASS else
+              "; ".join(failed) if outcome == Outcome.FAIL and failed else
               f"ended: {entry.end_reason}" if entry.end_reason not in (None, "completed") else
               "never judged (no metrics.json)" if entry.outcome is None else outcome)
     props = {"log": entry.path, "unit": entry.unit_serial, "operator": entry.operator,
@@ -344,13 +347,28 @@ def _save(fig: Any, path: Path) -> None:
     write_atomic(path, buffer.getvalue(), "-o")
 
 
-def _output(given: Path | None, option: str) -> Path | None:
-    """An output file checked before anything runs: writable, a known figure format for -o."""
+PARQUET_TABLES = ("runs", "metrics", "calibrations", "units")   # what `runs export` writes, each .parquet
+
+
+def catalog_file(given: str | None, default: Path = Path("runs") / "catalog.sqlite") -> Path | None:
+    """The file a `--catalog` value names (an SQLite catalogue), else None (a server, or none):
+    an input, which no output of the same command may be (without importing SQLAlchemy)."""
+    if given is None:
+        return default
+    text = str(given).strip()
+    if text == "none" or (("://" in text) and not text.startswith("sqlite:")):
+        return None
+    return Path(text.split("sqlite:///", 1)[-1]) if text.startswith("sqlite:") else Path(text).expanduser()
+
+
+def _output(given: Path | None, option: str, catalog: str | None) -> Path | None:
+    """An output file checked before anything runs: writable, a known figure format for -o,
+    never the catalogue it is made from."""
     path = output_path(given, option)
     if path is not None:
         if option == "-o" and path.suffix.lower().lstrip(".") not in FIGURE_FORMATS:
             raise ConfigError(f"-o: {path}: a figure is .png, .svg or .pdf")
-        refuse_inputs(path, [], option)
+        refuse_inputs(path, [catalog_file(catalog)], option)
         check_writable_file(path, option, stream_ok=option == "--junit")
     return path
 
@@ -378,5 +396,6 @@ def _verdict(passed: bool | None) -> str:
 
 
 def _outcome(outcome: str | None) -> str:
-    colour = {"PASS": "green", "FAIL": "bold red", "ABORTED": "bold red", "ERROR": "bold red"}
-    return f"[{colour[outcome]}]{outcome}[/]" if outcome in colour else "unjudged"
+    if outcome not in tuple(Outcome):
+        return "unjudged"
+    return f"[{'green' if outcome == Outcome.PASS else 'bold red'}]{outcome}[/]"

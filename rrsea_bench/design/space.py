@@ -216,8 +216,8 @@ def parse_stiffness_at(text: str) -> tuple[float, float]:
     """'20:1.5' → (20.0, 1.5): K_eq of 1.5 N·m/° at 20° of deflection."""
     try:
         deg, k = (float(v) for v in text.split(":"))
-    except ValueError:
-        raise ConfigError(f"--stiffness-at: '{text}' is not DEG:NM_PER_DEG (e.g. 20:1.5)") from None
+    except ValueError as cause:
+        raise ConfigError(f"--stiffness-at: '{text}' is not DEG:NM_PER_DEG (e.g. 20:1.5)") from cause
     if not (math.isfinite(deg) and math.isfinite(k) and k > 0.0):
         raise ConfigError(f"--stiffness-at: '{text}' needs a finite deflection and a stiffness > 0")
     return deg, k

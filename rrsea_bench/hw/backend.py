@@ -20,7 +20,7 @@ from typing import Any
 
 from rrsea_bench.backend.base import Backend, BackendOptions
 from rrsea_bench.backend.safety import FollowingWatchdog, SafetyLimits
-from rrsea_bench.errors import BackendError
+from rrsea_bench.errors import BackendConfigError, BackendError, DeviceOperationError, StartUpCheckError
 from rrsea_bench.hw.bench import Bench, load_bench
 from rrsea_bench.hw.encoders import AksimEncoder
 from rrsea_bench.hw.motors import DRIVERS, MotorDriver
@@ -44,7 +44,7 @@ class HardwareBackend(Backend):
         super().__init__(options)
         bench_path = self.option_values["bench_path"]
         if bench_path is None:
-            raise BackendError("--backend hw needs --bench FILE (`rrsea-bench twin --write-bench FILE` "
+            raise BackendConfigError("--backend hw needs --bench FILE (`rrsea-bench twin --write-bench FILE` "
                                "writes one that reaches the device twins)")
         self.bench: Bench = load_bench(bench_path)
         p = options.params
@@ -187,14 +187,14 @@ class HardwareBackend(Backend):
         except BackendError as e:
             self._stop_failed = True
             after = f" (after {self.fault_detail})" if self.fault_detail else ""
-            raise BackendError(f"could not command zero current: {e}{after}") from None
+            raise DeviceOperationError(f"could not command zero current: {e}{after}") from e
 
     def _on_deactivate(self) -> None:
         try:
             self.motor.disable()
         except BackendError as e:
             if not self._stop_failed:  # else that error, already on its way, says it first
-                raise BackendError(f"could not power the drive off: {e}") from None
+                raise DeviceOperationError(f"could not power the drive off: {e}") from e
 
     def _on_close(self) -> None:
         for close in (self.motor.close, self.inner.close, self.outer.close,
@@ -231,20 +231,21 @@ class HardwareBackend(Backend):
         motor.start(b.start_timeout_s)
         self._narrow_to_drive()
         if motor.error:
-            raise BackendError(f"{motor.label}: {motor.describe_error()} at start-up; the drive stays off")
+            raise StartUpCheckError(f"{motor.label}: {motor.describe_error()} at start-up; "
+                                    "the drive stays off")
         inner.wait_for_reading(b.start_timeout_s)
         outer.wait_for_reading(b.start_timeout_s)
         beta = inner.angle_rad - outer.angle_rad
         if abs(beta) > math.radians(b.limits.rest_deflection_deg):
-            raise BackendError(f"encoders: deflection {math.degrees(beta):.2f}° with the drive off "
+            raise StartUpCheckError(f"encoders: deflection {math.degrees(beta):.2f}° with the drive off "
                                f"(limits.rest_deflection_deg = {b.limits.rest_deflection_deg:g}): "
                                "something loads the actuator, or the encoder offsets are wrong")
         if abs(motor.velocity_rad_s) > _AT_REST_RAD_S:
-            raise BackendError(f"{motor.label}: moving at {motor.velocity_rad_s:.2f} rad/s at start-up")
+            raise StartUpCheckError(f"{motor.label}: moving at {motor.velocity_rad_s:.2f} rad/s at start-up")
         plate_from_motor = motor.position_rad / self.belt_ratio
         mismatch = math.degrees(plate_from_motor - inner.angle_rad)
         if abs(mismatch) > b.motor.angle_tolerance_deg:
-            raise BackendError(
+            raise StartUpCheckError(
                 f"{motor.label}: angle / belt ratio {math.degrees(plate_from_motor):.2f}° disagrees with "
                 f"{inner.label} {math.degrees(inner.angle_rad):.2f}° by {mismatch:.2f}° (tolerance "
                 f"motor.angle_tolerance_deg = {b.motor.angle_tolerance_deg:g}°; check the belt and "
@@ -259,10 +260,11 @@ class HardwareBackend(Backend):
             sensor.poll()
             sensor.wait_for_records(20, b.start_timeout_s)
             if sensor.status:
-                raise BackendError(f"{sensor.label}: status {sensor.status:#010x} at start-up")
+                raise StartUpCheckError(f"{sensor.label}: status {sensor.status:#010x} at start-up")
             if not abs(sensor.torque_nm) <= ts.bias_tolerance_nm:
-                raise BackendError(f"{sensor.label}: reads {sensor.torque_nm:.3f} N·m after the bias at rest "
-                                   f"(torque_sensor.bias_tolerance_nm = {ts.bias_tolerance_nm:g})")
+                raise StartUpCheckError(f"{sensor.label}: reads {sensor.torque_nm:.3f} N·m after the bias "
+                                        "at rest (torque_sensor.bias_tolerance_nm = "
+                                        f"{ts.bias_tolerance_nm:g})")
 
     def _check(self, state: State, now_s: float) -> int:
         """Fault flags for this tick; the first problem found goes into fault_detail."""

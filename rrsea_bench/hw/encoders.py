@@ -10,7 +10,7 @@ import time
 import serial
 
 from rrsea_bench.devices import aksim2
-from rrsea_bench.errors import BackendError
+from rrsea_bench.errors import DeviceOpenError, DeviceOperationError, DeviceTimeout
 from rrsea_bench.hw.bench import EncoderBench
 from rrsea_bench.hw.watchdog import Watchdog
 
@@ -38,7 +38,7 @@ class AksimEncoder:
         try:
             self.port = serial.Serial(self.settings.port, self.settings.baudrate, timeout=self.reply_wait_s)
         except (serial.SerialException, OSError, ValueError) as e:
-            raise BackendError(f"{self.label}: cannot open: {e}") from None
+            raise DeviceOpenError(f"{self.label}: cannot open: {e}") from e
 
     def close(self) -> None:
         if self.port is not None:
@@ -54,7 +54,7 @@ class AksimEncoder:
             os.write(self.port.fileno(), aksim2.REQUEST)
             self.watchdog.asked()
         except (serial.SerialException, OSError) as e:
-            raise BackendError(f"{self.label}: write failed: {e}") from None
+            raise DeviceOperationError(f"{self.label}: write failed: {e}") from e
 
     def collect(self, deadline_s: float | None = None) -> bool:
         """Read the reply to the last request, waiting until deadline_s (perf_counter; default
@@ -72,7 +72,7 @@ class AksimEncoder:
                     break
                 data += os.read(fd, aksim2.REPLY_BYTES - len(data))
         except OSError as e:
-            raise BackendError(f"{self.label}: read failed: {e}") from None
+            raise DeviceOperationError(f"{self.label}: read failed: {e}") from e
         if len(data) < aksim2.REPLY_BYTES:  # the rest, if it comes, is dropped at the next request
             self.problem = "no reply" if not data else f"reply cut short at the deadline ({data.hex()})"
             return False
@@ -100,6 +100,6 @@ class AksimEncoder:
             if self.collect():
                 return
             if self.error:
-                raise BackendError(f"{self.label}: {self.problem}")
+                raise DeviceOperationError(f"{self.label}: {self.problem}")
             time.sleep(0.005)
-        raise BackendError(f"{self.label}: {self.problem or 'no reply'} within {timeout_s:g} s")
+        raise DeviceTimeout(f"{self.label}: {self.problem or 'no reply'} within {timeout_s:g} s")

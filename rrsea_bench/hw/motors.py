@@ -16,7 +16,7 @@ from abc import ABC, abstractmethod
 import can
 
 from rrsea_bench.devices import innfos, mit
-from rrsea_bench.errors import BackendError
+from rrsea_bench.errors import BackendError, DeviceOpenError, DeviceOperationError, DeviceTimeout
 from rrsea_bench.hw.bench import MotorBench
 from rrsea_bench.hw.slcan import buffered, open_bus
 from rrsea_bench.hw.watchdog import Watchdog
@@ -58,7 +58,7 @@ class MotorDriver(ABC):
         try:
             self.bus = open_bus(s.interface, s.channel, s.bitrate, **s.options)
         except Exception as e:  # python-can raises many kinds, by interface
-            raise BackendError(f"{self.label}: cannot open the CAN bus: {e}") from None
+            raise DeviceOpenError(f"{self.label}: cannot open the CAN bus: {e}") from e
         try:
             fd = self.bus.fileno()
             self._fd = fd if isinstance(fd, int) and fd >= 0 else None
@@ -79,7 +79,7 @@ class MotorDriver(ABC):
         try:
             self.bus.send(can.Message(arbitration_id=self.settings.id, data=data, is_extended_id=False))
         except can.CanError as e:
-            raise BackendError(f"{self.label}: send failed: {e}") from None
+            raise DeviceOperationError(f"{self.label}: send failed: {e}") from e
 
     def drain(self) -> None:
         """Handle whatever has arrived, without waiting."""
@@ -107,7 +107,7 @@ class MotorDriver(ABC):
                 self.request()
             if self.collect(min(give_up, time.perf_counter() + 0.02)):
                 return
-        raise BackendError(f"{self.label}: no answer within {timeout_s:g} s")
+        raise DeviceTimeout(f"{self.label}: no answer within {timeout_s:g} s")
 
     def _recv(self, timeout_s: float) -> can.Message | None:
         """The next frame from the drive, or None after timeout_s. Where the interface has a
@@ -124,7 +124,7 @@ class MotorDriver(ABC):
             try:
                 msg = self.bus.recv(0.0 if fd is not None else left)
             except can.CanError as e:
-                raise BackendError(f"{self.label}: receive failed: {e}") from None
+                raise DeviceOperationError(f"{self.label}: receive failed: {e}") from e
             except ValueError:
                 # A line cut short (a signal landed mid-read) or corrupted on the wire: python-can's
                 # slcan raises on it. One lost frame; the watchdog judges the drive, not this.
@@ -190,9 +190,9 @@ class InnfosDriver(MotorDriver):
         self._acks.pop(innfos.Cmd.SET_POWER, None)
         self.send(innfos.set_power(True))
         if not self._await(innfos.Cmd.SET_POWER, time.perf_counter() + 0.2):
-            raise BackendError(f"{self.label}: no answer to power on")
+            raise DeviceTimeout(f"{self.label}: no answer to power on")
         if self._acks[innfos.Cmd.SET_POWER] != 1:
-            raise BackendError(f"{self.label}: power on refused by the drive")
+            raise DeviceOperationError(f"{self.label}: power on refused by the drive")
         self.powered = True
         self._set_mode(DriveMode.CURRENT)
         self.send(innfos.set_current(0.0, self.current_max_a))
@@ -268,7 +268,7 @@ class InnfosDriver(MotorDriver):
             self.send(innfos.read(command))
             if self._await(command, min(give_up_s, time.perf_counter() + 0.05)):
                 return
-        raise BackendError(f"{self.label}: no answer to {command.name} (0x{command:02X})")
+        raise DeviceTimeout(f"{self.label}: no answer to {command.name} (0x{command:02X})")
 
     def _await(self, command: int, deadline_s: float) -> bool:
         while command not in self._acks:
@@ -294,7 +294,7 @@ class InnfosDriver(MotorDriver):
             if data and data[0] == reply_command and (not reply_bytes or len(data) == reply_bytes):
                 return data
             self._handle(data)
-        raise BackendError(f"{self.label}: no answer to 0x{frame[0]:02X} within {timeout_s:g} s")
+        raise DeviceTimeout(f"{self.label}: no answer to 0x{frame[0]:02X} within {timeout_s:g} s")
 
     def read_identity(self, timeout_s: float) -> dict[str, object]:
         """Serial number, Current_Max, bus voltage, power state, mode and error word (after start)."""
@@ -327,12 +327,12 @@ class InnfosDriver(MotorDriver):
         param = innfos.PARAMS[name]
         frame = innfos.encode_param_write(param, value, self.current_max_a)
         if self.query(frame, param.write, timeout_s, 2)[1] != 1:
-            raise BackendError(f"{self.label}: the drive refused {name} = {value:g}")
+            raise DeviceOperationError(f"{self.label}: the drive refused {name} = {value:g}")
 
     def save_parameters(self, timeout_s: float) -> None:
         """Make the parameters written survive a power cycle (the SDK's W4_Save)."""
         if self.query(bytes([innfos.SAVE_PARAMETERS]), innfos.SAVE_PARAMETERS, timeout_s, 2)[1] != 1:
-            raise BackendError(f"{self.label}: the drive refused to save its parameters")
+            raise DeviceOperationError(f"{self.label}: the drive refused to save its parameters")
 
     def force_off(self, timeout_s: float) -> str:
         """Zero current, then power off, whatever state a program left the drive in; what it was.
@@ -347,11 +347,11 @@ class InnfosDriver(MotorDriver):
             self.query(innfos.set_mode(innfos.Mode.CURRENT), innfos.Cmd.SET_MODE, timeout_s, 2)
             self.send(innfos.set_current(0.0, self.current_max_a))
         if not self.query(innfos.set_power(False), innfos.Cmd.SET_POWER, timeout_s, 2)[1]:
-            raise BackendError(f"{self.label}: power off refused by the drive")
+            raise DeviceOperationError(f"{self.label}: power off refused by the drive")
         self.powered = False
         self.mode = DriveMode.OFF
         if self.read_power(timeout_s):
-            raise BackendError(f"{self.label}: still powered after power off")
+            raise DeviceOperationError(f"{self.label}: still powered after power off")
         return "was powered on" if was_powered else "was already off"
 
 
@@ -386,7 +386,7 @@ class MitDriver(MotorDriver):
                 raise
             said = (f"the bench file says motor.mit.reply_dlc = {self.reply_dlc}"
                     if self.settings.mit.reply_dlc else f"its first reply had {self.reply_dlc}")
-            raise BackendError(f"{e}: it replies with DLC {self.wrong_dlc}, {said}") from None
+            raise DeviceOperationError(f"{e}: it replies with DLC {self.wrong_dlc}, {said}") from e
 
     def enable(self) -> None:
         self._last_frame = mit.torque_command(0.0, self.limits)
@@ -480,10 +480,10 @@ class MitDriver(MotorDriver):
         self.mode = DriveMode.OFF
         self.request()
         if not self.collect(time.perf_counter() + timeout_s):
-            raise BackendError(f"{self.label}: no answer to a zero-torque frame within {timeout_s:g} s")
+            raise DeviceTimeout(f"{self.label}: no answer to a zero-torque frame within {timeout_s:g} s")
         self._send_frame(mit.EXIT_MOTOR_MODE)
         if not self.collect(time.perf_counter() + timeout_s):
-            raise BackendError(f"{self.label}: no answer to exit motor mode within {timeout_s:g} s")
+            raise DeviceTimeout(f"{self.label}: no answer to exit motor mode within {timeout_s:g} s")
         return "zero torque sent, motor mode exited"
 
 

@@ -8,7 +8,7 @@ import socket
 import time
 
 from rrsea_bench.devices import netft
-from rrsea_bench.errors import BackendError
+from rrsea_bench.errors import BackendError, DeviceOpenError, DeviceOperationError, DeviceTimeout
 from rrsea_bench.hw.bench import TorqueSensorBench
 
 _AXES = {"tx": 3, "ty": 4, "tz": 5}
@@ -39,7 +39,7 @@ class NetFtSensor:
             self.sock.connect((self.settings.address, self.settings.port))
             self.sock.setblocking(False)
         except OSError as e:
-            raise BackendError(f"{self.label}: cannot open: {e}") from None
+            raise DeviceOpenError(f"{self.label}: cannot open: {e}") from e
 
     def close(self) -> None:
         if self.sock is not None:
@@ -67,7 +67,7 @@ class NetFtSensor:
             except (BlockingIOError, InterruptedError):
                 break
             except OSError as e:  # e.g. ICMP port unreachable: nothing listens there
-                raise BackendError(f"{self.label}: receive failed: {e}") from None
+                raise DeviceOperationError(f"{self.label}: receive failed: {e}") from e
             if len(data) == netft.RECORD_BYTES:
                 latest = data
                 received += 1
@@ -88,7 +88,7 @@ class NetFtSensor:
         target = self.records + count
         while self.records < target:
             if time.perf_counter() > give_up:
-                raise BackendError(f"{self.label}: no RDT records within {timeout_s:g} s")
+                raise DeviceTimeout(f"{self.label}: no RDT records within {timeout_s:g} s")
             self.poll()
             time.sleep(0.001)
 
@@ -97,4 +97,4 @@ class NetFtSensor:
         try:
             self.sock.send(netft.encode_request(command, sample_count))
         except OSError as e:
-            raise BackendError(f"{self.label}: send failed: {e}") from None
+            raise DeviceOperationError(f"{self.label}: send failed: {e}") from e

@@ -17,7 +17,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from rrsea_bench.config import field
-from rrsea_bench.errors import BackendError
+from rrsea_bench.errors import BackendConfigError
 
 _MCL_CURRENT, _MCL_FUTURE = 1, 2
 
@@ -53,7 +53,7 @@ def apply(settings: RealtimeBench, where: str) -> Callable[[], None]:
             libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
             if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) != 0:
                 err = ctypes.get_errno()
-                raise BackendError(f"{where}.lock_memory = true: mlockall refused: {os.strerror(err)} "
+                raise BackendConfigError(f"{where}.lock_memory = true: mlockall refused: {os.strerror(err)} "
                                    "(needs root, CAP_IPC_LOCK or a memlock limit)")
             undo.append(libc.munlockall)
     except BaseException:
@@ -88,11 +88,11 @@ def _set_fifo(tid: int, priority: int, what: str) -> Callable[[], None]:
 def _call(action: Callable[[], object], what: str) -> None:
     try:
         action()
-    except PermissionError:
-        raise BackendError(f"{what}: not permitted (needs root, CAP_SYS_NICE or an rtprio limit in "
-                           "/etc/security/limits.conf)") from None
+    except PermissionError as cause:
+        raise BackendConfigError(f"{what}: not permitted (needs root, CAP_SYS_NICE or an rtprio limit in "
+                           "/etc/security/limits.conf)") from cause
     except (OSError, ValueError) as e:
-        raise BackendError(f"{what}: refused: {e}") from None
+        raise BackendConfigError(f"{what}: refused: {e}") from e
 
 
 def _undo(steps: list[Callable[[], None]]) -> None:

@@ -23,7 +23,7 @@ from rrsea_bench import __version__
 from rrsea_bench.backend.base import BackendOptions
 from rrsea_bench.config import read_toml
 from rrsea_bench.devices import innfos, netft
-from rrsea_bench.errors import BackendError, ConfigError
+from rrsea_bench.errors import BackendError, ConfigError, DeviceOperationError, StartUpCheckError
 from rrsea_bench.hw.backend import HardwareBackend
 from rrsea_bench.hw.bench import LimitsBench, load_bench
 from rrsea_bench.hw.encoders import AksimEncoder
@@ -32,7 +32,7 @@ from rrsea_bench.log.folder import write_atomic
 from rrsea_bench.log.writer import STATE_FIELD_NAMES, Recorder
 from rrsea_bench.model.params import ActuatorParams
 from rrsea_bench.model.spring import SpringModel
-from rrsea_bench.types import DriveMode, SetpointMode, State
+from rrsea_bench.types import DriveMode, Outcome, SetpointMode, State
 
 AT_REST_RAD_S = 0.5          # motor velocity at rest, as the start-up check (hw/backend.py)
 REST_SPREAD_DEG = 0.1        # zero: a plate moving more than this over the window is not at rest
@@ -87,7 +87,7 @@ class CheckReport:
         def finite(x: Any) -> Any:
             return None if isinstance(x, float) and not math.isfinite(x) else x
 
-        return {"outcome": "PASS" if self.passed else "FAIL",
+        return {"outcome": Outcome.PASS if self.passed else Outcome.FAIL,
                 "devices": [{k: finite(v) for k, v in dataclasses.asdict(r).items()} for r in self.rows],
                 "identity": {d: {k: finite(v) for k, v in i.items()} for d, i in self.identity.items()},
                 "at_rest": {k: finite(v) for k, v in self.at_rest.items()},
@@ -477,7 +477,7 @@ def zero(bench_path: Path, params: ActuatorParams, window_s: float = 0.5) -> Zer
         while time.perf_counter() < end:
             r = bench.read()
             if r.state.faults:
-                raise BackendError(f"bench zero: {r.drive}; nothing written")
+                raise StartUpCheckError(f"bench zero: {r.drive}; nothing written")
             samples.append(r.state)
             time.sleep(0.005)
         # Unwrapped: a plate resting at ±180° reads on both sides of the wrap.
@@ -499,7 +499,7 @@ def zero(bench_path: Path, params: ActuatorParams, window_s: float = 0.5) -> Zer
         if ts is not None and drift > ts.bias_tolerance_nm:
             moving.append(f"torque sensor drifted {drift:.3f} N·m")
         if moving:
-            raise BackendError(f"bench zero: not at rest ({'; '.join(moving)}); nothing written")
+            raise StartUpCheckError(f"bench zero: not at rest ({'; '.join(moving)}); nothing written")
         sensor_offset = float(torque.mean()) if ts is not None else math.nan
         if hw.sensor is not None:
             hw.sensor.bias()   # the sensor holds it until its power is cut; `run` biases again
@@ -556,7 +556,7 @@ def _write_zero(path: Path, changes: dict[str, tuple[float, float]], sensor_offs
     except ConfigError as e:   # never leave a bench file that does not load: put the old one back
         shutil.copy2(backup, path)
         raise ConfigError(f"bench zero: the new values do not make a valid bench file ({e}); "
-                          f"{path} is as it was") from None
+                          f"{path} is as it was") from e
     return ZeroResult(path, backup, changes, sensor_offset_nm)
 
 
@@ -585,8 +585,9 @@ def _parameter_driver(bench_path: Path, params: ActuatorParams) -> tuple[Hardwar
     hw = open_bench(bench_path, params)
     motor = hw.motor
     if isinstance(motor, MitDriver) or not isinstance(motor, InnfosDriver):
-        raise BackendError(f"{motor.label}: the MIT protocol has no parameter access over CAN (limits and "
-                           "gains are set in the drive's serial setup menu); nothing to dump or restore")
+        raise DeviceOperationError(f"{motor.label}: the MIT protocol has no parameter access over CAN "
+                                   "(limits and gains are set in the drive's serial setup menu); nothing "
+                                   "to dump or restore")
     return hw, motor
 
 
@@ -659,7 +660,7 @@ def restore_config(bench_path: Path, params: ActuatorParams, file: Path, *, save
         motor.start(timeout)
         identity = motor.read_identity(timeout)
         if identity["powered"]:
-            raise BackendError(f"{motor.label}: powered on; settings are restored with the drive off "
+            raise StartUpCheckError(f"{motor.label}: powered on; settings are restored with the drive off "
                                "(`rrsea-bench bench stop`)")
         if not any_drive and str(drive.get("serial", "")) not in ("", identity["serial"]):
             raise ConfigError(f"{file}: read from drive serial {drive['serial']}, this is "
@@ -696,7 +697,8 @@ def restore_config(bench_path: Path, params: ActuatorParams, file: Path, *, save
             after = motor.read_parameters(timeout)
             for name, (_, value) in written.items():
                 if abs(after[name] - value) > innfos.quantum(innfos.PARAMS[name], motor.current_max_a):
-                    raise BackendError(f"{motor.label}: {name} reads {after[name]:g} after writing {value:g}")
+                    raise DeviceOperationError(f"{motor.label}: {name} reads {after[name]:g} after "
+                                               f"writing {value:g}")
             if save:
                 motor.save_parameters(timeout)
     finally:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import datetime as dt
+import errno
 import fcntl
 import os
 import re
@@ -20,7 +21,7 @@ from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import IO, Any
 
-from rrsea_bench.errors import BenchError, ConfigError
+from rrsea_bench.errors import BenchError, ConfigError, OutputError
 
 RUN_FILES = ("run.mcap", "metrics.json", "summary.json")
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -84,8 +85,17 @@ def log_never_started(log: Path) -> bool:
 def same_file(a: Path, b: Path) -> bool:
     try:
         return a.resolve() == b.resolve() or (a.exists() and b.exists() and os.path.samefile(a, b))
-    except OSError:
+    except (OSError, RuntimeError):   # RuntimeError: a symlink loop
         return False
+
+
+def _refuse_loop(path: Path, option: str) -> None:
+    """A name whose symbolic links point at each other is no place to write (nor to read)."""
+    try:
+        os.stat(path)
+    except OSError as e:
+        if e.errno == errno.ELOOP:
+            raise ConfigError(f"{option}: {path} is a loop of symbolic links") from e
 
 
 def _inside(path: Path, folder: Path) -> bool:
@@ -126,6 +136,7 @@ def refuse_inputs(output: Path, inputs: Iterable[Path | None], option: str, *,
     metrics.json). `-`, a device node or a FIFO replaces nothing: not refused here
     (check_writable_file says whether this output may be one). Raises ConfigError naming
     `option` and the file."""
+    _refuse_loop(output, option)
     if is_stream(output):
         return
     for given in inputs:
@@ -153,7 +164,9 @@ def check_writable_file(path: Path, option: str, *, stream_ok: bool = False) -> 
     """The file can be created or replaced: not a folder, its folder exists (it is created) and
     is writable; a link is checked where it points. `-`, a device node or a FIFO only where
     `stream_ok` (a report read once, as JUnit XML): anything else is a file read back later,
-    which a device would swallow. Raises ConfigError naming `option`."""
+    which a device would swallow. A parameter file holding a [calibration] is never replaced
+    (a fit's record of a unit). Raises ConfigError naming `option`."""
+    _refuse_loop(path, option)
     if is_stream(path):
         if not stream_ok:
             what = "standard output" if str(path) == "-" else "a device node or FIFO"
@@ -173,17 +186,39 @@ def check_writable_file(path: Path, option: str, *, stream_ok: bool = False) -> 
         try:
             parent.mkdir(parents=True, exist_ok=True)
         except OSError as e:
-            raise ConfigError(f"{option}: cannot create {parent} ({e.strerror})") from None
+            raise ConfigError(f"{option}: cannot create {parent} ({e.strerror})") from e
     if not parent.is_dir():
         raise ConfigError(f"{option}: {parent} is not a folder")
     if not os.access(parent, os.W_OK | os.X_OK) or (path.exists() and not os.access(path, os.W_OK)):
         raise ConfigError(f"{option}: cannot write {path} (permission denied or read-only)")
+    if holds_calibration(path):
+        raise ConfigError(f"{option}: {path} holds a calibration ([calibration]); a calibration is never "
+                          "replaced (give a new name)")
+
+
+def holds_calibration(path: Path) -> bool:
+    """An existing TOML file with a [calibration] table: what `calib fit` wrote of a unit."""
+    if path.suffix.lower() != ".toml" or not path.is_file():
+        return False
+    import tomllib
+
+    try:
+        with open(path, "rb") as f:
+            table = tomllib.loads(f.read(4_000_000).decode("utf-8", "replace"))
+    except (OSError, tomllib.TOMLDecodeError):
+        return False
+    return isinstance(table.get("calibration"), dict)
 
 
 def write_target(path: Path) -> Path:
     """Where writing `path` puts the bytes: a symlink's target (a link is a name the user keeps);
     what a file written beside and renamed must be renamed onto."""
     return Path(os.path.realpath(path)) if path.is_symlink() else path
+
+
+def kept_mode(target: Path) -> int:
+    """The mode a file written over `target` gets: the one it has, or a new file's (the umask's)."""
+    return stat.S_IMODE(os.stat(target).st_mode) if target.exists() else _new_file_mode()
 
 
 def _new_file_mode() -> int:
@@ -213,10 +248,10 @@ def atomic_file(path: Path, option: str = "output") -> Iterator[IO[bytes]]:
         return
     target = write_target(path)
     try:
-        mode = stat.S_IMODE(os.stat(target).st_mode) if target.exists() else _new_file_mode()
+        mode = kept_mode(target)
         fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
     except OSError as e:
-        raise OutputError(path, e, option) from None
+        raise OutputError(path, e, option) from e
     try:
         with os.fdopen(fd, "wb") as f:
             os.fchmod(f.fileno(), mode)
@@ -228,7 +263,7 @@ def atomic_file(path: Path, option: str = "output") -> Iterator[IO[bytes]]:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         if isinstance(e, OSError):
-            raise OutputError(path, e, option) from None
+            raise OutputError(path, e, option) from e
         raise
 
 
@@ -243,7 +278,7 @@ def _stream(path: Path, option: str) -> Iterator[IO[bytes]]:
         with open(path, "wb") as f:   # a device or a FIFO: O_TRUNC means nothing to it
             yield f
     except OSError as e:
-        raise OutputError(path, e, option) from None
+        raise OutputError(path, e, option) from e
 
 
 def write_atomic(path: Path, data: str | bytes, option: str = "output") -> Path:
@@ -276,14 +311,6 @@ def save_figure(fig: Any, path: Path, option: str = "output", dpi: int = 120) ->
     return write_derived(path, buffer.getvalue(), option)
 
 
-class OutputError(ConfigError):
-    """An output could not be written (a full disk, a read-only place); nothing was replaced."""
-
-    def __init__(self, path: Path, error: OSError, option: str = "output") -> None:
-        what = "disk full" if error.errno in (28, 122) else error.strerror or type(error).__name__
-        super().__init__(f"{option}: cannot write {path} ({what})")
-
-
 class RunFolder:
     """The folder one run writes into, locked while it does; see the module docstring."""
 
@@ -311,7 +338,7 @@ class RunFolder:
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
         except OSError as e:
-            raise ConfigError(f"{option}: cannot create {path} ({e.strerror})") from None
+            raise ConfigError(f"{option}: cannot create {path} ({e.strerror})") from e
         self._take_lock()
         try:
             if self._holds(path):  # checked again under the lock
@@ -331,7 +358,7 @@ class RunFolder:
                 raise ConfigError(f"{option}: cannot write into {path} (permission denied or read-only)")
         except OSError as e:
             self.release()
-            raise ConfigError(f"{option}: cannot create {path} ({e.strerror})") from None
+            raise ConfigError(f"{option}: cannot create {path} ({e.strerror})") from e
         except BaseException:
             self.release()
             raise
@@ -373,13 +400,13 @@ class RunFolder:
             try:
                 lock = open(self._lock_path, "ab")  # noqa: SIM115 - held until release()
             except OSError as e:
-                raise ConfigError(f"{self.option}: cannot create {self.path} ({e.strerror})") from None
+                raise ConfigError(f"{self.option}: cannot create {self.path} ({e.strerror})") from e
             try:
                 fcntl.flock(lock.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
+            except BlockingIOError as cause:
                 lock.close()
                 raise ConfigError(f"{self.option}: another run is writing into {self.path} "
-                                  f"(lock {self._lock_path})") from None
+                                  f"(lock {self._lock_path})") from cause
             # The holder before us may have unlinked the file between our open and our lock:
             # then we hold a lock nobody else can see, and must take the one on the path.
             try:

@@ -114,8 +114,8 @@ class RunLog:
             return None
         try:
             payload = json.loads(data)
-        except (ValueError, RecursionError):
-            raise DataError(f"{self.path}: its {METRICS_ATTACHMENT} attachment is not JSON") from None
+        except (ValueError, RecursionError) as cause:
+            raise DataError(f"{self.path}: its {METRICS_ATTACHMENT} attachment is not JSON") from cause
         if not isinstance(payload, dict):
             raise DataError(f"{self.path}: its {METRICS_ATTACHMENT} attachment is not a JSON object")
         return payload
@@ -235,7 +235,7 @@ def read_records(path: str | Path, recover: bool = False) -> tuple[Records, Dama
         try:
             return _read_records(path, f, recover)
         except OSError as e:
-            raise DataError(f"{path}: cannot read ({e.strerror})") from None
+            raise DataError(f"{path}: cannot read ({e.strerror})") from e
 
 
 def _read_records(path: Path, f: IO[bytes], recover: bool) -> tuple[Records, Damage | None]:
@@ -276,7 +276,7 @@ def _read_records(path: Path, f: IO[bytes], recover: bool) -> tuple[Records, Dam
             what = f"{'chunk ' + str(out.chunks) if opcode == Opcode.CHUNK else 'record'} at byte {offset}"
             if not recover:
                 raise DataError(f"{path}: {what} is corrupt ({_why(e)}); --recover reads the rest"
-                                ) from None
+                                ) from e
             damage.corrupt.append(f"{what} ({_why(e)})")
             if opcode == Opcode.CHUNK:
                 out.chunks += 1
@@ -454,7 +454,7 @@ def read_log(path: str | Path, recover: bool = False) -> tuple[RunLog, LogSummar
             decode = DecoderFactory().decoder_for(channel.message_encoding, schema)
         except Exception as e:   # protobuf's DecodeError and kin: a schema record that is not one
             raise DataError(f"{path}: the schema of {STATE_TOPIC} cannot be read "
-                            f"({type(e).__name__})") from None
+                            f"({type(e).__name__})") from e
         if decode is None:
             raise DataError(f"{path}: not an rrsea-bench run log ({STATE_TOPIC} is "
                             f"{channel.message_encoding!r}, not protobuf)")
@@ -523,7 +523,7 @@ def _state_columns(path: Path, table: MessageTable, states: np.ndarray,
                 values.append(getattr(decoded, name))
         except Exception as e:  # a message that decodes to nonsense: the log is not ours
             raise DataError(f"{path}: message on {STATE_TOPIC} at log time {int(table.log_time[i])} "
-                            f"cannot be decoded ({type(e).__name__})") from None
+                            f"cannot be decoded ({type(e).__name__})") from e
     return out
 
 

@@ -622,11 +622,11 @@ class Recorder(RunRecorder):
             try:
                 self._queue.put(item, block=block, timeout=0.2 if block else None)
                 return True
-            except queue.Full:
+            except queue.Full as cause:
                 if not block:
                     return False
                 if time.monotonic() > deadline:
-                    raise DataError(f"{self.path}: the recorder stopped taking samples") from None
+                    raise DataError(f"{self.path}: the recorder stopped taking samples") from cause
 
 
 class InProcessRecorder(RunRecorder):
@@ -704,5 +704,5 @@ class InProcessRecorder(RunRecorder):
             return action()
         except OSError as e:
             line, code = _failure_line(self.path, e)
-            raise (DiskFull if code == WRITER_DISK_FULL else DataError)(line) from None
+            raise (DiskFull if code == WRITER_DISK_FULL else DataError)(line) from e
 

@@ -35,13 +35,14 @@ from sqlalchemy.engine import Connection, Engine
 
 from rrsea_bench.errors import BenchError, ConfigError, DataError, redact
 from rrsea_bench.measurements import declared
+from rrsea_bench.types import Outcome
 
 if TYPE_CHECKING:
     from rrsea_bench.log.reader import RunLog
 
 SCHEMA_VERSION = "1"
 DEFAULT_CATALOG = Path("runs") / "catalog.sqlite"
-OUTCOMES = ("PASS", "FAIL", "ABORTED", "ERROR")
+OUTCOMES = tuple(Outcome)
 RECORD_KEYS = ("unit", "operator", "station", "note")   # the MCAP "record" metadata we read
 
 meta = sa.MetaData()
@@ -138,8 +139,8 @@ class RunEntry:
     def __getattr__(self, name: str) -> Any:
         try:
             return self.__dict__["fields"][name]
-        except KeyError:
-            raise AttributeError(name) from None
+        except KeyError as cause:
+            raise AttributeError(name) from cause
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON: times as ISO 8601 UTC, metrics by name."""
@@ -175,9 +176,9 @@ def catalog_url(given: str | Path | None) -> sa.URL:
         return sa.URL.create("sqlite", database=str(path.absolute()))
     try:
         url = sa.make_url(text)
-    except (sa.exc.ArgumentError, ValueError):   # ValueError: a port that is not a number
+    except (sa.exc.ArgumentError, ValueError) as cause:   # ValueError: a port that is not a number
         raise ConfigError(f"--catalog: {redact(text)!r} is not a database URL (postgresql://user@host/db) "
-                          "nor a file") from None
+                          "nor a file") from cause
     if url.get_backend_name() == "postgresql":
         return url.set(drivername="postgresql+psycopg") if url.drivername == "postgresql" else url
     if url.get_backend_name() == "sqlite":
@@ -200,7 +201,7 @@ class Catalog:
                 self.engine = sa.create_engine(self.url, pool_pre_ping=True)
             except ModuleNotFoundError as e:
                 raise ConfigError(f"--catalog {self.name}: PostgreSQL needs {e.name}: "
-                                  "pip install 'rrsea-bench[lab]'") from None
+                                  "pip install 'rrsea-bench[lab]'") from e
         with self._errors():
             self._prepare(create)
 
@@ -448,12 +449,12 @@ class Catalog:
         except sa.exc.DBAPIError as e:
             reason = str(e.orig).strip().splitlines()[0] if e.orig is not None else type(e).__name__
             if "readonly" in reason or "read-only" in reason:   # SQLite's, and PostgreSQL's own
-                raise ConfigError(f"--catalog {self.name}: read-only, nothing indexed ({reason})") from None
+                raise ConfigError(f"--catalog {self.name}: read-only, nothing indexed ({reason})") from e
             if "file is not a database" in reason:
-                raise DataError(f"{self.name}: not an SQLite catalogue ({reason})") from None
+                raise DataError(f"{self.name}: not an SQLite catalogue ({reason})") from e
             if self.engine.dialect.name != "sqlite" and isinstance(e, sa.exc.OperationalError):
-                raise ConfigError(f"--catalog {self.name}: cannot connect ({reason})") from None
-            raise DataError(f"{self.name}: {reason}") from None
+                raise ConfigError(f"--catalog {self.name}: cannot connect ({reason})") from e
+            raise DataError(f"{self.name}: {reason}") from e
 
 
 def record_run(run_dir: str | Path, catalog: str | Path | None = None, *, log: RunLog | None = None,
@@ -491,7 +492,7 @@ def _sqlite_engine(url: sa.URL, create: bool) -> Engine:
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
     except OSError as e:
-        raise ConfigError(f"--catalog: cannot create {path.parent} ({e.strerror})") from None
+        raise ConfigError(f"--catalog: cannot create {path.parent} ({e.strerror})") from e
     engine = sa.create_engine(url, connect_args={"timeout": 60.0})
 
     @event.listens_for(engine, "connect")
@@ -529,15 +530,15 @@ def read_run(run_dir: str | Path, log: RunLog | None = None) -> tuple[dict[str, 
     where = Path(run_dir)
     try:
         os.fsencode(where).decode("utf-8")
-    except UnicodeDecodeError:
+    except UnicodeDecodeError as cause:
         name = os.fsencode(where).decode("utf-8", "backslashreplace")
-        raise DataError(f"{name}: its name is not UTF-8; a catalogue cannot hold it") from None
+        raise DataError(f"{name}: its name is not UTF-8; a catalogue cannot hold it") from cause
     try:
         entry, found = _read_run(where, log)
     except (TypeError, ValueError, AttributeError, KeyError, OverflowError, RecursionError) as e:
         # A crafted or foreign record (a list where an object goes, a number past any range).
         raise DataError(f"{where}: a record is not of the shape rrsea-bench writes "
-                        f"({type(e).__name__}: {str(e)[:120]})") from None
+                        f"({type(e).__name__}: {str(e)[:120]})") from e
     _check_columns(entry, found["metrics"], where)
     return entry, found
 
@@ -572,7 +573,7 @@ def _read_run(given: Path, log: RunLog | None) -> tuple[dict[str, Any], dict[str
     analysis = payload.get("analysis") or log.config.get("protocol", {}).get("analysis")
     outcome = payload.get("outcome") or record.get("outcome")
     if outcome is None and log.end_reason not in (None, "completed"):
-        outcome = "ABORTED"
+        outcome = Outcome.ABORTED
     attached = {name: data for name, data in log.attachments.items() if name.startswith("calib/")}
     parameters_file = run_meta.get("parameters_file") or None
     sha = next((hashlib.sha256(d).hexdigest() for d in attached.values()), None)
@@ -618,7 +619,7 @@ def _verdict(log: Any, log_path: Path) -> dict[str, Any]:
         try:
             return _load_json(beside.read_bytes(), str(beside))
         except OSError as e:
-            raise DataError(f"{beside}: cannot read ({e.strerror})") from None
+            raise DataError(f"{beside}: cannot read ({e.strerror})") from e
     return {}
 
 
@@ -626,7 +627,7 @@ def _load_json(data: bytes, where: str) -> dict[str, Any]:
     try:
         payload = json.loads(data)
     except (ValueError, UnicodeDecodeError) as e:
-        raise DataError(f"{where}: not JSON ({e})") from None
+        raise DataError(f"{where}: not JSON ({e})") from e
     if not isinstance(payload, dict):
         raise DataError(f"{where}: not a JSON object")
     return payload
@@ -665,9 +666,9 @@ def read_calibration_file(path: Path) -> dict[str, Any]:
     try:
         table = tomllib.loads(path.read_text(encoding="utf-8"))
     except OSError as e:
-        raise ConfigError(f"{path}: cannot read ({e.strerror})") from None
+        raise ConfigError(f"{path}: cannot read ({e.strerror})") from e
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-        raise ConfigError(f"{path}: not TOML ({e})") from None
+        raise ConfigError(f"{path}: not TOML ({e})") from e
     calibration = table.get("calibration")
     if not isinstance(calibration, dict) or not calibration:
         raise ConfigError(f"{path}: no [calibration] table; not a file `calib fit` wrote")
@@ -703,13 +704,13 @@ def parse_since(text: str, option: str = "--since") -> dt.datetime:
     """A date or an ISO 8601 time (UTC unless it says otherwise)."""
     try:
         when = dt.datetime.fromisoformat(text.strip())
-    except ValueError:
-        raise ConfigError(f"{option}: {text!r} is not a date (YYYY-MM-DD) or an ISO 8601 time") from None
+    except ValueError as cause:
+        raise ConfigError(f"{option}: {text!r} is not a date (YYYY-MM-DD) or an ISO 8601 time") from cause
     when = when if when.tzinfo else when.replace(tzinfo=dt.UTC)
     try:
         when.astimezone(dt.UTC)
-    except OverflowError:   # 9999-12-31T23:00-12:00 is past the year 9999 in UTC
-        raise ConfigError(f"{option}: {text!r} is beyond the years 1-9999 in UTC") from None
+    except OverflowError as cause:   # 9999-12-31T23:00-12:00 is past the year 9999 in UTC
+        raise ConfigError(f"{option}: {text!r} is beyond the years 1-9999 in UTC") from cause
     return when
 
 
@@ -718,8 +719,8 @@ def _parse_time(text: Any, where: str) -> dt.datetime | None:
         return None
     try:
         when = dt.datetime.fromisoformat(str(text))
-    except ValueError:
-        raise DataError(f"{where}: {text!r} is not an ISO 8601 time") from None
+    except ValueError as cause:
+        raise DataError(f"{where}: {text!r} is not an ISO 8601 time") from cause
     return _naive_utc(when)
 
 
@@ -764,7 +765,7 @@ def to_parquet(catalog: Catalog, out_dir: Path) -> list[Path]:
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as e:
-        raise ConfigError(f"--parquet: cannot create {out_dir} ({e.strerror})") from None
+        raise ConfigError(f"--parquet: cannot create {out_dir} ({e.strerror})") from e
     if not out_dir.is_dir():
         raise ConfigError(f"--parquet: {out_dir} is not a folder")
     written = []

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from rrsea_bench.log.folder import write_atomic
+from rrsea_bench.types import Outcome
 
 _NOT_XML = re.compile(r"[^\t\n\r\x20-\ud7ff\ue000-\ufffd\U00010000-\U0010ffff]")
 
@@ -63,10 +64,10 @@ def from_metrics(payload: Mapping[str, Any], *, name: str | None = None, time_s:
     checks = [CheckResult(str(metric), _number(c.get("value")), bool(c.get("pass")),
                           str(units.get(metric, "")), _number(c.get("min")), _number(c.get("max")))
               for metric, c in (payload.get("checks") or {}).items() if isinstance(c, Mapping)]
-    outcome = str(payload.get("outcome") or "ERROR")
+    outcome = str(payload.get("outcome") or Outcome.ERROR)
     failures = payload.get("failures") or []
     reason = str(payload.get("reason") or "; ".join(map(str, failures))
-                 or ("" if outcome == "PASS" else f"ended: {payload.get('end_reason')}"))
+                 or ("" if outcome == Outcome.PASS else f"ended: {payload.get('end_reason')}"))
     return RunVerdict(name or str(payload.get("protocol", "run")), outcome, reason, time_s, timestamp, checks,
                       {k: str(v) for k, v in (properties or {}).items() if v is not None and v != ""})
 
@@ -108,11 +109,11 @@ def _suite(run: RunVerdict) -> ET.Element:
             ET.SubElement(props, "property", name=_text(key), value=_text(value))
     failures = errors = 0
     case = ET.SubElement(suite, "testcase", name="run", classname=_text(run.name), time=_seconds(run.time_s))
-    if run.outcome in ("ABORTED", "ERROR"):
+    if run.outcome in (Outcome.ABORTED, Outcome.ERROR):
         errors += 1
         ET.SubElement(case, "error", type=run.outcome, message=_text(run.reason or run.outcome)).text = \
             _text(run.reason)
-    elif run.outcome != "PASS":   # FAIL, or anything else that is not a pass: never hidden
+    elif run.outcome != Outcome.PASS:   # FAIL, or anything else that is not a pass: never hidden
         failures += 1
         ET.SubElement(case, "failure", type=run.outcome, message=_text(run.reason or run.outcome)).text = \
             _text(run.reason)

@@ -29,12 +29,13 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
 from rrsea_bench.config import to_toml
-from rrsea_bench.errors import BenchError, ConfigError
-from rrsea_bench.log.folder import OutputError, safe_name, write_atomic
+from rrsea_bench.errors import BenchError, ConfigError, OutputError
+from rrsea_bench.log.folder import safe_name, write_atomic
 from rrsea_bench.model.params import ActuatorParams
 from rrsea_bench.protocol import load_protocol
 from rrsea_bench.sweep.spec import KEEP, SweepSpec, Task, load_sweep, tasks
 from rrsea_bench.sweep.worker_process import orphan_exits
+from rrsea_bench.types import Outcome
 
 if TYPE_CHECKING:
     from rrsea_bench.sweep.report import SweepResult
@@ -71,11 +72,12 @@ def run_task(task: Task) -> PointResult:
             row |= {f"metric.{k}": float(v) for k, v in a.metrics.items()}
         except BenchError as e:
             metrics = out / "metrics.json"
-            outcome = json.loads(metrics.read_text()).get("outcome", "ERROR") if metrics.exists() else "ERROR"
+            outcome = (json.loads(metrics.read_text()).get("outcome", Outcome.ERROR) if metrics.exists()
+                       else Outcome.ERROR)
             reason = str(e).replace(str(out), "RUN")  # the scratch folder is gone; RUN is run_dir if kept
             row |= {"outcome": outcome, "failures": f"{type(e).__name__}: {reason}", "sim_s": math.nan}
         row["wall_s"] = time.perf_counter() - t0
-        keep = task.keep == "all" or (task.keep == "failed" and row["outcome"] != "PASS")
+        keep = task.keep == "all" or (task.keep == "failed" and row["outcome"] != Outcome.PASS)
         files = ({str(p.relative_to(out)): p.read_bytes() for p in out.rglob("*") if p.is_file()}
                  if keep and out.exists() else {})
     return PointResult(row, files)
@@ -97,13 +99,13 @@ def _warm() -> None:
 
 # -- engines ----------------------------------------------------------------------------------
 
-Outcome = tuple[Task, PointResult]
+Finished = tuple[Task, PointResult]   # a task and what came of it
 
 
 class Engine(Protocol):
     workers: int
 
-    def run(self, todo: list[Task]) -> Generator[Outcome, None, None]:
+    def run(self, todo: list[Task]) -> Generator[Finished, None, None]:
         """Run every task, yield each as it ends (in any order); a task whose worker died is rerun."""
         ...
 
@@ -113,7 +115,7 @@ class Engine(Protocol):
 def _lost(task: Task, why: str) -> PointResult:
     return PointResult({"point": task.point, "grid_index": task.grid_index, "sample": task.sample,
                         "protocol": task.protocol_name, "seed": task.seed, **task.values,
-                        "outcome": "ERROR", "failures": why, "sim_s": math.nan, "wall_s": math.nan})
+                        "outcome": Outcome.ERROR, "failures": why, "sim_s": math.nan, "wall_s": math.nan})
 
 
 class LocalEngine:
@@ -141,7 +143,7 @@ class LocalEngine:
         """The worker processes now alive (for tests and the benchmark)."""
         return [pid for p in self._pools if p is not None for pid in p._processes]
 
-    def run(self, todo: list[Task]) -> Generator[Outcome, None, None]:
+    def run(self, todo: list[Task]) -> Generator[Finished, None, None]:
         queue = list(reversed(todo))
         attempts: dict[str, int] = {}
         running: dict[Future[PointResult], tuple[int, Task]] = {}
@@ -191,19 +193,19 @@ class DaskEngine:
     def __init__(self, address: str | Any, timeout_s: float = 10.0) -> None:
         try:
             from distributed import Client
-        except ImportError:
+        except ImportError as cause:
             raise ConfigError("--engine dask needs Dask distributed: pip install 'rrsea-bench[cluster]'") \
-                from None
+                from cause
         try:
             self.client = (address if isinstance(address, Client)   # a Client given, or an address
                            else Client(address, timeout=f"{timeout_s}s"))
         except (OSError, TimeoutError, ValueError) as e:
-            raise ConfigError(f"--address {address}: cannot reach a Dask scheduler: {e}") from None
+            raise ConfigError(f"--address {address}: cannot reach a Dask scheduler: {e}") from e
         self._own = not hasattr(address, "submit")
         self.workers = max(1, sum(w.get("nthreads", 1)
                                   for w in self.client.scheduler_info()["workers"].values()))
 
-    def run(self, todo: list[Task]) -> Generator[Outcome, None, None]:
+    def run(self, todo: list[Task]) -> Generator[Finished, None, None]:
         from distributed import as_completed
         from distributed.scheduler import KilledWorker
 
@@ -278,7 +280,7 @@ def open_sweep(out_dir: Path, sweep_file: Path | None, resume: bool, *, create: 
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as e:
-        raise OutputError(out_dir, e, "--out") from None
+        raise OutputError(out_dir, e, "--out") from e
     write_atomic(stored, f"# The sweep {sweep_file} as run here (paths resolved).\n" + to_toml(spec.table()),
                  "--out")
     return dataclasses.replace(spec, source=str(stored))
@@ -348,7 +350,7 @@ def _said_as_output(path: Path) -> Iterator[None]:
     try:
         yield
     except OSError as e:
-        raise OutputError(path, e, "--out") from None
+        raise OutputError(path, e, "--out") from e
 
 
 def _write_files(out_dir: Path, task: Task, files: dict[str, bytes]) -> Path:

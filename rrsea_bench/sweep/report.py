@@ -13,7 +13,7 @@ import pandas as pd
 
 from rrsea_bench.log.folder import safe_name, save_figure, write_atomic
 from rrsea_bench.protocol import load_protocol
-from rrsea_bench.types import Limit
+from rrsea_bench.types import Limit, Outcome
 
 if TYPE_CHECKING:
     from rrsea_bench.sweep.spec import SweepSpec
@@ -37,7 +37,7 @@ class SweepResult:
 
     @property
     def all_passed(self) -> bool:
-        return self.complete and all(r["outcome"] == "PASS" for r in self.rows)
+        return self.complete and all(r["outcome"] == Outcome.PASS for r in self.rows)
 
 
 def results_frame(rows: list[dict[str, Any]]) -> Any:
@@ -90,7 +90,7 @@ def _metrics_of(frame: pd.DataFrame, protocol: str, limits: dict[str, Limit]) ->
 def yield_table(frame: pd.DataFrame, spec: SweepSpec) -> pd.DataFrame:
     """Share of PASS per grid point and protocol, and of points where every protocol passed."""
     keys = [*spec.grid] or ["grid_index"]
-    frame = frame.assign(passed=frame.outcome == "PASS")
+    frame = frame.assign(passed=frame.outcome == Outcome.PASS)
     by = frame.pivot_table(index=keys, columns="protocol", values="passed", aggfunc="mean")
     every = frame.groupby([*keys, "point"]).passed.all().groupby(keys).mean()
     by["all protocols"] = every
@@ -118,7 +118,7 @@ def summary_markdown(result: SweepResult, frame: pd.DataFrame) -> str:
     lines += ["## Outcomes", "", "| protocol | " + " | ".join(counts.columns) + " | yield |",
               "|---|" + "---|" * (len(counts.columns) + 1)]
     for proto, row in counts.iterrows():
-        passed = row.get("PASS", 0)
+        passed = row.get(Outcome.PASS, 0)
         lines.append(f"| {proto} | " + " | ".join(str(int(v)) for v in row)
                      + f" | {100 * passed / row.sum():.0f} % |")
     y = yield_table(frame, spec)
@@ -146,7 +146,7 @@ def summary_markdown(result: SweepResult, frame: pd.DataFrame) -> str:
             lines.append("| " + " | ".join(f"{v:g}" if isinstance(v, float) else str(v) for v in idx)
                          + " | " + " | ".join(cells) + " |")
         lines.append("")
-    bad = frame[frame.outcome != "PASS"]
+    bad = frame[frame.outcome != Outcome.PASS]
     if len(bad):
         lines += ["## Runs that did not PASS", ""]
         for _, r in bad.head(30).iterrows():
@@ -188,13 +188,13 @@ def metric_figures(frame: pd.DataFrame, spec: SweepSpec, limits: dict[str, dict[
         if not metrics:
             continue
         fig, axes = _figure(len(metrics), len(fields))
-        ok = (rows.outcome == "PASS").to_numpy()
+        ok = (rows.outcome == Outcome.PASS).to_numpy()
         for r, m in enumerate(metrics):
             y = rows[f"metric.{m}"].to_numpy(dtype=float)
             for c, f in enumerate(fields):
                 ax = axes[r, c]
                 x = rows[f].to_numpy(dtype=float)
-                ax.plot(x[ok], y[ok], "o", ms=4, color="tab:green", alpha=0.7, label="PASS")
+                ax.plot(x[ok], y[ok], "o", ms=4, color="tab:green", alpha=0.7, label=Outcome.PASS)
                 ax.plot(x[~ok], y[~ok], "x", ms=5, color="tab:red", label="not PASS")
                 limit = limits.get(proto, {}).get(m)
                 for bound in (limit.min, limit.max) if limit else ():
@@ -216,7 +216,7 @@ def yield_figure(frame: pd.DataFrame, spec: SweepSpec, path: Path) -> Path:
     """Yield (share of samples that PASS) against each grid field, per protocol and overall."""
     fields = list(spec.grid) or ["grid_index"]
     fig, axes = _figure(1, len(fields))
-    frame = frame.assign(passed=frame.outcome == "PASS")
+    frame = frame.assign(passed=frame.outcome == Outcome.PASS)
     for c, f in enumerate(fields):
         ax = axes[0, c]
         for proto, rows in frame.groupby("protocol"):

@@ -100,7 +100,7 @@ def load_sweep(path: Path) -> SweepSpec:
         try:
             load_protocol(p)
         except ConfigError as e:
-            raise ConfigError(f"{src}: 'protocols[{i}]': {e}") from None
+            raise ConfigError(f"{src}: 'protocols[{i}]': {e}") from e
     names = [load_protocol(p).name for p in resolved]
     if len(set(names)) != len(names):
         raise ConfigError(f"{src}: 'protocols' names a protocol twice ({', '.join(names)})")
@@ -111,7 +111,7 @@ def load_sweep(path: Path) -> SweepSpec:
     try:
         base = with_controller(load_params(config), controller)
     except ConfigError as e:
-        raise ConfigError(f"{src}: 'config': {e}") from None
+        raise ConfigError(f"{src}: 'config': {e}") from e
     base_table = file_table(base, base.name, base.description)
     grid = _grid(raw.get("grid", {}), base_table, src)
     samples, seed, random = _random(raw.get("random", {}), base_table, src)

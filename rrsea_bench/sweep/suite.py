@@ -22,6 +22,7 @@ from rrsea_bench.model.params import PROFILES, load_params, with_controller
 from rrsea_bench.protocol import builtin_protocols
 from rrsea_bench.runner import RunResult
 from rrsea_bench.sweep.engine import RunJob, run_jobs
+from rrsea_bench.types import Outcome
 
 CONFIGS = ("high", "medium", "low")
 Table = dict[str, dict[str, dict[str, float]]]  # protocol → config → metric → value
@@ -63,12 +64,12 @@ class SuiteResult:
     @property
     def all_passed(self) -> bool:
         """PASS only when every run is: the scheduled controller's too."""
-        return all(o == "PASS" for by_config in self.outcomes.values() for o in by_config.values())
+        return all(o == Outcome.PASS for by_config in self.outcomes.values() for o in by_config.values())
 
     def not_passed(self) -> list[str]:
         """Every run that did not PASS, as `protocol-config: OUTCOME`."""
         return [f"{protocol}-{config}: {o}" for protocol, by_config in self.outcomes.items()
-                for config, o in by_config.items() if o != "PASS"]
+                for config, o in by_config.items() if o != Outcome.PASS]
 
 
 def run_all(out_dir: Path, backend: str = "sim", seed: int = 0,
@@ -286,7 +287,7 @@ def summary_markdown(suite: SuiteResult) -> str:
         ratio = f"{sch / pi:.2f}" if pi and math.isfinite(pi) else "–"
         lines.append(f"| {row['what']} | {row['config']} | {pi:.3g} | {sch:.3g} | {ratio} |")
     columns = [*CONFIGS, *(f"{c}-scheduled" for c in CONFIGS)]
-    verdict = "PASS" if suite.all_passed else f"FAIL: {', '.join(suite.not_passed())}"
+    verdict = Outcome.PASS if suite.all_passed else f"FAIL: {', '.join(suite.not_passed())}"
     lines += ["", "## Every run", "", f"Verdict: {verdict}", "",
               "| protocol | " + " | ".join(columns) + " |", "|---|" + "---|" * len(columns)]
     for protocol, by_config in suite.outcomes.items():

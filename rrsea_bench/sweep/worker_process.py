@@ -14,10 +14,12 @@ import ctypes
 import os
 import signal
 import sys
+import warnings
 from collections.abc import Iterator
 
 _PR_SET_PDEATHSIG = 1   # linux/prctl.h
 _parent: int | None = None   # this worker's parent, once die_with_parent has run here
+_forkserver: int | None = None   # set in the forkserver (its pid): what its workers' parent must be
 
 
 def die_with_parent() -> None:
@@ -29,12 +31,29 @@ def die_with_parent() -> None:
     if sys.platform.startswith("linux"):
         with contextlib.suppress(OSError, AttributeError):   # no libc to ask: as before, nothing
             ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+        # A parent that died before the prctl (a loaded machine starts a worker slowly) sends no
+        # signal ever: the worker would wait for work forever, holding the command's pipes.
+        if os.getppid() != _parent or _parent == 1 or (_forkserver is not None and _parent != _forkserver):
+            os._exit(0)
     for name in ("SIGINT", "SIGHUP", "SIGQUIT"):
         if hasattr(signal, name):
             signal.signal(getattr(signal, name), signal.SIG_IGN)
     # Between runs a SIGTERM (its parent gone) ends it quietly; the forkserver imported the
     # command's own __main__, whose start-up handler would turn it into a traceback.
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    # What the command line keeps off the terminal, a worker too: a glyph missing from the font
+    # (a name from a sweep file holding an escape, drawn as a box), numpy's warnings on data a
+    # check refuses in one line.
+    warnings.filterwarnings("ignore", message=r"Glyph \d+ .* missing from font")
+    warnings.filterwarnings("ignore", category=RuntimeWarning)
+
+
+def forkserver_started() -> None:
+    """In the forkserver: die with the command, and note its own pid, which every worker it
+    forks checks its parent against (die_with_parent). Never raises."""
+    global _forkserver
+    die_with_parent()
+    _forkserver = os.getpid()
 
 
 @contextlib.contextmanager

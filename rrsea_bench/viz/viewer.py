@@ -15,7 +15,7 @@ import urllib.parse
 from dataclasses import dataclass
 from pathlib import Path
 
-from rrsea_bench.errors import BackendError
+from rrsea_bench.errors import ViewerError
 
 MODES = ("save", "serve", "spawn")
 
@@ -64,13 +64,13 @@ def start_viewer(mode: str, path: Path | None = None) -> Viewer:
     if mode == "spawn":
         if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY")
                                                      or os.environ.get("WAYLAND_DISPLAY")):
-            raise BackendError("--rerun spawn: no display here; use --rerun serve (a web viewer on "
+            raise ViewerError("--rerun spawn: no display here; use --rerun serve (a web viewer on "
                                "127.0.0.1) or --rerun save")
         return Viewer(mode, "native viewer")
     if mode == "serve":
         exe = shutil.which("rerun", path=str(Path(sys.executable).parent)) or shutil.which("rerun")
         if exe is None:
-            raise BackendError("--rerun serve: the `rerun` command of rerun-sdk is not installed")
+            raise ViewerError("--rerun serve: the `rerun` command of rerun-sdk is not installed")
         grpc_port, web_port = _free_port(), _free_port()
         # Rerun's SDK servers bind 0.0.0.0; its CLI takes --bind, so it serves for us.
         process = subprocess.Popen([exe, "--serve-web", "--bind", "127.0.0.1", "--port", str(grpc_port),
@@ -81,7 +81,7 @@ def start_viewer(mode: str, path: Path | None = None) -> Viewer:
         grpc = f"rerun+http://127.0.0.1:{grpc_port}/proxy"
         address = f"http://127.0.0.1:{web_port}/?url={urllib.parse.quote(grpc, safe='')}"
         return Viewer(mode, address, process, target=grpc)
-    raise BackendError(f"--rerun: '{mode}' is not one of: {', '.join(MODES)}")
+    raise ViewerError(f"--rerun: '{mode}' is not one of: {', '.join(MODES)}")
 
 
 def _free_port() -> int:
@@ -94,9 +94,9 @@ def _wait_listening(port: int, process: subprocess.Popen[bytes], timeout_s: floa
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if process.poll() is not None:
-            raise BackendError(f"--rerun serve: the rerun server exited (code {process.returncode})")
+            raise ViewerError(f"--rerun serve: the rerun server exited (code {process.returncode})")
         with socket.socket() as s:
             if s.connect_ex(("127.0.0.1", port)) == 0:
                 return
         time.sleep(0.1)
-    raise BackendError(f"--rerun serve: the rerun server did not listen on 127.0.0.1:{port}")
+    raise ViewerError(f"--rerun serve: the rerun server did not listen on 127.0.0.1:{port}")

@@ -1,0 +1,1 @@
+error: S: no such file
