@@ -428,6 +428,10 @@ def test_monitor_records_the_bench_with_the_drive_disabled(tmp_path: Path, motor
     expected = [model.torque_at(b) for b in s["deflection_rad"]]
     assert s["tau_model_nm"].to_numpy() == pytest.approx(expected, abs=1e-9)
     assert result.stdout.count(" N·m ") >= len(s)   # a line per reading
+    # Not a protocol's run: said so ("no analysis named None" before).
+    analyzed = CliRunner().invoke(app, ["analyze", str(mcap), "--out", str(tmp_path / "A")])
+    assert analyzed.exit_code == 2, analyzed.output
+    assert "the log of `bench monitor`, not of a protocol's run" in analyzed.output
 
 
 def test_monitor_feeds_the_rerun_dashboard(tmp_path: Path) -> None:
@@ -495,6 +499,19 @@ def test_dump_and_restore_config_round_trip_through_the_drive(tmp_path: Path) ->
      "'parameters.current_limit_a' = 35 is outside 0 to 33"),
     (("velocity_limit_rpm = ", "velocity_limit_rpm = -100.0 #"),
      "'parameters.velocity_limit_rpm' = -100 is outside"),
+    # Above the bench's limits.velocity_rad_s (120 rad/s, 1146 rpm at the motor).
+    (("velocity_limit_rpm = ", "velocity_limit_rpm = 100000.0 #"),
+     "'parameters.velocity_limit_rpm' = 100000 is outside 0 to 1146"),
+    # Each within the encoding, but wrong together or of the wrong sign: the drive would take it.
+    (("position_limit_low_rev = ", "position_limit_low_rev = 100.0 #"),
+     "'parameters.position_limit_low_rev' = 100 is not below 'parameters.position_limit_high_rev' = 64"),
+    (("velocity_loop_output_high = ", "velocity_loop_output_high = -50.0 #"),
+     "'parameters.velocity_loop_output_low'"),
+    (("motor_recover_temperature_c = ", "motor_recover_temperature_c = 120.0 #"),
+     "'parameters.motor_recover_temperature_c' = 120 is not below 'parameters.motor_protect_temperature_c'"),
+    (("current_filter_bandwidth = ", "current_filter_bandwidth = -1.0 #"),
+     "'parameters.current_filter_bandwidth' = -1 is not positive"),
+    (("position_loop_i = ", "position_loop_i = -2.0 #"), "'parameters.position_loop_i' = -2 is negative"),
 ])
 def test_restore_config_refuses_a_file_for_another_drive_or_with_unknown_keys(
         tmp_path: Path, edit: tuple[str, str], message: str) -> None:

@@ -54,6 +54,11 @@ CRAFTED = {
     "a config whose params are text": ("/sea/config", {"protocol": {}, "excitation": {}, "params": "x",
                                                        "backend": "sim"}),
     "a config nested past any meaning": ("/sea/config", b"[" * 5000 + b"]" * 5000),
+    # Numbers JSON should not hold, or no run has: printed as "completed after 1e30 samples".
+    "an event at a time of NaN": ("/sea/events", {"kind": "phase", "t_s": float("nan"), "index": 0}),
+    "an end of a negative count": ("/sea/events", {"kind": "end", "t_s": 1.0, "samples": -5,
+                                                   "reason": "completed"}),
+    "an end at 1e308 s": ("/sea/events", {"kind": "end", "t_s": 1e308, "samples": 3, "reason": "completed"}),
 }
 READERS = {
     "inspect": ["inspect", "{LOG}"],
@@ -338,3 +343,31 @@ def test_a_log_without_one_finite_measurement_is_one_line_not_metrics_out_of_not
         line = _one_line(result)
         assert result.returncode == 2 and "no finite sample of tau_model_nm" in line, (argv, result.stderr)
     assert not (tmp_path / "fitted.toml").exists()
+
+
+def test_a_log_that_lost_samples_is_indexed_unjudged_and_its_recovered_copy_says_so(
+        tmp_path: Path, good_log: Path) -> None:
+    """A byte flipped in a chunk of a PASS run: `runs import` indexed it as PASS without a word,
+    and `recover` wrote a copy claiming "completed" that nothing marked as short of samples."""
+    damaged = tmp_path / "runs" / "flipped" / "run.mcap"
+    damaged.parent.mkdir(parents=True)
+    data = bytearray(good_log.read_bytes())
+    data[len(data) // 2] ^= 0x10
+    damaged.write_bytes(bytes(data))
+    imported = _cli(["runs", "import", "runs", "--catalog", "c.sqlite"], tmp_path)
+    assert imported.returncode == 0 and "indexed unjudged" in imported.stderr, imported.stderr
+    listed = json.loads(_cli(["runs", "list", "--json", "--catalog", "c.sqlite"], tmp_path).stdout)
+    assert [r["outcome"] for r in listed] == [None]
+    recovered = _cli(["recover", str(damaged), "-o", "copy.mcap"], tmp_path)
+    assert recovered.returncode == 0, recovered.stderr
+    from rrsea_bench.log.reader import load_run
+
+    copy = load_run(tmp_path / "copy.mcap")
+    event = copy.event("recovered")
+    assert event is not None and event["samples"] == len(copy.samples) < len(load_run(good_log).samples)
+    analyzed = _cli(["analyze", "copy.mcap", "--out", "A"], tmp_path)
+    assert "recovered by rrsea-bench recover" in analyzed.stderr, analyzed.stderr
+    (tmp_path / "again").mkdir()
+    shutil.copy(tmp_path / "copy.mcap", tmp_path / "again" / "run.mcap")
+    again = _cli(["runs", "import", "again", "--catalog", "c2.sqlite"], tmp_path)
+    assert "indexed unjudged" in again.stderr, again.stderr

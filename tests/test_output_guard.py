@@ -160,6 +160,9 @@ def test_dash_is_standard_output(lab: Path) -> None:
     result = _cli(["runs", "show", "1", "--junit", "-"], lab)
     assert result.returncode == 0, result.stderr
     assert "<testsuites" in result.stdout and not (lab / "-").exists()
+    for command in ("list", "show"):   # JSON and XML on one stdout: neither parses
+        both = _cli(["runs", command, *(["1"] if command == "show" else []), "--json", "--junit", "-"], lab)
+        assert both.returncode == 2 and "--json already writes to standard output" in both.stderr
 
 
 @pytest.mark.parametrize("argv", [["analyze", "S/run.mcap", "--out", "-"], ["run", "step", "--out", "-"],

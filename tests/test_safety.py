@@ -174,7 +174,7 @@ def test_the_hw_backend_sends_nothing_for_a_non_finite_command(tmp_path: Path) -
 
 def test_a_torque_no_bench_could_take_aborts_on_sim_as_it_would_on_hardware(tmp_path: Path) -> None:
     protocol = load_protocol(write(tmp_path / "big.toml", STEP.format(levels="[500.0]")))
-    with pytest.raises(RunAborted, match=r"Fault.LIMIT.*safety limit: ") as e:
+    with pytest.raises(RunAborted, match=r"device fault at t = [\d.]+ s: LIMIT: safety limit: ") as e:
         run_protocol(protocol, PARAMS, "sim", tmp_path / "run")
     assert "\n" not in str(e.value)
     log = load_run(tmp_path / "run" / "run.mcap")

@@ -295,6 +295,8 @@ def analyze(log: RunLog) -> Analysis:
     measurements recorded)."""
     protocol = log.config.get("protocol", {})
     name = protocol.get("analysis")
+    if name is None and (tool := log.config.get("bench_tool")):
+        raise DataError(f"{log.path}: the log of `bench {tool}`, not of a protocol's run: nothing to analyse")
     if name not in ANALYSES:
         raise DataError(f"{log.path}: no analysis named {name!r} (known: {', '.join(ANALYSES)})")
     params = params_from_log(log)

@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 
 from rrsea_bench.cli.output import EXIT_ABORTED, console, err_console, fail, shown
-from rrsea_bench.errors import BenchError, RunAborted
+from rrsea_bench.errors import BenchError, RunAborted, Terminated
 from rrsea_bench.log.folder import check_writable_file, log_never_started, output_path, refuse_inputs
 
 if TYPE_CHECKING:  # rerun (the dashboard), the drivers, numpy are imported by the commands that use them
@@ -142,8 +142,9 @@ def jog(
                    EXIT_ABORTED) from e
     except BenchError as e:
         raise fail(str(e)) from e
-    except KeyboardInterrupt as cause:
-        raise fail("interrupted; the drive was set to zero current and powered off", EXIT_ABORTED) from cause
+    except (KeyboardInterrupt, Terminated) as cause:   # every stop signal says the same
+        raise fail(f"interrupted; the drive was set to zero current and powered off; log in {path}",
+                   EXIT_ABORTED) from cause
     what = (f"inner plate {result.start_inner_deg:.2f}° → {result.target_inner_deg:.2f}°"
             if math.isfinite(result.target_inner_deg) else f"{torque:g} N·m for {for_s:g} s")
     _say(f"jog {result.reason}: {what}, {result.ticks} ticks; log {result.mcap}")

@@ -73,10 +73,12 @@ def import_(
         raise fail(str(e)) from e
     if as_json:
         print_json({"catalog": name, "runs": report.runs, "calibrations": report.calibrations,
-                     "skipped": report.skipped, "pruned": report.pruned})
+                     "skipped": report.skipped, "unjudged": report.warnings, "pruned": report.pruned})
     else:
         for line in report.skipped:
             err_console.print(f"[yellow]skipped:[/] {shown(line)}", highlight=False, soft_wrap=True)
+        for line in report.warnings:
+            err_console.print(f"[yellow]warning:[/] {shown(line)}", highlight=False, soft_wrap=True)
         pruned = f", {report.pruned} whose log is gone forgotten" if report.pruned else ""
         console.print(f"indexed {len(report.runs)} runs and {len(report.calibrations)} calibrations from "
                       f"{shown(str(folder))} into {shown(name)}{pruned}", highlight=False)
@@ -106,6 +108,7 @@ def list_(
 
     try:
         junit_path = _output(junit, "--junit", catalog)
+        _one_document(junit_path, as_json)
         from rrsea_bench.records.catalog import parse_since
 
         when = parse_since(since) if since is not None else None
@@ -144,6 +147,7 @@ def show(
 
     try:
         junit_path = _output(junit, "--junit", catalog)
+        _one_document(junit_path, as_json)
         with _open(catalog) as cat:
             entry = cat.get(run_id)
         if junit_path is not None:
@@ -348,6 +352,12 @@ def _save(fig: Any, path: Path) -> None:
 
 
 PARQUET_TABLES = ("runs", "metrics", "calibrations", "units")   # what `runs export` writes, each .parquet
+
+
+def _one_document(junit: Path | None, as_json: bool) -> None:
+    """Standard output holds one document, for the tool that reads it."""
+    if as_json and junit is not None and str(junit) == "-":
+        raise ConfigError("--junit -: --json already writes to standard output; give --junit a file")
 
 
 def catalog_file(given: str | None, default: Path = Path("runs") / "catalog.sqlite") -> Path | None:

@@ -87,7 +87,8 @@ class ControlLoop:
                 recorder.event(t, "phase", index=phase, name=names[phase])
             if state.faults:
                 detail = f": {backend.fault_detail}" if backend.fault_detail else ""
-                raise RunAborted(f"device fault at t = {t:.3f} s: {Fault(state.faults)!r}{detail}")
+                flags = Fault(state.faults).name or str(state.faults)   # DRIVE, or DRIVE|TIMEOUT
+                raise RunAborted(f"device fault at t = {t:.3f} s: {flags}{detail}")
             setpoint = values[k]
             # What the backend really sent (clamped to its limits) is what the log holds.
             command = backend.write(commander.command(mode, setpoint, state))

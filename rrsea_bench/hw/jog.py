@@ -165,7 +165,7 @@ def _jog_signal(backend: HardwareBackend, params: ActuatorParams, request: JogRe
     target_deg = request.to_deg if request.to_deg is not None else start_deg + (request.by_deg or 0.0)
     move_deg = target_deg - start_deg
     if abs(move_deg) > MAX_JOG_DEG:
-        raise ConfigError(f"bench jog: a move of {move_deg:+.1f}° at the plate is more than a jog "
+        raise ConfigError(f"bench jog: a move of {move_deg:+.4g}° at the plate is more than a jog "
                           f"(at most {MAX_JOG_DEG:g}°); use a protocol")
     motor_start = backend.motor.position_rad
     motor_end = motor_start + belt * math.radians(move_deg)

@@ -675,21 +675,24 @@ def restore_config(bench_path: Path, params: ActuatorParams, file: Path, *, save
         safe = {"current_limit_a": (0.0, min(motor.current_max_a, limits.current_a),
                                     f"the drive's Current_Max {motor.current_max_a:g} A and the bench "
                                     f"file's limits.current_a {limits.current_a:g} A"),
-                # Above the bench's own velocity limit is no danger: the run's watchdog stops first.
-                "velocity_limit_rpm": (0.0, math.inf, "a drive's limit, never negative")}
+                "velocity_limit_rpm": (0.0, limits.velocity_rad_s * 60.0 / (2.0 * math.pi),
+                                       f"the bench file's limits.velocity_rad_s {limits.velocity_rad_s:g} "
+                                       "rad/s, motor side")}
+        # What would be written: a value the drive already holds is not sent, nor judged.
+        quantum = {name: innfos.quantum(innfos.PARAMS[name], motor.current_max_a) for name in wanted}
+        changing = {name for name, value in wanted.items() if abs(now[name] - float(value)) > quantum[name]}
         for name, value in wanted.items():  # every value checked before anything is written
             lo, hi = innfos.value_range(innfos.PARAMS[name], motor.current_max_a)
             if not lo <= float(value) <= hi:
                 raise ConfigError(f"{file}: 'parameters.{name}' = {value:g} is beyond what the drive's "
                                   f"encoding carries ({lo:g} to {hi:g}); nothing was written")
-            if name in safe and not safe[name][0] <= float(value) <= safe[name][1]:
+            if name in safe and name in changing and not safe[name][0] <= float(value) <= safe[name][1]:
                 lo, hi, why = safe[name]
                 raise ConfigError(f"{file}: 'parameters.{name}' = {value:g} is outside {lo:g} to {hi:.4g} "
                                   f"({why}); nothing was written")
+        _check_drive_settings(file, {**now, **{k: float(v) for k, v in wanted.items()}}, changing)
         for name, value in wanted.items():
-            param = innfos.PARAMS[name]
-            tol = innfos.quantum(param, motor.current_max_a)
-            if abs(now[name] - float(value)) <= tol:
+            if name not in changing:
                 continue
             motor.write_parameter(name, float(value), timeout)
             written[name] = (now[name], float(value))
@@ -704,3 +707,30 @@ def restore_config(bench_path: Path, params: ActuatorParams, file: Path, *, save
     finally:
         hw.close()
     return RestoreResult(written, len(wanted) - len(written), save and bool(written))
+
+
+# Settings that only make sense together: a band's low end below its high end, a protection's
+# recovery below its trip, gains and filters of the right sign.
+_BANDS = (("position_limit_low_rev", "position_limit_high_rev"),
+          ("velocity_loop_output_low", "velocity_loop_output_high"),
+          ("position_loop_output_low", "position_loop_output_high"),
+          ("motor_recover_temperature_c", "motor_protect_temperature_c"),
+          ("inverter_recover_temperature_c", "inverter_protect_temperature_c"))
+_NOT_NEGATIVE = ("current_loop_p", "current_loop_i", "velocity_loop_p", "velocity_loop_i",
+                 "position_loop_p", "position_loop_i")
+_POSITIVE = ("current_filter_bandwidth", "velocity_filter_bandwidth", "position_filter_bandwidth")
+
+
+def _check_drive_settings(file: Path, values: dict[str, float], changing: set[str]) -> None:
+    """The drive's settings as they would be after the restore, where one of them changes:
+    a band the wrong way round, a negative gain or a filter of no bandwidth is refused (the
+    drive would take it, and misbehave). Raises ConfigError naming the file and key."""
+    for low, high in _BANDS:
+        if {low, high} & changing and low in values and high in values and not values[low] < values[high]:
+            raise ConfigError(f"{file}: 'parameters.{low}' = {values[low]:g} is not below "
+                              f"'parameters.{high}' = {values[high]:g}; nothing was written")
+    for name in changing:
+        if (name in _NOT_NEGATIVE and values[name] < 0.0) or (name in _POSITIVE and values[name] <= 0.0):
+            sign = "negative" if name in _NOT_NEGATIVE else "not positive"
+            raise ConfigError(f"{file}: 'parameters.{name}' = {values[name]:g} is {sign}; "
+                              "nothing was written")

@@ -126,9 +126,11 @@ class RunLog:
         return self.damage is None and self.end_reason == "completed"
 
     def warning(self) -> str | None:
-        """One line for a damaged log, None for a whole one."""
+        """One line for a damaged log or a recovered copy with records left out, None for a
+        whole one."""
         if self.damage is None:
-            return None
+            recovered = self.event("recovered")
+            return f"{self.path}: {recovered.get('reason', 'a recovered copy')}" if recovered else None
         last = float(self.samples["t_s"].iloc[-1]) if len(self.samples) else None
         return f"{self.path}: {self.damage.describe(len(self.samples), last)}"
 

@@ -60,14 +60,19 @@ def _write_copy(f: IO[bytes], records: Records, log: RunLog, note: str) -> int:
         last_time = max(last_time, message.log_time)
         channel, _ = channel_of(records, message.channel_id)
         samples += channel is not None and channel.topic == STATE_TOPIC
-    if log.event("end") is None:
+    lost = log.damage is not None and bool(log.damage.corrupt)
+    if log.event("end") is None or lost:
         if events_channel is None:
             schema = writer.register_schema(EVENT_SCHEMA_NAME, "jsonschema", EVENT_SCHEMA_BYTES)
             events_channel = writer.register_channel(EVENTS_TOPIC, "json", schema)
         t_s = float(log.samples["t_s"].iloc[-1]) if len(log.samples) else 0.0
-        end = {"kind": "end", "t_s": t_s, "samples": samples,
-               "reason": f"log cut short, recovered by rrsea-bench recover ({note})"}
-        writer.add_message(events_channel, last_time, json.dumps(end).encode(), last_time)
+        # The copy says what it lacks: an end the run never wrote, or records left out of it.
+        event = ({"kind": "end", "t_s": t_s, "samples": samples,
+                  "reason": f"log cut short, recovered by rrsea-bench recover ({note})"}
+                 if log.event("end") is None else
+                 {"kind": "recovered", "t_s": t_s, "samples": samples,
+                  "reason": f"recovered by rrsea-bench recover: {note}"})
+        writer.add_message(events_channel, last_time, json.dumps(event).encode(), last_time)
     if samples == 0 and not log.config:
         raise DataError(f"{log.path}: nothing to recover")
     writer.finish()

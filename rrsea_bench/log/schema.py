@@ -104,7 +104,10 @@ def state_message_class() -> tuple[Any, bytes]:
     return GetMessageClass(descriptor), descriptor_pb2.FileDescriptorSet(file=[fdp]).SerializeToString()
 
 
-_NUMBER = {"type": "number", "description": "s since the run started"}
+# A time of a run (31 years at most) and a count of ticks or samples: a NaN, an infinity or a
+# negative count in a crafted log is refused, not printed as "completed after 1e30 samples".
+_NUMBER = {"type": "number", "minimum": 0.0, "maximum": 1e9, "description": "s since the run started"}
+_COUNT = {"type": "integer", "minimum": 0, "maximum": 2**53}
 EVENT_SCHEMA: dict[str, Any] = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",
     "title": EVENT_SCHEMA_NAME,
@@ -112,20 +115,21 @@ EVENT_SCHEMA: dict[str, Any] = {
     "type": "object",
     "required": ["kind", "t_s"],
     "properties": {
-        "kind": {"enum": ["phase", "overrun", "end", "bench", "jog"],
+        "kind": {"enum": ["phase", "overrun", "end", "bench", "jog", "recovered"],
                  "description": "phase: a protocol phase starts; overrun: ticks skipped after the loop "
                                 "was held off; end: why the run ended; bench: a bench tool's log "
-                                "starts (station, bench_file); jog: the move a jog made"},
+                                "starts (station, bench_file); jog: the move a jog made; recovered: "
+                                "`rrsea-bench recover` left corrupt records out of this copy (reason)"},
         "t_s": _NUMBER,
         "index": {"type": "integer", "description": "phase: the phase index (SeaState.phase)"},
         "name": {"type": "string", "description": "phase: the phase's name"},
-        "first_skipped_tick": {"type": "integer", "description": "overrun: the first tick skipped"},
-        "skipped": {"type": "integer", "description": "overrun: how many ticks were skipped"},
+        "first_skipped_tick": {**_COUNT, "description": "overrun: the first tick skipped"},
+        "skipped": {**_COUNT, "description": "overrun: how many ticks were skipped"},
         "reason": {"type": "string", "description": "end: 'completed', or what stopped the run"},
-        "samples": {"type": "integer", "description": "end: samples in the file"},
-        "dropped_samples": {"type": "integer", "description": "end: samples the recorder could not keep"},
-        "ticks": {"type": "integer", "description": "end: ticks the loop ran"},
-        "skipped_ticks": {"type": "integer", "description": "end: ticks skipped after overruns"},
+        "samples": {**_COUNT, "description": "end: samples in the file"},
+        "dropped_samples": {**_COUNT, "description": "end: samples the recorder could not keep"},
+        "ticks": {**_COUNT, "description": "end: ticks the loop ran"},
+        "skipped_ticks": {**_COUNT, "description": "end: ticks skipped after overruns"},
         "last_command": {"type": ["object", "null"], "description": "end: the last command really sent"},
         "station": {"type": "string", "description": "bench: the bench file's name"},
         "bench_file": {"type": "string", "description": "bench: the bench file's path"},
@@ -166,7 +170,7 @@ _JSON_TYPES: dict[str, tuple[type, ...]] = {
 
 def json_problem(value: Any, schema: dict[str, Any]) -> str:
     """What makes `value` not a record of `schema` (EVENT_SCHEMA, CONFIG_SCHEMA: their type,
-    required keys, each property's type and enum), '' if nothing. The subset of JSON Schema
+    required keys, each property's type, enum and bounds), '' if nothing. The subset of JSON Schema
     these two use; a crafted record is refused before any code reads a field of it."""
     if problem := _type_problem(value, schema, "the record"):
         return problem
@@ -189,4 +193,10 @@ def _type_problem(value: Any, schema: dict[str, Any], what: str) -> str:
     is_bool = isinstance(value, bool)   # a bool is an int to Python, not a number to JSON
     ok = any(isinstance(value, _JSON_TYPES[n]) and not (is_bool and n in ("integer", "number"))
              for n in names)
-    return "" if ok else f"{what} is {type(value).__name__}, not {' or '.join(names)}"
+    if not ok:
+        return f"{what} is {type(value).__name__}, not {' or '.join(names)}"
+    if isinstance(value, int | float) and not is_bool:
+        lo, hi = schema.get("minimum"), schema.get("maximum")
+        if (lo is not None and not value >= lo) or (hi is not None and not value <= hi):   # NaN: neither
+            return f"{what} is {value!r:.40}, not in [{lo}, {hi}]"
+    return ""

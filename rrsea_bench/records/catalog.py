@@ -158,6 +158,7 @@ class ImportReport:
     runs: list[int] = field(default_factory=list)
     calibrations: list[int] = field(default_factory=list)
     skipped: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)   # indexed, but not as their verdict said
     pruned: int = 0
 
 
@@ -257,6 +258,8 @@ class Catalog:
             except DataError as e:   # one bad log: said, and the others indexed
                 report.skipped.append(str(e))
                 continue
+            if found.get("warning"):
+                report.warnings.append(found["warning"])
             report.runs.append(self._index_entry(entry, found))
         for toml in sorted(root.rglob("*.toml")):
             if _has_calibration(toml):
@@ -574,6 +577,16 @@ def _read_run(given: Path, log: RunLog | None) -> tuple[dict[str, Any], dict[str
     outcome = payload.get("outcome") or record.get("outcome")
     if outcome is None and log.end_reason not in (None, "completed"):
         outcome = Outcome.ABORTED
+    warning = None
+    if outcome is not None and ((log.damage is not None and log.damage.corrupt) or log.event("recovered")):
+        # Samples lost inside the log since its verdict: the verdict is not the log's any more.
+        warning = f"{log.warning()}; indexed unjudged (`rrsea-bench recover` it, then `analyze` the copy)"
+        outcome = None
+    elif outcome in (Outcome.PASS, Outcome.FAIL) and (log.end_reason != "completed" or not len(log.samples)):
+        warning = (f"{log_path}: a recorded {outcome} the log does not back ("
+                   + ("no samples" if not len(log.samples) else f"ended: {log.end_reason or 'no end event'}")
+                   + "); indexed unjudged")
+        outcome = None
     attached = {name: data for name, data in log.attachments.items() if name.startswith("calib/")}
     parameters_file = run_meta.get("parameters_file") or None
     sha = next((hashlib.sha256(d).hexdigest() for d in attached.values()), None)
@@ -606,7 +619,8 @@ def _read_run(given: Path, log: RunLog | None) -> tuple[dict[str, Any], dict[str
     }
     known = declared(analysis or "", excitation)
     found = {"metrics": _metrics(payload, known),
-             "calibration": _calibration_of_run(log.config.get("params", {}), parameters_file, record)}
+             "calibration": _calibration_of_run(log.config.get("params", {}), parameters_file, record),
+             "warning": warning}
     return entry, found
 
 
