@@ -1,4 +1,4 @@
-"""What Table I leaves out of the drive chain (issue 18): small models, each off at its default.
+"""What Table I leaves out of the drive chain: small models, each off at its default.
 
 - the drive's current loop, a first-order lag: a FOC drive's closed current loop is near
   first order; 0.3-3 kHz on QDD drives (Katz 2018, MIT MSc thesis, the Mini Cheetah drive);

@@ -57,7 +57,7 @@ class Handle(Fixture):
         self.omega = 2.0 * math.pi * motion_frequency_hz
         self.fade_in_s = fade_in_s
         self.hand_torque_nm = 0.0
-        # Issue 18's person and handle (sim_backend/human.py); None: the clean sine, a rigid handle.
+        # The simulated person and handle (sim_backend/human.py); None: the clean sine, a rigid handle.
         self.motion: VoluntaryMotion | None = None
         if params.motion_variability or params.tremor_deg:
             self.motion = VoluntaryMotion(self.amplitude_rad, motion_frequency_hz, fade_in_s,

@@ -1,4 +1,4 @@
-"""The simulated person at the handle (issue 18): voluntary motion that varies cycle to cycle,
+"""The simulated person at the handle: voluntary motion that varies cycle to cycle,
 physiological tremor, and the handle's compliance in series with the arm.
 
 Published values the defaults and the paper profile draw on:

@@ -4,7 +4,7 @@ Inner plate: J·θ̈ = n·k_m·i - τ_s - b·θ̇ - F_c·sgn(θ̇) (stick-slip),
 τ_s = τ_e,true(θ - q) + τ_h, with τ_h a Dahl hysteresis of the spring's hitch friction.
 The motor driver's own position and velocity loops run at the plant rate.
 Integration is semi-implicit Euler, fixed step. What Table I leaves out (current-loop lag,
-transport delay, the rotor's inertia, belt compliance and backlash, cogging, ripple: issue 18,
+transport delay, the rotor's inertia, belt compliance and backlash, cogging, ripple:
 sim_backend/effects.py) runs in a loop of its own when a parameter file turns any of it on.
 """
 
@@ -57,7 +57,8 @@ class Plant:
         groups = tuple(Counter(sp.offsets_rad).items())
         self._spring_constants = (sp.zero_offset_rad, groups, sp.rest_length_m, r1 * r1 + r2 * r2,
                                   2.0 * r1 * r2, sp.stiffness_n_per_m * r1 * r2)
-        # Issue 18's drive-chain effects (sim_backend/effects.py): None keeps the loop below as it was.
+        # The drive-chain effects Table I leaves out (sim_backend/effects.py): None keeps the loop
+        # below as it was.
         self.effects = DriveEffects.from_params(params)
         self.theta_a = 0.0    # the belt's motor end, referred to the inner plate (= θ with a rigid belt)
         self._lag: FirstOrderLag | None = None
@@ -145,7 +146,7 @@ class Plant:
 
     def _run_effects(self, steps: int, dt: float, mode: int, current_a: float, velocity_rad_s: float,
                      position_rad: float) -> None:
-        """`run` with issue 18's effects: the command delayed, the current lagging, cogging and
+        """`run` with the drive-chain effects: the command delayed, the current lagging, cogging and
         ripple in the motor angle, the rotor's inertia, the belt's compliance and backlash."""
         fx = self.effects
         assert fx is not None

@@ -22,6 +22,27 @@ from rrsea_bench.sweep.suite import SuiteResult
 
 RUN_ALL_ARGV = ("rrsea-bench", "run", "all", "--out", "runs/suite")   # as the README writes it
 
+# What a test needs beyond this process, as markers to select by (`pytest -m "not twin"`): read
+# from its module's source and its fixtures, so that a new test is marked without anyone
+# remembering to. The markers are registered in pyproject.toml.
+SLOW_MODULES = {"test_suite.py", "test_sweep.py", "test_fit_bench.py", "test_readme.py"}
+_sources: dict[Path, str] = {}
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        path = Path(str(item.fspath))
+        source = _sources.setdefault(path, path.read_text() if path.is_file() else "")
+        fixtures = set(getattr(item, "fixturenames", ()))
+        if "Twin(" in source or "start_until_bench_file" in source:
+            item.add_marker(pytest.mark.twin)       # device twins: slcan over a pty, UDP, a virtual bus
+        if "postgres" in fixtures:
+            item.add_marker(pytest.mark.postgres)   # a PostgreSQL server started for the test
+        if "subprocess" in source or fixtures & {"suite_run", "quasi_static_run"}:
+            item.add_marker(pytest.mark.processes)  # the installed command or the recorder's writer
+        if path.name in SLOW_MODULES or any(m.name == "xdist_group" for m in item.iter_markers()):
+            item.add_marker(pytest.mark.slow)
+
 
 def write_protocol(path: Path, text: str) -> Path:
     path.write_text(text)

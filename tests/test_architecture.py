@@ -117,3 +117,28 @@ def test_the_check_sees_a_lazy_import_and_one_under_type_checking(tmp_path: Path
     known["rrsea_bench.b"].write_text("def f():\n    import rrsea_bench.a\n")
     assert imports(known["rrsea_bench.a"], known) == {"rrsea_bench.b"}
     assert imports(known["rrsea_bench.b"], known) == {"rrsea_bench.a"}
+
+
+def test_the_markers_select_what_the_readme_says() -> None:
+    """`pytest -m "not twin and not slow"` (README): the twins' tests left out, the others kept."""
+    import subprocess
+    import sys
+
+    chosen = subprocess.run([sys.executable, "-m", "pytest", "--collect-only", "-q", "-n", "0", "-p",
+                             "no:cacheprovider", "-m", "not twin and not slow",
+                             "tests/test_hw.py", "tests/test_model.py", "tests/test_suite.py"],
+                            capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert chosen.returncode == 0, chosen.stdout + chosen.stderr
+    # addopts' -q and this -q: one line per file, "tests/test_model.py: 32".
+    files = [line.split(":")[0] for line in chosen.stdout.splitlines() if line.startswith("tests/")]
+    assert files == ["tests/test_model.py"], chosen.stdout
+
+
+def test_the_code_says_its_reasons_not_issue_numbers() -> None:
+    """A reader of the package cannot look an issue number up: a comment says the reason."""
+    import re
+
+    cited = [f"{path.relative_to(ROOT)}:{n}" for path in modules().values()
+             for n, line in enumerate(path.read_text().splitlines(), 1)
+             if re.search(r"\bissue #?\d+", line, re.IGNORECASE)]
+    assert cited == []

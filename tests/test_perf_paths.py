@@ -12,7 +12,8 @@ from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
 from rrsea_bench.log.reader import _decode_layout, load_run
-from rrsea_bench.log.writer import STATE_FIELD_NAMES, STATE_TOPIC, McapSink, MessageAppender, SeaState
+from rrsea_bench.log.schema import STATE_FIELD_NAMES, STATE_TOPIC
+from rrsea_bench.log.writer import McapSink, MessageAppender, SeaState
 from rrsea_bench.model.params import load_params
 from rrsea_bench.types import DriveMode
 from sim_backend.fixtures import make_fixture
@@ -201,7 +202,7 @@ def test_messages_outside_chunks_read_as_those_inside(tmp_path: Path) -> None:
 
 
 def _schema_bytes() -> bytes:
-    from rrsea_bench.log.writer import KNOWN_SCHEMAS
+    from rrsea_bench.log.schema import KNOWN_SCHEMAS
 
     return KNOWN_SCHEMAS[1].data
 

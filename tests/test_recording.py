@@ -30,10 +30,8 @@ from mcap_protobuf.decoder import DecoderFactory
 from rrsea_bench.backend.base import BackendOptions
 from rrsea_bench.errors import BackendError, DataError, DiskFull, RunAborted
 from rrsea_bench.log.reader import load_run
+from rrsea_bench.log.schema import KNOWN_CHANNELS, KNOWN_SCHEMAS, STATE_FIELD_NAMES
 from rrsea_bench.log.writer import (
-    KNOWN_CHANNELS,
-    KNOWN_SCHEMAS,
-    STATE_FIELD_NAMES,
     WRITER_DISK_FULL,
     WRITER_FAILED,
     InProcessRecorder,

@@ -22,8 +22,8 @@ from rrsea_bench.backend.base import create_backend
 from rrsea_bench.errors import BackendError, ConfigError, DiskFull, RunAborted
 from rrsea_bench.log.reader import load_run
 from rrsea_bench.log.recovery import recover_log
-from rrsea_bench.log.schema import STATE_FIELDS
-from rrsea_bench.log.writer import STATE_FIELD_NAMES, Recorder
+from rrsea_bench.log.schema import STATE_FIELD_NAMES, STATE_FIELDS
+from rrsea_bench.log.writer import Recorder
 from rrsea_bench.measurements import declared
 from rrsea_bench.model.params import load_params
 from rrsea_bench.protocol import builtin_protocols, load_protocol

@@ -18,7 +18,7 @@ from rrsea_bench.backend.base import BackendOptions, create_backend
 from rrsea_bench.backend.safety import FollowingWatchdog, SafetyLimits
 from rrsea_bench.errors import ConfigError, DataError, RunAborted
 from rrsea_bench.log.reader import RunLog, load_run
-from rrsea_bench.log.writer import STATE_FIELD_NAMES
+from rrsea_bench.log.schema import STATE_FIELD_NAMES
 from rrsea_bench.model.params import ActuatorParams, load_params
 from rrsea_bench.model.spring import SpringModel
 from rrsea_bench.protocol import Protocol, Steps, builtin_protocols, load_protocol

@@ -1,4 +1,4 @@
-"""Identification over simulated runs (issue 18): fit physical parameters, each within a plausible
+"""Identification over simulated runs: fit physical parameters, each within a plausible
 range, so that simulated runs' metrics match measured ones.
 
 The paper's figures (benchmarks/identify_paper.py) and a user's own bench logs (`calib fit-bench`)

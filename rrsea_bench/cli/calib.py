@@ -1,5 +1,5 @@
 """`calib fit-bench`: the simulator's unknown physical parameters fitted to a user's own bench logs
-(issue 18), a plain function with typer annotations that rrsea_bench.cli.app registers on `calib`."""
+a plain function with typer annotations that rrsea_bench.cli.app registers on `calib`."""
 
 from __future__ import annotations
 

@@ -29,7 +29,8 @@ from rrsea_bench.hw.bench import LimitsBench, load_bench
 from rrsea_bench.hw.encoders import AksimEncoder
 from rrsea_bench.hw.motors import InnfosDriver, MitDriver
 from rrsea_bench.log.folder import write_atomic
-from rrsea_bench.log.writer import STATE_FIELD_NAMES, Recorder
+from rrsea_bench.log.schema import STATE_FIELD_NAMES
+from rrsea_bench.log.writer import Recorder
 from rrsea_bench.model.params import ActuatorParams
 from rrsea_bench.model.spring import SpringModel
 from rrsea_bench.types import DriveMode, Outcome, SetpointMode, State

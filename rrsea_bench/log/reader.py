@@ -31,18 +31,16 @@ from rrsea_bench.errors import DataError
 from rrsea_bench.inputs import open_input
 from rrsea_bench.log.schema import (
     CONFIG_SCHEMA,
-    EVENT_SCHEMA,
-    METRICS_ATTACHMENT,
-    VERDICT_METADATA,
-    json_problem,
-)
-from rrsea_bench.log.writer import (
     CONFIG_TOPIC,
+    EVENT_SCHEMA,
     EVENTS_TOPIC,
     KNOWN_CHANNELS,
     KNOWN_SCHEMAS,
+    METRICS_ATTACHMENT,
     STATE_FIELD_NAMES,
     STATE_TOPIC,
+    VERDICT_METADATA,
+    json_problem,
 )
 
 MAGIC = b"\x89MCAP0\r\n"

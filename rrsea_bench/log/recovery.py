@@ -11,8 +11,7 @@ from mcap.writer import CompressionType, Writer
 from rrsea_bench.errors import DataError
 from rrsea_bench.log.folder import atomic_file
 from rrsea_bench.log.reader import Records, RunLog, channel_of, load_run, read_records
-from rrsea_bench.log.schema import EVENT_SCHEMA_BYTES, EVENT_SCHEMA_NAME
-from rrsea_bench.log.writer import EVENTS_TOPIC, STATE_TOPIC
+from rrsea_bench.log.schema import EVENT_SCHEMA_BYTES, EVENT_SCHEMA_NAME, EVENTS_TOPIC, STATE_TOPIC
 
 
 def recover_log(path: Path, out: Path) -> tuple[RunLog, int, str]:

@@ -16,6 +16,7 @@ from typing import Any
 
 from google.protobuf import descriptor_pb2, descriptor_pool
 from google.protobuf.message_factory import GetMessageClass
+from mcap.records import Channel, Schema
 
 STATE_PROTO = Path(__file__).parent.parent / "schema" / "sea_state.proto"
 PACKAGE = "rrsea"
@@ -160,6 +161,23 @@ CONFIG_SCHEMA: dict[str, Any] = {
 }
 EVENT_SCHEMA_BYTES = json.dumps(EVENT_SCHEMA).encode()
 CONFIG_SCHEMA_BYTES = json.dumps(CONFIG_SCHEMA).encode()
+
+
+# -- the topics and the records every log of this writer starts with --------------------------
+
+STATE_TOPIC = "/sea/state"
+EVENTS_TOPIC = "/sea/events"
+CONFIG_TOPIC = "/sea/config"
+
+# The ids the writer always gives (schemas and channels in registration order): a reader whose
+# copy of the first chunk was lost can still decode the rest. (Logs before the per-topic JSON
+# schemas had config on schema 2 too; their own records say so.)
+KNOWN_SCHEMAS = {1: Schema(id=1, name=STATE_SCHEMA_NAME, encoding="protobuf", data=state_message_class()[1]),
+                 2: Schema(id=2, name=EVENT_SCHEMA_NAME, encoding="jsonschema", data=EVENT_SCHEMA_BYTES),
+                 3: Schema(id=3, name=CONFIG_SCHEMA_NAME, encoding="jsonschema", data=CONFIG_SCHEMA_BYTES)}
+KNOWN_CHANNELS = {1: Channel(id=1, topic=STATE_TOPIC, message_encoding="protobuf", schema_id=1, metadata={}),
+                  2: Channel(id=2, topic=EVENTS_TOPIC, message_encoding="json", schema_id=2, metadata={}),
+                  3: Channel(id=3, topic=CONFIG_TOPIC, message_encoding="json", schema_id=3, metadata={})}
 
 
 _JSON_TYPES: dict[str, tuple[type, ...]] = {

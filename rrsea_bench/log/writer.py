@@ -31,41 +31,30 @@ from pathlib import Path
 from typing import IO, Any
 
 from mcap.opcode import Opcode
-from mcap.records import Channel, MessageIndex, Schema, Statistics
+from mcap.records import MessageIndex, Statistics
 from mcap.writer import CompressionType, Writer
 
 from rrsea_bench.errors import DataError, DiskFull
 from rrsea_bench.log.schema import (
     CONFIG_SCHEMA_BYTES,
     CONFIG_SCHEMA_NAME,
+    CONFIG_TOPIC,
     EVENT_SCHEMA_BYTES,
     EVENT_SCHEMA_NAME,
+    EVENTS_TOPIC,
     STATE_FIELD_NAMES,
     STATE_SCHEMA_NAME,
+    STATE_TOPIC,
     state_message_class,
 )
 
 log = logging.getLogger(__name__)
 
-STATE_TOPIC = "/sea/state"
-EVENTS_TOPIC = "/sea/events"
-CONFIG_TOPIC = "/sea/config"
-SCHEMA_NAME = STATE_SCHEMA_NAME
-
-# The schema of each topic lives in log_schema (and schema/sea_state.proto); the names stay here
-# for what reads and writes logs.
+# The writer's own copy of the message class (the schema module's names and records are shared
+# by what reads logs too).
 SeaState, _SCHEMA_BYTES = state_message_class()
 
 
-# The ids the writer below always gives (schemas and channels in registration order): a
-# reader whose copy of the first chunk was lost can still decode the rest.
-# (Logs before the per-topic JSON schemas had config on schema 2 too; their own records say so.)
-KNOWN_SCHEMAS = {1: Schema(id=1, name=SCHEMA_NAME, encoding="protobuf", data=_SCHEMA_BYTES),
-                 2: Schema(id=2, name=EVENT_SCHEMA_NAME, encoding="jsonschema", data=EVENT_SCHEMA_BYTES),
-                 3: Schema(id=3, name=CONFIG_SCHEMA_NAME, encoding="jsonschema", data=CONFIG_SCHEMA_BYTES)}
-KNOWN_CHANNELS = {1: Channel(id=1, topic=STATE_TOPIC, message_encoding="protobuf", schema_id=1, metadata={}),
-                  2: Channel(id=2, topic=EVENTS_TOPIC, message_encoding="json", schema_id=2, metadata={}),
-                  3: Channel(id=3, topic=CONFIG_TOPIC, message_encoding="json", schema_id=3, metadata={})}
 # A chunk is ended and fsync'ed once it spans this much sample time or wall time, so a crash
 # or power cut costs at most this much of what reached the writer (the README's bound).
 FLUSH_EVERY_S = 0.2
@@ -142,7 +131,7 @@ class McapSink:
         w = self._writer = Writer(self._stream, compression=CompressionType.ZSTD)
         w.start(profile="", library="rrsea-bench")
         self.start_ns = start_ns
-        schema = w.register_schema(SCHEMA_NAME, "protobuf", _SCHEMA_BYTES)
+        schema = w.register_schema(STATE_SCHEMA_NAME, "protobuf", _SCHEMA_BYTES)
         event_schema = w.register_schema(EVENT_SCHEMA_NAME, "jsonschema", EVENT_SCHEMA_BYTES)
         config_schema = w.register_schema(CONFIG_SCHEMA_NAME, "jsonschema", CONFIG_SCHEMA_BYTES)
         self._state_channel = w.register_channel(STATE_TOPIC, "protobuf", schema)

@@ -3,7 +3,7 @@ and apart from them in [sim] what exists only in the simulator.
 
 A parameter file is TOML (see calib/rrseans_prototype.toml). A named configuration
 (`high`, `medium`, `low`) is the prototype file with one [configurations.NAME] table applied.
-A file in the layout before issue 14 (friction, hysteresis, sensors, delay and the drive's
+A file in the older layout (friction, hysteresis, sensors, delay and the drive's
 loops in [sim]) loads as the same actuator, with one warning naming the moved keys.
 """
 
@@ -84,7 +84,7 @@ class DriveParams:
     loop_delay_ticks: int = field(range=(0, 10), doc="control ticks from reading the sensors to the "
                                                      "current acting")
     loops: DriveLoopParams = field(doc="the drive's own position and velocity loops")
-    # Issue 18, each 0 (off) by default: what Table I leaves out (sim_backend/effects.py cites ranges).
+    # Each 0 (off) by default: what Table I leaves out (sim_backend/effects.py cites ranges).
     current_loop_bandwidth_hz: float = field(0.0, range=(0.0, 1e5),
                                              doc="the drive's current loop as a first-order lag; 0: ideal")
     transport_delay_s: float = field(0.0, range=(0.0, 0.05),
@@ -112,7 +112,7 @@ class DriveParams:
 
 @dataclass(frozen=True, kw_only=True)
 class BeltParams:
-    """The 2:1 synchronous belt between motor and inner plate, referred to the inner plate (issue 18)."""
+    """The 2:1 synchronous belt between motor and inner plate, referred to the inner plate."""
 
     stiffness_nm_per_rad: float = field(0.0, range=(0.0, 1e6), doc="torsional, at the inner plate; 0: rigid")
     backlash_deg: float = field(0.0, range=(0.0, 5.0),
@@ -227,7 +227,7 @@ class FixtureParams:
     stop_offset_deg: float = field(range=(0.5, 90.0), doc="hard stop, from where the handle is let go")
     contact_stiffness_nm_per_rad: float = field(range=(1.0, 1e6))
     contact_damping_nms_per_rad: float = field(range=(0.0, 1e3))
-    # Issue 18, each off by default (sim_backend/human.py cites ranges).
+    # Each off by default (sim_backend/human.py cites ranges).
     handle_stiffness_nm_per_rad: float = field(0.0, range=(0.0, 1e5),
                                                doc="handle mount and grip, in series with the arm; 0: rigid")
     tremor_deg: float = field(0.0, range=(0.0, 5.0), doc="RMS of the person's physiological tremor; 0: none")
@@ -387,7 +387,7 @@ PROFILES = ("paper",)
 
 
 def load_profile(profile: str) -> ActuatorParams:
-    """The prototype with calib/<profile>.toml's tables laid over it, key by key (issue 18)."""
+    """The prototype with calib/<profile>.toml's tables laid over it, key by key."""
     path = builtin_calib_dir() / f"{profile}.toml"
     table = _laid_over(read_toml(builtin_calib_dir() / f"{PROTOTYPE}.toml"), read_toml(path))
     params = from_table(ActuatorParams, moved_to_new_layout(table, str(path))[0], str(path))
@@ -415,7 +415,7 @@ _RETIRED_CONTROLLER_KEYS = ("reference_stiffness_nm_per_deg", "min_gain_scale", 
                             "gain_scale_rate_per_s")
 
 
-# Keys that [sim] held before issue 14, where the actuator's plant knowledge now lives: the
+# Keys that [sim] held in the older layout, where the actuator's plant knowledge now lives: the
 # hardware has friction, hysteresis, sensors, a delay and drive loops too.
 MOVED_KEYS = {
     "sim.coulomb_friction_nm": "friction.coulomb_nm",

@@ -2,7 +2,7 @@
 viz/viewer.py).
 
 The writer gets every batch of samples anyway; streaming from there keeps Rerun (its import,
-its encoding, its threads) out of the control loop's process (issue 16: `--rerun save` cost
+its encoding, its threads) out of the control loop's process (`--rerun save` cost
 the loop half its speed when it shared the loop's interpreter). Rerun is imported on the
 writer before it says it is ready, so a run does not share the CPU with that import.
 """
