@@ -6,8 +6,9 @@ Cheap to import (typer and rich only): the twins themselves are imported when th
 
 from __future__ import annotations
 
+import fcntl
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated
+from typing import IO, TYPE_CHECKING, Annotated
 
 import typer
 from rich.console import Console
@@ -15,12 +16,11 @@ from rich.markup import escape
 
 from rrsea_bench.cli.output import finite
 from rrsea_bench.errors import BenchError, ConfigError
-from rrsea_bench.log.folder import check_writable_file, output_path, refuse_inputs
+from rrsea_bench.log.folder import TWIN_MARK, check_writable_file, output_path, refuse_inputs
 
 if TYPE_CHECKING:
     from rrsea_bench.hw.bench import Bench
 
-TWIN_MARK = "written by `rrsea-bench twin`"   # the first lines of every bench file a twin writes
 EXIT_USAGE = 2  # as rrsea_bench.cli.app
 
 console = Console()
@@ -65,12 +65,16 @@ def twin(
         from sim_backend import twin as twins
 
         params = load_params(config)
+        held: list[IO[bytes]] = []
         fixture, options = "locked", {}
         if protocol is not None:
             spec = load_protocol(protocol).spec
             fixture, options = spec.fixture, dict(spec.fixture_options)
 
         def ready(bench: Bench) -> None:
+            # Held while the twin serves: no other twin, and no command's output, replaces it.
+            held.append(open(bench_file, "rb"))  # noqa: SIM115 (open until the process ends)
+            fcntl.flock(held[-1].fileno(), fcntl.LOCK_SH)
             m = bench.motor
             console.print(f"twin up: {m.protocol} drive on {m.interface} {m.channel}, encoders "
                           f"{bench.encoders.inner.port} {bench.encoders.outer.port}"

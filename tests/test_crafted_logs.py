@@ -197,6 +197,7 @@ def test_values_past_what_a_catalogue_holds_are_refused_before_the_run(tmp_path:
 
 @pytest.mark.parametrize(("argv", "code", "names"), [
     (["runs", "show", "99999999999999999999"], 2, "ID"),
+    (["runs", "compare", "1", "9223372036854775808"], 2, "ID"),   # was SQLite's OverflowError, exit 4
     (["runs", "list", "--limit", "99999999999999999999"], 2, "--limit"),
     (["runs", "list", "--limit", "0"], 2, "--limit"),
     (["runs", "list", "--limit", str(2**62)], 0, ""),

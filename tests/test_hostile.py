@@ -173,6 +173,15 @@ def test_run_all_refuses_what_only_one_run_can_carry(tmp_path: Path) -> None:
     assert not (tmp_path / "suite").exists() and not (tmp_path / "suite.xml").exists()
 
 
+def test_run_all_on_a_real_time_bench_is_refused_before_anything_runs(tmp_path: Path) -> None:
+    """It drove a twin through a whole chirp, then failed at the suite's first change of spring."""
+    bench = tmp_path / "bench.toml"
+    bench.write_text('[motor]\nprotocol = "mit"\ninterface = "virtual"\nchannel = "x"\n')
+    line = _one_line(["run", "all", "--backend", "hw", "--bench", str(bench), "--out", "S"], tmp_path)
+    assert "run all: the suite runs every protocol on the simulated" in line
+    assert not (tmp_path / "S").exists()
+
+
 def test_a_driven_analysis_of_an_unpowered_drive_is_refused_before_it_runs(tmp_path: Path) -> None:
     """mode = "off" with quasi_static ran the whole protocol and then ended in exit 3 with "the
     deflection spans 0.0000° only"; passive pHRI is the one protocol where "off" is the point."""

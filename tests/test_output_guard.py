@@ -295,6 +295,31 @@ def test_the_twin_keeps_a_bench_file_someone_changed_and_removes_its_own(tmp_pat
         assert (tmp_path / "tw.toml").exists() == edited, (edited, proc.returncode, err)
 
 
+def test_a_second_twin_replaces_neither_a_running_twins_nor_a_zeroed_bench_file(tmp_path: Path) -> None:
+    """A second twin on the same --write-bench overwrote the first's file, then deleted it when it
+    stopped: the offsets `bench zero` had written were lost, and the first twin had no file."""
+    first = subprocess.Popen([CLI, "twin", "--write-bench", "tw.toml"], cwd=tmp_path, text=True,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    assert first.stdout is not None
+    said = [first.stdout.readline()]
+    while said[-1] and "twin up" not in said[-1]:
+        said.append(first.stdout.readline())
+    try:
+        before = (tmp_path / "tw.toml").read_bytes()
+        second = _cli(["twin", "--write-bench", "tw.toml"], tmp_path, timeout=60)
+        assert second.returncode == 2 and "the bench file of a running twin" in second.stderr, second.stderr
+        design = _cli(["design", "--k0-max", "0.1", "--write", "tw.toml"], tmp_path)
+        assert design.returncode == 2 and "the bench file of a running twin" in design.stderr, design.stderr
+        assert (tmp_path / "tw.toml").read_bytes() == before
+    finally:
+        first.send_signal(signal.SIGINT)
+        first.communicate(timeout=60)
+    zeroed = tmp_path / "zeroed.toml"   # a stopped twin's file that `bench zero` then edited
+    zeroed.write_bytes(before + b"# bench zero 2026-12-24T10:00; was 0.0\n")
+    again = _cli(["twin", "--write-bench", "zeroed.toml"], tmp_path, timeout=60)
+    assert again.returncode == 2 and "a bench file ([motor], [encoders])" in again.stderr, again.stderr
+
+
 def test_view_save_is_whole_or_not_there_after_a_ctrl_c(lab: Path) -> None:
     """Interrupted halfway, `view --save` leaves neither a truncated .rrd nor its temporary."""
     code, err = interrupt_while([CLI, "view", "S/run.mcap", "--save", "v.rrd"], lab,
@@ -341,7 +366,8 @@ def test_a_fit_never_replaces_a_calibration(lab: Path) -> None:
     assert first.returncode == 0, first.stderr
     before = (lab / "unit.toml").read_bytes()
     again = _cli(["calib", "fit", "Q/run.mcap", "-o", "unit.toml"], lab)
-    assert again.returncode == 2 and "unit.toml holds a calibration" in again.stderr, again.stderr
+    assert again.returncode == 2, again.stderr
+    assert "unit.toml is a calibration ([calibration]), which no output replaces" in again.stderr
     assert (lab / "unit.toml").read_bytes() == before
 
 
@@ -377,7 +403,7 @@ def test_a_calibration_is_never_replaced_by_another_commands_output(lab: Path, a
                           + '\n[calibration]\nmethod = "calib fit"\nunit = "SN-7"\n')
     before = calibrated.read_bytes()
     result = _cli(argv, lab)
-    assert result.returncode == 2 and "holds a calibration" in result.stderr, result.stderr
+    assert result.returncode == 2 and "is a calibration ([calibration])" in result.stderr, result.stderr
     assert calibrated.read_bytes() == before
 
 
@@ -404,3 +430,32 @@ def test_view_save_keeps_the_mode_of_the_file_it_replaces(lab: Path) -> None:
         assert result.returncode == 0, result.stderr
     assert stat.S_IMODE(kept.stat().st_mode) == 0o600 and kept.stat().st_size > 3
     assert (lab / "link.rrd").is_symlink() and stat.S_IMODE((lab / "target.rrd").stat().st_mode) == 0o640
+
+
+@pytest.mark.parametrize("command", ["tune -o", "design --write", "view --save"])
+@pytest.mark.parametrize("kept", ["K.sqlite", "bench.toml"])
+def test_a_catalogue_or_a_bench_file_is_never_replaced_by_an_output(lab: Path, command: str,
+                                                                    kept: str) -> None:
+    """`tune -o K.sqlite` replaced a run catalogue (exit 0), `design --write` a twin's bench file."""
+    shutil.copy(lab / "runs" / "catalog.sqlite", lab / "K.sqlite")
+    before = (lab / kept).read_bytes()
+    result = _cli([(kept if a == "{T}" else a) for a in WRITERS[command]], lab)
+    assert result.returncode == 2 and "which no output replaces" in result.stderr, result.stderr
+    assert (lab / kept).read_bytes() == before
+
+
+def test_tune_and_design_write_no_calibration_they_did_not_fit(lab: Path) -> None:
+    """Both wrote an empty [calibration] (then their next output onto the same name was refused
+    as a calibration), and `design` copied a calibrated base's [calibration] onto another spring."""
+    import tomllib
+
+    calibrated = lab / "unit.toml"
+    calibrated.write_text((Path(__file__).parent.parent / "calib" / "rrseans_prototype.toml").read_text()
+                          + '\n[calibration]\nmethod = "calib fit"\nunit = "SN-7"\n')
+    for attempt in range(2):   # the same output twice: a tuned file of a nominal base is no calibration
+        tuned = _cli(["tune", "--config", "low", "--controller", "pi", "--no-check", "-o", "tuned.toml"], lab)
+        assert tuned.returncode == 0, (attempt, tuned.stderr)
+    assert "calibration" not in tomllib.loads((lab / "tuned.toml").read_text())
+    designed = _cli(["design", "--config", "unit.toml", "--k0-max", "0.1", "--write", "new.toml"], lab)
+    assert designed.returncode == 0, designed.stderr
+    assert "calibration" not in tomllib.loads((lab / "new.toml").read_text())

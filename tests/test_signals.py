@@ -198,6 +198,9 @@ def test_fit_bench_workers_die_with_it_and_leave_ctrl_c_to_it(tmp_path: Path) ->
         while (left := {pid for pid in below if _alive(pid)}) and time.monotonic() < deadline:
             time.sleep(0.1)
         assert not left, (case, [Path(f"/proc/{p}/cmdline").read_bytes()[:120] for p in left if _alive(p)])
+        # Nothing of its own either: the resource tracker's "leaked semaphore objects" warning
+        # reached the terminal of a SIGKILLed command.
+        assert "resource_tracker" not in (tmp_path / case / "err").read_text()
     assert not (tmp_path / "a" / "fit.toml").exists() and not (tmp_path / "b" / "fit.toml").exists()
 
 
@@ -252,3 +255,24 @@ def test_an_aborted_run_is_in_the_catalogue_and_its_junit_file(tmp_path: Path) -
     assert [r["outcome"] for r in json.loads(listed.stdout)] == ["ABORTED"], listed.stderr
     junit = (tmp_path / "j.xml").read_text()
     assert '<error type="ABORTED"' in junit and 'errors="1"' in junit, junit
+
+
+def test_a_run_stopped_early_is_still_a_dashboard(tmp_path: Path) -> None:
+    """`view` of a chirp stopped in its first level refused the whole log ("fewer than two whole
+    chirp periods"): what the run recorded is shown, without metrics, with one warning."""
+    import shutil
+
+    from conftest import interrupt_while
+
+    long = tmp_path / "long.toml"
+    long.write_text((Path(__file__).parent.parent / "protocols" / "chirp_closed_loop.toml").read_text()
+                    .replace("periods = 5", "periods = 60"))
+    log = tmp_path / "R" / "run.mcap"
+    code, err = interrupt_while([CLI, "run", str(long), "--out", "R", "--catalog", "none", "-q"], tmp_path,
+                                busy=lambda s: log.exists() and log.stat().st_size > 200_000,
+                                again=lambda: shutil.rmtree(tmp_path / "R"))
+    assert code == 3, err
+    shown = subprocess.run([CLI, "view", str(log), "--save", "v.rrd"], capture_output=True, text=True,
+                           cwd=tmp_path, timeout=300)
+    assert shown.returncode == 0, shown.stderr
+    assert "without metrics" in shown.stderr and (tmp_path / "v.rrd").stat().st_size > 0

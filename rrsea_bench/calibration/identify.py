@@ -173,11 +173,10 @@ class Simulator:
     def __init__(self, workers: int) -> None:
         self.pool: ProcessPoolExecutor | None = None
         if workers > 1:
-            import multiprocessing as mp
+            from rrsea_bench.sweep.worker_process import forkserver_context
 
-            ctx = mp.get_context("forkserver")
-            ctx.set_forkserver_preload(WORKER_PRELOAD)
-            self.pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_start)
+            self.pool = ProcessPoolExecutor(workers, mp_context=forkserver_context(WORKER_PRELOAD),
+                                            initializer=_worker_start)
         self.runs = 0
 
     def run(self, jobs: Sequence[SimJob]) -> list[dict[str, float]]:

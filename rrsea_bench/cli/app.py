@@ -500,7 +500,15 @@ def view(
             refuse_inputs(save_path, [log], "--save")
             check_writable_file(save_path, "--save")
         run_log = _read(log, recover)
-        analysis = _analysis(run_log)
+        try:
+            analysis = _analysis(run_log)
+        except DataError as e:
+            if run_log.end_reason == "completed" or not len(run_log.samples):
+                raise
+            # A run stopped early: what it recorded is worth a look, its metrics are not there.
+            warn(f"{e}; the dashboard shows the samples without metrics (the run ended: "
+                 f"{run_log.end_reason or 'no end recorded'})")
+            analysis = None
         params = params_from_log(run_log)
         import rerun as rr
 
@@ -521,11 +529,16 @@ def view(
                                "--save FILE.rrd") from e
         if mode == "serve":
             err_console.print(f"dashboard: {viewer.address}", highlight=False, soft_wrap=True)
-        dashboard = Dashboard(rec, analysis.analysis, SpringModel.from_params(params.spring))
+        kind = (analysis.analysis if analysis is not None
+                else run_log.config.get("protocol", {}).get("analysis"))
+        dashboard = Dashboard(rec, str(kind), SpringModel.from_params(params.spring))
         rows = list(iter_state_rows(run_log))
         for start in range(0, len(rows), Recorder.BATCH):
             dashboard.add(rows[start:start + Recorder.BATCH])
-        finish_dashboard(dashboard, run_log, analysis)
+        if analysis is not None:
+            finish_dashboard(dashboard, run_log, analysis)
+        else:
+            dashboard.finish({}, Outcome.ABORTED)
         if partial is not None and target is not None and save_path is not None:
             rec.flush()
             rec.disconnect()   # the file closed: then it takes its name (and the mode it had)
@@ -580,6 +593,13 @@ def _run_all(backend: str, out: str | None, settings: dict[str, Any], quiet: boo
             raise ConfigError(f"run all: --{next(iter(settings)).replace('_', '-')} is not passed on by the "
                               f"suite (only a seed and a bench file are)")
         _text_input(bench, "--bench")
+        # The suite swaps the spring configuration between its runs: a real bench cannot, and
+        # its own spring would be judged against another's model (it drove a twin for 102 s and
+        # was then refused at the first change of configuration).
+        if backend_plugin(backend).load().realtime:
+            raise ConfigError(f"run all: the suite runs every protocol on the simulated high, medium and low "
+                              f"springs; a real-time bench ({backend}) has one spring: "
+                              f"`run PROTOCOL --backend {backend}` runs each on it")
         from rrsea_bench.model.params import PROFILES
 
         if profile is not None and profile not in PROFILES:

@@ -170,7 +170,8 @@ def show(
 
 @app.command("compare")
 def compare(
-    run_ids: Annotated[list[int], typer.Argument(metavar="ID...", help="two or more run ids")],
+    run_ids: Annotated[list[int], typer.Argument(metavar="ID...", min=1, max=2**63 - 1,
+                                                 help="two or more run ids")],
     out: Annotated[Path | None, typer.Option("-o", "--out", help="also overlay their traces in this figure "
                                              "(.png, .svg, .pdf)")] = None,
     catalog: CatalogOption = None,

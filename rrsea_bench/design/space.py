@@ -285,7 +285,9 @@ def design_spring(spring: SpringParams, designs: DesignGrid, i: int) -> SpringPa
 
 
 def design_params(base: ActuatorParams, designs: DesignGrid, i: int) -> ActuatorParams:
-    return dataclasses.replace(base, spring=design_spring(base.spring, designs, i))
+    """The base actuator with spring design i; the base's [calibration] is dropped (it was fitted
+    to another spring: carried over, it would be false provenance)."""
+    return dataclasses.replace(base, spring=design_spring(base.spring, designs, i), calibration={})
 
 
 def write_design(path: Path, base: ActuatorParams, designs: DesignGrid, i: int, description: str

@@ -550,7 +550,11 @@ def _write_zero(path: Path, changes: dict[str, tuple[float, float]], sensor_offs
     while backup.exists():
         backup = path.with_name(f"{path.name}.before-zero-{stamp}-{n}")
         n += 1
-    shutil.copy2(path, backup)
+    try:
+        shutil.copy2(path, backup)
+    except OSError as e:   # a read-only folder: the old file kept nowhere, so nothing is written
+        raise ConfigError(f"--bench: cannot keep {path} as {backup.name} ({e.strerror}); nothing "
+                          "written") from e
     write_atomic(path, tomlkit.dumps(doc), "--bench")
     try:
         load_bench(path)

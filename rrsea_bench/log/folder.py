@@ -191,9 +191,58 @@ def check_writable_file(path: Path, option: str, *, stream_ok: bool = False) -> 
         raise ConfigError(f"{option}: {parent} is not a folder")
     if not os.access(parent, os.W_OK | os.X_OK) or (path.exists() and not os.access(path, os.W_OK)):
         raise ConfigError(f"{option}: cannot write {path} (permission denied or read-only)")
+    if what := kept_record(path):
+        raise ConfigError(f"{option}: {path} is {what}, which no output replaces (give a new name)")
+
+
+def kept_record(path: Path) -> str:
+    """What an existing file is that a lab keeps and no command's output may replace, '' if
+    nothing: a calibration (what `calib fit` wrote of a unit), a run catalogue, a bench file."""
     if holds_calibration(path):
-        raise ConfigError(f"{option}: {path} holds a calibration ([calibration]); a calibration is never "
-                          "replaced (give a new name)")
+        return "a calibration ([calibration])"
+    try:
+        with open(path, "rb") as f:
+            head = f.read(16)
+    except OSError:
+        return ""
+    if head == b"SQLite format 3\x00":
+        return "an SQLite database (a run catalogue?)"
+    if path.suffix.lower() == ".toml" and _is_bench_file(path):
+        if in_use(path):
+            return "the bench file of a running twin"
+        text = path.read_text(errors="replace")
+        if TWIN_MARK not in text[:400] or "bench zero " in text:
+            return "a bench file ([motor], [encoders])"
+    return ""
+
+
+# The first lines of every bench file `rrsea-bench twin` writes: a stopped twin's file (one
+# `bench zero` did not edit) is the only bench file an output may replace.
+TWIN_MARK = "written by `rrsea-bench twin`"
+
+
+def in_use(path: Path) -> bool:
+    """A process holds a lock on the file (a twin serving its bench file)."""
+    try:
+        with open(path, "rb") as f:
+            fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+    except BlockingIOError:
+        return True
+    except OSError:
+        return False
+    return False
+
+
+def _is_bench_file(path: Path) -> bool:
+    import tomllib
+
+    try:
+        with open(path, "rb") as f:
+            table = tomllib.loads(f.read(4_000_000).decode("utf-8", "replace"))
+    except (OSError, tomllib.TOMLDecodeError):
+        return False
+    return isinstance(table.get("motor"), dict) and isinstance(table.get("encoders"), dict)
 
 
 def holds_calibration(path: Path) -> bool:
@@ -207,7 +256,7 @@ def holds_calibration(path: Path) -> bool:
             table = tomllib.loads(f.read(4_000_000).decode("utf-8", "replace"))
     except (OSError, tomllib.TOMLDecodeError):
         return False
-    return isinstance(table.get("calibration"), dict)
+    return isinstance(table.get("calibration"), dict) and bool(table["calibration"])
 
 
 def write_target(path: Path) -> Path:

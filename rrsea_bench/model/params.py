@@ -342,6 +342,8 @@ def file_table(params: ActuatorParams, name: str, description: str) -> dict[str,
     table = params.to_dict()
     for key in ("source", "configuration_name", "configurations"):
         table.pop(key)
+    if not table.get("calibration"):   # a nominal file has none: no empty table that reads as one
+        table.pop("calibration", None)
     table["name"] = name
     table["description"] = description
     return table

@@ -301,6 +301,8 @@ class Catalog:
 
     def get(self, run_id: int) -> RunEntry:
         """One run with its metrics; an unknown id is a ConfigError."""
+        if not 0 < run_id < 2**63:   # no database integer holds it: no such run
+            raise ConfigError(f"run {run_id}: not in the catalogue {self.name}")
         with self._reading() as conn:
             row = conn.execute(sa.select(runs).where(runs.c.id == run_id)).first()
             if row is None:

@@ -34,7 +34,7 @@ from rrsea_bench.log.folder import safe_name, write_atomic
 from rrsea_bench.model.params import ActuatorParams
 from rrsea_bench.protocol import load_protocol
 from rrsea_bench.sweep.spec import KEEP, SweepSpec, Task, load_sweep, tasks
-from rrsea_bench.sweep.worker_process import orphan_exits
+from rrsea_bench.sweep.worker_process import forkserver_context, orphan_exits
 from rrsea_bench.types import Outcome
 
 if TYPE_CHECKING:
@@ -129,13 +129,8 @@ class LocalEngine:
     def _pool(self, i: int) -> ProcessPoolExecutor:
         pool = self._pools[i]
         if pool is None:
-            import multiprocessing as mp
-
-            # forkserver: a clean worker, not a fork of a client that may hold threads and locks;
-            # the server imports the run's code once, so a worker (or its replacement) starts in ms.
-            ctx = mp.get_context("forkserver")
-            ctx.set_forkserver_preload(WORKER_PRELOAD)
-            pool = ProcessPoolExecutor(1, mp_context=ctx, initializer=_warm)
+            # The server imports the run's code once, so a worker (or its replacement) starts in ms.
+            pool = ProcessPoolExecutor(1, mp_context=forkserver_context(WORKER_PRELOAD), initializer=_warm)
             self._pools[i] = pool
         return pool
 
@@ -397,7 +392,6 @@ def run_jobs(jobs: list[RunJob], workers: int | None = None,
     """RunResults of `jobs` in their order, run in parallel on this machine's cores (or on the Dask
     scheduler at `address`, whose workers see the same folders); a hardware backend runs them one
     after the other. The first run that raises stops the rest and raises here."""
-    import multiprocessing as mp
 
     labels = [f"{j.protocol} · {j.params.configuration_name or j.params.name}" for j in jobs]
     results: list[Any] = [None] * len(jobs)
@@ -417,10 +411,8 @@ def run_jobs(jobs: list[RunJob], workers: int | None = None,
                 if progress:
                     progress(labels[futures[fut]], done, len(jobs))
         return results
-    ctx = mp.get_context("forkserver")
-    ctx.set_forkserver_preload(WORKER_PRELOAD)
-    with ProcessPoolExecutor(max(1, workers or os.cpu_count() or 1), mp_context=ctx,
-                             initializer=_warm) as pool:
+    count = max(1, workers or os.cpu_count() or 1)
+    with ProcessPoolExecutor(count, mp_context=forkserver_context(WORKER_PRELOAD), initializer=_warm) as pool:
         pending = {pool.submit(_run_job, j, True): n for n, j in enumerate(jobs)}
         try:
             for done, fut in enumerate(_as_done(pending), 1):

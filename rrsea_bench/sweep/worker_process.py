@@ -16,6 +16,7 @@ import signal
 import sys
 import warnings
 from collections.abc import Iterator
+from typing import Any
 
 _PR_SET_PDEATHSIG = 1   # linux/prctl.h
 _parent: int | None = None   # this worker's parent, once die_with_parent has run here
@@ -46,6 +47,25 @@ def die_with_parent() -> None:
     # check refuses in one line.
     warnings.filterwarnings("ignore", message=r"Glyph \d+ .* missing from font")
     warnings.filterwarnings("ignore", category=RuntimeWarning)
+
+
+def forkserver_context(preload: list[str]) -> Any:
+    """The multiprocessing context every pool of the project uses: a forkserver (a clean worker,
+    not a fork of a client that may hold threads and locks) that imports `preload` once, its
+    first module tying it to the command (worker_preload).
+
+    The resource tracker the first pool starts is a process of its own with this environment:
+    told here to say nothing when the command is SIGKILLed (its "leaked semaphore objects" is
+    about the pool's locks, which die with it, and reached the terminal of a killed command)."""
+    import multiprocessing as mp
+
+    quiet = "ignore::UserWarning:multiprocessing.resource_tracker"
+    given = os.environ.get("PYTHONWARNINGS", "")
+    if quiet not in given.split(","):
+        os.environ["PYTHONWARNINGS"] = f"{given},{quiet}" if given else quiet
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload(preload)
+    return ctx
 
 
 def forkserver_started() -> None:
