@@ -147,17 +147,22 @@ def _sweep_file(tmp_path: Path) -> Path:
     return path
 
 
+def _workers_up(proc: subprocess.Popen[str]) -> set[int]:
+    """The processes below `proc` once its pool runs: resource tracker, forkserver, two workers."""
+    deadline = time.monotonic() + 180
+    while len(below := _descendants(proc.pid)) < 4:
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, below
+        time.sleep(0.05)
+    return below
+
+
 def _start_sweep(tmp_path: Path) -> tuple[subprocess.Popen[str], set[int]]:
     """A sweep whose workers are running; its processes below it then."""
     proc = subprocess.Popen([CLI, "sweep", str(_sweep_file(tmp_path)), "--out", str(tmp_path / "out"), "-q"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path,
                             start_new_session=True)   # its own group: a signal here reaches it alone
-    deadline = time.monotonic() + 180
-    while len(below := _descendants(proc.pid)) < 4:   # resource tracker, forkserver, two workers
-        assert proc.poll() is None, proc.communicate()
-        assert time.monotonic() < deadline, below
-        time.sleep(0.05)
-    return proc, below
+    return proc, _workers_up(proc)
 
 
 def _start_fit_bench(tmp_path: Path) -> tuple[subprocess.Popen[str], set[int]]:
@@ -171,12 +176,7 @@ def _start_fit_bench(tmp_path: Path) -> tuple[subprocess.Popen[str], set[int]]:
                              "--iterations", "20", "--workers", "2"], stdout=(tmp_path / "out").open("w"),
                             stderr=(tmp_path / "err").open("w"), text=True, cwd=tmp_path,
                             start_new_session=True)
-    deadline = time.monotonic() + 180
-    while len(below := _descendants(proc.pid)) < 4:   # resource tracker, forkserver, two workers
-        assert proc.poll() is None, proc.communicate()
-        assert time.monotonic() < deadline, below
-        time.sleep(0.05)
-    return proc, below
+    return proc, _workers_up(proc)
 
 
 def test_fit_bench_workers_die_with_it_and_leave_ctrl_c_to_it(tmp_path: Path) -> None:

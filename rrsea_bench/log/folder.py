@@ -235,28 +235,27 @@ def in_use(path: Path) -> bool:
 
 
 def _is_bench_file(path: Path) -> bool:
-    import tomllib
-
-    try:
-        with open(path, "rb") as f:
-            table = tomllib.loads(f.read(4_000_000).decode("utf-8", "replace"))
-    except (OSError, tomllib.TOMLDecodeError):
-        return False
+    table = _toml_table(path)
     return isinstance(table.get("motor"), dict) and isinstance(table.get("encoders"), dict)
 
 
 def holds_calibration(path: Path) -> bool:
-    """An existing TOML file with a [calibration] table: what `calib fit` wrote of a unit."""
+    """An existing TOML file with a non-empty [calibration] table: what `calib fit` wrote of a unit."""
     if path.suffix.lower() != ".toml" or not path.is_file():
         return False
+    table = _toml_table(path).get("calibration")
+    return isinstance(table, dict) and bool(table)
+
+
+def _toml_table(path: Path) -> dict[str, Any]:
+    """A TOML file's table, {} where it is none (the caller judges what it holds, never raises)."""
     import tomllib
 
     try:
         with open(path, "rb") as f:
-            table = tomllib.loads(f.read(4_000_000).decode("utf-8", "replace"))
+            return tomllib.loads(f.read(4_000_000).decode("utf-8", "replace"))
     except (OSError, tomllib.TOMLDecodeError):
-        return False
-    return isinstance(table.get("calibration"), dict) and bool(table["calibration"])
+        return {}
 
 
 def write_target(path: Path) -> Path:
