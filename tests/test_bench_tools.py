@@ -300,6 +300,10 @@ def test_jog_torque_holds_it_then_ramps_out(tmp_path: Path, motor: str) -> None:
     else:
         pytest.skip(f"the machine held the loop off in three jogs ({busy}): {wrong}")
     assert not wrong, wrong
+    # A spring the drive's friction holds deflected past the start-up check's bound is said (the
+    # next start-up refused it, saying only that something loads the actuator).
+    left = abs(math.degrees(s["deflection_rad"].to_numpy()[-1])) > 1.0
+    assert ("the spring is left deflected" in jog.result.output) == left, jog.result.output
     setpoint = s["setpoint"].to_numpy()
     phase = s["phase"].to_numpy()
     ramp_in, ramp_out = setpoint[phase == 0], setpoint[phase == 2]

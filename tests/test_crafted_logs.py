@@ -359,6 +359,10 @@ def test_a_log_that_lost_samples_is_indexed_unjudged_and_its_recovered_copy_says
     assert imported.returncode == 0 and "indexed unjudged" in imported.stderr, imported.stderr
     listed = json.loads(_cli(["runs", "list", "--json", "--catalog", "c.sqlite"], tmp_path).stdout)
     assert [r["outcome"] for r in listed] == [None]
+    # Found again as the table shows it (`--outcome unjudged` was refused as no outcome).
+    unjudged = _cli(["runs", "list", "--json", "--outcome", "unjudged", "--catalog", "c.sqlite"], tmp_path)
+    passed = _cli(["runs", "list", "--json", "--outcome", "PASS", "--catalog", "c.sqlite"], tmp_path)
+    assert len(json.loads(unjudged.stdout)) == 1 and json.loads(passed.stdout) == [], unjudged.stderr
     recovered = _cli(["recover", str(damaged), "-o", "copy.mcap"], tmp_path)
     assert recovered.returncode == 0, recovered.stderr
     from rrsea_bench.log.reader import load_run

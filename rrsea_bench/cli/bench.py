@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
-from rrsea_bench.cli.output import EXIT_ABORTED, console, err_console, fail, shown
+from rrsea_bench.cli.output import EXIT_ABORTED, console, err_console, fail, shown, warn
 from rrsea_bench.errors import BenchError, RunAborted, Terminated
 from rrsea_bench.log.folder import check_writable_file, log_never_started, output_path, refuse_inputs
 
@@ -119,6 +119,7 @@ def jog(
 ) -> None:
     """A short, limited move under the run's start-up checks, safety limits and watchdogs,
     ramped in and out, recorded to MCAP."""
+    from rrsea_bench.hw.bench import load_bench
     from rrsea_bench.hw.jog import JogRequest
     from rrsea_bench.hw.jog import jog as run_jog
 
@@ -148,6 +149,11 @@ def jog(
     what = (f"inner plate {result.start_inner_deg:.2f}° → {result.target_inner_deg:.2f}°"
             if math.isfinite(result.target_inner_deg) else f"{torque:g} N·m for {for_s:g} s")
     _say(f"jog {result.reason}: {what}, {result.ticks} ticks; log {result.mcap}")
+    rest = load_bench(bench).limits.rest_deflection_deg
+    if abs(result.end_deflection_deg) > rest:   # the next start-up check would refuse, saying only "loaded"
+        warn(f"the spring is left deflected by {result.end_deflection_deg:+.2f}° (the drive's friction holds "
+             f"it); the next start-up allows {rest:g}° (limits.rest_deflection_deg): turn the output back "
+             "by hand with the drive off")
 
 
 def _reading_table(r: Reading) -> Table:

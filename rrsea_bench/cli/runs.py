@@ -92,7 +92,7 @@ def list_(
     protocol: Annotated[list[str] | None, typer.Option("--protocol", help="protocol name (repeatable)")]
     = None,
     outcome: Annotated[list[str] | None, typer.Option(
-        "--outcome", help="PASS, FAIL, ABORTED or ERROR (repeatable)")] = None,
+        "--outcome", help="PASS, FAIL, ABORTED, ERROR or unjudged (repeatable)")] = None,
     since: Annotated[str | None, typer.Option("--since", help="started on or after: YYYY-MM-DD or ISO time")]
     = None,
     limit: Annotated[int | None, typer.Option("--limit", min=1, max=2**62, help="the newest this many")]

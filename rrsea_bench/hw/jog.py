@@ -73,6 +73,7 @@ class JogResult:
     ticks: int
     start_inner_deg: float
     target_inner_deg: float
+    end_deflection_deg: float = math.nan   # β when the jog ended (the drive's friction may hold it)
 
 
 def _smooth_move(start: float, end: float, duration_s: float, dt_s: float) -> np.ndarray:
@@ -98,7 +99,7 @@ def jog(bench_path: Path, params: ActuatorParams, request: JogRequest, mcap: Pat
     reason = "completed"
     loop: ControlLoop | None = None
     enabled = False
-    start_deg = target_deg = math.nan
+    start_deg = target_deg = end_deflection_deg = math.nan
     with StopSignals() as stop_signals:
         try:
             try:
@@ -117,6 +118,7 @@ def jog(bench_path: Path, params: ActuatorParams, request: JogRequest, mcap: Pat
                     enabled = True
                     loop = ControlLoop(backend, backend.clock(), commander, signal, mode, recorder, dt_s)
                     loop.run()
+                    end_deflection_deg = math.degrees(backend.inner.angle_rad - backend.outer.angle_rad)
                 finally:
                     stop_signals.hold()
                     try:
@@ -136,7 +138,7 @@ def jog(bench_path: Path, params: ActuatorParams, request: JogRequest, mcap: Pat
             if not enabled or isinstance(e, RunAborted):
                 raise
             raise RunAborted(str(e)) from e
-    return JogResult(mcap, reason, loop.tick if loop else 0, start_deg, target_deg)
+    return JogResult(mcap, reason, loop.tick if loop else 0, start_deg, target_deg, end_deflection_deg)
 
 
 def _jog_signal(backend: HardwareBackend, params: ActuatorParams, request: JogRequest, dt_s: float,

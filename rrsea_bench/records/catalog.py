@@ -282,10 +282,13 @@ class Catalog:
         if protocol:
             q = q.where(runs.c.protocol.in_(list(protocol)))
         if outcome:
-            bad = [o for o in outcome if o.upper() not in OUTCOMES]
+            # "unjudged": the runs `runs list` shows so, no verdict stored (cut short, damaged).
+            bad = [o for o in outcome if o.upper() not in OUTCOMES and o.lower() != "unjudged"]
             if bad:
-                raise ConfigError(f"--outcome: {bad[0]!r} is not one of: {', '.join(OUTCOMES)}")
-            q = q.where(runs.c.outcome.in_([o.upper() for o in outcome]))
+                raise ConfigError(f"--outcome: {bad[0]!r} is not one of: {', '.join(OUTCOMES)}, unjudged")
+            judged = runs.c.outcome.in_([o.upper() for o in outcome if o.lower() != "unjudged"])
+            unjudged = any(o.lower() == "unjudged" for o in outcome)
+            q = q.where(sa.or_(judged, runs.c.outcome.is_(None)) if unjudged else judged)
         if since is not None:
             q = q.where(runs.c.started_utc >= _naive_utc(since))
         if until is not None:

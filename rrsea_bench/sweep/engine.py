@@ -297,8 +297,6 @@ def read_journal(out_dir: Path) -> dict[str, dict[str, Any]]:
     return rows
 
 
-
-
 def run_sweep(spec: SweepSpec, out_dir: Path, engine: Engine, *, keep: str = "failed",
               progress: Progress | None = None) -> SweepResult:
     """Run the points not yet in out_dir's journal, journal each as it ends, then write
