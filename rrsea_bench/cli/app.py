@@ -799,14 +799,14 @@ def _keep_records(out_dir: Path, catalog: str | None, junit: Path | None, name: 
     """The run in the catalogue and, if asked, in JUnit: a PASS or FAIL from its analysis, an
     ABORTED or ERROR run from the metrics.json beside its log. A catalogue or JUnit file that
     cannot be written is a warning: the run's log holds it all."""
-    # Imported here, and only when asked for: a command that does not need them does not wait
-    # for them (the catalogue's SQLAlchemy alone takes 0.2-0.3 s).
     if payload is None:
         try:
             payload = json.loads((out_dir / "metrics.json").read_text())
         except (OSError, ValueError):
             return   # nothing judged to keep: the log alone says what happened
     if catalog != "none":
+        # Imported here, and only when asked for: a command that does not need them does not wait
+        # for them (the catalogue's SQLAlchemy alone takes 0.2-0.3 s).
         from rrsea_bench.records.catalog import record_run
 
         where = catalog if catalog is not None else out_dir.parent / "catalog.sqlite"

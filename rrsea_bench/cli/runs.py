@@ -107,8 +107,7 @@ def list_(
     from rrsea_bench.records.junit import write_junit
 
     try:
-        junit_path = _output(junit, "--junit", catalog)
-        _one_document(junit_path, as_json)
+        junit_path = _junit_output(junit, catalog, as_json)
         from rrsea_bench.records.catalog import parse_since
 
         when = parse_since(since) if since is not None else None
@@ -146,8 +145,7 @@ def show(
     from rrsea_bench.records.junit import write_junit
 
     try:
-        junit_path = _output(junit, "--junit", catalog)
-        _one_document(junit_path, as_json)
+        junit_path = _junit_output(junit, catalog, as_json)
         with _open(catalog) as cat:
             entry = cat.get(run_id)
         if junit_path is not None:
@@ -355,10 +353,13 @@ def _save(fig: Any, path: Path) -> None:
 PARQUET_TABLES = ("runs", "metrics", "calibrations", "units")   # what `runs export` writes, each .parquet
 
 
-def _one_document(junit: Path | None, as_json: bool) -> None:
-    """Standard output holds one document, for the tool that reads it."""
-    if as_json and junit is not None and str(junit) == "-":
+def _junit_output(junit: Path | None, catalog: str | None, as_json: bool) -> Path | None:
+    """--junit checked as every output is; `-` not beside --json (standard output holds one
+    document, for the tool that reads it)."""
+    path = _output(junit, "--junit", catalog)
+    if as_json and path is not None and str(path) == "-":
         raise ConfigError("--junit -: --json already writes to standard output; give --junit a file")
+    return path
 
 
 def catalog_file(given: str | None, default: Path = Path("runs") / "catalog.sqlite") -> Path | None:
