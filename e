@@ -1,1 +1,0 @@
-error: S: no such file
