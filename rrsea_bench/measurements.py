@@ -111,6 +111,26 @@ DECLARED: dict[str, tuple[Measurement, ...]] = {
         M("peak_current_a", "A", "largest held current (measured)"),
         M("holds", "", "current holds fitted", integer=True),
     ),
+    "drag": (
+        M("coulomb_nm", "N·m", "Coulomb friction at the output (the drive turning, nothing on the output)"),
+        M("coulomb_ci95_nm", "N·m", "its 95 % half-interval", limitable=False),
+        M("viscous_nms_per_rad", "N·m·s/rad", "viscous friction at the output"),
+        M("viscous_ci95_nms_per_rad", "N·m·s/rad", "its 95 % half-interval", limitable=False),
+        M("stribeck_nm", "N·m", "Stribeck friction: how far the friction rises above Coulomb towards rest"),
+        M("stribeck_ci95_nm", "N·m", "its 95 % half-interval", limitable=False),
+        M("stribeck_velocity_rad_s", "rad/s", "speed at which the Stribeck part has fallen to 1/e",
+          limitable=False),
+        M("breakaway_nm", "N·m", "friction at a standstill: Coulomb + Stribeck, what a person must "
+          "overcome to move the output"),
+        M("breakaway_ci95_nm", "N·m", "its 95 % half-interval", limitable=False),
+        M("drag_offset_nm", "N·m", "torque the fit puts at every speed alike (current-sense offset)"),
+        M("fit_rms_nm", "N·m", "RMS of the held torques about the fitted friction law"),
+        M("stick_slip_below_rad_s", "rad/s", "fastest held speed at which the motor stuck and slipped "
+          "(0: it slid steadily at every speed); such holds are not fitted"),
+        M("top_speed_rad_s", "rad/s", "fastest held speed (measured)", limitable=False),
+        M("holds", "", "speed holds fitted: those that slid steadily", integer=True),
+        M("stick_slip_holds", "", "holds left out: the motor stuck and slipped", integer=True),
+    ),
 }
 # The analyses there are (analysis.ANALYSES runs them), named without importing numpy.
 ANALYSIS_NAMES: tuple[str, ...] = tuple(DECLARED)
@@ -125,7 +145,7 @@ ANALYSIS_NEEDS: dict[str, dict[str, tuple[float, float]]] = {
 # Analyses of the actuator's response to its own excitation: with the drive off (mode "off")
 # there is none to analyse, which a protocol file is told before anything runs.
 DRIVEN_ANALYSES: frozenset[str] = frozenset({"quasi_static", "frequency_response", "tracking", "steps",
-                                             "torque_constant"})
+                                             "torque_constant", "drag"})
 
 TIMING: tuple[Measurement, ...] = (
     M("timing.lateness_median_us", "µs", "median lateness of a tick against its deadline"),

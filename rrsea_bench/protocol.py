@@ -3,7 +3,8 @@
 A protocol names the fixture, the setpoint mode, an excitation and its analysis with
 pass/fail limits. Excitation values are in the mode's unit: torque → N·m, current → A,
 deflection → N·m too: the nominal model's deflection at that torque, so one file suits every
-configuration (clipped to `working_space_fraction` of the element's deflection limits).
+configuration (clipped to `working_space_fraction` of the element's deflection limits);
+velocity → rad/s of the inner plate (the output, when it is free), held by the drive's own loop.
 """
 
 from __future__ import annotations
@@ -27,7 +28,8 @@ if TYPE_CHECKING:
     from numpy.typing import NDArray
 
 MODES = {"off": SetpointMode.OFF, "torque": SetpointMode.TORQUE,
-         "deflection": SetpointMode.DEFLECTION, "current": SetpointMode.CURRENT}
+         "deflection": SetpointMode.DEFLECTION, "current": SetpointMode.CURRENT,
+         "velocity": SetpointMode.VELOCITY}
 
 
 @dataclass(frozen=True, kw_only=True)

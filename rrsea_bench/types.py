@@ -31,6 +31,7 @@ class SetpointMode(enum.IntEnum):
     TORQUE = 1      # τ_d in N·m, through the cascade PI
     DEFLECTION = 2  # β_d in rad, through the driver's position loop
     CURRENT = 3     # motor current in A, open loop
+    VELOCITY = 4    # the inner plate's speed in rad/s, through the driver's velocity loop
 
 
 class DriveMode(enum.IntEnum):

@@ -43,6 +43,23 @@ class LockedOutput(Fixture):
         return spring_torque_nm
 
 
+class FreeOutput(Fixture):
+    """Nothing on the output: the outer plate turns on its bearings, pulled by the spring. No
+    torque sensor between output and frame: it reads NaN."""
+
+    def __init__(self, params: FixtureParams, **options: Any) -> None:
+        if options:
+            raise ConfigError(f"fixture 'free' takes no options (got {', '.join(options)})")
+        self.inertia = params.free_output_inertia_kg_m2
+        self.damping = params.free_output_damping_nms_per_rad
+
+    def step(self, t_s: float, dt_s: float, spring_torque_nm: float) -> None:
+        # Viscous by a backward step: a light plate on a small damping does not chatter.
+        self.q_dot_rad_s = (self.inertia * self.q_dot_rad_s + spring_torque_nm * dt_s) / (
+            self.inertia + self.damping * dt_s)
+        self.q_rad += self.q_dot_rad_s * dt_s
+
+
 class Handle(Fixture):
     """A handle on the output moved by a person: a position source x_p(t) behind the arm's
     impedance. The sensor between handle and hand reads the torque the actuator applies to
@@ -129,7 +146,7 @@ class Collision(Handle):
         return -self.stop_torque_nm
 
 
-FIXTURES: dict[str, type[Fixture]] = {"locked": LockedOutput, "handle": Handle,
+FIXTURES: dict[str, type[Fixture]] = {"locked": LockedOutput, "free": FreeOutput, "handle": Handle,
                                       "collision": Collision}
 
 

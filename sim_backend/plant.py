@@ -1,6 +1,7 @@
 """The simulated actuator (paper eq. 9-10) with its own "true" parameters.
 
-Inner plate: J·θ̈ = n·k_m·i - τ_s - b·θ̇ - F_c·sgn(θ̇) (stick-slip),  J = J_s + n²·J_m,
+Inner plate: J·θ̈ = n·k_m·i - τ_s - b·θ̇ - F(θ̇)·sgn(θ̇) (stick-slip),  J = J_s + n²·J_m,
+F(v) = F_c + F_s·exp(−(v/v_s)²) (Coulomb, and Stribeck where a parameter file sets F_s),
 τ_s = τ_e,true(θ - q) + τ_h, with τ_h a Dahl hysteresis of the spring's hitch friction.
 The motor driver's own position and velocity loops run at the plant rate.
 Integration is semi-implicit Euler, fixed step. What Table I leaves out (current-loop lag,
@@ -42,6 +43,8 @@ class Plant:
         self.damping = self.n**2 * d.motor_damping_nms_per_rad + friction.viscous_nms_per_rad
         self.coulomb = friction.coulomb_nm
         self.unpowered_friction = friction.unpowered_nm
+        self.stribeck = friction.stribeck_nm
+        self.stribeck_inv_v2 = 1.0 / friction.stribeck_velocity_rad_s**2
         self.h_max = params.spring.hysteresis_nm
         self.h_sigma = params.spring.hysteresis_stiffness_nm_per_rad
         self.loops = d.loops
@@ -93,6 +96,7 @@ class Plant:
         inertia, torque_per_amp = self.inertia, self.torque_per_amp
         j_eff = self.inertia + self.damping * dt
         dv_coulomb = coulomb * dt / j_eff
+        dv_stribeck, inv_v2, exp = self.stribeck * dt / j_eff, self.stribeck_inv_v2, math.exp
         h_max, h_sigma = self.h_max, self.h_sigma
         kp_pos, vmax = loops.position_kp_per_s, loops.max_velocity_rad_s
         kp_vel, ki_vel = loops.velocity_kp_a_s_per_rad, loops.velocity_ki_a_per_rad
@@ -117,10 +121,13 @@ class Plant:
             # Friction implicitly: viscous by a backward step, Coulomb as stick-slip, so that
             # neither chatters at zero velocity however large it is next to the inertia.
             v_free = (inertia * theta_dot + (torque_per_amp * current - tau_s) * dt) / j_eff
-            if abs(v_free) <= dv_coulomb:
+            dv = dv_coulomb
+            if dv_stribeck:
+                dv += dv_stribeck * exp(-theta_dot * theta_dot * inv_v2)
+            if abs(v_free) <= dv:
                 theta_dot = 0.0
             else:
-                theta_dot = v_free - copysign(dv_coulomb, v_free)
+                theta_dot = v_free - copysign(dv, v_free)
             theta += theta_dot * dt
             if moves:
                 fixture.step(t_s, dt, tau_s)
@@ -161,6 +168,7 @@ class Plant:
         coulomb = self.coulomb + (self.unpowered_friction if mode == _OFF else 0.0)
         j_eff = fx.inertia_kg_m2 + self.damping * dt
         dv_coulomb = coulomb * dt / j_eff
+        dv_stribeck = self.stribeck * dt / j_eff
         driven, position = mode != _CURRENT and mode != _OFF, mode == _POSITION
         theta, theta_a, omega, tau_h, tau_s = self.theta, self.theta_a, self.theta_dot, self.tau_h, \
             self.spring_torque_nm
@@ -192,7 +200,10 @@ class Plant:
                 torque += n * periodic_torque(angle_m, fx.cogging_nm, fx.cogging_cycles_per_rev)
             # The motor end: friction as in `run` (viscous implicitly, Coulomb as stick-slip).
             v_free = (fx.inertia_kg_m2 * omega + (torque - tau_s) * dt) / j_eff
-            omega = 0.0 if abs(v_free) <= dv_coulomb else v_free - math.copysign(dv_coulomb, v_free)
+            dv = dv_coulomb
+            if dv_stribeck:
+                dv += dv_stribeck * math.exp(-omega * omega * self.stribeck_inv_v2)
+            omega = 0.0 if abs(v_free) <= dv else v_free - math.copysign(dv, v_free)
             theta_a += omega * dt
             beta_old = theta - q
             if fixture.moves:

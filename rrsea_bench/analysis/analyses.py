@@ -244,7 +244,15 @@ ANALYSES: dict[str, Analyzer] = {
     "collision": _collision,
     "interaction": _interaction,
     "torque_constant": _torque_constant,
+    "drag": lambda log, params: _characterisation("drag").analyse(log, params),
 }
+
+
+def _characterisation(name: str) -> Any:
+    """The module of a characterisation analysis (analysis/<name>.py), imported when one runs."""
+    import importlib
+
+    return importlib.import_module(f"rrsea_bench.analysis.{name}")
 
 
 @dataclass

@@ -20,9 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from rrsea_bench.analysis.holds import settled_holds
 from rrsea_bench.errors import DataError
-
-SETTLED_FRACTION = 0.5   # of each hold: the last half, once the plate has come to rest
 
 
 @dataclass(frozen=True)
@@ -78,19 +77,9 @@ def fit_torque_constant(current_a: NDArray[np.float64], torque_nm: NDArray[np.fl
 def hold_means(phase: NDArray[np.int64], columns: dict[str, NDArray[np.float64]], levels: list[float]
                ) -> tuple[dict[str, NDArray[np.float64]], NDArray[np.float64]]:
     """Each hold's mean of every column over its settled part, and each hold's direction (+1
-    after a step up from the previous level, −1 after one down; the settle phase is level 0).
-    Phase k + 1 of the log is level k of the staircase; a hold with no settled sample is left out."""
-    means: dict[str, list[float]] = {name: [] for name in columns}
-    directions: list[float] = []
-    previous = 0.0
-    for k, level in enumerate(levels):
-        rows = np.flatnonzero(phase == k + 1)
-        step = level - previous
-        previous = level
-        if rows.size < 2 or step == 0.0:
-            continue
-        settled = rows[int(rows.size * (1.0 - SETTLED_FRACTION)):]
-        for name, values in columns.items():
-            means[name].append(float(np.mean(values[settled])))
-        directions.append(1.0 if step > 0 else -1.0)
-    return {name: np.asarray(v) for name, v in means.items()}, np.asarray(directions)
+    after a step up from the previous level, −1 after one down); a level equal to the one before
+    it is no step and is left out (analysis/holds.py)."""
+    holds = [h for h in settled_holds(phase, levels) if h.level != h.previous]
+    means = {name: np.array([float(np.mean(values[h.rows])) for h in holds])
+             for name, values in columns.items()}
+    return means, np.array([1.0 if h.level > h.previous else -1.0 for h in holds])

@@ -149,6 +149,38 @@ def torque_constant(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path
     return [save_figure(fig, out_dir / "torque_current.png")]
 
 
+def drag(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path]:
+    """Each hold's torque against its speed, the fitted friction law, and the holds that stuck."""
+    from rrsea_bench.analysis.drag import friction_law, held_speeds
+
+    m = analysis.metrics
+    held = held_speeds(log, params_from_log(log))
+    fig = Figure(figsize=(7.5, 5.5))
+    ax = fig.subplots()
+    v, tau, steady = held.speed_rad_s, held.torque_nm, held.steady
+    ax.plot(v[steady], tau[steady], "o", ms=5, color="tab:blue", label="held speed (slid steadily)")
+    if (~steady).any():
+        ax.plot(v[~steady], tau[~steady], "x", ms=7, color="tab:red", label="stuck and slipped: not fitted")
+    top = float(np.max(np.abs(v)))
+    for sign in (1.0, -1.0):
+        grid = sign * np.geomspace(1e-3 * top, top, 300)
+        line = friction_law(grid, m["coulomb_nm"], m["viscous_nms_per_rad"], m["stribeck_nm"],
+                            m["stribeck_velocity_rad_s"]) + m["drag_offset_nm"]
+        ax.plot(grid, line, "k-", lw=1, label="fitted law" if sign > 0 else None)
+    ax.set_xscale("symlog", linthresh=float(np.min(np.abs(v))))
+    ax.set_xlabel("output speed (rad/s)")
+    ax.set_ylabel("drive torque at the output (N·m)")
+    ax.set_title(_title(log))
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper left")
+    ax.text(0.98, 0.04, f"Coulomb {m['coulomb_nm']:.3f} ± {m['coulomb_ci95_nm']:.3f} N·m\n"
+            f"viscous {m['viscous_nms_per_rad']:.4f} ± {m['viscous_ci95_nms_per_rad']:.4f} N·m·s/rad\n"
+            f"breakaway {m['breakaway_nm']:.3f} ± {m['breakaway_ci95_nm']:.3f} N·m",
+            transform=ax.transAxes, ha="right", va="bottom", fontsize=9,
+            bbox={"facecolor": "white", "alpha": 0.8, "edgecolor": "0.8"})
+    return [save_figure(fig, out_dir / "drag.png")]
+
+
 def _annotate(ax: Any, analysis: Analysis) -> None:
     keys = [k for k in analysis.metrics if "rms" in k or "recovery" in k or "overshoot" in k][:4]
     text = "\n".join(f"{k} = {analysis.metrics[k]:.3g}" for k in keys)
@@ -160,7 +192,7 @@ def _annotate(ax: Any, analysis: Analysis) -> None:
 PLOTS: dict[str, Plotter] = {"quasi_static": quasi_static, "frequency_response": bode,
                              "tracking": time_traces, "steps": time_traces,
                              "collision": time_traces, "interaction": time_traces,
-                             "torque_constant": torque_constant}
+                             "torque_constant": torque_constant, "drag": drag}
 
 
 def plot_run(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path]:

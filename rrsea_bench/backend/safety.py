@@ -75,14 +75,18 @@ class SafetyLimits:
 
 
 class FollowingWatchdog:
-    """A drive told to hold a position (or velocity) whose measured motion stays more than
-    `error_rad` (or `error_rad` per second) off the setpoint for longer than `time_s` is not
-    following: a stuck or disabled drive, a slipping belt, a wrong mode."""
+    """A drive told to hold a position whose measured angle stays more than `error_rad` off the
+    setpoint for longer than `time_s` is not following: a stuck or disabled drive, a slipping belt,
+    a wrong mode. Told to hold a speed, its angle is judged against the integral of the speed it
+    was told: a drive that sticks and slips at a slow speed (friction at a standstill) keeps up,
+    one that stalls or runs at its own speed falls behind."""
 
     def __init__(self, error_rad: float, time_s: float) -> None:
         self.error_rad = error_rad
         self.time_s = time_s
         self._off_since_s = math.nan
+        self._expected_rad = math.nan   # where the commanded speeds so far have taken the motor
+        self._expected_at_s = math.nan
 
     @classmethod
     def from_settings(cls, settings: LimitSettings) -> FollowingWatchdog:
@@ -91,12 +95,22 @@ class FollowingWatchdog:
     def check(self, command: Command | None, state: State) -> str:
         """'' while the drive follows; else what it was told and what it did, in degrees."""
         if command is None or command.mode not in (DriveMode.POSITION, DriveMode.VELOCITY):
-            self._off_since_s = math.nan
+            self._off_since_s = self._expected_rad = math.nan
             return ""
         if command.mode == DriveMode.POSITION:
-            wanted, got, unit = command.position_rad, state.motor_angle_rad, "°"
+            self._expected_rad = math.nan
+            wanted, got = command.position_rad, state.motor_angle_rad
+            told = f"commanded {math.degrees(wanted):.1f}°, measured {math.degrees(got):.1f}°"
         else:
-            wanted, got, unit = command.velocity_rad_s, state.motor_velocity_rad_s, "°/s"
+            if self._expected_rad != self._expected_rad:
+                self._expected_rad = state.motor_angle_rad
+            else:
+                self._expected_rad += command.velocity_rad_s * (state.t_s - self._expected_at_s)
+            self._expected_at_s = state.t_s
+            wanted, got = self._expected_rad, state.motor_angle_rad
+            told = (f"commanded {math.degrees(command.velocity_rad_s):.1f}°/s, measured "
+                    f"{math.degrees(state.motor_velocity_rad_s):.1f}°/s, "
+                    f"{math.degrees(wanted - got):.1f}° off the commanded motion")
         if abs(wanted - got) <= self.error_rad:  # NaN is never within: a silent encoder is off
             self._off_since_s = math.nan
             return ""
@@ -105,7 +119,6 @@ class FollowingWatchdog:
         off_for_s = state.t_s - self._off_since_s
         if off_for_s <= self.time_s:
             return ""
-        return (f"drive not following: commanded {math.degrees(wanted):.1f}{unit}, measured "
-                f"{math.degrees(got):.1f}{unit} for {off_for_s * 1e3:.0f} ms "
+        return (f"drive not following: {told} for {off_for_s * 1e3:.0f} ms "
                 f"(following_error_deg {math.degrees(self.error_rad):g}, following_time_ms "
                 f"{self.time_s * 1e3:g})")

@@ -21,9 +21,9 @@ from rrsea_bench.types import (
 )
 
 # Plain ints and members looked up once: the commander compares and builds with them each tick.
-_TORQUE, _DEFLECTION, _CURRENT = (int(SetpointMode.TORQUE), int(SetpointMode.DEFLECTION),
-                                  int(SetpointMode.CURRENT))
-_CURRENT_MODE, _POSITION_MODE = DriveMode.CURRENT, DriveMode.POSITION
+_TORQUE, _DEFLECTION, _CURRENT, _VELOCITY = (int(SetpointMode.TORQUE), int(SetpointMode.DEFLECTION),
+                                             int(SetpointMode.CURRENT), int(SetpointMode.VELOCITY))
+_CURRENT_MODE, _VELOCITY_MODE, _POSITION_MODE = DriveMode.CURRENT, DriveMode.VELOCITY, DriveMode.POSITION
 
 
 def differentiator_coefficients(cutoff_hz: float, dt_s: float) -> tuple[float, float]:
@@ -172,4 +172,6 @@ class Commander:
             return Command(_POSITION_MODE, 0.0, 0.0, target)
         if mode == _CURRENT:
             return Command(_CURRENT_MODE, value)
+        if mode == _VELOCITY:  # the plate's speed, at the motor through the belt
+            return Command(_VELOCITY_MODE, 0.0, self.belt_ratio * value)
         return Command(DriveMode.OFF)

@@ -22,7 +22,7 @@ from rrsea_bench.backend.base import Backend, BackendOptions
 from rrsea_bench.backend.safety import FollowingWatchdog, SafetyLimits
 from rrsea_bench.errors import BackendConfigError, BackendError, DeviceOperationError, StartUpCheckError
 from rrsea_bench.hw.bench import Bench, load_bench
-from rrsea_bench.hw.encoders import AksimEncoder
+from rrsea_bench.hw.encoders import AksimEncoder, align_turns
 from rrsea_bench.hw.innfos_motor import InnfosDriver
 from rrsea_bench.hw.mit_motor import MitDriver
 from rrsea_bench.hw.motors import MotorDriver
@@ -239,6 +239,7 @@ class HardwareBackend(Backend):
                                     "the drive stays off")
         inner.wait_for_reading(b.start_timeout_s)
         outer.wait_for_reading(b.start_timeout_s)
+        align_turns(inner, outer)
         beta = inner.angle_rad - outer.angle_rad
         if abs(beta) > math.radians(b.limits.rest_deflection_deg):
             raise StartUpCheckError(f"encoders: deflection {math.degrees(beta):.2f}° with the drive off "
@@ -247,7 +248,8 @@ class HardwareBackend(Backend):
         if abs(motor.velocity_rad_s) > _AT_REST_RAD_S:
             raise StartUpCheckError(f"{motor.label}: moving at {motor.velocity_rad_s:.2f} rad/s at start-up")
         plate_from_motor = motor.position_rad / self.belt_ratio
-        mismatch = math.degrees(plate_from_motor - inner.angle_rad)
+        # Within a plate's turn: a multi-turn drive counts the turns a free output made.
+        mismatch = math.degrees(math.remainder(plate_from_motor - inner.angle_rad, 2.0 * math.pi))
         if abs(mismatch) > b.motor.angle_tolerance_deg:
             raise StartUpCheckError(
                 f"{motor.label}: angle / belt ratio {math.degrees(plate_from_motor):.2f}° disagrees with "
@@ -318,3 +320,4 @@ class HardwareBackend(Backend):
             self.motor.drain()
             t += self.dt_s
             time.sleep(max(0.0, t - time.perf_counter()))
+

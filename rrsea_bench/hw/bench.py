@@ -41,6 +41,11 @@ class MitSettings:
                                           doc="the drive's PD in position mode, N·m per rad at its output")
     position_kd_nms_per_rad: float = field(0.5, range=(0.0, 5.0))
     velocity_kd_nms_per_rad: float = field(0.5, range=(0.0, 5.0))
+    # The firmware's speed law (kp = 0) is a damper: against friction F it runs slow by F/kd and
+    # at a slow speed stands still. The host adds the integral, as t_ff: ki × how far the motor is
+    # behind the commanded motion; friction is taken up in kd/ki = 0.1 s.
+    velocity_ki_nm_per_rad: float = field(5.0, range=(0.0, 500.0),
+                                          doc="speed mode's integral, on the host: N·m per rad behind")
 
     def __post_init__(self) -> None:
         # A gain beyond the drive's range is sent as the range's end: not the gain asked for.

@@ -17,7 +17,7 @@ from rrsea_bench.devices import netft
 from rrsea_bench.errors import BackendError
 from rrsea_bench.hw.backend import HardwareBackend
 from rrsea_bench.hw.bench import LimitsBench
-from rrsea_bench.hw.encoders import AksimEncoder
+from rrsea_bench.hw.encoders import AksimEncoder, align_turns
 from rrsea_bench.hw.tools import open_bench
 from rrsea_bench.model.params import ActuatorParams
 from rrsea_bench.model.spring import SpringModel
@@ -261,9 +261,10 @@ def _check_sensor(hw: HardwareBackend, window_s: float, report: CheckReport) -> 
 def _check_at_rest(hw: HardwareBackend, report: CheckReport) -> None:
     """The checks `run` makes at start-up with the drive off, each its own row."""
     b, motor, inner, outer = hw.bench, hw.motor, hw.inner, hw.outer
+    align_turns(inner, outer)
     beta = inner.angle_rad - outer.angle_rad
     plate_from_motor = motor.position_rad / hw.belt_ratio
-    mismatch_deg = math.degrees(plate_from_motor - inner.angle_rad)
+    mismatch_deg = math.degrees(math.remainder(plate_from_motor - inner.angle_rad, 2.0 * math.pi))
     report.at_rest = {"inner_deg": math.degrees(inner.angle_rad), "outer_deg": math.degrees(outer.angle_rad),
                       "deflection_deg": math.degrees(beta),
                       "spring_torque_model_nm": hw.model.torque_at(beta),

@@ -20,7 +20,9 @@ logger = logging.getLogger(__name__)
 
 
 class AksimEncoder:
-    """One plate encoder; `angle_rad` in (-π, π], direction and offset from the bench file."""
+    """One plate encoder, direction and offset from the bench file. `angle_rad` starts in (-π, π]
+    and counts whole turns from there: a free output (`drag`, `cogging`) turns through ±π, and a
+    plate cannot turn half a revolution between two readings at the loop's rate."""
 
     def __init__(self, name: str, settings: EncoderBench, reply_wait_s: float) -> None:
         self.name = name
@@ -42,6 +44,7 @@ class AksimEncoder:
     def open(self) -> None:
         try:
             self.port = serial.Serial(self.settings.port, self.settings.baudrate, timeout=self.reply_wait_s)
+            self.angle_rad = math.nan  # a new session counts turns from its first reading
             self._log_frames = logger.isEnabledFor(logging.DEBUG)
         except (serial.SerialException, OSError, ValueError) as e:
             raise DeviceOpenError(f"{self.label}: cannot open: {e}") from e
@@ -99,7 +102,10 @@ class AksimEncoder:
         self.warnings += reading.warning
         s = self.settings
         angle = s.direction * reading.angle_rad - math.radians(s.offset_deg)
-        self.angle_rad = math.remainder(angle, 2.0 * math.pi)
+        angle = math.remainder(angle, 2.0 * math.pi)
+        if self.angle_rad == self.angle_rad:
+            angle = self.angle_rad + math.remainder(angle - self.angle_rad, 2.0 * math.pi)
+        self.angle_rad = angle
         self.watchdog.answered()
         return True
 
@@ -113,3 +119,8 @@ class AksimEncoder:
                 raise DeviceOperationError(f"{self.label}: {self.problem}")
             time.sleep(0.005)
         raise DeviceTimeout(f"{self.label}: {self.problem or 'no reply'} within {timeout_s:g} s")
+
+def align_turns(inner: AksimEncoder, outer: AksimEncoder) -> None:
+    """Count the outer plate's turns from the inner's: a free output may rest near ±π, where
+    the two first readings fall either side of the wrap though the spring between is relaxed."""
+    outer.angle_rad = inner.angle_rad + math.remainder(outer.angle_rad - inner.angle_rad, 2.0 * math.pi)

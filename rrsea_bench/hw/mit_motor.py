@@ -28,6 +28,8 @@ class MitDriver(MotorDriver):
         self.reply_ids = frozenset((settings.mit.master_id, settings.id))
         # The reply length: the bench file's, or (0) the first reply's, held from then on.
         self.reply_dlc: int | None = settings.mit.reply_dlc or None
+        self._motion_rad: float | None = None   # speed mode: where the commanded speeds lead
+        self._motion_at_s = 0.0
 
     @property
     def current_range_a(self) -> float:
@@ -72,7 +74,9 @@ class MitDriver(MotorDriver):
         if command.mode == DriveMode.CURRENT:
             frame = mit.torque_command(command.current_a * self.k_m, lim)
         elif command.mode == DriveMode.VELOCITY:
-            frame = mit.encode_command(0.0, command.velocity_rad_s, 0.0, s.velocity_kd_nms_per_rad, 0.0, lim)
+            behind_rad = self._commanded_motion_rad(command.velocity_rad_s) - self.position_rad
+            t_ff = max(-lim.t_max_nm, min(lim.t_max_nm, s.velocity_ki_nm_per_rad * behind_rad))
+            frame = mit.encode_command(0.0, command.velocity_rad_s, 0.0, s.velocity_kd_nms_per_rad, t_ff, lim)
         else:
             # The firmware's PD compares p_des with its multi-turn angle, not the wrapped field:
             # the target is absolute (within ±p_max, the field's range).
@@ -86,6 +90,19 @@ class MitDriver(MotorDriver):
         self.mode = command.mode
         self._last_frame = frame
         self._send_frame(frame)
+
+    def _commanded_motion_rad(self, velocity_rad_s: float) -> float:
+        """Where the speeds told since the drive was first told one would have taken the motor
+        (drive frame): the integral of the speed error, as a position. The firmware's PD is not
+        given it as p_des: a target that steps once a command, against kp, makes a torque
+        sawtooth of kp·v·Δt (2.4 N·m at 12 rad/s), and each reply samples it at its low."""
+        now = time.perf_counter()
+        if self.mode != DriveMode.VELOCITY or self._motion_rad is None:
+            self._motion_rad = self.position_rad
+        else:
+            self._motion_rad += velocity_rad_s * (now - self._motion_at_s)
+        self._motion_at_s = now
+        return self._motion_rad
 
     def describe_error(self) -> str:
         return f"error code {self.error} ({mit.CUBEMARS_ERRORS.get(self.error, 'unknown')})"

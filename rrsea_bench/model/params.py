@@ -132,6 +132,11 @@ class FrictionParams:
     coulomb_nm: float = field(range=(0.0, 10.0), doc="Coulomb friction, drive on")
     unpowered_nm: float = field(range=(0.0, 20.0), doc="extra drag with the drive off")
     viscous_nms_per_rad: float = field(range=(0.0, 10.0), doc="beyond the motor's own b_m")
+    # Stribeck: friction falls from breakaway to Coulomb as the speed rises (off by default;
+    # `drag` measures it): F(v) = coulomb + stribeck·exp(−(v/v_s)²).
+    stribeck_nm: float = field(0.0, range=(0.0, 10.0), doc="breakaway torque beyond the Coulomb friction")
+    stribeck_velocity_rad_s: float = field(0.1, range=(1e-3, 100.0), doc="v_s, where the Stribeck part "
+                                           "has fallen to 1/e")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -239,6 +244,9 @@ class FixtureParams:
     motion_variability: float = field(0.0, range=(0.0, 0.5),
                                       doc="σ of each cycle's amplitude and period, a fraction; 0: one sine")
     person_seed: int = field(0, range=(0, 2**31 - 1), doc="the simulated person's random stream")
+    # The output left free (`drag`, `cogging`): the outer plate alone, on its bearings.
+    free_output_inertia_kg_m2: float = field(0.002, range=(1e-5, 1.0), doc="the outer plate, nothing on it")
+    free_output_damping_nms_per_rad: float = field(0.002, range=(0.0, 10.0), doc="its bearings")
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -226,9 +226,14 @@ def test_the_following_watchdog_trips_only_after_its_time() -> None:
     assert dog.check(hold, State(0.3, math.radians(10.0), 0.0, 0.0, 0.0, 0.0)) == ""
     assert dog.check(hold, State(0.6, 0.0, 0.0, 0.0, 0.0, 0.0)) == ""
     assert dog.check(Command(DriveMode.CURRENT, current_a=1.0), State(0.9, 0.0, 0.0, 0.0, 0.0, 0.0)) == ""
+    # Told a speed, the drive is judged by how far behind the commanded motion its angle falls: a
+    # motor that sticks and slips keeps up, one that does not turn is 5° behind after 87 ms.
     speed = Command(DriveMode.VELOCITY, velocity_rad_s=1.0)
-    assert dog.check(speed, State(1.0, 0.0, 0.0, 0.0, 0.0, 0.0)) == ""
-    assert "commanded 57.3°/s, measured 0.0°/s" in dog.check(speed, State(1.3, 0.0, 0.0, 0.0, 0.0, 0.0))
+    assert [dog.check(speed, State(1.0 + 0.1 * k, 0.1 * k - 0.05 * (k % 2), 0.0, 0.0, 0.0, 0.0))
+            for k in range(8)] == [""] * 8
+    stalled = [dog.check(speed, State(1.75 + 0.05 * k, 0.7, 0.0, 0.0, 0.0, 0.0)) for k in range(7)]
+    assert stalled[:6] == [""] * 6 and stalled[6].startswith(
+        "drive not following: commanded 57.3°/s, measured 0.0°/s, 20.1° off the commanded motion for 250 ms")
 
 
 def _stuck_drive(params: ActuatorParams) -> ActuatorParams:
