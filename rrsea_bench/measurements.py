@@ -131,6 +131,17 @@ DECLARED: dict[str, tuple[Measurement, ...]] = {
         M("holds", "", "speed holds fitted: those that slid steadily", integer=True),
         M("stick_slip_holds", "", "holds left out: the motor stuck and slipped", integer=True),
     ),
+    "backlash": (
+        M("backlash_deg", "°", "the belt stage's dead band at the inner plate (gear and belt teeth)"),
+        M("backlash_ci95_deg", "°", "its 95 % half-interval over cycles", limitable=False),
+        M("belt_compliance_urad_per_nm", "µrad/(N·m)", "the belt stage's stretch per N·m it carries"),
+        M("belt_compliance_ci95_urad_per_nm", "µrad/(N·m)", "its 95 % half-interval", limitable=False),
+        M("belt_stiffness_nm_per_rad", "N·m/rad", "1 / compliance (infinite: stiffer than the encoders "
+          "resolve)"),
+        M("fit_rms_deg", "°", "RMS of the stretch about the fitted law"),
+        M("exclusion_nm", "N·m", "samples this close to the belt's zero torque left out", limitable=False),
+        M("cycles", "", "reversal cycles fitted", integer=True),
+    ),
 }
 # The analyses there are (analysis.ANALYSES runs them), named without importing numpy.
 ANALYSIS_NAMES: tuple[str, ...] = tuple(DECLARED)
@@ -145,7 +156,7 @@ ANALYSIS_NEEDS: dict[str, dict[str, tuple[float, float]]] = {
 # Analyses of the actuator's response to its own excitation: with the drive off (mode "off")
 # there is none to analyse, which a protocol file is told before anything runs.
 DRIVEN_ANALYSES: frozenset[str] = frozenset({"quasi_static", "frequency_response", "tracking", "steps",
-                                             "torque_constant", "drag"})
+                                             "torque_constant", "drag", "backlash"})
 
 TIMING: tuple[Measurement, ...] = (
     M("timing.lateness_median_us", "µs", "median lateness of a tick against its deadline"),

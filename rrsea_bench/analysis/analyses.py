@@ -245,6 +245,7 @@ ANALYSES: dict[str, Analyzer] = {
     "interaction": _interaction,
     "torque_constant": _torque_constant,
     "drag": lambda log, params: _characterisation("drag").analyse(log, params),
+    "backlash": lambda log, params: _characterisation("backlash").analyse(log, params),
 }
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -181,6 +182,35 @@ def drag(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path]:
     return [save_figure(fig, out_dir / "drag.png")]
 
 
+def backlash(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path]:
+    """The belt's stretch against the torque it carries: two flanks a dead band apart."""
+    from rrsea_bench.analysis.backlash import stretch_cycles
+
+    m = analysis.metrics
+    cycles = stretch_cycles(log, params_from_log(log))
+    stretch = np.concatenate([c.stretch_rad for c in cycles]) if cycles else np.empty(0)
+    torque = np.concatenate([c.torque_nm for c in cycles]) if cycles else np.empty(0)
+    fig = Figure(figsize=(7.5, 5.5))
+    ax = fig.subplots()
+    step = max(1, stretch.size // 6000)
+    centre = np.median(stretch)
+    ax.plot(torque[::step], (stretch[::step] - centre) / DEG, ".", ms=2, color="tab:blue", alpha=0.4,
+            label="motor angle / belt ratio − inner plate")
+    ax.axvspan(-m["exclusion_nm"], m["exclusion_nm"], color="0.9", label="crossing the dead band: not fitted")
+    ax.set_xlabel("torque the belt carries, by the sensor (N·m)")
+    ax.set_ylabel("belt stage stretch (°, about its median)")
+    ax.set_title(_title(log))
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper left")
+    stiffness = m["belt_stiffness_nm_per_rad"]
+    belt = (f"belt stiffness {stiffness:.0f} N·m/rad" if math.isfinite(stiffness)
+            else "belt stiffer than the encoders resolve")
+    ax.text(0.98, 0.04, f"backlash {m['backlash_deg']:.3f} ± {m['backlash_ci95_deg']:.3f}°\n{belt}",
+            transform=ax.transAxes, ha="right", va="bottom", fontsize=9,
+            bbox={"facecolor": "white", "alpha": 0.8, "edgecolor": "0.8"})
+    return [save_figure(fig, out_dir / "backlash.png")]
+
+
 def _annotate(ax: Any, analysis: Analysis) -> None:
     keys = [k for k in analysis.metrics if "rms" in k or "recovery" in k or "overshoot" in k][:4]
     text = "\n".join(f"{k} = {analysis.metrics[k]:.3g}" for k in keys)
@@ -192,7 +222,8 @@ def _annotate(ax: Any, analysis: Analysis) -> None:
 PLOTS: dict[str, Plotter] = {"quasi_static": quasi_static, "frequency_response": bode,
                              "tracking": time_traces, "steps": time_traces,
                              "collision": time_traces, "interaction": time_traces,
-                             "torque_constant": torque_constant, "drag": drag}
+                             "torque_constant": torque_constant, "drag": drag,
+                             "backlash": backlash}
 
 
 def plot_run(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path]:
