@@ -142,6 +142,19 @@ DECLARED: dict[str, tuple[Measurement, ...]] = {
         M("exclusion_nm", "N·m", "samples this close to the belt's zero torque left out", limitable=False),
         M("cycles", "", "reversal cycles fitted", integer=True),
     ),
+    "cogging": (
+        M("cogging_cycles_per_rev", "1/rev", "dominant harmonic of the torque over a turn of the motor's "
+          "output (slots and poles, times the gear)", limitable=False),
+        M("cogging_amplitude_nm", "N·m", "its amplitude at the motor's output"),
+        M("cogging_amplitude_ci95_nm", "N·m", "its 95 % half-interval over passes", limitable=False),
+        M("cogging_phase_rad", "rad", "its phase against the drive's angle: A·sin(m·φ + ψ)", limitable=False),
+        M("ripple_std_nm", "N·m", "std of the torque profile over angle (friction off, noise smoothed)"),
+        M("ripple_peak_to_peak_nm", "N·m", "its peak-to-peak"),
+        M("speed_ripple_pct", "%", "std of the motor's speed over a pass, in % of its mean: where the speed "
+          "loop leaves much of the cogging to the speed, the amplitude is less sure than its interval says"),
+        M("motor_turns", "", "turns of the motor's output the passes covered", limitable=False),
+        M("passes", "", "constant-speed passes fitted", integer=True),
+    ),
 }
 # The analyses there are (analysis.ANALYSES runs them), named without importing numpy.
 ANALYSIS_NAMES: tuple[str, ...] = tuple(DECLARED)
@@ -156,7 +169,7 @@ ANALYSIS_NEEDS: dict[str, dict[str, tuple[float, float]]] = {
 # Analyses of the actuator's response to its own excitation: with the drive off (mode "off")
 # there is none to analyse, which a protocol file is told before anything runs.
 DRIVEN_ANALYSES: frozenset[str] = frozenset({"quasi_static", "frequency_response", "tracking", "steps",
-                                             "torque_constant", "drag", "backlash"})
+                                             "torque_constant", "drag", "backlash", "cogging"})
 
 TIMING: tuple[Measurement, ...] = (
     M("timing.lateness_median_us", "µs", "median lateness of a tick against its deadline"),

@@ -119,11 +119,10 @@ class DriveEffects:
     @classmethod
     def from_params(cls, params: ActuatorParams) -> DriveEffects | None:
         d, b = params.drive, params.belt
-        extra_inertia = d.belt_ratio**2 * d.reducer_ratio**2 * d.rotor_inertia_kg_m2
-        if not (extra_inertia or d.current_loop_bandwidth_hz or d.transport_delay_s or b.stiffness_nm_per_rad
-                or d.cogging_nm or d.torque_ripple_fraction):
+        if not (d.rotor_inertia_kg_m2 or d.current_loop_bandwidth_hz or d.transport_delay_s
+                or b.stiffness_nm_per_rad or d.cogging_nm or d.torque_ripple_fraction):
             return None
         belt = Belt(b.stiffness_nm_per_rad, math.radians(b.backlash_deg)) if b.stiffness_nm_per_rad else None
-        return cls(d.reflected_inertia_kg_m2 + extra_inertia, d.current_loop_bandwidth_hz,
+        return cls(d.drive_inertia_kg_m2, d.current_loop_bandwidth_hz,
                    d.transport_delay_s, belt, d.cogging_nm, d.cogging_cycles_per_rev,
                    d.torque_ripple_fraction, d.ripple_cycles_per_rev)

@@ -7,7 +7,7 @@ from abc import ABC, abstractmethod
 from typing import Any
 
 from rrsea_bench.errors import ConfigError
-from rrsea_bench.model.params import FixtureParams
+from rrsea_bench.model.sim_params import FixtureParams
 from sim_backend.human import SeriesHandle, VoluntaryMotion
 
 

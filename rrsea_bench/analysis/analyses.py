@@ -246,6 +246,7 @@ ANALYSES: dict[str, Analyzer] = {
     "torque_constant": _torque_constant,
     "drag": lambda log, params: _characterisation("drag").analyse(log, params),
     "backlash": lambda log, params: _characterisation("backlash").analyse(log, params),
+    "cogging": lambda log, params: _characterisation("cogging").analyse(log, params),
 }
 
 

@@ -211,6 +211,43 @@ def backlash(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path]:
     return [save_figure(fig, out_dir / "backlash.png")]
 
 
+def cogging(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path]:
+    """The torque against cogging over one period of its harmonic (every pass folded on it),
+    and the fitted sine. The inertia's part by a central difference here (the fit corrects its
+    backward one): it neither leads nor lags, and the passes each way lie nearly on one another;
+    what keeps them apart is when in a tick the current was read, which the interval allows for."""
+    from rrsea_bench.analysis.cogging import detrended, passes_of
+
+    m = analysis.metrics
+    harmonic, amplitude = m["cogging_cycles_per_rev"], m["cogging_amplitude_nm"]
+    phase = m["cogging_phase_rad"]
+    fig = Figure(figsize=(7.5, 5.5))
+    ax = fig.subplots()
+    bins = np.linspace(0.0, 360.0, 49)
+    drive = params_from_log(log).drive
+    inertia = drive.drive_inertia_kg_m2 / drive.belt_ratio**2
+    for k, p in enumerate(passes_of(log, params_from_log(log))):
+        folded = np.degrees(np.mod(harmonic * p.angle_rad, 2.0 * math.pi))
+        torque = detrended(p, p.current_torque_nm - inertia * np.gradient(p.speed_rad_s, p.dt_s))
+        which = np.digitize(folded, bins) - 1
+        means = [float(np.mean(torque[which == b])) if np.any(which == b) else math.nan for b in range(48)]
+        direction = "forward" if p.velocity_rad_s > 0 else "back"
+        ax.plot(0.5 * (bins[1:] + bins[:-1]), means, ".-", lw=0.8, ms=3, label=f"pass {k + 1} ({direction})")
+    grid = np.linspace(0.0, 2.0 * math.pi, 200)
+    ax.plot(np.degrees(grid), amplitude * np.sin(grid + phase), "k-", lw=1.5, label="fitted harmonic")
+    ax.set_xlabel(f"motor angle × {harmonic:.0f}, mod 360 (°): one cogging period")
+    ax.set_ylabel("torque against cogging, friction off (N·m at the motor)")
+    ax.set_title(_title(log))
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper right", fontsize=8)
+    ci = m["cogging_amplitude_ci95_nm"]
+    ax.text(0.02, 0.04, f"{harmonic:.1f} per turn, {amplitude:.4f} ± {ci:.4f} N·m\n"
+            f"std {m['ripple_std_nm']:.4f} N·m, peak-to-peak {m['ripple_peak_to_peak_nm']:.4f} N·m",
+            transform=ax.transAxes, ha="left", va="bottom", fontsize=9,
+            bbox={"facecolor": "white", "alpha": 0.8, "edgecolor": "0.8"})
+    return [save_figure(fig, out_dir / "cogging.png")]
+
+
 def _annotate(ax: Any, analysis: Analysis) -> None:
     keys = [k for k in analysis.metrics if "rms" in k or "recovery" in k or "overshoot" in k][:4]
     text = "\n".join(f"{k} = {analysis.metrics[k]:.3g}" for k in keys)
@@ -223,7 +260,7 @@ PLOTS: dict[str, Plotter] = {"quasi_static": quasi_static, "frequency_response":
                              "tracking": time_traces, "steps": time_traces,
                              "collision": time_traces, "interaction": time_traces,
                              "torque_constant": torque_constant, "drag": drag,
-                             "backlash": backlash}
+                             "backlash": backlash, "cogging": cogging}
 
 
 def plot_run(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path]:
