@@ -29,6 +29,40 @@ if _masks:
     signal.pthread_sigmask(signal.SIG_UNBLOCK, _STOPS)
 
 
+
+
+def _hold_stops_while_extensions_initialise() -> None:
+    """A C extension's initialisation that a stop signal's KeyboardInterrupt lands in fails
+    ("ImportError: initialization failed": matplotlib's ft2font, under `analyze`'s Ctrl-C) and
+    pybind11's then aborts the interpreter. Stop signals wait the milliseconds it takes."""
+    import importlib.machinery
+
+    held = [signal.SIGINT, *_STOPS]
+    loader = importlib.machinery.ExtensionFileLoader
+    create, execute = loader.create_module, loader.exec_module
+
+    def create_module(self, spec):  # type: ignore[no-untyped-def]
+        mask = signal.pthread_sigmask(signal.SIG_BLOCK, held)
+        try:
+            return create(self, spec)
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+
+    def exec_module(self, module):  # type: ignore[no-untyped-def]
+        mask = signal.pthread_sigmask(signal.SIG_BLOCK, held)
+        try:
+            return execute(self, module)
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+
+    loader.create_module = create_module  # type: ignore[method-assign]
+    loader.exec_module = exec_module  # type: ignore[method-assign]
+
+
+if _masks:
+    _hold_stops_while_extensions_initialise()
+
+
 def _interrupted() -> None:
     sys.stderr.write("error: interrupted during start-up; nothing ran\n")
     sys.exit(3)
