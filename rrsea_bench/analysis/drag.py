@@ -76,7 +76,7 @@ def _fit_law(v: NDArray[np.float64], tau: NDArray[np.float64], v_s_grid: NDArray
 
     def solve(v_s: float) -> tuple[NDArray[np.float64], float]:
         design = _design(v, v_s)
-        coef = np.linalg.lstsq(design, tau, rcond=None)[0]
+        coef = np.asarray(np.linalg.lstsq(design, tau, rcond=None)[0], dtype=np.float64)
         return coef, float(np.sum((tau - design @ coef) ** 2))
 
     plain = _design(v, 1.0)[:, [0, 1, 3]]

@@ -1,6 +1,8 @@
 """The `rrsea-bench` script's entry: stop signals are caught from its first instruction, before
 the command line's imports (a quarter of a second) would leave SIGTERM or SIGHUP to kill it."""
 
+from __future__ import annotations
+
 import signal
 import sys
 
@@ -29,29 +31,29 @@ if _masks:
     signal.pthread_sigmask(signal.SIG_UNBLOCK, _STOPS)
 
 
-
-
 def _hold_stops_while_extensions_initialise() -> None:
     """A C extension's initialisation that a stop signal's KeyboardInterrupt lands in fails
     ("ImportError: initialization failed": matplotlib's ft2font, under `analyze`'s Ctrl-C) and
     pybind11's then aborts the interpreter. Stop signals wait the milliseconds it takes."""
     import importlib.machinery
+    import types
 
     held = [signal.SIGINT, *_STOPS]
     loader = importlib.machinery.ExtensionFileLoader
     create, execute = loader.create_module, loader.exec_module
 
-    def create_module(self, spec):  # type: ignore[no-untyped-def]
+    def create_module(self: importlib.machinery.ExtensionFileLoader, spec: importlib.machinery.ModuleSpec
+                      ) -> types.ModuleType:
         mask = signal.pthread_sigmask(signal.SIG_BLOCK, held)
         try:
             return create(self, spec)
         finally:
             signal.pthread_sigmask(signal.SIG_SETMASK, mask)
 
-    def exec_module(self, module):  # type: ignore[no-untyped-def]
+    def exec_module(self: importlib.machinery.ExtensionFileLoader, module: types.ModuleType) -> None:
         mask = signal.pthread_sigmask(signal.SIG_BLOCK, held)
         try:
-            return execute(self, module)
+            execute(self, module)
         finally:
             signal.pthread_sigmask(signal.SIG_SETMASK, mask)
 
