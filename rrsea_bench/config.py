@@ -30,7 +30,7 @@ T = TypeVar("T")
 
 
 def data_dir(name: str) -> Path:
-    """The shipped `protocols` or `calib` folder: package data when installed, else the
+    """The shipped `protocols`, `calib` or `plans` folder: package data when installed, else the
     folder beside the package in a source checkout (as with `python -m` from the repo)."""
     try:
         return Path(str(resources.files(f"rrsea_bench.{name}")))

@@ -308,6 +308,16 @@ def same_unit(params: ActuatorParams, believed: SpringParams) -> ActuatorParams:
                                sim=dataclasses.replace(params.sim, plant=plant))
 
 
+def with_measured_torque_constant(params: ActuatorParams, torque_constant_nm_per_a: float) -> ActuatorParams:
+    """`params` with a measured k_t as the drive's, and [sim.plant] re-expressed against it (as
+    `same_unit` does for a spring), so that the simulated unit stays the one `params` describes."""
+    d = params.drive
+    scale = params.sim.plant.torque_constant_scale * d.torque_constant_nm_per_a / torque_constant_nm_per_a
+    plant = dataclasses.replace(params.sim.plant, torque_constant_scale=scale)
+    drive = dataclasses.replace(d, torque_constant_nm_per_a=torque_constant_nm_per_a)
+    return dataclasses.replace(params, drive=drive, sim=dataclasses.replace(params.sim, plant=plant))
+
+
 def file_table(params: ActuatorParams, name: str, description: str) -> dict[str, Any]:
     """`params` as the table of a parameter file of its own: its configuration already applied."""
     table = params.to_dict()

@@ -1,0 +1,1 @@
+"""Built-in test plans (TOML files); this file makes them package data."""

@@ -1,0 +1,125 @@
+"""A unit's datasheet from a plan's runs, read from their metrics.json alone:
+
+- `datasheet.json`: every figure of every finished run, with its unit, 95 % half-interval where
+  the analysis gives one, what it means, and the run it comes from;
+- `calibration.toml`: a parameter file of the unit, the plan's own with what the controller and
+  the model use replaced by what was measured (k_t; Coulomb, viscous and Stribeck friction; the
+  belt's dead band and stiffness; the cogging harmonic), and a [calibration] table saying so.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+import math
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+from rrsea_bench.config import to_toml
+from rrsea_bench.errors import ConfigError
+from rrsea_bench.log.folder import write_atomic
+from rrsea_bench.measurements import declared
+from rrsea_bench.model.params import ActuatorParams, file_table, with_measured_torque_constant
+from rrsea_bench.sweep.plan import PlanResult
+from rrsea_bench.types import Outcome
+
+DATASHEET_SCHEMA = "rrsea-bench.datasheet/1"
+DATASHEET_FILE = "datasheet.json"
+CALIBRATION_FILE = "calibration.toml"
+
+
+def interval_name(metric: str, metrics: dict[str, Any]) -> str | None:
+    """The metric holding `metric`'s 95 % half-interval (coulomb_nm → coulomb_ci95_nm), if any."""
+    return next((k for k in metrics if "_ci95" in k and k.replace("_ci95", "", 1) == metric), None)
+
+
+def figures(result: PlanResult) -> dict[str, dict[str, Any]]:
+    """`protocol.metric` → value, unit, ci95, meaning, run, of every step that finished (PASS or
+    FAIL: a FAIL's figures are measured, only outside their limits)."""
+    out: dict[str, dict[str, Any]] = {}
+    for step in result.steps:
+        if step.outcome not in (Outcome.PASS, Outcome.FAIL) or not step.folder:
+            continue
+        payload = json.loads((result.out_dir / step.folder / "metrics.json").read_text())
+        metrics, units = payload.get("metrics", {}), payload.get("units", {})
+        known = declared(payload.get("analysis", ""), {})
+        for name, value in metrics.items():
+            if "_ci95" in name:
+                continue
+            ci = interval_name(name, metrics)
+            out[f"{payload.get('protocol', step.protocol)}.{name}"] = {
+                "value": value, "unit": units.get(name, ""), "ci95": metrics.get(ci) if ci else None,
+                "doc": known[name].doc if name in known else "", "run": step.folder,
+                "within_limits": name not in payload.get("checks", {}) or payload["checks"][name]["pass"]}
+    return out
+
+
+def _finite(figs: dict[str, dict[str, Any]], key: str) -> float | None:
+    value = figs.get(key, {}).get("value")
+    return float(value) if isinstance(value, int | float) and math.isfinite(value) else None
+
+
+def measured_params(params: ActuatorParams, figs: dict[str, dict[str, Any]]
+                    ) -> tuple[ActuatorParams, dict[str, Any]]:
+    """`params` with what the plan measured in the place the model and controller read it, and
+    the figures it took (name → value, ci95). A figure its run did not define is not taken."""
+    used: dict[str, Any] = {}
+
+    def take(key: str) -> float | None:
+        value = _finite(figs, key)
+        if value is not None:
+            used[key] = {"value": value, "ci95": figs[key].get("ci95"), "run": figs[key]["run"]}
+        return value
+
+    if (k := take("torque_constant.torque_constant_nm_per_a")) is not None:
+        params = with_measured_torque_constant(params, k)   # the simulated unit stays itself
+    friction, belt, drive = params.friction, params.belt, params.drive
+    if (coulomb := take("drag.coulomb_nm")) is not None:
+        friction = replace(friction, coulomb_nm=max(coulomb, 0.0))
+    if (viscous := take("drag.viscous_nms_per_rad")) is not None:
+        # The drive's own b_m is the file's: the rest of the measured drag is the chain's.
+        own = drive.belt_ratio**2 * drive.motor_damping_nms_per_rad
+        friction = replace(friction, viscous_nms_per_rad=max(viscous - own, 0.0))
+    stribeck, v_s = take("drag.stribeck_nm"), take("drag.stribeck_velocity_rad_s")
+    if stribeck is not None and v_s is not None:
+        friction = replace(friction, stribeck_nm=max(stribeck, 0.0), stribeck_velocity_rad_s=v_s)
+    if (backlash := take("backlash.backlash_deg")) is not None:
+        belt = replace(belt, backlash_deg=max(backlash, 0.0))
+    if (stiffness := take("backlash.belt_stiffness_nm_per_rad")) is not None:
+        belt = replace(belt, stiffness_nm_per_rad=stiffness)
+    amplitude = _finite(figs, "cogging.cogging_amplitude_nm")
+    ci = figs.get("cogging.cogging_amplitude_nm", {}).get("ci95")
+    if amplitude is not None and isinstance(ci, int | float) and amplitude > ci:   # cogging seen, not noise
+        cycles = take("cogging.cogging_cycles_per_rev") or drive.cogging_cycles_per_rev
+        drive = replace(drive, cogging_nm=take("cogging.cogging_amplitude_nm") or 0.0,
+                        cogging_cycles_per_rev=cycles)
+    return replace(params, drive=drive, friction=friction, belt=belt), used
+
+
+def write_datasheet(result: PlanResult, params: ActuatorParams) -> list[Path]:
+    """datasheet.json and calibration.toml into the plan's folder, each written whole; neither
+    replaces a file already there (a finished plan run again says where they are).
+
+    Raises ConfigError where one exists, OutputError where one cannot be written."""
+    out = result.out_dir
+    for name in (DATASHEET_FILE, CALIBRATION_FILE):
+        if (out / name).exists():
+            raise ConfigError(f"{out / name} exists: the plan finished before; its datasheet is there")
+    figs = figures(result)
+    made = dt.datetime.now(dt.UTC).isoformat(timespec="seconds")
+    calibrated, used = measured_params(params, figs)
+    sheet = {"schema": DATASHEET_SCHEMA, "unit": result.unit, "plan": result.plan.name,
+             "plan_file": str(result.plan.path), "outcome": result.outcome, "made_utc": made,
+             "parameters": params.source or params.name, "figures": figs,
+             "steps": [vars(s) for s in result.steps]}
+    table = file_table(calibrated, f"{result.unit or 'unit'}-calibration",
+                       f"unit {result.unit}: plan {result.plan.name} ({made})")
+    table["calibration"] = {"plan": result.plan.name, "unit": result.unit, "folder": str(out),
+                            "fitted_utc": made, "base": params.source, "measured": used}
+    text = (f"# Written by `rrsea-bench plan {result.plan.name}`: the unit's measured figures in the "
+            "places the model and controller read them; [calibration] says which.\n" + to_toml(table))
+    sheet_text = json.dumps(sheet, indent=2, allow_nan=False) + "\n"
+    written = [write_atomic(out / DATASHEET_FILE, sheet_text, "--out")]
+    written.append(write_atomic(out / CALIBRATION_FILE, text, "--out"))
+    return written
