@@ -30,7 +30,7 @@ from rrsea_bench.types import ZERO_CURRENT, Command, DriveMode, Fault, State, no
 if TYPE_CHECKING:  # params (numpy) is not needed to name it
     from importlib.metadata import EntryPoint
 
-    from rrsea_bench.backend.safety import FollowingWatchdog, SafetyLimits
+    from rrsea_bench.backend.safety import FollowingWatchdog, SafetyLimits, WindingWatchdog
     from rrsea_bench.model.params import ActuatorParams
     from rrsea_bench.model.spring import SpringModel
 
@@ -129,6 +129,7 @@ class Backend(ABC):
         self.safety: SafetyLimits | None = None
         self.safety_model: SpringModel | None = None  # the model the torque limit is judged by
         self.following: FollowingWatchdog | None = None
+        self.winding: WindingWatchdog | None = None
 
     # -- lifecycle, enforced here; backends implement the _on_* hooks ---------------------
 
@@ -200,6 +201,8 @@ class Backend(ABC):
             problem = self.safety.violation(state, self.safety_model.torque_at(state.deflection_rad))
             if problem:
                 return f"safety limit: {problem}"
+        if self.winding is not None and (problem := self.winding.check(state)):
+            return problem
         if self.following is not None:
             return self.following.check(self.last_command, state)
         return ""

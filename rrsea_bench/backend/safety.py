@@ -1,5 +1,5 @@
 """Safety limits checked every tick on every backend: current, torque, deflection, velocity,
-and a drive that does not follow its position or velocity setpoint."""
+a drive that does not follow its position or velocity setpoint, and a winding too hot."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from typing import Protocol
 
 from rrsea_bench.model.spring import SpringModel
+from rrsea_bench.model.thermal import ThermalParams, WindingTemperature
 from rrsea_bench.types import Command, DriveMode, State
 
 
@@ -27,6 +28,8 @@ class LimitSettings(Protocol):
     def following_error_deg(self) -> float: ...
     @property
     def following_time_ms(self) -> float: ...
+    @property
+    def winding_limit_c(self) -> float: ...
 
 
 @dataclass(frozen=True)
@@ -122,3 +125,36 @@ class FollowingWatchdog:
         return (f"drive not following: {told} for {off_for_s * 1e3:.0f} ms "
                 f"(following_error_deg {math.degrees(self.error_rad):g}, following_time_ms "
                 f"{self.time_s * 1e3:g})")
+
+
+class WindingWatchdog:
+    """The winding's temperature modelled from the measured current ([thermal]), a run stopped
+    where it reaches `limit_c`: an I²t limit with the winding's and the case's heat capacity,
+    so that a short peak passes and a long one does not. Starts cold (at the ambient)."""
+
+    def __init__(self, thermal: ThermalParams, limit_c: float) -> None:
+        self.model = WindingTemperature(thermal)
+        self.limit_c = limit_c
+        self._t_s = math.nan
+
+    @classmethod
+    def from_settings(cls, thermal: ThermalParams, settings: LimitSettings) -> WindingWatchdog:
+        return cls(thermal, settings.winding_limit_c)
+
+    @property
+    def winding_c(self) -> float:
+        return self.model.winding_c
+
+    def check(self, state: State) -> str:
+        """'' while the winding is below its limit; else what it reached and why."""
+        dt = state.t_s - self._t_s
+        self._t_s = state.t_s
+        current = state.motor_current_a
+        if dt > 0.0 and current == current:   # the first sample, or a silent current sensor: no step
+            self.model.step(current, dt)
+        if self.model.winding_c < self.limit_c:
+            return ""
+        p = self.model.p
+        return (f"safety limit: winding {self.model.winding_c:.0f} °C (modelled from the current by "
+                f"[thermal]) reached winding_limit_c {self.limit_c:g} °C (the winding takes "
+                f"{p.continuous_current_a(self.limit_c):.1f} A continuously at that limit)")

@@ -126,10 +126,13 @@ class LimitsBench:
     rest_deflection_deg: float = field(1.0, range=(0.0, 45.0), doc="start-up: |β| with the drive off")
     following_error_deg: float = field(5.0, range=(0.01, 360.0),
                                        doc="position mode: |setpoint - motor angle|, motor side; velocity "
-                                           "mode: the same angle per second of velocity error")
+                                           "mode: how far the motor is behind the commanded motion")
     following_time_ms: float = field(300.0, range=(1.0, 60_000.0),
                                      doc="a drive off its setpoint by more than following_error this long "
                                          "is not following: safe stop")
+    winding_limit_c: float = field(120.0, range=(30.0, 250.0),
+                                   doc="the winding's temperature, modelled from the measured current by the "
+                                       "parameter file's [thermal], at which a run stops")
 
 
 @dataclass(frozen=True, kw_only=True)

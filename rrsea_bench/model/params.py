@@ -24,6 +24,7 @@ from rrsea_bench.errors import ConfigError
 from rrsea_bench.model.sim_params import FixtureParams as FixtureParams
 from rrsea_bench.model.sim_params import PlantDeviation as PlantDeviation
 from rrsea_bench.model.sim_params import SimParams
+from rrsea_bench.model.thermal import ThermalParams
 
 if TYPE_CHECKING:  # numpy on use: reading a parameter file (a bad one named at start-up) needs none
     import numpy as np
@@ -233,6 +234,8 @@ class SafetyParams:
     following_error_deg: float = field(5.0, range=(0.01, 360.0),
                                        doc="position / velocity modes: how far off the setpoint, motor side")
     following_time_ms: float = field(300.0, range=(1.0, 60_000.0), doc="... for how long: a safe stop")
+    winding_limit_c: float = field(120.0, range=(30.0, 250.0),
+                                   doc="the winding's modelled temperature ([thermal]) at which a run stops")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -260,6 +263,7 @@ class ActuatorParams:
     sim: SimParams = field(doc="the simulator's own: what a hardware backend ignores")
     belt: BeltParams = field(BeltParams(), doc="the belt stage's compliance; rigid by default")
     safety: SafetyParams = field(SafetyParams())
+    thermal: ThermalParams = field(ThermalParams(), doc="the motor winding's two-node thermal model")
     configurations: dict[str, ConfigurationOverride] = field({})
     calibration: dict[str, Any] = field({}, doc="how a fitted file was fitted (written by calib fit)")
     source: str = field("", doc="the file these came from, set by the loader")

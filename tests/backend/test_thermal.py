@@ -1,0 +1,80 @@
+"""The winding watchdog: the two-node thermal model against its closed forms, and a run that
+would overheat the winding stopped at the limit on the simulator and over the hardware path,
+the drive at zero current and the log closed with the reason."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from rrsea_bench.backend.base import create_backend
+from rrsea_bench.errors import RunAborted
+from rrsea_bench.log.reader import load_run
+from rrsea_bench.model.params import load_params
+from rrsea_bench.model.thermal import ThermalParams, WindingTemperature
+from rrsea_bench.protocol import load_protocol
+from rrsea_bench.runner import backend_options, run_protocol
+from rrsea_bench.types import DriveMode
+from sim_backend.twin import Twin
+from tests.helpers.twins import LENIENT_TIMING
+
+DATA = Path(__file__).parents[1] / "data"
+OVERHEAT = DATA / "overheat.toml"
+
+
+def test_the_model_meets_its_steady_state_and_its_first_slope() -> None:
+    """Held long, the winding sits R·i²·(R_wc + R_ca) above the ambient; at first it rises at
+    R·i²/C_w (the case has not moved); the continuous current at a limit reaches that limit."""
+    p = ThermalParams()
+    model = WindingTemperature(p)
+    model.step(10.0, 0.01)
+    first_slope = p.winding_resistance_ohm * 100 / p.winding_capacity_j_per_k
+    assert (model.winding_c - p.ambient_c) / 0.01 == pytest.approx(first_slope)
+    for _ in range(20000):   # 20 000 s: many times the case's 640 s
+        model.step(10.0, 1.0)
+    rise = p.winding_resistance_ohm * 100 * (p.winding_to_case_k_per_w + p.case_to_ambient_k_per_w)
+    assert model.winding_c - p.ambient_c == pytest.approx(rise, rel=1e-3)
+    held = WindingTemperature(p)
+    for _ in range(20000):
+        held.step(p.continuous_current_a(120.0), 1.0)
+    assert held.winding_c == pytest.approx(120.0, abs=0.2)
+
+
+def _winding_stop(log_path: Path) -> tuple[int, float]:
+    """The log's samples and its last sample's time, once its end says the winding stopped it and
+    the drive was left at zero current."""
+    log = load_run(log_path)
+    end = log.event("end")
+    assert end is not None and "winding" in str(end["reason"]) and "winding_limit_c" in str(end["reason"])
+    assert end["last_command"]["mode"] == DriveMode.CURRENT and end["last_command"]["current_a"] == 0.0
+    return len(log.samples), float(log.samples["t_s"].iloc[-1])
+
+
+def test_a_run_that_would_overheat_the_winding_stops_at_its_limit_on_sim(tmp_path: Path) -> None:
+    """30 A held: the winding reaches 120 °C after about 50 s, and the run stops there, not at the
+    end of its 80 s; every sample up to the stop is in the log."""
+    with pytest.raises(RunAborted, match=r"winding 120 °C .* reached winding_limit_c 120 °C"):
+        run_protocol(load_protocol(OVERHEAT), load_params("high"), "sim", tmp_path / "run", plots=False)
+    samples, last_t_s = _winding_stop(tmp_path / "run" / "run.mcap")
+    assert 30.0 < last_t_s < 70.0
+    assert samples == pytest.approx(last_t_s * 1000.0, abs=2)
+
+
+@pytest.mark.parametrize("motor", ["innfos", "mit"])
+def test_the_winding_limit_of_a_bench_file_stops_a_run_on_the_hardware_path(tmp_path: Path,
+                                                                            motor: str) -> None:
+    """The same watchdog on the hardware backend, its limit from the bench file's [limits]
+    (30 °C here, so that 15 A trips it within seconds; well inside the spring's working space,
+    where a loop held off by a loaded machine does not swing the plate to its deflection limit):
+    the run stops with the reason, the drive at zero."""
+    params = load_params("high")
+    proto = load_protocol(DATA / "hw_overheat.toml")
+    with Twin(params, motor=motor, fixture=proto.spec.fixture) as twin:
+        bench = tmp_path / "bench.toml"
+        twin.write_bench(bench, timing=LENIENT_TIMING, **{"limits.winding_limit_c": 30.0})
+        backend = create_backend("hw", backend_options(proto, params, bench_path=bench))
+        with pytest.raises(RunAborted, match="winding_limit_c 30 °C"):
+            run_protocol(proto, params, backend, tmp_path / "run", plots=False)
+    _, last_t_s = _winding_stop(tmp_path / "run" / "run.mcap")
+    assert 2.0 < last_t_s < 20.0
