@@ -141,6 +141,9 @@ def run(
     junit: Annotated[Path | None, typer.Option(help="also write the verdict as JUnit XML here")] = None,
     profile: Annotated[str | None, typer.Option(
         help="with `all`: every protocol on the profile's configurations too (paper)")] = None,
+    compensation: Annotated[bool, typer.Option(
+        "--compensation", help="feed forward the friction and cogging the file's [compensation] "
+                               "measured (`plan datasheet` writes one)")] = False,
 ) -> None:
     """Run one protocol (or `all`) and write run.mcap, metrics.json and plots to the run folder."""
     global _crash_dir
@@ -150,6 +153,7 @@ def run(
         # The suite's runs are the paper's, of no unit, kept in its own folder: what only one
         # run can carry is refused rather than dropped without a word.
         one_run_only = {"--unit": unit, "--operator": operator, "--station": station, "--note": note,
+                 "--compensation": compensation or None,
                  "--catalog": None if catalog == "none" else catalog, "--junit": junit, "--rerun": rerun,
                  "--rerun-file": rerun_file, "--serve-seconds": serve_seconds}
         if refused := [option for option, value in one_run_only.items() if value not in (None, "")]:
@@ -164,7 +168,7 @@ def run(
     folder: RunFolder | None = None
     record: RunRecord | None = None
     try:
-        from rrsea_bench.model.params import load_params, with_controller
+        from rrsea_bench.model.params import load_params, with_compensation, with_controller
         from rrsea_bench.protocol import load_protocol
 
         out_given = folder_path(out, "--out")
@@ -173,6 +177,8 @@ def run(
             text_input(given, option)
         proto = load_protocol(protocol)
         params = with_controller(load_params(config or "high"), controller)
+        if compensation:
+            params = with_compensation(params)
         # Here, once the protocol and parameters are read: a bad one is an answer at once.
         from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 

@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 
+from rrsea_bench.control.compensation import FeedForward
 from rrsea_bench.model.params import ActuatorParams, CascadeGains, DriveParams, ScheduleParams
 from rrsea_bench.model.spring import SpringModel
 from rrsea_bench.types import (
@@ -66,6 +67,7 @@ class CascadePI:
         self.model = model
         self.dt_s = 1.0 / loop_rate_hz
         self.torque_per_amp = drive.plate_torque_per_amp
+        self.belt_ratio = drive.belt_ratio
         self.current_limit_a = drive.current_limit_a
         self.velocity = Differentiator(gains.velocity_filter_hz, self.dt_s)
         self.torque_integral = 0.0    # rad/s
@@ -73,6 +75,7 @@ class CascadePI:
         self.tau_model_nm = 0.0
         self.saturated = False
         self.kpt, self.kit = gains.kpt, gains.kit
+        self.feed_forward: FeedForward | None = None   # `run --compensation`: the datasheet's
 
     def outer_gains(self, tau_desired_nm: float, tau_model_nm: float) -> tuple[float, float]:
         """(kpt, kit) for this demand and the torque the element carries now: constant here."""
@@ -89,6 +92,9 @@ class CascadePI:
         e_vel = theta_dot_d - theta_dot
         plate_torque = g.kpv * e_vel + self.velocity_integral
         current = plate_torque / self.torque_per_amp
+        if self.feed_forward is not None:
+            current += self.feed_forward.current_a(state.motor_velocity_rad_s / self.belt_ratio,
+                                                   state.motor_angle_rad, state.motor_velocity_rad_s)
         limit = self.current_limit_a
         self.saturated = abs(current) > limit
         if self.saturated:
@@ -136,9 +142,18 @@ class ScheduledCascadePI(CascadePI):
 def make_controller(params: ActuatorParams) -> CascadePI:
     """The torque controller `params.controller.kind` names, on the believed spring."""
     c, model = params.controller, SpringModel.from_params(params.spring)
+    controller: CascadePI
     if c.kind == "scheduled":
-        return ScheduledCascadePI(c.scheduled, c.loop_rate_hz, params.drive, model)
-    return CascadePI(c, c.loop_rate_hz, params.drive, model)
+        controller = ScheduledCascadePI(c.scheduled, c.loop_rate_hz, params.drive, model)
+    else:
+        controller = CascadePI(c, c.loop_rate_hz, params.drive, model)
+    if params.compensation.enabled:
+        d = params.drive
+        # The current acts the loop's delay later, and holds over a tick: aim at its middle.
+        lead_s = (d.loop_delay_ticks + 0.5) / c.loop_rate_hz
+        controller.feed_forward = FeedForward(params.compensation, d.plate_torque_per_amp,
+                                              d.torque_constant_nm_per_a, lead_s)
+    return controller
 
 
 class Commander:

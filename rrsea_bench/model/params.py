@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Any
 
 from rrsea_bench.config import data_dir, field, from_table, read_toml
 from rrsea_bench.errors import ConfigError
+from rrsea_bench.model.compensation import CompensationParams
 
 # The [sim] table's types, named here too: a parameter file is one thing to who reads it.
 from rrsea_bench.model.sim_params import FixtureParams as FixtureParams
@@ -264,6 +265,8 @@ class ActuatorParams:
     belt: BeltParams = field(BeltParams(), doc="the belt stage's compliance; rigid by default")
     safety: SafetyParams = field(SafetyParams())
     thermal: ThermalParams = field(ThermalParams(), doc="the motor winding's two-node thermal model")
+    compensation: CompensationParams = field(CompensationParams(),
+                                             doc="friction and cogging feed-forward, as a datasheet measured")
     configurations: dict[str, ConfigurationOverride] = field({})
     calibration: dict[str, Any] = field({}, doc="how a fitted file was fitted (written by calib fit)")
     source: str = field("", doc="the file these came from, set by the loader")
@@ -332,6 +335,15 @@ def file_table(params: ActuatorParams, name: str, description: str) -> dict[str,
     table["name"] = name
     table["description"] = description
     return table
+
+
+def with_compensation(params: ActuatorParams) -> ActuatorParams:
+    """`params` with its [compensation] feed-forward on. Raises ConfigError where the file has
+    none measured."""
+    if not params.compensation.measured:
+        raise ConfigError(f"--compensation: {params.source or params.name} has no [compensation] measured "
+                          "(`rrsea-bench plan datasheet` writes a calibration.toml with one)")
+    return dataclasses.replace(params, compensation=dataclasses.replace(params.compensation, enabled=True))
 
 
 def with_controller(params: ActuatorParams, kind: str | None) -> ActuatorParams:

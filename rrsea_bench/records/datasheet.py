@@ -4,7 +4,8 @@
   the analysis gives one, what it means, and the run it comes from;
 - `calibration.toml`: a parameter file of the unit, the plan's own with what the controller and
   the model use replaced by what was measured (k_t; Coulomb, viscous and Stribeck friction; the
-  belt's dead band and stiffness; the cogging harmonic), and a [calibration] table saying so.
+  belt's dead band and stiffness; the cogging harmonic), the [compensation] the controller's
+  feed-forward cancels with `run --compensation`, and a [calibration] table saying so.
 """
 
 from __future__ import annotations
@@ -94,7 +95,16 @@ def measured_params(params: ActuatorParams, figs: dict[str, dict[str, Any]]
         cycles = take("cogging.cogging_cycles_per_rev") or drive.cogging_cycles_per_rev
         drive = replace(drive, cogging_nm=take("cogging.cogging_amplitude_nm") or 0.0,
                         cogging_cycles_per_rev=cycles)
-    return replace(params, drive=drive, friction=friction, belt=belt), used
+    # What the controller's feed-forward cancels (`run --compensation`): the drag as measured, at
+    # the plate (the drive's own b_m with it), and the cogging with its phase against the drive's angle.
+    compensation = replace(params.compensation, coulomb_nm=friction.coulomb_nm,
+                           viscous_nms_per_rad=viscous if viscous is not None else 0.0,
+                           stribeck_nm=friction.stribeck_nm,
+                           stribeck_velocity_rad_s=friction.stribeck_velocity_rad_s)
+    if drive.cogging_nm and (phase := take("cogging.cogging_phase_rad")) is not None:
+        compensation = replace(compensation, cogging_nm=drive.cogging_nm,
+                               cogging_cycles_per_rev=drive.cogging_cycles_per_rev, cogging_phase_rad=phase)
+    return replace(params, drive=drive, friction=friction, belt=belt, compensation=compensation), used
 
 
 def write_datasheet(result: PlanResult, params: ActuatorParams) -> list[Path]:

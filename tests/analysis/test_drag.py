@@ -14,7 +14,7 @@ import pytest
 from rrsea_bench.analysis.drag import fit_drag
 from rrsea_bench.backend.base import create_backend
 from rrsea_bench.control.cascade import Commander, make_controller
-from rrsea_bench.errors import DataError
+from rrsea_bench.errors import DataError, RunAborted
 from rrsea_bench.log.reader import load_run
 from rrsea_bench.model.params import ActuatorParams, load_params
 from rrsea_bench.protocol import load_protocol
@@ -146,7 +146,14 @@ def test_on_the_twins_the_measured_friction_is_the_units(tmp_path: Path, motor: 
             bench = tmp_path / f"bench{attempt}.toml"
             twin.write_bench(bench, timing=LENIENT_TIMING)
             backend = create_backend("hw", backend_options(proto, nominal, bench_path=bench))
-            result = run_protocol(proto, nominal, backend, tmp_path / f"run{attempt}")
+            try:
+                result = run_protocol(proto, nominal, backend, tmp_path / f"run{attempt}")
+            except RunAborted:
+                # A machine that held the twin off for 10 ms at 12 rad/s left its motor 7° behind
+                # the commanded motion, which the following watchdog rightly stops: tried again.
+                if held_off(tmp_path / f"run{attempt}" / "run.mcap"):
+                    continue
+                raise
         m = result.metrics
         # A loaded machine that held the loop off may cut a hold short: tried again.
         if abs(m["coulomb_nm"] - 0.2) <= 2 * m["coulomb_ci95_nm"] or not held_off(result.mcap_path):

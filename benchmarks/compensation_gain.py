@@ -1,0 +1,55 @@
+"""What `run --compensation` gains: the paper profile's three configurations, each measured by
+`plan datasheet` on the simulator, then transparent mode and sine tracking run with the unit's
+calibration.toml without and with the feed-forward (and with the Coulomb part fed forward too).
+
+    python benchmarks/compensation_gain.py            # about a minute on two cores
+
+Prints, per configuration, the transparent-mode RMS interaction torque (spring estimate and
+sensor) and the sine-tracking RMS error, and the change in %. Every figure is a run's metric.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tempfile
+from pathlib import Path
+
+from rrsea_bench.model.params import load_params, with_compensation
+from rrsea_bench.protocol import load_protocol
+from rrsea_bench.records.datasheet import write_datasheet
+from rrsea_bench.result import RunRecord
+from rrsea_bench.runner import run_protocol
+from rrsea_bench.sweep.plan import load_plan, run_plan
+
+FIGURES = (("phri_transparent", "rms_torque_error_nm"), ("phri_transparent", "sensor_rms_torque_error_nm"),
+           ("sine_tracking", "rms_error_nm"))
+
+
+def main() -> None:
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp)
+        print(f"{'configuration':14} {'figure':44} {'without':>9} {'with':>9} {'change':>8} {'+Coulomb':>9}")
+        for config in ("paper-high", "paper-medium", "paper-low"):
+            base = load_params(config)
+            result = run_plan(load_plan("datasheet"), base, "sim", root / config,
+                              record=RunRecord(f"SN-{config}"))
+            write_datasheet(result, base)
+            calibrated = load_params(root / config / "calibration.toml")
+            on = with_compensation(calibrated)
+            full_friction = dataclasses.replace(on.compensation, coulomb_fraction=1.0)
+            coulomb = dataclasses.replace(on, compensation=full_friction)
+            runs = {}
+            for protocol in {p for p, _ in FIGURES}:
+                for label, params in (("without", calibrated), ("with", on), ("coulomb", coulomb)):
+                    out = root / f"{config}-{protocol}-{label}"
+                    runs[protocol, label] = run_protocol(load_protocol(protocol), params, "sim", out,
+                                                         plots=False).metrics
+            for protocol, metric in FIGURES:
+                before, after, full = (runs[protocol, label][metric]
+                                       for label in ("without", "with", "coulomb"))
+                print(f"{config:14} {protocol + '.' + metric:44} {before:9.4f} {after:9.4f} "
+                      f"{100 * (after / before - 1):+7.1f}% {full:9.4f}")
+
+
+if __name__ == "__main__":
+    main()
