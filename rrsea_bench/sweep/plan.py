@@ -8,6 +8,7 @@ would be. The datasheet (records/datasheet.py) is written from the runs' metrics
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 from collections.abc import Callable, Mapping
@@ -76,21 +77,24 @@ def load_plan(name_or_path: str | Path) -> Plan:
     steps = table.get("step")
     if not isinstance(steps, list) or not steps:
         raise ConfigError(f"{source}: a plan lists its runs as [[step]] tables, protocol = ...; it has none")
-    plan_steps = tuple(from_table(PlanStep, s, source, f"step[{k + 1}]") for k, s in enumerate(steps))
+    def beside_the_plan(step: PlanStep) -> PlanStep:
+        """A protocol file named by a relative path is the one beside the plan file."""
+        if step.protocol.endswith(".toml") and not Path(step.protocol).is_absolute():
+            return dataclasses.replace(step, protocol=str(path.parent / step.protocol))
+        return step
+
+    plan_steps = tuple(beside_the_plan(from_table(PlanStep, s, source, f"step[{k + 1}]"))
+                       for k, s in enumerate(steps))
     for k, step in enumerate(plan_steps):
-        protocol = step.protocol
-        if protocol.endswith(".toml") and not Path(protocol).is_absolute():
-            protocol = str(path.parent / protocol)   # relative to the plan file
-            plan_steps = (*plan_steps[:k], PlanStep(protocol=protocol, on_failure=step.on_failure),
-                          *plan_steps[k + 1:])
         try:
-            load_protocol(protocol)
+            load_protocol(step.protocol)
         except ConfigError as e:
             raise ConfigError(f"{source}: step[{k + 1}].protocol: {e}") from e
-    name = table.get("name", path.stem)
-    if not isinstance(name, str):
-        raise ConfigError(f"{source}: 'name' must be a string")
-    return Plan(name, str(table.get("description", "")), plan_steps, path,
+    name, description = table.get("name", path.stem), table.get("description", "")
+    for key, value in (("name", name), ("description", description)):
+        if not isinstance(value, str):
+            raise ConfigError(f"{source}: '{key}' must be a string")
+    return Plan(name, description, plan_steps, path,
                 hashlib.sha256(path.read_bytes()).hexdigest())
 
 
