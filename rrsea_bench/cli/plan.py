@@ -34,8 +34,10 @@ def plan(
                                                      "'none': none)")] = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="no progress bar")] = False,
 ) -> None:
-    """Run a test plan on one unit: each protocol its own run folder and log, one verdict, and
-    the unit's datasheet.json and calibration.toml. Ctrl-C stops it; the same command resumes."""
+    """Run a test plan on one unit and write its datasheet.json and calibration.toml.
+
+    Each protocol is its own run, folder and log; the plan has one verdict. Ctrl-C stops it, and
+    the same command resumes it."""
     from rich.progress import BarColumn, Progress, TextColumn
 
     from rrsea_bench.model.params import load_params
