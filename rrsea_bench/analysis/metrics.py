@@ -95,10 +95,13 @@ def sine_fit(t: NDArray[np.float64], x: NDArray[np.float64], frequency_hz: float
 
 
 def whole_periods(t: NDArray[np.float64], frequency_hz: float, skip: int = 1) -> NDArray[np.bool_]:
-    """Mask of the samples in whole periods after dropping the first `skip`."""
+    """Mask of the samples in whole periods after dropping the first `skip`. A sample stands for
+    the tick it starts: N ticks of dt cover N·dt, so a run of 5 periods logged to its last tick
+    (one dt short of the end) has 5 whole periods, not 4."""
     period = 1.0 / frequency_hz
     elapsed = t - t[0]
-    n = int(np.floor(elapsed[-1] / period + 1e-9))
+    dt = float(np.median(np.diff(t))) if t.size > 1 else 0.0
+    n = int(np.floor((elapsed[-1] + dt) / period + 1e-9))
     return (elapsed >= skip * period - 1e-9) & (elapsed < n * period - 1e-9)
 
 

@@ -192,6 +192,14 @@ def test_tracking_error_with_an_offset_counts_the_offset() -> None:
         tracking(t[:4000], desired[:4000], measured[:4000], 0.3, 10.0)
 
 
+def test_a_run_logged_to_its_last_tick_keeps_its_last_period() -> None:
+    """Five periods of 0.3 Hz at 1 kHz are 16 667 ticks, the last at 16.666 s: five whole periods
+    (the last tick covers the period's last millisecond); the first dropped, four kept."""
+    t = np.arange(round(5 / 0.3 * 1000)) / 1000.0
+    keep = whole_periods(t, 0.3)
+    assert keep.sum() == round(4 / 0.3 * 1000) and t[keep][-1] == t[-1]
+
+
 def test_whole_periods_drop_the_first_and_the_unfinished_one() -> None:
     t = np.arange(0, 3.5, 0.25)   # 2 Hz... at 1 Hz: periods [0,1), [1,2), [2,3), then half of one
     keep = whole_periods(t, 1.0)

@@ -80,11 +80,11 @@ def test_whole_periods_of_a_window_that_does_not_start_at_zero() -> None:
 
 
 def test_tracking_needs_ten_samples_and_says_so() -> None:
-    t = np.arange(21) * 0.1   # 1 Hz: the period after the first holds exactly 10 samples
+    t = np.arange(20) * 0.1   # 1 Hz, 20 ticks of 0.1 s: two whole periods, the second of 10 samples
     d = np.sin(2 * np.pi * t)
     assert tracking(t, d, d, 1.0, 1.0)["rms_error_nm"] == 0.0
     with pytest.raises(DataError, match=r"^tracking analysis: less than two whole periods recorded$"):
-        tracking(t[:20], d[:20], d[:20], 1.0, 1.0)
+        tracking(t[:19], d[:19], d[:19], 1.0, 1.0)
 
 
 def test_trusted_keeps_coherence_exactly_at_the_threshold() -> None:
