@@ -17,7 +17,7 @@ from rrsea_bench.protocol import load_protocol
 from rrsea_bench.runner import backend_options, run_protocol
 from rrsea_bench.types import DriveMode
 from sim_backend.twin import Twin
-from tests.helpers.twins import LENIENT_TIMING
+from tests.helpers.twins import LENIENT_TIMING, held_off
 
 DATA = Path(__file__).parents[1] / "data"
 OVERHEAT = DATA / "overheat.toml"
@@ -65,16 +65,24 @@ def test_a_run_that_would_overheat_the_winding_stops_at_its_limit_on_sim(tmp_pat
 def test_the_winding_limit_of_a_bench_file_stops_a_run_on_the_hardware_path(tmp_path: Path,
                                                                             motor: str) -> None:
     """The same watchdog on the hardware backend, its limit from the bench file's [limits]
-    (30 °C here, so that 15 A trips it within seconds; well inside the spring's working space,
-    where a loop held off by a loaded machine does not swing the plate to its deflection limit):
+    (30 °C here, so that 12 A trips it within seconds, well inside the spring's working space):
     the run stops with the reason, the drive at zero."""
     params = load_params("high")
     proto = load_protocol(DATA / "hw_overheat.toml")
-    with Twin(params, motor=motor, fixture=proto.spec.fixture) as twin:
-        bench = tmp_path / "bench.toml"
-        twin.write_bench(bench, timing=LENIENT_TIMING, **{"limits.winding_limit_c": 30.0})
-        backend = create_backend("hw", backend_options(proto, params, bench_path=bench))
-        with pytest.raises(RunAborted, match="winding_limit_c 30 °C"):
-            run_protocol(proto, params, backend, tmp_path / "run", plots=False)
-    _, last_t_s = _winding_stop(tmp_path / "run" / "run.mcap")
+    for attempt in range(3):
+        out = tmp_path / f"run{attempt}"
+        with Twin(params, motor=motor, fixture=proto.spec.fixture) as twin:
+            bench = tmp_path / f"bench{attempt}.toml"
+            twin.write_bench(bench, timing=LENIENT_TIMING, **{"limits.winding_limit_c": 30.0})
+            backend = create_backend("hw", backend_options(proto, params, bench_path=bench))
+            with pytest.raises(RunAborted) as stopped:
+                run_protocol(proto, params, backend, out, plots=False)
+        # A loaded machine that held the twin off past its command timeout dropped the current
+        # and gave it back as a step, which can swing the plate to its deflection limit first.
+        if "winding_limit_c 30 °C" in str(stopped.value) or not held_off(out / "run.mcap"):
+            break
+    else:
+        pytest.skip("the machine held the loop off in three tries")
+    assert "winding_limit_c 30 °C" in str(stopped.value), stopped.value
+    _, last_t_s = _winding_stop(out / "run.mcap")
     assert 2.0 < last_t_s < 20.0
