@@ -136,7 +136,7 @@ def analyse(log: RunLog, params: ActuatorParams) -> dict[str, float]:
     c, c_half = fit.compliance_rad_per_nm, fit.compliance_ci95_rad_per_nm
     # A stretch at the largest torque that the interval cannot tell from zero, or below one count
     # of the plate encoder, is a belt stiffer than the encoders resolve: infinitely stiff here.
-    peak_nm = max(float(np.max(np.abs(c.torque_nm))) for c in cycles)
+    peak_nm = max(float(np.max(np.abs(cycle.torque_nm))) for cycle in cycles)
     resolved = c > c_half and c * peak_nm > count_rad
     return {"backlash_deg": fit.backlash_rad / DEG, "backlash_ci95_deg": fit.backlash_ci95_rad / DEG,
             "belt_compliance_urad_per_nm": c * 1e6, "belt_compliance_ci95_urad_per_nm": c_half * 1e6,
