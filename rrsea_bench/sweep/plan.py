@@ -132,6 +132,8 @@ class PlanResult:
 def _earlier(out_dir: Path, plan: Plan, unit: str) -> list[StepRecord]:
     """The steps an earlier attempt of this plan on this unit finished, from its plan.json.
     Raises ConfigError where the folder holds another plan's or another unit's record."""
+    if out_dir.exists() and not out_dir.is_dir():
+        raise ConfigError(f"--out: {out_dir} is a file, not a folder")
     path = out_dir / STATE_FILE
     if not path.exists():
         if out_dir.exists() and any(out_dir.iterdir()):

@@ -132,6 +132,7 @@ def test_an_interrupted_plan_resumes_with_what_is_left(tmp_path: Path) -> None:
     (["plan", "bad.toml", "--unit", "A"], "step[1].protocol: unknown protocol 'nosuch'"),
     (["plan", "empty.toml", "--unit", "A"], "it has none"),
     (["plan", "datasheet", "--unit", "A", "--out", "full"], "is not empty and holds no plan's record"),
+    (["plan", "datasheet", "--unit", "A", "--out", "full/notes.txt"], "is a file, not a folder"),
 ])
 def test_bad_plan_input_is_one_line_and_exit_2(tmp_path: Path, argv: list[str], said: str) -> None:
     (tmp_path / "bad.toml").write_text('[[step]]\nprotocol = "nosuch"\n')
