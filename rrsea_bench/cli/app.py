@@ -173,7 +173,8 @@ def run(
 
         out_given = folder_path(out, "--out")
         rrd_given = output_path(rerun_file, "--rerun-file")
-        for given, option in ((protocol, "protocol"), (config, "--config"), *files):
+        text_input(protocol, "protocol", named=True)
+        for given, option in ((config, "--config"), *files):
             text_input(given, option)
         proto = load_protocol(protocol)
         params = with_controller(load_params(config or "high"), controller)

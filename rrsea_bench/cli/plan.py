@@ -50,7 +50,8 @@ def plan(
     try:
         if not unit.strip():
             raise ConfigError("--unit: a plan measures one unit: give its serial number")
-        for given, option in ((plan_file, "PLAN"), (config, "--config"), *backend_files(backend, settings)):
+        text_input(plan_file, "PLAN", named=True)
+        for given, option in ((config, "--config"), *backend_files(backend, settings)):
             text_input(given, option)
         the_plan = load_plan(plan_file)
         params = load_params(config or "high")
