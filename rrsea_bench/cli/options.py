@@ -22,12 +22,13 @@ BACKEND_SETTINGS = "rrsea_bench.backend_settings"  # ctx.meta key: the chosen ba
 
 def text_input(given: str | Path | None, option: str, *, named: bool = False) -> None:
     """A file given as input must be a readable UTF-8 text file (not a folder, not binary).
-    `named`: what does not end in .toml is a built-in's name, whatever lies in the folder (a
-    protocol or plan: `run drag` beside a run folder called drag)."""
+    `named`: a bare word not ending in .toml is a built-in's name, whatever lies in the folder (a
+    protocol or plan: `run drag` beside a run folder called drag); a path is still a path."""
     if given is None:
         return
     path = Path(given)
-    if not (str(given).endswith(".toml") or (path.exists() and not named)):
+    bare_name = named and len(path.parts) == 1
+    if not (str(given).endswith(".toml") or (path.exists() and not bare_name)):
         return  # a built-in name: its own loader says whether it knows it
     if path.is_dir():
         raise ConfigError(f"{option}: {path} is a folder, not a file")
