@@ -17,6 +17,7 @@ from rrsea_bench.log.reader import RunLog
 from rrsea_bench.model.spring import SpringModel
 
 Plotter = Callable[[RunLog, Analysis, Path], list[Path]]
+_NOTE_BOX = {"facecolor": "white", "alpha": 0.8, "edgecolor": "0.8"}   # a figure's numbers, boxed
 
 
 def _title(log: RunLog) -> str:
@@ -47,7 +48,7 @@ def quasi_static(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path]:
     ax.text(0.98, 0.04, f"RMS error {m['rms_error_nm']:.3f} N·m ({m['rms_error_pct_peak']:.1f} % of peak)\n"
             f"stiffness {m['stiffness_min_nm_per_deg']:.3f}–{m['stiffness_max_nm_per_deg']:.3f} N·m/°",
             transform=ax.transAxes, ha="right", va="bottom", fontsize=9,
-            bbox={"facecolor": "white", "alpha": 0.8, "edgecolor": "0.8"})
+            bbox=_NOTE_BOX)
     err = tau - model.torque_nm(beta)
     ax_err.plot(beta[::step] / DEG, err[::step], ".", ms=2, color="tab:red", alpha=0.5)
     ax_err.axhline(0.0, color="k", lw=0.8)
@@ -139,14 +140,9 @@ def torque_constant(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path
         ax.plot(grid, line, style, color="k", lw=1, label=f"fit, {label}")
     ax.set_xlabel("motor current (A)")
     ax.set_ylabel("torque (N·m)")
-    ax.set_title(_title(log))
-    ax.grid(alpha=0.3)
-    ax.legend(loc="upper left")
     k, ci = m["torque_constant_nm_per_a"], m["torque_constant_ci95_nm_per_a"]
-    ax.text(0.98, 0.04, f"k_t {k:.4f} ± {ci:.4f} N·m/A ({m['torque_constant_ratio']:.3f} × the file's)\n"
-            f"friction band ±{m['friction_nm']:.3f} N·m at the plate",
-            transform=ax.transAxes, ha="right", va="bottom", fontsize=9,
-            bbox={"facecolor": "white", "alpha": 0.8, "edgecolor": "0.8"})
+    _finish(ax, log, f"k_t {k:.4f} ± {ci:.4f} N·m/A ({m['torque_constant_ratio']:.3f} × the file's)\n"
+            f"friction band ±{m['friction_nm']:.3f} N·m at the plate")
     return [save_figure(fig, out_dir / "torque_current.png")]
 
 
@@ -171,14 +167,9 @@ def drag(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path]:
     ax.set_xscale("symlog", linthresh=float(np.min(np.abs(v))))
     ax.set_xlabel("output speed (rad/s)")
     ax.set_ylabel("drive torque at the output (N·m)")
-    ax.set_title(_title(log))
-    ax.grid(alpha=0.3)
-    ax.legend(loc="upper left")
-    ax.text(0.98, 0.04, f"Coulomb {m['coulomb_nm']:.3f} ± {m['coulomb_ci95_nm']:.3f} N·m\n"
+    _finish(ax, log, f"Coulomb {m['coulomb_nm']:.3f} ± {m['coulomb_ci95_nm']:.3f} N·m\n"
             f"viscous {m['viscous_nms_per_rad']:.4f} ± {m['viscous_ci95_nms_per_rad']:.4f} N·m·s/rad\n"
-            f"breakaway {m['breakaway_nm']:.3f} ± {m['breakaway_ci95_nm']:.3f} N·m",
-            transform=ax.transAxes, ha="right", va="bottom", fontsize=9,
-            bbox={"facecolor": "white", "alpha": 0.8, "edgecolor": "0.8"})
+            f"breakaway {m['breakaway_nm']:.3f} ± {m['breakaway_ci95_nm']:.3f} N·m")
     return [save_figure(fig, out_dir / "drag.png")]
 
 
@@ -199,15 +190,10 @@ def backlash(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path]:
     ax.axvspan(-m["exclusion_nm"], m["exclusion_nm"], color="0.9", label="crossing the dead band: not fitted")
     ax.set_xlabel("torque the belt carries, by the sensor (N·m)")
     ax.set_ylabel("belt stage stretch (°, about its median)")
-    ax.set_title(_title(log))
-    ax.grid(alpha=0.3)
-    ax.legend(loc="upper left")
     stiffness = m["belt_stiffness_nm_per_rad"]
     belt = (f"belt stiffness {stiffness:.0f} N·m/rad" if math.isfinite(stiffness)
             else "belt stiffer than the encoders resolve")
-    ax.text(0.98, 0.04, f"backlash {m['backlash_deg']:.3f} ± {m['backlash_ci95_deg']:.3f}°\n{belt}",
-            transform=ax.transAxes, ha="right", va="bottom", fontsize=9,
-            bbox={"facecolor": "white", "alpha": 0.8, "edgecolor": "0.8"})
+    _finish(ax, log, f"backlash {m['backlash_deg']:.3f} ± {m['backlash_ci95_deg']:.3f}°\n{belt}")
     return [save_figure(fig, out_dir / "backlash.png")]
 
 
@@ -237,15 +223,20 @@ def cogging(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path]:
     ax.plot(np.degrees(grid), amplitude * np.sin(grid + phase), "k-", lw=1.5, label="fitted harmonic")
     ax.set_xlabel(f"motor angle × {harmonic:.0f}, mod 360 (°): one cogging period")
     ax.set_ylabel("torque against cogging, friction off (N·m at the motor)")
+    ci = m["cogging_amplitude_ci95_nm"]
+    _finish(ax, log, f"{harmonic:.1f} per turn, {amplitude:.4f} ± {ci:.4f} N·m\n"
+            f"std {m['ripple_std_nm']:.4f} N·m, peak-to-peak {m['ripple_peak_to_peak_nm']:.4f} N·m",
+            legend="upper right", note_right=False)
+    return [save_figure(fig, out_dir / "cogging.png")]
+
+
+def _finish(ax: Any, log: RunLog, note: str, *, legend: str = "upper left", note_right: bool = True) -> None:
+    """A characterisation figure's title, grid and legend, and its figures in a box at the bottom."""
     ax.set_title(_title(log))
     ax.grid(alpha=0.3)
-    ax.legend(loc="upper right", fontsize=8)
-    ci = m["cogging_amplitude_ci95_nm"]
-    ax.text(0.02, 0.04, f"{harmonic:.1f} per turn, {amplitude:.4f} ± {ci:.4f} N·m\n"
-            f"std {m['ripple_std_nm']:.4f} N·m, peak-to-peak {m['ripple_peak_to_peak_nm']:.4f} N·m",
-            transform=ax.transAxes, ha="left", va="bottom", fontsize=9,
-            bbox={"facecolor": "white", "alpha": 0.8, "edgecolor": "0.8"})
-    return [save_figure(fig, out_dir / "cogging.png")]
+    ax.legend(loc=legend, fontsize=8 if legend != "upper left" else None)
+    ax.text(0.98 if note_right else 0.02, 0.04, note, transform=ax.transAxes,
+            ha="right" if note_right else "left", va="bottom", fontsize=9, bbox=_NOTE_BOX)
 
 
 def _annotate(ax: Any, analysis: Analysis) -> None:
@@ -253,7 +244,7 @@ def _annotate(ax: Any, analysis: Analysis) -> None:
     text = "\n".join(f"{k} = {analysis.metrics[k]:.3g}" for k in keys)
     if text:
         ax.text(0.01, 0.03, text, transform=ax.transAxes, fontsize=8, va="bottom",
-                bbox={"facecolor": "white", "alpha": 0.8, "edgecolor": "0.8"})
+                bbox=_NOTE_BOX)
 
 
 PLOTS: dict[str, Plotter] = {"quasi_static": quasi_static, "frequency_response": bode,
