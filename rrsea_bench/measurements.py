@@ -155,6 +155,33 @@ DECLARED: dict[str, tuple[Measurement, ...]] = {
         M("motor_turns", "", "turns of the motor's output the passes covered", limitable=False),
         M("passes", "", "constant-speed passes fitted", integer=True),
     ),
+    "thermal": (
+        M("winding_to_case_k_per_w", "K/W", "thermal resistance from the winding to the case"),
+        M("winding_to_case_ci95_k_per_w", "K/W", "its 95 % half-interval", limitable=False),
+        M("case_to_ambient_k_per_w", "K/W", "thermal resistance from the case to the ambient"),
+        M("case_to_ambient_ci95_k_per_w", "K/W", "its 95 % half-interval", limitable=False),
+        M("winding_capacity_j_per_k", "J/K", "the winding's heat capacity"),
+        M("winding_capacity_ci95_j_per_k", "J/K", "its 95 % half-interval", limitable=False),
+        M("case_capacity_j_per_k", "J/K", "the case's (and stator's) heat capacity"),
+        M("case_capacity_ci95_j_per_k", "J/K", "its 95 % half-interval", limitable=False),
+        M("tau_winding_s", "s", "the network's fast time constant: how soon the winding follows a change"),
+        M("tau_winding_ci95_s", "s", "its 95 % half-interval", limitable=False),
+        M("tau_case_s", "s", "the slow one: how long the whole motor takes to warm through"),
+        M("tau_case_ci95_s", "s", "its 95 % half-interval", limitable=False),
+        M("ambient_c", "°C", "the ambient the fit finds (where the winding would settle with no current)"),
+        M("ambient_ci95_c", "°C", "its 95 % half-interval", limitable=False),
+        M("continuous_current_a", "A", "the current the winding holds for ever at winding_limit_c, at this "
+          "ambient"),
+        M("continuous_current_ci95_a", "A", "its 95 % half-interval", limitable=False),
+        M("continuous_torque_nm", "N·m", "that current's torque at the output (the file's k_t through the "
+          "belt)"),
+        M("continuous_torque_ci95_nm", "N·m", "its 95 % half-interval", limitable=False),
+        M("winding_limit_c", "°C", "the winding limit the continuous figures are at ([safety] "
+          "winding_limit_c)", limitable=False),
+        M("start_c", "°C", "the winding's temperature when the run started (the fit's)", limitable=False),
+        M("peak_winding_c", "°C", "the hottest the drive reported"),
+        M("fit_rms_c", "°C", "RMS of the reported temperature about the fitted network"),
+    ),
 }
 # The analyses there are (analysis.ANALYSES runs them), named without importing numpy.
 ANALYSIS_NAMES: tuple[str, ...] = tuple(DECLARED)
@@ -169,7 +196,7 @@ ANALYSIS_NEEDS: dict[str, dict[str, tuple[float, float]]] = {
 # Analyses of the actuator's response to its own excitation: with the drive off (mode "off")
 # there is none to analyse, which a protocol file is told before anything runs.
 DRIVEN_ANALYSES: frozenset[str] = frozenset({"quasi_static", "frequency_response", "tracking", "steps",
-                                             "torque_constant", "drag", "backlash", "cogging"})
+                                             "torque_constant", "drag", "backlash", "cogging", "thermal"})
 
 TIMING: tuple[Measurement, ...] = (
     M("timing.lateness_median_us", "µs", "median lateness of a tick against its deadline"),

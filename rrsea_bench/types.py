@@ -65,6 +65,7 @@ class State:
     inner_angle_rad: float   # θ, inner plate (motor side of the spring)
     outer_angle_rad: float   # q, outer plate (load side)
     sensor_torque_nm: float = math.nan  # torque sensor on the output, NaN where none
+    drive_temperature_c: float = math.nan  # the winding's temperature as the drive reports it, NaN where none
     faults: int = 0
 
     @property

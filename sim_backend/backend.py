@@ -60,10 +60,11 @@ class SimBackend(Backend):
         self.encoder_step_rad = 2.0 * math.pi / 2**p.sensors.encoder_bits
         self.encoder_zero_rad = math.radians(p.sim.plant.encoder_zero_offset_deg)
         self.rng = np.random.default_rng(self.option_values["seed"])
-        self._noise: list[float] = []
+        self._gauss = GaussianStream(self.rng)
+        # Its own stream: the other signals' noise stays what it was for a seed.
+        self._temperature_noise = GaussianStream(np.random.default_rng([self.option_values["seed"], 22]))
         self._sensor_bias_nm = p.sim.plant.torque_sensor_bias_nm
         self._sensor_resolution_nm = p.sensors.torque_sensor_resolution_nm
-        self._noise_i = 0
         fixture = make_fixture(options.fixture, dict(options.fixture_options), p.sim.fixtures)
         self.plant = Plant(p, fixture)
         _check_plant_step(p, self.plant, self.dt_s)
@@ -123,7 +124,7 @@ class SimBackend(Backend):
         # sees the belt's stretch and backlash, where there are any), the plates' rounded.
         return State(self._steps * self.dt_s, n * plant.theta_a, n * plant.theta_dot,
                      plant.current_a + self._gauss() * sim.current_noise_a, inner, round(q / step) * step,
-                     sensor)
+                     sensor, plant.winding.winding_c + self._temperature_noise() * sim.temperature_noise_c)
 
     def _write(self, command: Command) -> None:
         self._pending.append((self._steps + self.delay_steps, command))
@@ -136,12 +137,23 @@ class SimBackend(Backend):
     def settings(self) -> dict[str, Any]:
         return {"fixture": self.options.fixture, "seed": self.option_values["seed"]}
 
-    def _gauss(self) -> float:
-        if self._noise_i >= len(self._noise):
-            self._noise = self.rng.standard_normal(_NOISE_BLOCK).tolist()  # floats index faster
-            self._noise_i = 0
-        self._noise_i += 1
-        return self._noise[self._noise_i - 1]
+
+
+class GaussianStream:
+    """Standard normal draws one at a time, made in blocks: a float from a list costs less than a
+    draw a tick."""
+
+    def __init__(self, rng: np.random.Generator) -> None:
+        self.rng = rng
+        self._block: list[float] = []
+        self._i = 0
+
+    def __call__(self) -> float:
+        if self._i >= len(self._block):
+            self._block = self.rng.standard_normal(_NOISE_BLOCK).tolist()  # floats index faster
+            self._i = 0
+        self._i += 1
+        return self._block[self._i - 1]
 
 
 def _check_plant_step(params: ActuatorParams, plant: Plant, dt_s: float) -> None:

@@ -16,6 +16,7 @@ from collections import Counter
 
 from rrsea_bench.model.params import ActuatorParams, SpringParams, simulated_spring
 from rrsea_bench.model.spring import SpringModel
+from rrsea_bench.model.thermal import WindingTemperature
 from rrsea_bench.types import DriveMode
 from sim_backend.effects import DriveEffects, FirstOrderLag, TransportDelay, periodic_torque
 from sim_backend.fixtures import Fixture
@@ -68,6 +69,8 @@ class Plant:
         self._lag: FirstOrderLag | None = None
         self._delay: TransportDelay[tuple[float, float, float]] | None = None
         self._effects_dt = 0.0
+        # The winding and case ([thermal] of the unit), heated by the true current.
+        self.winding = WindingTemperature(params.thermal)
 
     def step(self, dt: float, mode: DriveMode, current_a: float, velocity_rad_s: float,
              position_rad: float) -> None:
@@ -82,6 +85,7 @@ class Plant:
             return
         if self.effects is not None:
             self._run_effects(steps, dt, mode, current_a, velocity_rad_s, position_rad)
+            self.winding.step(self.current_a, steps * dt)
             return
         n, limit, loops = self.n, self.current_limit_a, self.loops
         fixture = self.fixture
@@ -151,6 +155,8 @@ class Plant:
         self.theta, self.theta_dot, self.tau_h, self.spring_torque_nm = theta, theta_dot, tau_h, tau_s
         self.theta_a = theta  # a rigid belt: the motor end is the inner plate
         self._vel_integral, self.t_s = vel_integral, t_s
+        # The winding heated by the steps' current (time constants of seconds: its last value).
+        self.winding.step(current, steps * dt)
 
     def _run_effects(self, steps: int, dt: float, mode: int, current_a: float, velocity_rad_s: float,
                      position_rad: float) -> None:

@@ -10,6 +10,7 @@ import threading
 import time
 
 import can
+import numpy as np
 
 from rrsea_bench.devices import innfos, mit
 from rrsea_bench.types import Command, DriveMode
@@ -29,6 +30,12 @@ class _CanDrive(DeviceTwin):
         self._held: list[tuple[float, int, bytes]] = []
         self._n = 0
         self._dropped_one = False
+        self._temperature_rng = np.random.default_rng([motor_id, 22])   # the sensor's own noise
+
+    def reported_temperature_c(self) -> float:
+        """The winding's temperature as the drive's sensor reads it now."""
+        noise = self.plant.params.sim.temperature_noise_c
+        return self.plant.read().winding_c + noise * float(self._temperature_rng.standard_normal())
 
     def fds(self) -> list[int]:
         return [self.bus.fd] if isinstance(self.bus, SlcanAdapterBus) else []
@@ -114,6 +121,8 @@ class InnfosDrive(_CanDrive):
         if cmd == C.READ_ERROR:  # IQ8, as the vendor's SDK reads it
             word = int(innfos.ErrorBit.LOCKED_ROTOR) if self.faults.active(FaultKind.DRIVE_FAULT) else 0
             return innfos.encode_error(word)
+        if cmd == C.READ_MOTOR_TEMPERATURE:
+            return innfos.encode_temperature(self.reported_temperature_c())
         if cmd == C.HEARTBEAT:
             return bytes([C.HEARTBEAT, 1])
         if cmd == C.READ_CURRENT_MAX:
@@ -220,7 +229,8 @@ class MitDrive(_CanDrive):
             self.id, r.motor_position_rad - self.zero_rad,
             max(-lim.v_max_rad_s, min(lim.v_max_rad_s, r.motor_velocity_rad_s)),
             max(-lim.t_max_nm, min(lim.t_max_nm, r.motor_current_a * self.plant.k_m)),
-            dlc=self.reply_dlc, bus_voltage_v=self.bus_voltage_v, temperature_c=30,
+            dlc=self.reply_dlc, bus_voltage_v=self.bus_voltage_v,
+            temperature_c=max(0, min(255, round(self.reported_temperature_c()))),
             error=1 if self.faults.active(FaultKind.DRIVE_FAULT) else 0, limits=lim)
         if data == mit.ENTER_MOTOR_MODE:
             self.motor_mode = True

@@ -47,6 +47,7 @@ class Reading:
     inner_rad: float            # plate encoders, with the unit's zero offset
     outer_rad: float
     sensor_torque_nm: float     # NaN where the fixture has no torque sensor
+    winding_c: float            # the winding's temperature (each drive adds its sensor's noise)
 
 
 class TwinPlant:
@@ -123,5 +124,6 @@ class TwinPlant:
                 inner_rad=p.theta + self.encoder_zero_rad,
                 outer_rad=p.fixture.q_rad,
                 sensor_torque_nm=sensor + float(self.rng.standard_normal()) * sim.torque_sensor_noise_nm,
+                winding_c=p.winding.winding_c,
             )
             return self._reading

@@ -247,6 +247,7 @@ ANALYSES: dict[str, Analyzer] = {
     "drag": lambda log, params: _characterisation("drag").analyse(log, params),
     "backlash": lambda log, params: _characterisation("backlash").analyse(log, params),
     "cogging": lambda log, params: _characterisation("cogging").analyse(log, params),
+    "thermal": lambda log, params: _characterisation("thermal").analyse(log, params),
 }
 
 

@@ -230,6 +230,35 @@ def cogging(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path]:
     return [save_figure(fig, out_dir / "cogging.png")]
 
 
+def thermal(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path]:
+    """The reported winding temperature and the fitted network's over the run (block by block, as
+    the fit compared them), the current under it."""
+    from rrsea_bench.analysis.thermal import modelled_temperature
+
+    m = analysis.metrics
+    blocks = modelled_temperature(log, params_from_log(log))
+    modelled = blocks.modelled(m["winding_to_case_k_per_w"], m["case_to_ambient_k_per_w"],
+                               m["winding_capacity_j_per_k"], m["case_capacity_j_per_k"],
+                               m["ambient_c"], m["start_c"])
+    s = log.samples.iloc[:: max(len(log.samples) // 20000, 1)]   # a line of 20 000 points at most
+    fig = Figure(figsize=(7.5, 5.5))
+    ax, below = fig.subplots(2, 1, sharex=True, height_ratios=(3, 1))
+    ax.plot(blocks.t_s, blocks.temperature_c, ".", ms=2, color="tab:red", alpha=0.5,
+            label="the drive's report (block means)")
+    ax.plot(blocks.t_s, modelled, "k-", lw=1, label="fitted two-node network")
+    ax.set_ylabel("winding (°C)")
+    below.plot(s.t_s.to_numpy(), s.motor_current_a.to_numpy(), color="tab:blue", lw=0.8)
+    below.set_ylabel("current (A)")
+    below.set_xlabel("time (s)")
+    below.grid(alpha=0.3)
+    _finish(ax, log, f"R_wc {m['winding_to_case_k_per_w']:.3f} ± {m['winding_to_case_ci95_k_per_w']:.2g} K/W,"
+            f" R_ca {m['case_to_ambient_k_per_w']:.3f} ± {m['case_to_ambient_ci95_k_per_w']:.2g} K/W\n"
+            f"τ {m['tau_winding_s']:.3g} s and {m['tau_case_s']:.3g} s; "
+            f"{m['continuous_current_a']:.1f} ± {m['continuous_current_ci95_a']:.2g} A "
+            f"({m['continuous_torque_nm']:.1f} N·m) for ever at {m['winding_limit_c']:g} °C")
+    return [save_figure(fig, out_dir / "thermal.png")]
+
+
 def _finish(ax: Any, log: RunLog, note: str, *, legend: str = "upper left", note_right: bool = True) -> None:
     """A characterisation figure's title, grid and legend, and its figures in a box at the bottom."""
     ax.set_title(_title(log))
@@ -251,7 +280,7 @@ PLOTS: dict[str, Plotter] = {"quasi_static": quasi_static, "frequency_response":
                              "tracking": time_traces, "steps": time_traces,
                              "collision": time_traces, "interaction": time_traces,
                              "torque_constant": torque_constant, "drag": drag,
-                             "backlash": backlash, "cogging": cogging}
+                             "backlash": backlash, "cogging": cogging, "thermal": thermal}
 
 
 def plot_run(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path]:

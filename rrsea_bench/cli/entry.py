@@ -20,15 +20,16 @@ def _stop(signum: int, frame: object) -> None:
 
 _STOPS = [getattr(signal, name) for name in ("SIGTERM", "SIGHUP", "SIGQUIT") if hasattr(signal, name)]
 # Held while the handlers go in one by one: a SIGQUIT arriving between SIGTERM's handler and its
-# own (a loaded machine preempts the process there) waits for its handler, not the default's kill.
+# own (a loaded machine preempts the process there) waits for its handler, not the default's kill;
+# a SIGINT before its own, for it rather than Python's KeyboardInterrupt in this import.
 _masks = hasattr(signal, "pthread_sigmask")
 if _masks:
-    signal.pthread_sigmask(signal.SIG_BLOCK, _STOPS)
+    signal.pthread_sigmask(signal.SIG_BLOCK, [signal.SIGINT, *_STOPS])
 for _sig in _STOPS:
     signal.signal(_sig, _stop)
 signal.signal(signal.SIGINT, _stop)
 if _masks:
-    signal.pthread_sigmask(signal.SIG_UNBLOCK, _STOPS)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, [signal.SIGINT, *_STOPS])
 
 
 def _hold_stops_while_extensions_initialise() -> None:

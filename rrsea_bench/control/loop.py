@@ -112,6 +112,7 @@ class ControlLoop:
                 state.faults,
                 t - k * dt,
                 busy,
+                state.drive_temperature_c,
             ))
             if self.progress is not None and k % report_every == 0:
                 self.progress(k, n)

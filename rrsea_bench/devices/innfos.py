@@ -168,6 +168,18 @@ def describe_error(code: int) -> str:
     return "|".join(names + ([f"{rest:#06x}"] if rest else [])) or "none"
 
 
+def encode_temperature(temperature_c: float) -> bytes:
+    """The motor-temperature reply (0x5F) a drive (or its twin) sends: IQ8 °C in an int16."""
+    return bytes([Cmd.READ_MOTOR_TEMPERATURE]) + to_iq(temperature_c, 8, 16).to_bytes(2, "big", signed=True)
+
+
+def decode_temperature(data: bytes) -> float:
+    """Motor-temperature reply: 0x5F then IQ8 °C (an int16), as the vendor's SDK reads it."""
+    if len(data) < 3 or data[0] != Cmd.READ_MOTOR_TEMPERATURE:
+        raise ValueError(f"INNFOS motor-temperature reply: got {data.hex()}")
+    return from_iq(int.from_bytes(data[1:3], "big", signed=True), 8)
+
+
 def decode_current_max(data: bytes) -> float:
     """Current_Max reply: 0x53 then IQ8 amperes (an int16 in the wiki's 3-byte read replies)."""
     if len(data) < 3 or data[0] != Cmd.READ_CURRENT_MAX:

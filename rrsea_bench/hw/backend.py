@@ -128,6 +128,7 @@ class HardwareBackend(Backend):
             inner_angle_rad=inner.angle_rad,
             outer_angle_rad=outer.angle_rad,
             sensor_torque_nm=sensor.torque_nm if sensor is not None else math.nan,
+            drive_temperature_c=motor.temperature_c,
         )
         state.faults = self._check(state, time.perf_counter())
         self._state = state

@@ -56,8 +56,11 @@ class InnfosDriver(MotorDriver):
         self.send(innfos.read(innfos.Cmd.READ_CVP))
         self._asked()
         self._requests += 1
-        if self._requests % self.settings.error_poll_ticks == 0:
+        poll = self.settings.error_poll_ticks
+        if self._requests % poll == 0:
             self.send(innfos.read(innfos.Cmd.READ_ERROR))
+        if self._requests % poll == poll // 2:   # between the error reads, at the same rate
+            self.send(innfos.read(innfos.Cmd.READ_MOTOR_TEMPERATURE))
 
     def command(self, command: Command, torque_ff_nm: float = 0.0) -> None:
         # torque_ff_nm is not sent: the SCA's position mode takes no torque over CAN, nor needs
@@ -102,6 +105,8 @@ class InnfosDriver(MotorDriver):
         if cmd == innfos.Cmd.READ_ERROR and len(data) == 3:
             self.error = int(innfos.decode_error(data))
             self._acks[cmd] = 1
+        elif cmd == innfos.Cmd.READ_MOTOR_TEMPERATURE and len(data) >= 3:
+            self.temperature_c = innfos.decode_temperature(data)
         elif cmd == innfos.Cmd.READ_CURRENT_MAX and len(data) >= 3:
             self.current_max_a = innfos.decode_current_max(data)
             self._acks[cmd] = 1

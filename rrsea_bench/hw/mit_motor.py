@@ -135,6 +135,8 @@ class MitDriver(MotorDriver):
         self.velocity_rad_s = reply.velocity_rad_s
         self.current_a = reply.torque_nm / self.k_m
         self.error = reply.error or 0
+        if reply.temperature_c is not None:   # DLC 8 (CubeMars): whole degrees
+            self.temperature_c = float(reply.temperature_c)
         return True
 
 

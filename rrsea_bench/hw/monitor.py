@@ -141,5 +141,6 @@ def _row(n: int, r: Reading) -> tuple[Any, ...]:
               "deflection_rad": s.deflection_rad, "inner_angle_rad": s.inner_angle_rad,
               "outer_angle_rad": s.outer_angle_rad, "motor_angle_rad": s.motor_angle_rad,
               "motor_velocity_rad_s": s.motor_velocity_rad_s, "velocity_estimate_rad_s": math.nan,
-              "motor_current_a": s.motor_current_a, "command_mode": int(DriveMode.OFF), "faults": s.faults}
+              "motor_current_a": s.motor_current_a, "command_mode": int(DriveMode.OFF), "faults": s.faults,
+              "drive_temperature_c": s.drive_temperature_c}
     return tuple(values.get(name, 0) for name in STATE_FIELD_NAMES)

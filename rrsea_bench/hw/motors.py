@@ -38,6 +38,7 @@ class MotorDriver(ABC):
         self.position_rad = math.nan
         self.velocity_rad_s = math.nan
         self.current_a = math.nan
+        self.temperature_c = math.nan   # the winding's, as the drive reports it (not every drive does)
         self.error = 0            # the drive's own error word or code, 0 = healthy
         self.watchdog = Watchdog()
         self.late_replies = 0     # answers to requests already given up

@@ -21,6 +21,7 @@ from rrsea_bench.errors import DataError
 from rrsea_bench.log.mcap_records import Damage, MessageTable, channel_of, read_records
 from rrsea_bench.log.protobuf_columns import decode_columns
 from rrsea_bench.log.schema import (
+    ADDED_LATER,
     CONFIG_SCHEMA,
     CONFIG_TOPIC,
     EVENT_SCHEMA,
@@ -188,14 +189,16 @@ def _state_columns(path: Path, table: MessageTable, states: np.ndarray,
     if not states.size:
         return {name: [] for name in STATE_FIELD_NAMES}
     columns = decode_columns(type(decode(b"")).DESCRIPTOR, table.raw, table.start[states], table.end[states])
-    if columns is not None and all(name in columns for name in STATE_FIELD_NAMES):
-        return {name: columns[name] for name in STATE_FIELD_NAMES}
+    if columns is not None and all(name in columns or name in ADDED_LATER for name in STATE_FIELD_NAMES):
+        return {name: columns[name] if name in columns else np.full(states.size, ADDED_LATER[name])
+                for name in STATE_FIELD_NAMES}
     out: dict[str, list[Any]] = {name: [] for name in STATE_FIELD_NAMES}
     for i in states.tolist():
         try:
             decoded = decode(table.data(i))
             for name, values in out.items():
-                values.append(getattr(decoded, name))
+                values.append(getattr(decoded, name, ADDED_LATER[name]) if name in ADDED_LATER
+                              else getattr(decoded, name))
         except Exception as e:  # a message that decodes to nonsense: the log is not ours
             raise DataError(f"{path}: message on {STATE_TOPIC} at log time {int(table.log_time[i])} "
                             f"cannot be decoded ({type(e).__name__})") from e

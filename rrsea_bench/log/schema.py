@@ -10,6 +10,7 @@ every log already written, so a field is never renumbered and a number never reu
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -78,8 +79,12 @@ STATE_FIELDS: tuple[StateField, ...] = (
     StateField(19, "faults", _F.TYPE_UINT32, "OR of Fault bits"),
     StateField(20, "lateness_s", _F.TYPE_DOUBLE, "how late the tick started against its deadline"),
     StateField(21, "busy_s", _F.TYPE_DOUBLE, "from the tick's start to its command written (0 simulated)"),
+    StateField(22, "drive_temperature_c", _F.TYPE_DOUBLE,
+               "the winding's temperature as the drive reports it, °C; NaN where it reports none"),
 )
 STATE_FIELD_NAMES = tuple(f.name for f in STATE_FIELDS)
+# Fields a log written before them lacks, and what such a log reads as there.
+ADDED_LATER: dict[str, float] = {"drive_temperature_c": math.nan}
 
 
 def state_file_descriptor() -> descriptor_pb2.FileDescriptorProto:

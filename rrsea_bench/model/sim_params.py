@@ -57,5 +57,7 @@ class SimParams:
     substeps: int = field(range=(1, 100), doc="plant integration steps per control tick")
     torque_sensor_noise_nm: float = field(range=(0.0, 1.0))
     current_noise_a: float = field(range=(0.0, 10.0))
+    temperature_noise_c: float = field(0.1, range=(0.0, 10.0),
+                                       doc="the drive's report of its winding's temperature")
     plant: PlantDeviation = field()
     fixtures: FixtureParams = field()

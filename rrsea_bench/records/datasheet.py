@@ -4,7 +4,8 @@
   the analysis gives one, what it means, and the run it comes from;
 - `calibration.toml`: a parameter file of the unit, the plan's own with what the controller and
   the model use replaced by what was measured (k_t; Coulomb, viscous and Stribeck friction; the
-  belt's dead band and stiffness; the cogging harmonic), the [compensation] the controller's
+  belt's dead band and stiffness; the cogging harmonic; the winding's thermal network, which the
+  safety supervisor's winding limit runs on), the [compensation] the controller's
   feed-forward cancels with `run --compensation`, and a [calibration] table saying so.
 """
 
@@ -28,6 +29,8 @@ from rrsea_bench.types import Outcome
 DATASHEET_SCHEMA = "rrsea-bench.datasheet/1"
 DATASHEET_FILE = "datasheet.json"
 CALIBRATION_FILE = "calibration.toml"
+THERMAL_NETWORK = ("winding_to_case_k_per_w", "case_to_ambient_k_per_w", "winding_capacity_j_per_k",
+                   "case_capacity_j_per_k")
 
 
 def interval_name(metric: str, metrics: dict[str, Any]) -> str | None:
@@ -104,7 +107,13 @@ def measured_params(params: ActuatorParams, figs: dict[str, dict[str, Any]]
     if drive.cogging_nm and (phase := take("cogging.cogging_phase_rad")) is not None:
         compensation = replace(compensation, cogging_nm=drive.cogging_nm,
                                cogging_cycles_per_rev=drive.cogging_cycles_per_rev, cogging_phase_rad=phase)
-    return replace(params, drive=drive, friction=friction, belt=belt, compensation=compensation), used
+    # The winding's network, whole or not at all (its four figures are one fit's).
+    thermal = params.thermal
+    network = {name: _finite(figs, f"thermal.{name}") for name in THERMAL_NETWORK}
+    if all(value is not None and value > 0.0 for value in network.values()):
+        thermal = replace(thermal, **{name: take(f"thermal.{name}") for name in THERMAL_NETWORK})
+    return replace(params, drive=drive, friction=friction, belt=belt, compensation=compensation,
+                   thermal=thermal), used
 
 
 def write_datasheet(result: PlanResult, params: ActuatorParams) -> list[Path]:

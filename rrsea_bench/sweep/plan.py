@@ -47,6 +47,11 @@ class Plan:
     path: Path
     sha256: str   # of the file: a resumed plan is the same plan
 
+    def only(self, *protocols: str) -> Plan:
+        """The plan with only the steps of these protocols, in its own order (a shorter record
+        of what one needs: compensation reads the torque constant, drag and cogging)."""
+        return dataclasses.replace(self, steps=tuple(s for s in self.steps if s.protocol in protocols))
+
     def folder_of(self, index: int, attempt: int = 1) -> str:
         """Step `index`'s run folder (a retry after an abort gets a folder of its own)."""
         stem = f"{index + 1:02d}-{Path(self.steps[index].protocol).stem}"

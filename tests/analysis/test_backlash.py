@@ -12,13 +12,11 @@ import numpy as np
 import pytest
 
 from rrsea_bench.analysis.backlash import Cycle, fit_backlash
-from rrsea_bench.backend.base import create_backend
 from rrsea_bench.errors import DataError
 from rrsea_bench.model.params import ActuatorParams, load_params
 from rrsea_bench.protocol import load_protocol
-from rrsea_bench.runner import backend_options, run_protocol
-from sim_backend.twin import Twin
-from tests.helpers.twins import LENIENT_TIMING, held_off
+from rrsea_bench.runner import run_protocol
+from tests.helpers.twins import run_until_judged
 
 DATA = Path(__file__).parents[1] / "data"
 DEG = math.pi / 180.0
@@ -102,17 +100,8 @@ def test_on_the_twins_the_measured_dead_band_is_the_units(tmp_path: Path, motor:
     """The same protocol over the hardware path, the drive's own angle against the plate
     encoder's: the unit's 0.3° and 2000 N·m/rad within twice their intervals."""
     nominal = load_params("high")
-    proto = load_protocol(DATA / "hw_backlash.toml")
-    for attempt in range(3):
-        with Twin(unit("high", 2000.0, 0.3), motor=motor, fixture=proto.spec.fixture) as twin:
-            bench = tmp_path / f"bench{attempt}.toml"
-            twin.write_bench(bench, timing=LENIENT_TIMING)
-            backend = create_backend("hw", backend_options(proto, nominal, bench_path=bench))
-            result = run_protocol(proto, nominal, backend, tmp_path / f"run{attempt}")
-        m = result.metrics
-        if abs(m["backlash_deg"] - 0.3) <= 2 * m["backlash_ci95_deg"] or not held_off(result.mcap_path):
-            break
-    else:
-        pytest.skip("the machine held the loop off in three tries")
+    m = run_until_judged(
+        tmp_path, DATA / "hw_backlash.toml", motor, unit("high", 2000.0, 0.3), nominal=nominal,
+        judged=lambda a: a.within("backlash_deg", "backlash_ci95_deg", 0.3)).metrics
     assert abs(m["backlash_deg"] - 0.3) <= 2 * m["backlash_ci95_deg"]
     assert abs(m["belt_compliance_urad_per_nm"] - 500.0) <= 2 * m["belt_compliance_ci95_urad_per_nm"]

@@ -12,13 +12,11 @@ import numpy as np
 import pytest
 
 from rrsea_bench.analysis.cogging import Pass, fit_cogging
-from rrsea_bench.backend.base import create_backend
 from rrsea_bench.errors import DataError
 from rrsea_bench.model.params import ActuatorParams, load_params
 from rrsea_bench.protocol import load_protocol
-from rrsea_bench.runner import backend_options, run_protocol
-from sim_backend.twin import Twin
-from tests.helpers.twins import LENIENT_TIMING, held_off
+from rrsea_bench.runner import run_protocol
+from tests.helpers.twins import run_until_judged
 
 DATA = Path(__file__).parents[1] / "data"
 
@@ -90,18 +88,8 @@ def test_on_the_twins_the_measured_cogging_is_the_units(tmp_path: Path, motor: s
     """The paper profile's cogging (0.066 N·m at 1512 per turn) over the hardware path: the
     harmonic, and the amplitude within twice its interval (one real-time run is one draw)."""
     params = load_params("paper-high")
-    proto = load_protocol(DATA / "hw_cogging.toml")
-    for attempt in range(3):
-        with Twin(params, motor=motor, fixture=proto.spec.fixture) as twin:
-            bench = tmp_path / f"bench{attempt}.toml"
-            twin.write_bench(bench, timing=LENIENT_TIMING)
-            backend = create_backend("hw", backend_options(proto, params, bench_path=bench))
-            result = run_protocol(proto, params, backend, tmp_path / f"run{attempt}")
-        m = result.metrics
-        if abs(m["cogging_amplitude_nm"] - 0.066) <= 2 * m["cogging_amplitude_ci95_nm"] or \
-                not held_off(result.mcap_path):
-            break
-    else:
-        pytest.skip("the machine held the loop off in three tries")
+    m = run_until_judged(
+        tmp_path, DATA / "hw_cogging.toml", motor, params,
+        judged=lambda a: a.within("cogging_amplitude_nm", "cogging_amplitude_ci95_nm", 0.066)).metrics
     assert m["cogging_cycles_per_rev"] == pytest.approx(1512.0, abs=0.5)
     assert abs(m["cogging_amplitude_nm"] - 0.066) <= 2 * m["cogging_amplitude_ci95_nm"]

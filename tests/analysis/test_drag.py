@@ -12,16 +12,14 @@ import numpy as np
 import pytest
 
 from rrsea_bench.analysis.drag import fit_drag
-from rrsea_bench.backend.base import create_backend
 from rrsea_bench.control.cascade import Commander, make_controller
-from rrsea_bench.errors import DataError, RunAborted
+from rrsea_bench.errors import DataError
 from rrsea_bench.log.reader import load_run
 from rrsea_bench.model.params import ActuatorParams, load_params
 from rrsea_bench.protocol import load_protocol
-from rrsea_bench.runner import backend_options, run_protocol
+from rrsea_bench.runner import run_protocol
 from rrsea_bench.types import DriveMode, SetpointMode, State
-from sim_backend.twin import Twin
-from tests.helpers.twins import LENIENT_TIMING, held_off
+from tests.helpers.twins import run_until_judged
 
 DATA = Path(__file__).parents[1] / "data"
 LADDER = [0.03, 0.05, 0.08, 0.12, 0.18, 0.25, 0.35, 0.5, 1.0, 2.0, 4.0, 8.0]
@@ -140,26 +138,12 @@ def test_on_the_twins_the_measured_friction_is_the_units(tmp_path: Path, motor: 
     count turns, and the deflection stays the spring's."""
     nominal = load_params("high")
     truth = unit("high", 0.2, nominal.friction.viscous_nms_per_rad, 0.1, 0.25)
-    proto = load_protocol(DATA / "hw_drag.toml")
-    for attempt in range(3):
-        with Twin(truth, motor=motor, fixture=proto.spec.fixture) as twin:
-            bench = tmp_path / f"bench{attempt}.toml"
-            twin.write_bench(bench, timing=LENIENT_TIMING)
-            backend = create_backend("hw", backend_options(proto, nominal, bench_path=bench))
-            try:
-                result = run_protocol(proto, nominal, backend, tmp_path / f"run{attempt}")
-            except RunAborted:
-                # A machine that held the twin off for 10 ms at 12 rad/s left its motor 7° behind
-                # the commanded motion, which the following watchdog rightly stops: tried again.
-                if held_off(tmp_path / f"run{attempt}" / "run.mcap"):
-                    continue
-                raise
-        m = result.metrics
-        # A loaded machine that held the loop off may cut a hold short: tried again.
-        if abs(m["coulomb_nm"] - 0.2) <= 2 * m["coulomb_ci95_nm"] or not held_off(result.mcap_path):
-            break
-    else:
-        pytest.skip("the machine held the loop off in three tries")
+    # A machine that held the twin off for 10 ms at 12 rad/s leaves its motor 7° behind the
+    # commanded motion, which the following watchdog rightly stops: such a run is tried again.
+    attempt = run_until_judged(tmp_path, DATA / "hw_drag.toml", motor, truth, nominal=nominal,
+                               judged=lambda a: a.within("coulomb_nm", "coulomb_ci95_nm", 0.2))
+    m, result = attempt.metrics, attempt.result
+    assert result is not None
     assert abs(m["coulomb_nm"] - 0.2) <= max(2 * m["coulomb_ci95_nm"], 0.004)
     viscous_error = m["viscous_nms_per_rad"] - drag_at_output(truth)
     assert abs(viscous_error) <= max(2 * m["viscous_ci95_nms_per_rad"], 5e-4)

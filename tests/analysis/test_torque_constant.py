@@ -11,14 +11,12 @@ import numpy as np
 import pytest
 
 from rrsea_bench.analysis.characterisation import fit_torque_constant, hold_means
-from rrsea_bench.backend.base import create_backend
 from rrsea_bench.errors import DataError
 from rrsea_bench.model.paper import PROTOCOLS as PAPER_PROTOCOLS
 from rrsea_bench.model.params import ActuatorParams, load_params
 from rrsea_bench.protocol import builtin_protocols, load_protocol
-from rrsea_bench.runner import backend_options, run_protocol
-from sim_backend.twin import Twin
-from tests.helpers.twins import LENIENT_TIMING, held_off
+from rrsea_bench.runner import run_protocol
+from tests.helpers.twins import run_until_judged
 
 DATA = Path(__file__).parents[1] / "data"
 
@@ -105,21 +103,10 @@ def test_on_the_twins_the_measured_k_t_is_the_units(tmp_path: Path, motor: str) 
     """The same protocol over the hardware path (the twin drive commanded in amperes, the unit
     making 0.8 × the file's torque per ampere): the unit's k_t, within twice its interval."""
     nominal = load_params("high")
-    proto = load_protocol(DATA / "hw_torque_constant.toml")
-    for attempt in range(3):
-        with Twin(unit("high", 0.8), motor=motor, fixture=proto.spec.fixture) as twin:
-            bench = tmp_path / f"bench{attempt}.toml"
-            twin.write_bench(bench, timing=LENIENT_TIMING)
-            backend = create_backend("hw", backend_options(proto, nominal, bench_path=bench))
-            result = run_protocol(proto, nominal, backend, tmp_path / f"run{attempt}")
-        m = result.metrics
-        truth = 0.8 * nominal.drive.torque_constant_nm_per_a
-        # A loaded machine that held the loop off may cut a hold short: tried again.
-        if abs(m["torque_constant_nm_per_a"] - truth) <= 2 * m["torque_constant_ci95_nm_per_a"] or \
-                not held_off(result.mcap_path):
-            break
-    else:
-        pytest.skip("the machine held the loop off in three tries")
+    truth = 0.8 * nominal.drive.torque_constant_nm_per_a
+    m = run_until_judged(
+        tmp_path, DATA / "hw_torque_constant.toml", motor, unit("high", 0.8), nominal=nominal,
+        judged=lambda a: a.within("torque_constant_nm_per_a", "torque_constant_ci95_nm_per_a", truth)).metrics
     # Twice the 95 % half-interval (about four standard errors), or 0.5 %: one real-time run is one
     # draw, and a test judged on the interval itself would fail one run in twenty.
     within = max(2 * m["torque_constant_ci95_nm_per_a"], 0.005 * truth)

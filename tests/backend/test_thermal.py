@@ -8,16 +8,14 @@ from pathlib import Path
 
 import pytest
 
-from rrsea_bench.backend.base import create_backend
 from rrsea_bench.errors import RunAborted
 from rrsea_bench.log.reader import load_run
 from rrsea_bench.model.params import load_params
 from rrsea_bench.model.thermal import ThermalParams, WindingTemperature
 from rrsea_bench.protocol import load_protocol
-from rrsea_bench.runner import backend_options, run_protocol
+from rrsea_bench.runner import run_protocol
 from rrsea_bench.types import DriveMode
-from sim_backend.twin import Twin
-from tests.helpers.twins import LENIENT_TIMING, held_off
+from tests.helpers.twins import Attempt, run_until_judged
 
 DATA = Path(__file__).parents[1] / "data"
 OVERHEAT = DATA / "overheat.toml"
@@ -30,7 +28,7 @@ def test_the_model_meets_its_steady_state_and_its_first_slope() -> None:
     model = WindingTemperature(p)
     model.step(10.0, 0.01)
     first_slope = p.winding_resistance_ohm * 100 / p.winding_capacity_j_per_k
-    assert (model.winding_c - p.ambient_c) / 0.01 == pytest.approx(first_slope)
+    assert (model.winding_c - p.ambient_c) / 0.01 == pytest.approx(first_slope, rel=1e-3)  # 10 ms of 29 s
     for _ in range(20000):   # 20 000 s: many times the case's 640 s
         model.step(10.0, 1.0)
     rise = p.winding_resistance_ohm * 100 * (p.winding_to_case_k_per_w + p.case_to_ambient_k_per_w)
@@ -68,21 +66,14 @@ def test_the_winding_limit_of_a_bench_file_stops_a_run_on_the_hardware_path(tmp_
     (30 °C here, so that 12 A trips it within seconds, well inside the spring's working space):
     the run stops with the reason, the drive at zero."""
     params = load_params("high")
-    proto = load_protocol(DATA / "hw_overheat.toml")
-    for attempt in range(3):
-        out = tmp_path / f"run{attempt}"
-        with Twin(params, motor=motor, fixture=proto.spec.fixture) as twin:
-            bench = tmp_path / f"bench{attempt}.toml"
-            twin.write_bench(bench, timing=LENIENT_TIMING, **{"limits.winding_limit_c": 30.0})
-            backend = create_backend("hw", backend_options(proto, params, bench_path=bench))
-            with pytest.raises(RunAborted) as stopped:
-                run_protocol(proto, params, backend, out, plots=False)
-        # A loaded machine that held the twin off past its command timeout dropped the current
-        # and gave it back as a step, which can swing the plate to its deflection limit first.
-        if "winding_limit_c 30 °C" in str(stopped.value) or not held_off(out / "run.mcap"):
-            break
-    else:
-        pytest.skip("the machine held the loop off in three tries")
-    assert "winding_limit_c 30 °C" in str(stopped.value), stopped.value
-    _, last_t_s = _winding_stop(out / "run.mcap")
+
+    def stopped_hot(a: Attempt) -> bool:
+        return "winding_limit_c 30 °C" in str(a.aborted)
+
+    # A loaded machine that held the twin off past its command timeout dropped the current and
+    # gave it back as a step, which can swing the plate to its deflection limit first.
+    attempt = run_until_judged(tmp_path, DATA / "hw_overheat.toml", motor, params, judged=stopped_hot,
+                               plots=False, **{"limits.winding_limit_c": 30.0})
+    assert stopped_hot(attempt), attempt.aborted or "the run was not stopped"
+    _, last_t_s = _winding_stop(attempt.mcap)
     assert 2.0 < last_t_s < 20.0

@@ -35,10 +35,13 @@ def test_the_feed_forward_is_the_measured_friction_and_cogging_in_amperes() -> N
 
 
 def test_the_measured_compensation_lowers_the_tracking_error_on_the_paper_profile(tmp_path: Path) -> None:
-    """paper-low, measured by `plan datasheet`: sine tracking with its calibration.toml, without
-    and with the feed-forward; with it the RMS error is lower by at least a tenth (it was 19 %)."""
+    """paper-low, measured by the steps of `plan datasheet` that the feed-forward reads (k_t, drag,
+    cogging): sine tracking with its calibration.toml, without and with the feed-forward; with it
+    the RMS error is lower by at least a tenth (it was 19 %)."""
     base = load_params("paper-low")
-    result = run_plan(load_plan("datasheet"), base, "sim", tmp_path / "sn", record=RunRecord("SN-L"))
+    plan = load_plan("datasheet").only("torque_constant", "drag", "cogging")
+    assert len(plan.steps) == 3
+    result = run_plan(plan, base, "sim", tmp_path / "sn", record=RunRecord("SN-L"))
     write_datasheet(result, base)
     calibrated = load_params(tmp_path / "sn" / "calibration.toml")
     assert calibrated.compensation.measured and not calibrated.compensation.enabled

@@ -4,18 +4,21 @@ them: used by the hw tests and the oracles of the limits (tests/backend/test_ora
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
+
+import pytest
 
 from rrsea_bench.analysis.analyses import run_timing
 from rrsea_bench.analysis.metrics import TimingLimits
 from rrsea_bench.backend.base import create_backend
 from rrsea_bench.devices import innfos
-from rrsea_bench.errors import BenchError
+from rrsea_bench.errors import BenchError, RunAborted
 from rrsea_bench.hw.backend import HardwareBackend
 from rrsea_bench.hw.bench import Bench
 from rrsea_bench.log.reader import RunLog, load_run
-from rrsea_bench.model.params import load_params
+from rrsea_bench.model.params import ActuatorParams, load_params
 from rrsea_bench.protocol import load_protocol
 from rrsea_bench.result import RunResult
 from rrsea_bench.runner import backend_options, run_protocol
@@ -83,6 +86,53 @@ def held_off(mcap: Path) -> str:
               for name, band in TimingLimits().bands().items()
               if not band.passes(timing[name.removeprefix("timing.")])]
     return ", ".join(failed)
+
+
+@dataclasses.dataclass
+class Attempt:
+    """One real-time run of a protocol on a twin: its result, or the abort that ended it."""
+    result: RunResult | None
+    aborted: RunAborted | None
+    mcap: Path
+
+    @property
+    def metrics(self) -> dict[str, float]:
+        assert self.result is not None, f"the run aborted: {self.aborted}"
+        return self.result.metrics
+
+    def within(self, metric: str, interval: str, truth: float, times: float = 2.0) -> bool:
+        """The run finished and `metric` is within `times` its 95 % half-interval of `truth`."""
+        return self.result is not None and abs(self.metrics[metric] - truth) <= times * self.metrics[interval]
+
+
+def run_until_judged(tmp_path: Path, protocol: Path, motor: str, unit: ActuatorParams, *,
+                     judged: Callable[[Attempt], bool], nominal: ActuatorParams | None = None,
+                     plots: bool = True, tries: int = 3, twin_options: dict[str, Any] | None = None,
+                     **bench_changes: Any) -> Attempt:
+    """Run `protocol` over the hardware path on a twin of `unit` (the bench on `nominal`, the file
+    the lab has: `unit` by default) until a run is `judged` good or was not held off.
+
+    A real-time run is one draw from a loaded machine: one that held the loop off may cut a hold
+    short, or leave the twin's motor behind so that a watchdog rightly aborts it. Such a run is
+    tried again, up to `tries`; a run that fails and was *not* held off is returned for the test
+    to fail on. Skips the test when the machine held every try off."""
+    proto = load_protocol(protocol)
+    bench_changes.setdefault("timing", LENIENT_TIMING)
+    for n in range(tries):
+        out = tmp_path / f"run{n}"
+        with Twin(unit, motor=motor, fixture=proto.spec.fixture, **(twin_options or {})) as twin:
+            bench = tmp_path / f"bench{n}.toml"
+            twin.write_bench(bench, **bench_changes)
+            params = nominal or unit
+            backend = create_backend("hw", backend_options(proto, params, bench_path=bench))
+            try:
+                result = run_protocol(proto, params, backend, out, plots=plots)
+                attempt = Attempt(result, None, out / "run.mcap")
+            except RunAborted as e:
+                attempt = Attempt(None, e, out / "run.mcap")
+        if judged(attempt) or not held_off(attempt.mcap):
+            return attempt
+    pytest.skip(f"the machine held the loop off in {tries} tries")
 
 
 def lenient(bench: Bench) -> Bench:

@@ -24,7 +24,6 @@ import numpy as np
 import pytest
 
 from rrsea_bench.backend.base import BackendOptions, create_backend
-from rrsea_bench.config import data_dir
 from rrsea_bench.devices import mit
 from rrsea_bench.errors import RunAborted
 from rrsea_bench.hw.backend import HardwareBackend
@@ -52,7 +51,8 @@ from tests.helpers.processes import start_until_bench_file
 from tests.helpers.twins import PEER_QUASI_STATIC, held_off, lenient, run_on_twin
 
 PARAMS = load_params("high")
-QUASI_STATIC = data_dir("protocols") / "quasi_static.toml"
+# The shipped quasi_static's 10 N·m in one 10 s triangle (its two 20 s ones took 43 s of the suite).
+QUASI_STATIC_10NM = Path(__file__).parents[1] / "data" / "mit_quasi_static_high.toml"
 
 
 def minimal_bench_text(twin_bench: Bench) -> str:
@@ -104,7 +104,7 @@ def following_error_deg(mcap: Path) -> np.ndarray:
 
 def test_an_mit_peer_runs_quasi_static_on_high_from_a_bench_file_of_ids_ports_and_addresses(
         tmp_path: Path) -> None:
-    """The Done-when of issue 25 part 4: the shipped quasi_static on `high` (10 N·m, 5 N·m at
+    """The Done-when of issue 25 part 4: the shipped quasi_static's sweep on `high` (10 N·m, 5 N·m at
     the drive, which kp 20 without feed-forward held only 8.7° off) against the firmware's PD
     law completes, the drive within a fraction of a degree of its setpoint. Only the watchdogs
     and timing bounds are loosened (`lenient`): they judge this shared machine, not the gains."""
@@ -117,7 +117,7 @@ def test_an_mit_peer_runs_quasi_static_on_high_from_a_bench_file_of_ids_ports_an
         assert bench.motor.mit == MitSettings() and bench.limits == type(bench.limits)()
         run_bench = tmp_path / "run.bench.toml"
         write_bench(dataclasses.replace(lenient(bench), source=""), run_bench)
-        proto = load_protocol(QUASI_STATIC)
+        proto = load_protocol(QUASI_STATIC_10NM)
         backend = create_backend("hw", backend_options(proto, PARAMS, bench_path=run_bench))
         try:
             result = run_protocol(proto, PARAMS, backend, tmp_path / "run")

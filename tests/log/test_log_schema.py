@@ -17,7 +17,7 @@ from mcap_protobuf.decoder import DecoderFactory
 from rrsea_bench.log import schema as log_schema
 from rrsea_bench.log.mcap_records import read_records
 from rrsea_bench.log.reader import load_run
-from rrsea_bench.log.schema import KNOWN_SCHEMAS, STATE_FIELD_NAMES, STATE_TOPIC
+from rrsea_bench.log.schema import ADDED_LATER, KNOWN_SCHEMAS, STATE_FIELD_NAMES, STATE_TOPIC
 from rrsea_bench.result import RunResult
 from rrsea_bench.types import DriveMode, Fault, SetpointMode
 
@@ -109,10 +109,14 @@ def test_a_log_written_before_the_proto_reads_the_same_with_the_new_schema() -> 
     for message in states[::97]:
         old, new = own(message.data), today(message.data)
         for name in STATE_FIELD_NAMES:
+            if name in ADDED_LATER:   # not in its schema: read as ADDED_LATER says
+                continue
             a, b = getattr(old, name), getattr(new, name)
             assert a == b or (a != a and b != b), name   # NaN == NaN here
     log = load_run(OLD_LOG)
     assert log.complete and log.verdict is None and log.recorded_metrics() is None
+    # A field added since: NaN (the drive reported no temperature), not protobuf's 0 °C.
+    assert log.samples.drive_temperature_c.isna().all()
     assert (log.samples.setpoint_mode == int(SetpointMode.DEFLECTION)).all()
 
 

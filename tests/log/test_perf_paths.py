@@ -30,7 +30,8 @@ def _rows(n: int, start: int = 0) -> list[tuple[object, ...]]:
         x = math.sin(k * 0.37)
         out.append((k, k * 1e-3, k % 3 - 1, k % 4, x, math.nan if k % 5 else x, -0.0 if k % 7 == 0 else x,
                     math.inf if k == 3 else x * 2, 0.0, x, -x, 3 * x, x * x, -2 * x, x, k % 4,
-                    x if k % 2 else 0.0, 0.0 if k % 2 else x, k % 32, 1e-7 * k, 0.0))
+                    x if k % 2 else 0.0, 0.0 if k % 2 else x, k % 32, 1e-7 * k, 0.0,
+                    math.nan if k % 3 else 20.0 + x))
     return out
 
 

@@ -16,7 +16,7 @@ from rrsea_bench.errors import ConfigError
 from rrsea_bench.model.params import ActuatorParams, load_params
 from rrsea_bench.records.datasheet import write_datasheet
 from rrsea_bench.result import RunRecord
-from rrsea_bench.sweep.plan import load_plan, run_plan
+from rrsea_bench.sweep.plan import builtin_plan_dir, load_plan, run_plan
 from tests.helpers.readme import CLI
 
 DATA = Path(__file__).parents[1] / "data"
@@ -33,19 +33,31 @@ def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
     return subprocess.run([CLI, *args], cwd=cwd, capture_output=True, text=True, timeout=600)
 
 
+def _datasheet_with_a_short_thermal_step(folder: Path) -> Path:
+    """plans/datasheet.toml, its 20-minute thermal step the minute of tests/data/thermal_short.toml."""
+    text = (builtin_plan_dir() / "datasheet.toml").read_text()
+    assert text.count('protocol = "thermal"') == 1
+    plan = folder / "datasheet.toml"
+    plan.write_text(text.replace('protocol = "thermal"', f'protocol = "{DATA / "thermal_short.toml"}"'))
+    return plan
+
+
 def test_the_datasheet_plan_writes_every_figure_and_a_calibration_that_loads(tmp_path: Path) -> None:
-    """The shipped plan on the paper profile: every step PASSes, datasheet.json holds each run's
-    metrics with units and intervals as its metrics.json says them, and calibration.toml is a
-    parameter file of the unit: the measured k_t, friction, belt and cogging where the model reads
-    them, the simulated unit the same (k_t × its scale unchanged)."""
-    done = _cli("plan", "datasheet", "--unit", "SN-1", "--config", "paper-high", "--out", "sn1", "-q",
+    """The shipped plan on the paper profile (its thermal step shortened): every step PASSes,
+    datasheet.json holds each run's metrics with units and intervals as its metrics.json says
+    them, and calibration.toml is a parameter file of the unit: the measured k_t, friction, belt,
+    cogging and thermal network where the model reads them, the simulated unit the same (k_t × its
+    scale unchanged)."""
+    plan = _datasheet_with_a_short_thermal_step(tmp_path)
+    done = _cli("plan", str(plan), "--unit", "SN-1", "--config", "paper-high", "--out", "sn1", "-q",
                 cwd=tmp_path)
     assert done.returncode == 0, done.stderr
     out = tmp_path / "sn1"
     sheet = json.loads((out / "datasheet.json").read_text())
     assert sheet["unit"] == "SN-1" and sheet["outcome"] == "PASS"
     assert [s["folder"] for s in sheet["steps"]] == ["01-torque_constant", "02-drag", "03-backlash",
-                                                     "04-cogging", "05-quasi_static", "06-chirp_open_loop"]
+                                                     "04-cogging", "05-quasi_static", "06-chirp_open_loop",
+                                                     "07-thermal_short"]
     drag = json.loads((out / "02-drag" / "metrics.json").read_text())
     figure = sheet["figures"]["drag.coulomb_nm"]
     assert figure["value"] == drag["metrics"]["coulomb_nm"]
@@ -62,8 +74,10 @@ def test_the_datasheet_plan_writes_every_figure_and_a_calibration_that_loads(tmp
     assert calibrated.friction.coulomb_nm == figures["drag.coulomb_nm"]
     assert calibrated.belt.backlash_deg == figures["backlash.backlash_deg"]
     assert calibrated.drive.cogging_cycles_per_rev == figures["cogging.cogging_cycles_per_rev"]
+    assert calibrated.thermal.winding_to_case_k_per_w == figures["thermal.winding_to_case_k_per_w"]
+    assert calibrated.thermal.case_capacity_j_per_k == figures["thermal.case_capacity_j_per_k"]
     assert calibrated.calibration["unit"] == "SN-1"
-    again = _cli("plan", "datasheet", "--unit", "SN-1", "--config", "paper-high", "--out", "sn1", "-q",
+    again = _cli("plan", str(plan), "--unit", "SN-1", "--config", "paper-high", "--out", "sn1", "-q",
                  cwd=tmp_path)
     assert again.returncode == 2 and "the plan finished before" in again.stderr
     assert json.loads((out / "datasheet.json").read_text()) == sheet   # nothing written over
