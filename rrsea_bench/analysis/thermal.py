@@ -168,7 +168,9 @@ def fit_thermal(t_s: NDArray[np.float64], current_a: NDArray[np.float64], temper
                                         method="trf", x_scale="jac", ftol=1e-12, xtol=1e-12, gtol=1e-12)
     except (ValueError, np.linalg.LinAlgError) as e:
         raise DataError(f"{source}: the thermal fit failed ({e})") from e
-    if not solved.success or not np.all(np.isfinite(solved.x)):
+    # Out of evaluations along a direction the run does not determine (a case far slower than the
+    # run): the figures stand, their intervals say how little is known.
+    if not np.all(np.isfinite(solved.x)) or not math.isfinite(float(solved.cost)):
         raise DataError(f"{source}: the thermal fit did not converge ({solved.message})")
     x = solved.x
     residual = solved.fun
@@ -191,7 +193,8 @@ def fit_thermal(t_s: NDArray[np.float64], current_a: NDArray[np.float64], temper
     half = t95 * np.sqrt(np.maximum(np.diag(_propagated(derived, x, covariance)), 0.0))
     names = (*_NAMES, "ambient_c", "tau_winding_s", "tau_case_s", "continuous_current_a")
     ci = {name: float(h) for name, h in zip(names, half, strict=True)}
-    return ThermalFit(*(float(v) for v in values[:5]), float(x[5]), *(float(v) for v in values[5:]),
+    r_wc, r_ca, c_w, c_c, ambient, fast, slow, cont = (float(v) for v in values)
+    return ThermalFit(r_wc, r_ca, c_w, c_c, ambient, float(x[5]), fast, slow, cont,
                       residual_rms_c=float(np.sqrt(np.mean(residual**2))), ci95=ci)
 
 

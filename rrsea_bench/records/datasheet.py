@@ -107,11 +107,19 @@ def measured_params(params: ActuatorParams, figs: dict[str, dict[str, Any]]
     if drive.cogging_nm and (phase := take("cogging.cogging_phase_rad")) is not None:
         compensation = replace(compensation, cogging_nm=drive.cogging_nm,
                                cogging_cycles_per_rev=drive.cogging_cycles_per_rev, cogging_phase_rad=phase)
-    # The winding's network, whole or not at all (its four figures are one fit's).
+    # The winding's network, whole or not at all (its four figures are one fit's), and only where
+    # the run determined each to better than ±100 % (a run short against the case's time constant
+    # does not).
     thermal = params.thermal
     network = {name: _finite(figs, f"thermal.{name}") for name in THERMAL_NETWORK}
-    if all(value is not None and value > 0.0 for value in network.values()):
-        thermal = replace(thermal, **{name: take(f"thermal.{name}") for name in THERMAL_NETWORK})
+    def determined(name: str) -> bool:
+        value, ci = network[name], figs.get(f"thermal.{name}", {}).get("ci95")
+        return value is not None and isinstance(ci, int | float) and 0.0 <= ci < value
+
+    if all(determined(name) for name in THERMAL_NETWORK):
+        for name in THERMAL_NETWORK:
+            take(f"thermal.{name}")   # into [calibration] measured
+        thermal = replace(thermal, **{name: float(value or 0.0) for name, value in network.items()})
     return replace(params, drive=drive, friction=friction, belt=belt, compensation=compensation,
                    thermal=thermal), used
 

@@ -89,7 +89,7 @@ def test_every_moved_key_keeps_its_reason_in_the_shipped_file() -> None:
 
 def test_sim_holds_only_what_exists_in_the_simulator() -> None:
     assert [f.name for f in dataclasses.fields(SimParams)] == [
-        "substeps", "torque_sensor_noise_nm", "current_noise_a", "plant", "fixtures"]
+        "substeps", "torque_sensor_noise_nm", "current_noise_a", "temperature_noise_c", "plant", "fixtures"]
 
 
 @pytest.mark.parametrize(("old_line", "table", "new_key"), [

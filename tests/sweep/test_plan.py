@@ -14,7 +14,7 @@ import pytest
 
 from rrsea_bench.errors import ConfigError
 from rrsea_bench.model.params import ActuatorParams, load_params
-from rrsea_bench.records.datasheet import write_datasheet
+from rrsea_bench.records.datasheet import measured_params, write_datasheet
 from rrsea_bench.result import RunRecord
 from rrsea_bench.sweep.plan import builtin_plan_dir, load_plan, run_plan
 from tests.helpers.readme import CLI
@@ -46,8 +46,8 @@ def test_the_datasheet_plan_writes_every_figure_and_a_calibration_that_loads(tmp
     """The shipped plan on the paper profile (its thermal step shortened): every step PASSes,
     datasheet.json holds each run's metrics with units and intervals as its metrics.json says
     them, and calibration.toml is a parameter file of the unit: the measured k_t, friction, belt,
-    cogging and thermal network where the model reads them, the simulated unit the same (k_t × its
-    scale unchanged)."""
+    cogging where the model reads them (the thermal network where the run determined it), the
+    simulated unit the same (k_t × its scale unchanged)."""
     plan = _datasheet_with_a_short_thermal_step(tmp_path)
     done = _cli("plan", str(plan), "--unit", "SN-1", "--config", "paper-high", "--out", "sn1", "-q",
                 cwd=tmp_path)
@@ -74,13 +74,32 @@ def test_the_datasheet_plan_writes_every_figure_and_a_calibration_that_loads(tmp
     assert calibrated.friction.coulomb_nm == figures["drag.coulomb_nm"]
     assert calibrated.belt.backlash_deg == figures["backlash.backlash_deg"]
     assert calibrated.drive.cogging_cycles_per_rev == figures["cogging.cogging_cycles_per_rev"]
-    assert calibrated.thermal.winding_to_case_k_per_w == figures["thermal.winding_to_case_k_per_w"]
-    assert calibrated.thermal.case_capacity_j_per_k == figures["thermal.case_capacity_j_per_k"]
+    # A minute of heating leaves the case of a motor of 12-minute time constant undetermined: the
+    # figures are in the datasheet, the calibration keeps the file's network.
+    case = sheet["figures"]["thermal.case_to_ambient_k_per_w"]
+    assert case["ci95"] > case["value"]
+    assert calibrated.thermal == nominal.thermal
     assert calibrated.calibration["unit"] == "SN-1"
     again = _cli("plan", str(plan), "--unit", "SN-1", "--config", "paper-high", "--out", "sn1", "-q",
                  cwd=tmp_path)
     assert again.returncode == 2 and "the plan finished before" in again.stderr
     assert json.loads((out / "datasheet.json").read_text()) == sheet   # nothing written over
+
+
+def test_a_thermal_network_is_taken_whole_and_only_where_the_run_determined_it() -> None:
+    """calibration.toml's [thermal]: the four figures of one fit, each known to better than ±100 %;
+    one that is not (a run short against the case's time constant) keeps the file's network."""
+    params = load_params("high")
+    figs = {f"thermal.{name}": {"value": value, "ci95": 0.1 * value, "run": "07-thermal"}
+            for name, value in (("winding_to_case_k_per_w", 0.7), ("case_to_ambient_k_per_w", 1.9),
+                                ("winding_capacity_j_per_k", 35.0), ("case_capacity_j_per_k", 500.0))}
+    taken, used = measured_params(params, figs)
+    assert (taken.thermal.winding_to_case_k_per_w, taken.thermal.case_capacity_j_per_k) == (0.7, 500.0)
+    assert taken.thermal.winding_resistance_ohm == params.thermal.winding_resistance_ohm
+    assert {k for k in used if k.startswith("thermal.")} == set(figs)
+    figs["thermal.case_to_ambient_k_per_w"]["ci95"] = 3.0
+    kept, used = measured_params(params, figs)
+    assert kept.thermal == params.thermal and not any(k.startswith("thermal.") for k in used)
 
 
 def test_the_measured_k_t_is_the_torque_per_ampere_of_the_steps_after_it(tmp_path: Path) -> None:
