@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
@@ -14,6 +15,10 @@ from rrsea_bench.cli.signals import stopped
 from rrsea_bench.errors import BenchError, ConfigError
 from rrsea_bench.log.folder import folder_path
 from rrsea_bench.types import Outcome
+
+if TYPE_CHECKING:
+    from rrsea_bench.model.params import ActuatorParams
+    from rrsea_bench.sweep.plan import BenchCheck
 
 
 def plan(
@@ -44,7 +49,7 @@ def plan(
     from rrsea_bench.records.datasheet import CALIBRATION_FILE, DATASHEET_FILE, write_datasheet
     from rrsea_bench.records.outputs import to_catalog
     from rrsea_bench.result import RunRecord
-    from rrsea_bench.sweep.plan import STATE_FILE, load_plan, run_plan
+    from rrsea_bench.sweep.plan import NOT_APPLICABLE, STATE_FILE, load_plan, run_plan
 
     settings = {k: v for k, v in ctx.meta.get(BACKEND_SETTINGS, {}).items() if v is not None}
     try:
@@ -72,7 +77,8 @@ def plan(
                            total=total)
 
             result = run_plan(the_plan, params, backend, out_dir, record=record, settings=settings,
-                              outputs=outputs, progress=progress)
+                              outputs=outputs, progress=progress,
+                              check=_bench_check(backend, settings, params))
         written = [] if result.outcome == Outcome.ABORTED else write_datasheet(result, params)
     except stopped() as e:
         raise fail(f"interrupted; the plan's record is in {out_dir}/{STATE_FILE}: the same command "
@@ -80,7 +86,8 @@ def plan(
     except BenchError as e:
         raise fail(str(e)) from e
     for step in result.steps:
-        mark = "green" if step.outcome == Outcome.PASS else "yellow" if step.outcome == "not run" else "red"
+        mark = "green" if step.outcome == Outcome.PASS else \
+            "yellow" if step.outcome in ("not run", NOT_APPLICABLE) else "red"
         why = f"  {step.reason}" if step.reason and step.outcome != Outcome.PASS else ""
         console.print(f"[{mark}]{step.outcome:8}[/] {shown(Path(step.protocol).stem):18} "
                       f"{shown(step.folder)}{shown(why)}", highlight=False, soft_wrap=True)
@@ -92,3 +99,26 @@ def plan(
         raise typer.Exit(EXIT_ABORTED)
     if result.outcome != Outcome.PASS:
         raise typer.Exit(EXIT_FAIL)
+
+
+def _bench_check(backend: str, settings: dict[str, Any], params: ActuatorParams) -> BenchCheck | None:
+    """A plan's `check` step on a bench: `bench check` (every device, the drive never enabled)
+    into the step's folder as check.json. None where the backend has no bench file (the
+    simulator, a plug-in): the step does not apply there."""
+    bench = settings.get("bench_path")
+    if backend != "hw" or bench is None:
+        return None
+
+    def check(folder: Path) -> tuple[str, str]:
+        from rrsea_bench.hw.check import check as run_check
+        from rrsea_bench.log.folder import write_atomic
+
+        try:
+            report = run_check(Path(bench), params)
+        except BenchError as e:   # a device that does not open fails the check, as one that does not answer
+            return Outcome.FAIL, str(e)
+        text = json.dumps(report.to_dict(), indent=2, ensure_ascii=False, default=str) + "\n"
+        write_atomic(folder / "check.json", text, "--out")
+        return (Outcome.PASS, "") if report.passed else (Outcome.FAIL, report.first_failure())
+
+    return check

@@ -23,7 +23,7 @@ from rrsea_bench.errors import ConfigError
 from rrsea_bench.log.folder import write_atomic
 from rrsea_bench.measurements import declared
 from rrsea_bench.model.params import ActuatorParams, file_table, with_measured_torque_constant
-from rrsea_bench.sweep.plan import PlanResult
+from rrsea_bench.sweep.plan import CHECK_STEP, PlanResult
 from rrsea_bench.types import Outcome
 
 DATASHEET_SCHEMA = "rrsea-bench.datasheet/1"
@@ -43,8 +43,8 @@ def figures(result: PlanResult) -> dict[str, dict[str, Any]]:
     FAIL: a FAIL's figures are measured, only outside their limits)."""
     out: dict[str, dict[str, Any]] = {}
     for step in result.steps:
-        if step.outcome not in (Outcome.PASS, Outcome.FAIL) or not step.folder:
-            continue
+        if step.outcome not in (Outcome.PASS, Outcome.FAIL) or not step.folder or step.protocol == CHECK_STEP:
+            continue   # no run: a bench check keeps its check.json
         payload = json.loads((result.out_dir / step.folder / "metrics.json").read_text())
         metrics, units = payload.get("metrics", {}), payload.get("units", {})
         known = declared(payload.get("analysis", ""), {})

@@ -28,13 +28,19 @@ from rrsea_bench.types import Outcome
 PLAN_SCHEMA = "rrsea-bench.plan/1"
 STATE_FILE = "plan.json"
 PlanProgress = Callable[[str, int, int], None]
+# A plan step of this name is the bench's start-up checks, not a protocol; where the backend has no
+# devices it is recorded as not applicable, which the verdict counts as passed.
+CHECK_STEP = "check"
+NOT_APPLICABLE = "n/a"
+BenchCheck = Callable[[Path], tuple[str, str]]   # into this folder: (outcome, the first failure)
 
 
 @dataclass(frozen=True, kw_only=True)
 class PlanStep:
     """One [[step]] of a plan file."""
 
-    protocol: str = config_field(doc="a built-in protocol's name or a protocol file")
+    protocol: str = config_field(doc="a built-in protocol's name, a protocol file, or `check` (the bench's "
+                                     "start-up checks, the drive never enabled)")
     on_failure: str = config_field("stop", choices=("stop", "continue"),
                                    doc="a run that does not PASS stops the plan, or it goes on")
 
@@ -91,6 +97,8 @@ def load_plan(name_or_path: str | Path) -> Plan:
     plan_steps = tuple(beside_the_plan(from_table(PlanStep, s, source, f"step[{k + 1}]"))
                        for k, s in enumerate(steps))
     for k, step in enumerate(plan_steps):
+        if step.protocol == CHECK_STEP:
+            continue
         try:
             load_protocol(step.protocol)
         except ConfigError as e:
@@ -107,7 +115,7 @@ def load_plan(name_or_path: str | Path) -> Plan:
 class StepRecord:
     protocol: str
     folder: str
-    outcome: str          # an Outcome, or "not run"
+    outcome: str          # an Outcome, "not run", or NOT_APPLICABLE
     reason: str = ""
 
 
@@ -122,11 +130,11 @@ class PlanResult:
 
     @property
     def outcome(self) -> str:
-        """PASS when every step PASSed; ABORTED when a step was; else FAIL."""
+        """PASS when every step PASSed (or did not apply); ABORTED when a step was; else FAIL."""
         outcomes = [s.outcome for s in self.steps]
         if Outcome.ABORTED in outcomes:
             return Outcome.ABORTED
-        return Outcome.PASS if all(o == Outcome.PASS for o in outcomes) else Outcome.FAIL
+        return Outcome.PASS if all(o in (Outcome.PASS, NOT_APPLICABLE) for o in outcomes) else Outcome.FAIL
 
     def state(self) -> dict[str, Any]:
         return {"schema": PLAN_SCHEMA, "plan": self.plan.name, "plan_file": str(self.plan.path),
@@ -160,10 +168,12 @@ def _earlier(out_dir: Path, plan: Plan, unit: str) -> list[StepRecord]:
 def run_plan(plan: Plan, params: ActuatorParams, backend: str, out_dir: Path, *, record: RunRecord,
              settings: Mapping[str, Any] | None = None, outputs: tuple[Output, ...] = (),
              progress: PlanProgress | None = None,
-             on_step: Callable[[int, RunResult], None] | None = None) -> PlanResult:
+             on_step: Callable[[int, RunResult], None] | None = None,
+             check: BenchCheck | None = None) -> PlanResult:
     """Run the plan's steps in order into out_dir/NN-protocol/, skipping those an interrupted
     attempt finished (a step it left ABORTED runs again, in a folder of its own), and keep the
-    plan's record in out_dir/plan.json after every step.
+    plan's record in out_dir/plan.json after every step. A `check` step runs `check` into its
+    folder; without one (the simulator: no devices) it is recorded NOT_APPLICABLE.
 
     Raises ConfigError for an --out that holds something else; a Ctrl-C or a stop signal
     propagates once the record is written (run again to resume)."""
@@ -177,11 +187,16 @@ def run_plan(plan: Plan, params: ActuatorParams, backend: str, out_dir: Path, *,
         if earlier is not None and earlier.outcome not in (Outcome.ABORTED, "not run"):
             result.steps.append(earlier)
             result.resumed += 1
-            metrics = _metrics(out_dir / earlier.folder)
-            if earlier.outcome != Outcome.PASS and step.on_failure == "stop":
+            if earlier.outcome not in (Outcome.PASS, NOT_APPLICABLE) and step.on_failure == "stop":
                 result.stopped_at = index
                 break
-            params = _fed_forward(params, metrics)
+            if step.protocol != CHECK_STEP:
+                params = _fed_forward(params, _metrics(out_dir / earlier.folder))
+            continue
+        if step.protocol == CHECK_STEP and check is None:
+            result.steps.append(StepRecord(step.protocol, "", NOT_APPLICABLE,
+                                           f"the {backend} backend has no devices to check"))
+            _save(result)
             continue
         attempt = 1
         while (out_dir / plan.folder_of(index, attempt)).exists():
@@ -191,6 +206,17 @@ def run_plan(plan: Plan, params: ActuatorParams, backend: str, out_dir: Path, *,
             progress(f"{index + 1}/{len(plan.steps)} {Path(step.protocol).stem}", index, len(plan.steps))
         entry = StepRecord(step.protocol, folder, Outcome.ABORTED, "interrupted")
         result.steps.append(entry)
+        if step.protocol == CHECK_STEP:
+            assert check is not None
+            try:
+                (out_dir / folder).mkdir()
+                entry.outcome, entry.reason = check(out_dir / folder)
+            finally:
+                _save(result)
+            if entry.outcome != Outcome.PASS and step.on_failure == "stop":
+                result.stopped_at = index
+                break
+            continue
         try:
             run = run_protocol(load_protocol(step.protocol), params, backend, out_dir / folder,
                                settings=settings, record=record, outputs=outputs)

@@ -134,6 +134,39 @@ def test_check_fails_naming_the_device_and_never_enables_the_drive(
     assert never_enabled(twin)
 
 
+@pytest.mark.parametrize("healthy", [True, False])
+def test_a_plans_check_step_is_bench_check_and_a_failed_one_stops_the_plan(tmp_path: Path,
+                                                                          healthy: bool) -> None:
+    """`plan --backend hw`: a `check` step is `bench check` (every device, the drive never enabled),
+    its report in 01-check/check.json, a PASS the plan's (exit 0); a locked-rotor drive fails it,
+    which stops the plan before the run after it enables anything (that step: not run, exit 1)."""
+    plan = tmp_path / "checked.toml"   # a run after the check in the failing case's plan only
+    short = Path(__file__).parents[1] / "data" / "hw_short.toml"
+    after = "" if healthy else f'[[step]]\nprotocol = "{short}"\n'
+    plan.write_text(f'name = "checked"\n[[step]]\nprotocol = "check"\n\n{after}')
+    faults = None if healthy else Faults(FaultKind.DRIVE_FAULT, after_s=0.0)
+    with Twin(PARAMS, faults=faults) as twin:
+        bench = tmp_path / "bench.toml"
+        twin.write_bench(bench, start_timeout_s=0.5)
+        result = CliRunner().invoke(app, ["plan", str(plan), "--unit", "SN-9", "--backend", "hw",
+                                          "--bench", str(bench), "--out", str(tmp_path / "p"), "-q",
+                                          "--catalog", "none"])
+        enabled = not never_enabled(twin)
+    state = json.loads((tmp_path / "p" / "plan.json").read_text())
+    check, *run = state["steps"]
+    report = json.loads((tmp_path / "p" / "01-check" / "check.json").read_text())
+    if healthy:
+        if check["outcome"] != "PASS" and any(word in check["reason"] for word in BUSY_WORDS):
+            pytest.skip(f"the machine held the twin off: {check['reason']}")
+        assert (check["outcome"], report["outcome"]) == ("PASS", "PASS"), check
+        assert result.exit_code == 0 and not enabled, result.output
+    else:
+        assert result.exit_code == 1, result.output
+        assert check["outcome"] == "FAIL" and "LOCKED_ROTOR" in check["reason"], check
+        assert report["outcome"] == "FAIL"
+        assert [(r["outcome"], r["folder"]) for r in run] == [("not run", "")] and not enabled
+
+
 def test_check_of_a_missing_bench_file_is_one_line() -> None:
     result = bench_cli("check", "--bench", "/nonexistent/bench.toml")
     assert result.exit_code == 2

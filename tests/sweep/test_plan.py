@@ -55,14 +55,16 @@ def test_the_datasheet_plan_writes_every_figure_and_a_calibration_that_loads(tmp
     out = tmp_path / "sn1"
     sheet = json.loads((out / "datasheet.json").read_text())
     assert sheet["unit"] == "SN-1" and sheet["outcome"] == "PASS"
-    assert [s["folder"] for s in sheet["steps"]] == ["01-torque_constant", "02-drag", "03-backlash",
-                                                     "04-cogging", "05-quasi_static", "06-chirp_open_loop",
-                                                     "07-thermal_short"]
-    drag = json.loads((out / "02-drag" / "metrics.json").read_text())
+    # The bench check first: on the simulator it does not apply (no folder, the verdict still PASS).
+    first, *runs = sheet["steps"]
+    assert (first["protocol"], first["folder"], first["outcome"]) == ("check", "", "n/a")
+    assert [s["folder"] for s in runs] == ["02-torque_constant", "03-drag", "04-backlash", "05-cogging",
+                                           "06-quasi_static", "07-chirp_open_loop", "08-thermal_short"]
+    drag = json.loads((out / "03-drag" / "metrics.json").read_text())
     figure = sheet["figures"]["drag.coulomb_nm"]
     assert figure["value"] == drag["metrics"]["coulomb_nm"]
     assert figure["ci95"] == drag["metrics"]["coulomb_ci95_nm"]
-    assert figure["unit"] == "N·m" and figure["run"] == "02-drag"
+    assert figure["unit"] == "N·m" and figure["run"] == "03-drag"
     calibrated = load_params(out / "calibration.toml")
     nominal = load_params("paper-high")
     figures = {k: v["value"] for k, v in sheet["figures"].items()}
