@@ -31,7 +31,7 @@ def main() -> None:
         print(f"{'configuration':14} {'figure':44} {'without':>9} {'with':>9} {'change':>8} {'+Coulomb':>9}")
         for config in ("paper-high", "paper-medium", "paper-low"):
             base = load_params(config)
-            # The datasheet's steps compensation reads (its 20-minute thermal step not among them).
+            # The datasheet's steps compensation reads (its 15-minute thermal step not among them).
             measured = load_plan("datasheet").only("torque_constant", "drag", "cogging")
             result = run_plan(measured, base, "sim", root / config,
                               record=RunRecord(f"SN-{config}"))

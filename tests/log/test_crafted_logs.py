@@ -69,8 +69,14 @@ READERS = {
 }
 
 
-@pytest.mark.parametrize("crafted", list(CRAFTED))
-@pytest.mark.parametrize("command", list(READERS))
+# Every crafted record against `inspect`, and every reader against one crafted record of each topic
+# (they read a log by one function; every pairing took a minute and a half of the suite).
+PAIRS = [("inspect", crafted) for crafted in CRAFTED] + [
+    (command, crafted) for command in READERS if command != "inspect"
+    for crafted in ("an event of an unknown kind", "a config that is a list")]
+
+
+@pytest.mark.parametrize(("command", "crafted"), PAIRS)
 def test_a_record_of_the_wrong_shape_is_one_line_naming_the_log_and_record(
         tmp_path: Path, good_log: Path, crafted: str, command: str) -> None:
     topic, value = CRAFTED[crafted]

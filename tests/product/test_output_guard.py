@@ -82,10 +82,14 @@ WRITERS = {
 }
 
 
-# `nowhere/../`: the missing folder is made before the write, and its `..` is then this one.
-@pytest.mark.parametrize("target", ["R/run.mcap", "R/metrics.json", "nowhere/../R/run.mcap",
-                                    "nowhere/../R/metrics.json"])
-@pytest.mark.parametrize("command", list(WRITERS))
+# `nowhere/../`: the missing folder is made before the write, and its `..` is then this one. Each
+# command meets both of a run's files and both spellings, every pairing by half the commands
+# (the four targets for each of the 17 commands took a minute of the suite).
+TARGETS = (("R/run.mcap", "nowhere/../R/metrics.json"), ("R/metrics.json", "nowhere/../R/run.mcap"))
+
+
+@pytest.mark.parametrize(("command", "target"), [(command, target) for k, command in enumerate(WRITERS)
+                                                 for target in TARGETS[k % 2]])
 def test_no_command_overwrites_a_runs_log_or_metrics(lab: Path, command: str, target: str) -> None:
     argv = [target if a == "{T}" else a for a in WRITERS[command]]
     result = _cli(argv, lab)

@@ -34,7 +34,7 @@ def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
 
 
 def _datasheet_with_a_short_thermal_step(folder: Path) -> Path:
-    """plans/datasheet.toml, its 20-minute thermal step the minute of tests/data/thermal_short.toml."""
+    """plans/datasheet.toml, its 15-minute thermal step the minute of tests/data/thermal_short.toml."""
     text = (builtin_plan_dir() / "datasheet.toml").read_text()
     assert text.count('protocol = "thermal"') == 1
     plan = folder / "datasheet.toml"
