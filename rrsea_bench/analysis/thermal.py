@@ -30,7 +30,7 @@ from numpy.typing import NDArray
 from rrsea_bench.errors import DataError
 from rrsea_bench.log.reader import RunLog
 from rrsea_bench.model.params import ActuatorParams
-from rrsea_bench.model.thermal import ThermalParams, time_constants_s
+from rrsea_bench.model.thermal import ThermalParams, network_matrix, time_constants_s
 
 BLOCKS = 2000          # the reported temperatures averaged into this many blocks
 MEDIAN_TICKS = 25      # the running median of the current readings (held_current_a)
@@ -114,8 +114,7 @@ def winding_response(power_w: NDArray[np.float64], dt_s: float, r_wc: float, r_c
     from a winding at start_c and a case at ambient_c (exact for piecewise-constant power)."""
     from scipy.signal import lfilter
 
-    a = np.array([[-1.0 / (c_w * r_wc), 1.0 / (c_w * r_wc)],
-                  [1.0 / (c_c * r_wc), -(1.0 / r_wc + 1.0 / r_ca) / c_c]])
+    a = np.array(network_matrix(r_wc, r_ca, c_w, c_c)).reshape(2, 2)
     rates, modes = np.linalg.eig(a)        # real and negative: an RC network
     rates, modes = rates.real, modes.real
     inverse = np.linalg.inv(modes)

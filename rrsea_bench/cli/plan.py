@@ -78,7 +78,7 @@ def plan(
 
             result = run_plan(the_plan, params, backend, out_dir, record=record, settings=settings,
                               outputs=outputs, progress=progress,
-                              check=_bench_check(backend, settings, params))
+                              check=_bench_check(settings, params))
         written = [] if result.outcome == Outcome.ABORTED else write_datasheet(result, params)
     except stopped() as e:
         raise fail(f"interrupted; the plan's record is in {out_dir}/{STATE_FILE}: the same command "
@@ -101,12 +101,12 @@ def plan(
         raise typer.Exit(EXIT_FAIL)
 
 
-def _bench_check(backend: str, settings: dict[str, Any], params: ActuatorParams) -> BenchCheck | None:
+def _bench_check(settings: dict[str, Any], params: ActuatorParams) -> BenchCheck | None:
     """A plan's `check` step on a bench: `bench check` (every device, the drive never enabled)
-    into the step's folder as check.json. None where the backend has no bench file (the
-    simulator, a plug-in): the step does not apply there."""
+    into the step's folder as check.json. None where the backend takes no bench file (the
+    simulator): the step does not apply there."""
     bench = settings.get("bench_path")
-    if backend != "hw" or bench is None:
+    if bench is None:
         return None
 
     def check(folder: Path) -> tuple[str, str]:

@@ -41,11 +41,11 @@ class ThermalParams:
 
 def time_constants_s(r_wc: float, r_ca: float, c_w: float, c_c: float) -> tuple[float, float]:
     """The network's two time constants, fast then slow (−1 over the eigenvalues of its matrix)."""
-    rates = _rates(_matrix(r_wc, r_ca, c_w, c_c))
+    rates = _rates(network_matrix(r_wc, r_ca, c_w, c_c))
     return -1.0 / rates[0], -1.0 / rates[1]
 
 
-def _matrix(r_wc: float, r_ca: float, c_w: float, c_c: float) -> tuple[float, float, float, float]:
+def network_matrix(r_wc: float, r_ca: float, c_w: float, c_c: float) -> tuple[float, float, float, float]:
     """d/dt (T_w − T_a, T_c − T_a) = A·(…) + (loss/C_w, 0): A row by row."""
     return -1.0 / (c_w * r_wc), 1.0 / (c_w * r_wc), 1.0 / (c_c * r_wc), -(1.0 / r_wc + 1.0 / r_ca) / c_c
 
@@ -84,7 +84,7 @@ class WindingTemperature:
     def _discretised(self, dt_s: float) -> tuple[float, ...]:
         """Φ = exp(A·dt) (Sylvester's formula for two distinct eigenvalues) and Γ = A⁻¹(Φ − I)·B."""
         p = self.p
-        a = _matrix(p.winding_to_case_k_per_w, p.case_to_ambient_k_per_w, p.winding_capacity_j_per_k,
+        a = network_matrix(p.winding_to_case_k_per_w, p.case_to_ambient_k_per_w, p.winding_capacity_j_per_k,
                     p.case_capacity_j_per_k)
         l1, l2 = _rates(a)
         e1, e2 = math.exp(l1 * dt_s), math.exp(l2 * dt_s)

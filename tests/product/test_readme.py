@@ -89,6 +89,7 @@ from typing import Any
 
 import pytest
 
+from rrsea_bench.model.params import ActuatorParams, load_params
 from tests.helpers.readme import (
     CLI,
     TIMEOUT_S,
@@ -391,6 +392,49 @@ def test_readme_runs_export_writes_runs_metrics_calibrations_and_units(readme: S
               for name in ("runs", "metrics", "calibrations", "units")}
     assert len(tables["runs"]) >= 23 and len(tables["metrics"]) > len(tables["runs"])
     assert {"SN-0042", "SN-0043"} <= set(tables["units"]["serial"])
+
+
+def test_readme_plan_datasheet_writes_every_figure_and_a_calibration_that_loads(readme: Session) -> None:
+    """`plan datasheet --unit SN-1 --config paper-high --out runs/sn1`: every step PASSes (the
+    bench check does not apply on the simulator: no folder, the verdict still PASS),
+    datasheet.json holds each run's metrics with units and intervals as its metrics.json says
+    them, and calibration.toml is a parameter file of the unit: the measured k_t, friction, belt,
+    cogging and thermal network where the model reads them, the simulated unit the same (k_t ×
+    its scale unchanged). Run again, it is refused and writes nothing."""
+    ran = readme.result(lambda c: c.argv[:3] == ("rrsea-bench", "plan", "datasheet"))
+    assert ran.code == 0, ran.report()
+    out = readme.root / ran.command.argv[ran.command.argv.index("--out") + 1]
+    sheet = json.loads((out / "datasheet.json").read_text())
+    assert sheet["unit"] == "SN-1" and sheet["outcome"] == "PASS"
+    first, *runs = sheet["steps"]
+    assert (first["protocol"], first["folder"], first["outcome"]) == ("check", "", "n/a")
+    assert [s["folder"] for s in runs] == ["02-torque_constant", "03-drag", "04-backlash", "05-cogging",
+                                           "06-quasi_static", "07-chirp_open_loop", "08-thermal"]
+    drag = json.loads((out / "03-drag" / "metrics.json").read_text())
+    figure = sheet["figures"]["drag.coulomb_nm"]
+    assert figure["value"] == drag["metrics"]["coulomb_nm"]
+    assert figure["ci95"] == drag["metrics"]["coulomb_ci95_nm"]
+    assert figure["unit"] == "N·m" and figure["run"] == "03-drag"
+    calibrated = load_params(out / "calibration.toml")
+    nominal = load_params("paper-high")
+    figures = {k: v["value"] for k, v in sheet["figures"].items()}
+    assert calibrated.drive.torque_constant_nm_per_a == figures["torque_constant.torque_constant_nm_per_a"]
+
+    def per_amp(p: ActuatorParams) -> float:
+        return p.drive.torque_constant_nm_per_a * p.sim.plant.torque_constant_scale
+
+    assert per_amp(calibrated) == pytest.approx(per_amp(nominal))
+    assert calibrated.friction.coulomb_nm == figures["drag.coulomb_nm"]
+    assert calibrated.belt.backlash_deg == figures["backlash.backlash_deg"]
+    assert calibrated.drive.cogging_cycles_per_rev == figures["cogging.cogging_cycles_per_rev"]
+    for name in ("winding_to_case_k_per_w", "case_to_ambient_k_per_w", "winding_capacity_j_per_k",
+                 "case_capacity_j_per_k"):   # 15 minutes determine the whole network
+        assert getattr(calibrated.thermal, name) == figures[f"thermal.{name}"], name
+    assert calibrated.calibration["unit"] == "SN-1"
+    again = subprocess.run([CLI, *ran.command.argv[1:], "-q"], cwd=readme.root, env=readme.env,
+                           capture_output=True, text=True, timeout=600)
+    assert again.returncode == 2 and "the plan finished before" in again.stderr, again.stderr
+    assert json.loads((out / "datasheet.json").read_text()) == sheet   # nothing written over
 
 
 def test_readme_run_all_passes_and_its_summary_says_so(readme: Session) -> None:

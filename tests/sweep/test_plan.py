@@ -16,7 +16,7 @@ from rrsea_bench.errors import ConfigError
 from rrsea_bench.model.params import ActuatorParams, load_params
 from rrsea_bench.records.datasheet import measured_params, write_datasheet
 from rrsea_bench.result import RunRecord
-from rrsea_bench.sweep.plan import builtin_plan_dir, load_plan, run_plan
+from rrsea_bench.sweep.plan import load_plan, run_plan
 from tests.helpers.readme import CLI
 
 DATA = Path(__file__).parents[1] / "data"
@@ -31,61 +31,6 @@ def scaled_unit(scale: float) -> ActuatorParams:
 
 def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
     return subprocess.run([CLI, *args], cwd=cwd, capture_output=True, text=True, timeout=600)
-
-
-def _datasheet_with_a_short_thermal_step(folder: Path) -> Path:
-    """plans/datasheet.toml, its 15-minute thermal step the minute of tests/data/thermal_short.toml."""
-    text = (builtin_plan_dir() / "datasheet.toml").read_text()
-    assert text.count('protocol = "thermal"') == 1
-    plan = folder / "datasheet.toml"
-    plan.write_text(text.replace('protocol = "thermal"', f'protocol = "{DATA / "thermal_short.toml"}"'))
-    return plan
-
-
-def test_the_datasheet_plan_writes_every_figure_and_a_calibration_that_loads(tmp_path: Path) -> None:
-    """The shipped plan on the paper profile (its thermal step shortened): every step PASSes,
-    datasheet.json holds each run's metrics with units and intervals as its metrics.json says
-    them, and calibration.toml is a parameter file of the unit: the measured k_t, friction, belt,
-    cogging where the model reads them (the thermal network where the run determined it), the
-    simulated unit the same (k_t × its scale unchanged)."""
-    plan = _datasheet_with_a_short_thermal_step(tmp_path)
-    done = _cli("plan", str(plan), "--unit", "SN-1", "--config", "paper-high", "--out", "sn1", "-q",
-                cwd=tmp_path)
-    assert done.returncode == 0, done.stderr
-    out = tmp_path / "sn1"
-    sheet = json.loads((out / "datasheet.json").read_text())
-    assert sheet["unit"] == "SN-1" and sheet["outcome"] == "PASS"
-    # The bench check first: on the simulator it does not apply (no folder, the verdict still PASS).
-    first, *runs = sheet["steps"]
-    assert (first["protocol"], first["folder"], first["outcome"]) == ("check", "", "n/a")
-    assert [s["folder"] for s in runs] == ["02-torque_constant", "03-drag", "04-backlash", "05-cogging",
-                                           "06-quasi_static", "07-chirp_open_loop", "08-thermal_short"]
-    drag = json.loads((out / "03-drag" / "metrics.json").read_text())
-    figure = sheet["figures"]["drag.coulomb_nm"]
-    assert figure["value"] == drag["metrics"]["coulomb_nm"]
-    assert figure["ci95"] == drag["metrics"]["coulomb_ci95_nm"]
-    assert figure["unit"] == "N·m" and figure["run"] == "03-drag"
-    calibrated = load_params(out / "calibration.toml")
-    nominal = load_params("paper-high")
-    figures = {k: v["value"] for k, v in sheet["figures"].items()}
-    assert calibrated.drive.torque_constant_nm_per_a == figures["torque_constant.torque_constant_nm_per_a"]
-    def per_amp(p: ActuatorParams) -> float:
-        return p.drive.torque_constant_nm_per_a * p.sim.plant.torque_constant_scale
-
-    assert per_amp(calibrated) == pytest.approx(per_amp(nominal))
-    assert calibrated.friction.coulomb_nm == figures["drag.coulomb_nm"]
-    assert calibrated.belt.backlash_deg == figures["backlash.backlash_deg"]
-    assert calibrated.drive.cogging_cycles_per_rev == figures["cogging.cogging_cycles_per_rev"]
-    # A minute of heating leaves the case of a motor of 12-minute time constant undetermined: the
-    # figures are in the datasheet, the calibration keeps the file's network.
-    case = sheet["figures"]["thermal.case_to_ambient_k_per_w"]
-    assert case["ci95"] > case["value"]
-    assert calibrated.thermal == nominal.thermal
-    assert calibrated.calibration["unit"] == "SN-1"
-    again = _cli("plan", str(plan), "--unit", "SN-1", "--config", "paper-high", "--out", "sn1", "-q",
-                 cwd=tmp_path)
-    assert again.returncode == 2 and "the plan finished before" in again.stderr
-    assert json.loads((out / "datasheet.json").read_text()) == sheet   # nothing written over
 
 
 def test_a_thermal_network_is_taken_whole_and_only_where_the_run_determined_it() -> None:
