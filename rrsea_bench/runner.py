@@ -169,7 +169,7 @@ def _run(protocol: Protocol, params: ActuatorParams, backend: Backend, folder: R
                     folder.start()
                     commander = Commander(controller, params.drive.belt_ratio)
                     loop = ControlLoop(backend, backend.clock(), commander, reference, protocol.mode,
-                                       recorder, dt_s, progress)
+                                       recorder, dt_s, progress, stop_check=stop.check)
                     loop.run()
                 finally:
                     stop.hold()  # from here on a signal must not cut the safe stop short
@@ -365,6 +365,7 @@ class StopSignals:
 
     def __init__(self) -> None:
         self.stopping = False
+        self.caught: int | None = None   # the signal that stopped the run
         self.ignored: list[int] = []
         self._previous: dict[int, Any] = {}
 
@@ -380,11 +381,22 @@ class StopSignals:
     def hold(self) -> None:
         self.stopping = True
 
+    def check(self) -> None:
+        """Raise the stop again if a signal came and the run goes on: its handler's exception was
+        lost where Python ignores one (a finalizer the collector ran at that moment)."""
+        if self.caught is not None:
+            self._raise(self.caught)
+
     def _handler(self, signum: int, frame: FrameType | None) -> None:
         if self.stopping:
             self.ignored.append(signum)
             return
         self.stopping = True
+        self.caught = signum
+        self._raise(signum)
+
+    @staticmethod
+    def _raise(signum: int) -> None:
         if signum == signal.SIGINT:
             raise KeyboardInterrupt
         raise Terminated(signal.Signals(signum).name)

@@ -16,13 +16,16 @@ from rrsea_bench.types import Fault, SetpointMode
 
 ProgressCallback = Callable[[int, int], None]
 
+# How often the loop asks whether a stop signal's exception was lost: within 64 ticks of it.
+STOP_CHECK_TICKS = 64
 
 class ControlLoop:
     """Runs one protocol signal through a backend; `tick` and `t_s` say how far it got."""
 
     def __init__(self, backend: Backend, clock: Clock, commander: Commander, signal: Signal,
                  mode: SetpointMode, recorder: RunRecorder, dt_s: float,
-                 progress: ProgressCallback | None = None) -> None:
+                 progress: ProgressCallback | None = None,
+                 stop_check: Callable[[], None] | None = None) -> None:
         self.backend = backend
         self.clock = clock
         self.commander = commander
@@ -31,6 +34,8 @@ class ControlLoop:
         self.recorder = recorder
         self.dt_s = dt_s
         self.progress = progress
+        # Raises the stop a signal asked for where its handler's exception was lost (StopSignals).
+        self.stop_check = stop_check
         self.tick = 0
         self.t_s = 0.0
         self.skipped = 0   # ticks skipped after overruns (real time only)
@@ -116,6 +121,8 @@ class ControlLoop:
             ))
             if self.progress is not None and k % report_every == 0:
                 self.progress(k, n)
+            if self.stop_check is not None and k % STOP_CHECK_TICKS == 0:
+                self.stop_check()
         self.tick = n
         if self.progress is not None:
             self.progress(n, n)

@@ -143,6 +143,39 @@ def test_a_signal_ends_the_cli_run_safely(tmp_path: Path, sig: int, reason: str)
     assert (metrics["outcome"], metrics["reason"]) == ("ABORTED", reason)
 
 
+class _SignalledInAFinalizer:
+    """Sends this process a SIGINT from its finalizer: the handler runs there, and Python ignores
+    the exception it raises ("Exception ignored in ..."), as when the collector runs a finalizer
+    at the moment a stop signal lands."""
+
+    def __del__(self) -> None:
+        os.kill(os.getpid(), signal.SIGINT)
+        for _ in range(1000):   # the handler runs at one of these bytecodes, still in here
+            pass
+
+
+class FinalizerSignalledSim(SimBackend):
+    def _read(self) -> State:
+        state = super()._read()
+        if abs(state.t_s - 1.0) < 1e-9:
+            _SignalledInAFinalizer()   # dropped at once: its finalizer runs here
+        return state
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")   # the ignored exception
+def test_a_stop_signal_whose_exception_a_finalizer_swallowed_still_stops_the_run(
+        tmp_path: Path, short_protocol: Path) -> None:
+    """The run asks again within STOP_CHECK_TICKS (64) ticks and ends as at any Ctrl-C: ABORTED,
+    the reason in the log. (Seen in CI once: a SIGINT mid-run, and the run went on to its end.)"""
+    protocol, params = load_protocol(short_protocol), load_params("medium")
+    with pytest.raises(KeyboardInterrupt):
+        run_protocol(protocol, params, FinalizerSignalledSim(backend_options(protocol, params)), tmp_path)
+    states, events, _ = plain_read(tmp_path / "run.mcap")
+    assert events[-1]["reason"] == "interrupted (Ctrl-C)"
+    assert 1000 < len(states) <= 1000 + 64 + 1
+    assert events[-1]["last_command"]["current_a"] == 0.0
+
+
 def test_a_killed_run_still_leaves_a_finished_log(tmp_path: Path) -> None:
     proc, mcap = _start_cli_run(tmp_path)
     os.kill(proc.pid, signal.SIGKILL)
