@@ -138,7 +138,6 @@ class SimBackend(Backend):
         return {"fixture": self.options.fixture, "seed": self.option_values["seed"]}
 
 
-
 class GaussianStream:
     """Standard normal draws one at a time, made in blocks: a float from a list costs less than a
     draw a tick."""
