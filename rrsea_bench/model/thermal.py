@@ -60,20 +60,25 @@ def _rates(a: tuple[float, float, float, float]) -> tuple[float, float]:
 
 class WindingTemperature:
     """The model integrated sample by sample, exactly for a current held over each step (the
-    step's matrix exponential, made once for the backend's fixed step): no error however short
-    the time constants against the step."""
+    step's matrix exponential, made once for each step length): no error however short the time
+    constants against the step."""
 
     def __init__(self, params: ThermalParams) -> None:
         self.p = params
         self.winding_c = self.case_c = params.ambient_c
-        self._dt_s = math.nan
-        self._step: tuple[float, ...] = ()
+        # By length: the simulator's plant steps one or two lengths, alternating where a command
+        # takes effect within a tick; a real-time watchdog's measured ticks all differ, so the
+        # table is kept to a few (a matrix exponential a tick there, as before).
+        self._steps: dict[float, tuple[float, ...]] = {}
 
     def step(self, current_a: float, dt_s: float) -> float:
         """Advance dt_s at this current; the winding's temperature in °C."""
-        if dt_s != self._dt_s:
-            self._dt_s, self._step = dt_s, self._discretised(dt_s)
-        p00, p01, p10, p11, g0, g1 = self._step
+        step = self._steps.get(dt_s)
+        if step is None:
+            if len(self._steps) >= 4:
+                self._steps.clear()
+            step = self._steps[dt_s] = self._discretised(dt_s)
+        p00, p01, p10, p11, g0, g1 = step
         ambient = self.p.ambient_c
         loss = self.p.winding_resistance_ohm * current_a * current_a
         w, c = self.winding_c - ambient, self.case_c - ambient
