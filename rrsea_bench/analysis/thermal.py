@@ -54,14 +54,6 @@ class ThermalFit:
     residual_rms_c: float
     ci95: dict[str, float]
 
-    def params(self, winding_resistance_ohm: float) -> ThermalParams:
-        """The fit as the model's [thermal] table."""
-        return ThermalParams(winding_resistance_ohm=winding_resistance_ohm,
-                             winding_to_case_k_per_w=self.winding_to_case_k_per_w,
-                             case_to_ambient_k_per_w=self.case_to_ambient_k_per_w,
-                             winding_capacity_j_per_k=self.winding_capacity_j_per_k,
-                             case_capacity_j_per_k=self.case_capacity_j_per_k, ambient_c=self.ambient_c)
-
 
 @dataclass(frozen=True)
 class Record:
@@ -223,7 +215,7 @@ def held_current_a(log: RunLog) -> NDArray[np.float64]:
     return median_filter(np.nan_to_num(current), size=MEDIAN_TICKS, mode="nearest")
 
 
-def interval_name(metric: str) -> str:
+def _ci_name(metric: str) -> str:
     """Where a figure's 95 % half-interval is kept: `_ci95` before its unit (ambient_c →
     ambient_ci95_c, winding_to_case_k_per_w → winding_to_case_ci95_k_per_w)."""
     head = metric.split("_per_")[0]
@@ -249,7 +241,7 @@ def analyse(log: RunLog, params: ActuatorParams) -> dict[str, float]:
     out: dict[str, float] = {}
     for name, value in metrics.items():
         out[name] = value
-        out[interval_name(name)] = fit.ci95[name]
+        out[_ci_name(name)] = fit.ci95[name]
     out["continuous_torque_nm"] = per_amp * fit.continuous_current_a
     out["continuous_torque_ci95_nm"] = per_amp * fit.ci95["continuous_current_a"]
     out["winding_limit_c"] = limit_c
