@@ -2,20 +2,24 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, ClassVar
 
 import numpy as np
 import pytest
+from numpy.typing import NDArray
 from scipy.optimize import brentq
 
-from rrsea_bench.errors import ConfigError
+from rrsea_bench.errors import AnalysisError, ConfigError, RunAborted
 from rrsea_bench.model.params import load_params
-from rrsea_bench.protocol import builtin_protocols, load_protocol
+from rrsea_bench.protocol import Excitation, builtin_protocols, load_protocol
 from rrsea_bench.result import RunResult
-from rrsea_bench.runner import reference_signal
+from rrsea_bench.runner import reference_signal, run_protocol
 from rrsea_bench.types import SetpointMode
 from tests.helpers.spec_spring import spec_torque_nm
 from tests.helpers.suite import PAPER_SUITE
@@ -92,3 +96,45 @@ def test_analyze_recomputes_the_same_numbers_from_the_log_alone(quasi_static_run
     written = json.loads((quasi_static_run.out_dir / "metrics.json").read_text())
     assert again == written
     assert (tmp_path / "torque_deflection.png").exists()
+
+
+@dataclass(frozen=True)
+class FirstSeconds(Excitation):
+    """A shipped excitation's first `seconds`: where its start would throw the plate."""
+
+    kind: ClassVar[str] = "first seconds"
+    whole: Excitation
+    seconds: float
+
+    @property
+    def phase_names(self) -> tuple[str, ...]:  # type: ignore[override]
+        return self.whole.phase_names
+
+    def duration_s(self) -> float:
+        return min(self.whole.duration_s(), self.seconds)
+
+    def initial(self) -> float:
+        return self.whole.initial()
+
+    def samples(self, t: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.int32]]:
+        return self.whole.samples(t)
+
+    def describe(self) -> dict[str, Any]:
+        return self.whole.describe()
+
+
+@pytest.mark.parametrize("config", ["high", "medium", "low"])
+def test_every_shipped_protocol_starts_on_every_configuration_within_its_limits(tmp_path: Path,
+                                                                                config: str) -> None:
+    """The first seconds of each, where a step of the reference rings the plate furthest (a 10 A
+    step of `thermal` overshot the soft element's deflection limit at 0.5 s): no safety stop."""
+    params = load_params(config)
+    for name in builtin_protocols():
+        whole = load_protocol(name)
+        start = dataclasses.replace(whole, excitation=FirstSeconds(whole.excitation, 3.0))
+        try:
+            run_protocol(start, params, "sim", tmp_path / name, plots=False, log_in_process=True)
+        except AnalysisError:
+            pass   # three seconds are not the whole run its analysis needs
+        except RunAborted as e:
+            pytest.fail(f"{name} on {config}: {e}")
