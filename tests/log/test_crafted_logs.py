@@ -21,6 +21,7 @@ import zstandard
 from mcap.reader import make_reader
 
 from rrsea_bench.log.schema import CONFIG_SCHEMA, EVENT_SCHEMA, json_problem
+from tests.helpers import forked_cli
 from tests.helpers.mcap_copy import replace_first, rewrite
 from tests.helpers.processes import interrupt_while
 
@@ -28,8 +29,7 @@ CLI = str(Path(sys.executable).with_name("rrsea-bench"))
 
 
 def _cli(argv: list[str], cwd: Path) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([CLI, *argv], cwd=cwd, capture_output=True, text=True, timeout=180,
-                          env={**os.environ, "XDG_CACHE_HOME": str(cwd / "cache")})
+    return forked_cli.run(argv, cwd, {**os.environ, "XDG_CACHE_HOME": str(cwd / "cache")}, timeout=180)
 
 
 def _one_line(result: subprocess.CompletedProcess[str]) -> str:

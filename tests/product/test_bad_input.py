@@ -19,6 +19,7 @@ from rrsea_bench.log.recorder import Recorder
 from rrsea_bench.model.params import load_params
 from rrsea_bench.protocol import load_protocol
 from rrsea_bench.runner import run_protocol
+from tests.helpers import forked_cli
 from tests.helpers.tmpfs import small_tmpfs
 
 CLI = str(Path(sys.executable).with_name("rrsea-bench"))
@@ -222,9 +223,7 @@ def run_cli(
     args: list[str], tmp: Path, env: dict[str, str] | None = None
 ) -> subprocess.CompletedProcess[str]:
     argv = [a.format(tmp=tmp, tiny=TINY) for a in args]
-    return subprocess.run(
-        [CLI, *argv], capture_output=True, text=True, cwd=tmp, timeout=120, env=env or _headless()
-    )
+    return forked_cli.run(argv, tmp, env or _headless(), timeout=120)
 
 
 def _headless() -> dict[str, str]:

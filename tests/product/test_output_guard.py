@@ -23,6 +23,7 @@ import pytest
 
 from rrsea_bench.log.folder import write_atomic
 from rrsea_bench.log.reader import load_run
+from tests.helpers import forked_cli
 from tests.helpers.processes import interrupt_while
 from tests.helpers.tmpfs import small_tmpfs
 
@@ -32,8 +33,7 @@ BENCH = '[motor]\nprotocol = "mit"\nid = 1\ninterface = "virtual"\nchannel = "gu
 
 
 def _cli(argv: list[str], cwd: Path, timeout: float = 180) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([CLI, *argv], cwd=cwd, capture_output=True, text=True, timeout=timeout,
-                          env={**os.environ, "XDG_CACHE_HOME": str(cwd / "cache")})
+    return forked_cli.run(argv, cwd, {**os.environ, "XDG_CACHE_HOME": str(cwd / "cache")}, timeout=timeout)
 
 
 def _digest(folder: Path) -> dict[str, str]:
