@@ -15,7 +15,7 @@ import numpy as np
 
 from rrsea_bench.backend.base import Backend, BackendOptions
 from rrsea_bench.backend.clock import Clock
-from rrsea_bench.backend.safety import FollowingWatchdog, SafetyLimits, WindingWatchdog
+from rrsea_bench.backend.safety import FollowingWatchdog, PassivityWatchdog, SafetyLimits, WindingWatchdog
 from rrsea_bench.errors import ConfigError
 from rrsea_bench.model.params import ActuatorParams
 from rrsea_bench.model.spring import SpringModel
@@ -73,6 +73,7 @@ class SimBackend(Backend):
         self.safety = SafetyLimits.from_settings(self.safety_model, p.safety, p.drive.current_limit_a)
         self.following = FollowingWatchdog.from_settings(p.safety)
         self.winding = WindingWatchdog.from_settings(p.thermal, p.safety)
+        self.passivity = PassivityWatchdog.from_settings(self.safety_model, p.safety)
         # (plant step from which it acts, command): counted in whole steps, nothing to round.
         self._pending: deque[tuple[int, Command]] = deque()
         self.delay_steps = p.drive.loop_delay_ticks * p.sim.substeps

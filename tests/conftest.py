@@ -30,11 +30,11 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
         path = Path(str(item.fspath))
         source = _sources.setdefault(path, path.read_text() if path.is_file() else "")
         fixtures = set(getattr(item, "fixturenames", ()))
-        if "Twin(" in source or "start_until_bench_file" in source:
+        if any(uses in source for uses in ("Twin(", "start_until_bench_file", "run_until_judged")):
             item.add_marker(pytest.mark.twin)       # device twins: slcan over a pty, UDP, a virtual bus
         if "postgres" in fixtures:
             item.add_marker(pytest.mark.postgres)   # a PostgreSQL server started for the test
-        if "subprocess" in source or fixtures & {"suite_run", "quasi_static_run"}:
+        if "subprocess" in source or "forked_cli" in source or fixtures & {"suite_run", "quasi_static_run"}:
             item.add_marker(pytest.mark.processes)  # the installed command or the recorder's writer
         if path.name in SLOW_MODULES or any(m.name == "xdist_group" for m in item.iter_markers()):
             item.add_marker(pytest.mark.slow)

@@ -30,7 +30,7 @@ from rrsea_bench.types import ZERO_CURRENT, Command, DriveMode, Fault, State, no
 if TYPE_CHECKING:  # params (numpy) is not needed to name it
     from importlib.metadata import EntryPoint
 
-    from rrsea_bench.backend.safety import FollowingWatchdog, SafetyLimits, WindingWatchdog
+    from rrsea_bench.backend.safety import FollowingWatchdog, PassivityWatchdog, SafetyLimits, WindingWatchdog
     from rrsea_bench.model.params import ActuatorParams
     from rrsea_bench.model.spring import SpringModel
 
@@ -130,6 +130,7 @@ class Backend(ABC):
         self.safety_model: SpringModel | None = None  # the model the torque limit is judged by
         self.following: FollowingWatchdog | None = None
         self.winding: WindingWatchdog | None = None
+        self.passivity: PassivityWatchdog | None = None
 
     # -- lifecycle, enforced here; backends implement the _on_* hooks ---------------------
 
@@ -198,9 +199,12 @@ class Backend(ABC):
 
     def _supervise(self, state: State) -> str:
         if self.safety is not None and self.safety_model is not None:
-            problem = self.safety.violation(state, self.safety_model.torque_at(state.deflection_rad))
+            tau_nm = self.safety_model.torque_at(state.deflection_rad)
+            problem = self.safety.violation(state, tau_nm)
             if problem:
                 return f"safety limit: {problem}"
+            if self.passivity is not None and (problem := self.passivity.check(state, tau_nm)):
+                return problem
         if self.winding is not None and (problem := self.winding.check(state)):
             return problem
         if self.following is not None:

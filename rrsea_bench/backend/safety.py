@@ -1,5 +1,6 @@
 """Safety limits checked every tick on every backend: current, torque, deflection, velocity,
-a drive that does not follow its position or velocity setpoint, and a winding too hot."""
+a drive that does not follow its position or velocity setpoint, a winding too hot, and an
+output that gives out energy of its own (the passivity observer)."""
 
 from __future__ import annotations
 
@@ -30,6 +31,8 @@ class LimitSettings(Protocol):
     def following_time_ms(self) -> float: ...
     @property
     def winding_limit_c(self) -> float: ...
+    @property
+    def passivity_margin_j(self) -> float | None: ...
 
 
 @dataclass(frozen=True)
@@ -158,3 +161,55 @@ class WindingWatchdog:
         return (f"safety limit: winding {self.model.winding_c:.0f} °C (modelled from the current by "
                 f"[thermal]) reached winding_limit_c {self.limit_c:g} °C (the winding takes "
                 f"{p.continuous_current_a(self.limit_c):.1f} A continuously at that limit)")
+
+
+class PassivityWatchdog:
+    """Hannaford & Ryu's passivity observer at the output port, every tick:
+    E = −Σ ½(τ_k + τ_{k−1})·(q_k − q_{k−1}), the energy the person or the load has put into the
+    actuator (τ the spring's torque at the measured deflection, q the output angle: the sum the
+    analysis reports as `energy_in_j`, from the same samples). A passive actuator gives back no
+    more than its spring stores; one whose E falls below −(the spring's energy at the largest
+    deflection reached + `margin_j`) is driving the person with energy of its own: a safe stop."""
+
+    _POINTS = 401
+
+    def __init__(self, model: SpringModel, margin_j: float) -> None:
+        import numpy as np
+
+        lo, hi = model.deflection_limits_rad()
+        beta = np.linspace(lo, hi, self._POINTS)
+        tau = model.torque_nm(beta)
+        # The energy stored at each grid deflection, ∫_0^β τ dβ (trapezoids out from rest).
+        work = np.concatenate(([0.0], np.cumsum(0.5 * (tau[1:] + tau[:-1]) * np.diff(beta))))
+        self._stored = (work - float(np.interp(0.0, beta, work))).tolist()
+        self._lo, self._step = float(lo), float((hi - lo) / (self._POINTS - 1))
+        self.margin_j = margin_j
+        self.energy_j = 0.0
+        self.stored_max_j = 0.0
+        self._tau = math.nan
+        self._q = math.nan
+
+    @classmethod
+    def from_settings(cls, model: SpringModel, settings: LimitSettings) -> PassivityWatchdog | None:
+        """The watchdog `passivity_margin_j` asks for; None where it is not set."""
+        margin = settings.passivity_margin_j
+        return None if margin is None else cls(model, margin)
+
+    def stored_j(self, beta_rad: float) -> float:
+        """The energy the spring holds at `beta_rad` (J), held at its limits' value beyond them."""
+        x = min(max((beta_rad - self._lo) / self._step, 0.0), self._POINTS - 1.0)
+        i = min(int(x), self._POINTS - 2)
+        return self._stored[i] + (x - i) * (self._stored[i + 1] - self._stored[i])
+
+    def check(self, state: State, tau_nm: float) -> str:
+        """'' while the port is passive within the margin; else the energy it gave out."""
+        q = state.outer_angle_rad
+        if self._q == self._q:
+            self.energy_j -= 0.5 * (tau_nm + self._tau) * (q - self._q)
+        self._tau, self._q = tau_nm, q
+        self.stored_max_j = max(self.stored_max_j, self.stored_j(state.deflection_rad))
+        if self.energy_j >= -(self.stored_max_j + self.margin_j):   # NaN: the limits above stop it
+            return ""
+        return (f"passivity: the output gave out {-self.energy_j:.3f} J more than it took in, beyond "
+                f"the {self.stored_max_j:.3f} J its spring stored and passivity_margin_j "
+                f"{self.margin_j:g} J (the passivity observer)")

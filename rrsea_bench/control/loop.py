@@ -12,7 +12,7 @@ from rrsea_bench.control.cascade import Commander
 from rrsea_bench.errors import RunAborted
 from rrsea_bench.log.recorder import RunRecorder
 from rrsea_bench.protocol import Signal
-from rrsea_bench.types import Fault, SetpointMode
+from rrsea_bench.types import ZERO_CURRENT, Fault, SetpointMode
 
 ProgressCallback = Callable[[int, int], None]
 
@@ -90,13 +90,19 @@ class ControlLoop:
             if phases[k] != phase:
                 phase = phases[k]
                 recorder.event(t, "phase", index=phase, name=names[phase])
+            setpoint = values[k]
+            fault = None
             if state.faults:
                 detail = f": {backend.fault_detail}" if backend.fault_detail else ""
                 flags = Fault(state.faults).name or str(state.faults)   # DRIVE, or DRIVE|TIMEOUT
-                raise RunAborted(f"device fault at t = {t:.3f} s: {flags}{detail}")
-            setpoint = values[k]
-            # What the backend really sent (clamped to its limits) is what the log holds.
-            command = backend.write(commander.command(mode, setpoint, state))
+                fault = RunAborted(f"device fault at t = {t:.3f} s: {flags}{detail}")
+                # The reading that tripped it is logged too, with the safe stop's zero current
+                # that follows in place of a command, and the torque estimate at its deflection.
+                controller.tau_model_nm = controller.model.torque_at(state.deflection_rad)
+                command = ZERO_CURRENT
+            else:
+                # What the backend really sent (clamped to its limits) is what the log holds.
+                command = backend.write(commander.command(mode, setpoint, state))
             busy = clock.now() - t0 - t
             # In STATE_FIELD_NAMES order: one tuple a tick is all the loop pays for the log.
             recorder.state((
@@ -119,6 +125,8 @@ class ControlLoop:
                 busy,
                 state.drive_temperature_c,
             ))
+            if fault is not None:
+                raise fault
             if self.progress is not None and k % report_every == 0:
                 self.progress(k, n)
             if self.stop_check is not None and k % STOP_CHECK_TICKS == 0:

@@ -19,7 +19,7 @@ from collections.abc import Callable
 from typing import Any
 
 from rrsea_bench.backend.base import Backend, BackendOptions
-from rrsea_bench.backend.safety import FollowingWatchdog, SafetyLimits, WindingWatchdog
+from rrsea_bench.backend.safety import FollowingWatchdog, PassivityWatchdog, SafetyLimits, WindingWatchdog
 from rrsea_bench.errors import BackendConfigError, BackendError, DeviceOperationError, StartUpCheckError
 from rrsea_bench.hw.bench import Bench, load_bench
 from rrsea_bench.hw.encoders import AksimEncoder, align_turns
@@ -60,6 +60,7 @@ class HardwareBackend(Backend):
         self.safety = SafetyLimits.from_settings(self.model, b.limits, p.drive.current_limit_a)
         self.following = FollowingWatchdog.from_settings(b.limits)
         self.winding = WindingWatchdog.from_settings(p.thermal, b.limits)
+        self.passivity = PassivityWatchdog.from_settings(self.model, b.limits)
         wait_s = b.reply_wait_ms * 1e-3
         self.motor: MotorDriver = DRIVERS[b.motor.protocol](b.motor, p.drive.torque_constant_nm_per_a)
         self.inner = AksimEncoder("inner", b.encoders.inner, wait_s)

@@ -237,6 +237,10 @@ class SafetyParams:
     following_time_ms: float = field(300.0, range=(1.0, 60_000.0), doc="... for how long: a safe stop")
     winding_limit_c: float = field(120.0, range=(30.0, 250.0),
                                    doc="the winding's modelled temperature ([thermal]) at which a run stops")
+    passivity_margin_j: float | None = field(None, range=(0.0, 1e4),
+                                            doc="a run stops where its output has given out this much more "
+                                                "energy than it took in, beyond what its spring stored (the "
+                                                "passivity observer); unset: not watched")
 
 
 @dataclass(frozen=True, kw_only=True)

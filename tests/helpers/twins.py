@@ -120,7 +120,9 @@ def run_until_judged(tmp_path: Path, protocol: Path, motor: str, unit: ActuatorP
     bench_changes.setdefault("timing", LENIENT_TIMING)
     for n in range(tries):
         out = tmp_path / f"run{n}"
-        with Twin(unit, motor=motor, fixture=proto.spec.fixture, **(twin_options or {})) as twin:
+        # The twin's fixture is the protocol's, with its options: the person moving the handle.
+        options = {"fixture_options": dict(proto.spec.fixture_options), **(twin_options or {})}
+        with Twin(unit, motor=motor, fixture=proto.spec.fixture, **options) as twin:
             bench = tmp_path / f"bench{n}.toml"
             twin.write_bench(bench, **bench_changes)
             params = nominal or unit
