@@ -201,14 +201,19 @@ class PassivityWatchdog:
         i = min(int(x), self._POINTS - 2)
         return self._stored[i] + (x - i) * (self._stored[i + 1] - self._stored[i])
 
-    def check(self, state: State, tau_nm: float) -> str:
-        """'' while the port is passive within the margin; else the energy it gave out."""
+    def observe(self, state: State, tau_nm: float) -> float:
+        """Take this tick's sample; returns the energy given out beyond what the spring stored
+        (J, ≤ 0 while passive)."""
         q = state.outer_angle_rad
         if self._q == self._q:
             self.energy_j -= 0.5 * (tau_nm + self._tau) * (q - self._q)
         self._tau, self._q = tau_nm, q
         self.stored_max_j = max(self.stored_max_j, self.stored_j(state.deflection_rad))
-        if self.energy_j >= -(self.stored_max_j + self.margin_j):   # NaN: the limits above stop it
+        return -(self.energy_j + self.stored_max_j)
+
+    def check(self, state: State, tau_nm: float) -> str:
+        """'' while the port is passive within the margin; else the energy it gave out."""
+        if not self.observe(state, tau_nm) > self.margin_j:   # NaN: the limits above stop it
             return ""
         return (f"passivity: the output gave out {-self.energy_j:.3f} J more than it took in, beyond "
                 f"the {self.stored_max_j:.3f} J its spring stored and passivity_margin_j "

@@ -12,6 +12,8 @@ import math
 import numpy as np
 
 from rrsea_bench.control.compensation import FeedForward
+from rrsea_bench.control.filters import Differentiator
+from rrsea_bench.control.passivity import PassivityController
 from rrsea_bench.model.params import ActuatorParams, CascadeGains, DriveParams, ScheduleParams
 from rrsea_bench.model.spring import SpringModel
 from rrsea_bench.types import (
@@ -25,33 +27,6 @@ from rrsea_bench.types import (
 _TORQUE, _DEFLECTION, _CURRENT, _VELOCITY = (int(SetpointMode.TORQUE), int(SetpointMode.DEFLECTION),
                                              int(SetpointMode.CURRENT), int(SetpointMode.VELOCITY))
 _CURRENT_MODE, _VELOCITY_MODE, _POSITION_MODE = DriveMode.CURRENT, DriveMode.VELOCITY, DriveMode.POSITION
-
-
-def differentiator_coefficients(cutoff_hz: float, dt_s: float) -> tuple[float, float]:
-    """(a, b) of ω_c·s/(s + ω_c) by backward Euler: v_k = a·v_{k-1} + b·(x_k - x_{k-1}), i.e.
-    b·(z - 1)/(z - a). The controller runs it and the linearised loop (design/linear.py) models it."""
-    wc_dt = 2.0 * math.pi * cutoff_hz * dt_s
-    return 1.0 / (1.0 + wc_dt), wc_dt / (1.0 + wc_dt) / dt_s
-
-
-class Differentiator:
-    """ω_c·s/(s + ω_c), backward Euler: a derivative that rolls off above ω_c."""
-
-    def __init__(self, cutoff_hz: float, dt_s: float) -> None:
-        self._a, self._b = differentiator_coefficients(cutoff_hz, dt_s)
-        self._x = math.nan
-        self.value = 0.0
-
-    def restart(self, x: float, value: float) -> None:
-        """Forget the history: after a gap of unknown length, x - x_prev means nothing."""
-        self._x, self.value = x, value
-
-    def update(self, x: float) -> float:
-        if self._x != self._x:  # first sample: no history, no derivative
-            self._x = x
-        self.value = self._a * self.value + self._b * (x - self._x)
-        self._x = x
-        return self.value
 
 
 class CascadePI:
@@ -76,6 +51,7 @@ class CascadePI:
         self.saturated = False
         self.kpt, self.kit = gains.kpt, gains.kit
         self.feed_forward: FeedForward | None = None   # `run --compensation`: the datasheet's
+        self.passivity: PassivityController | None = None   # [controller] passivity_damping_nms_per_rad
 
     def outer_gains(self, tau_desired_nm: float, tau_model_nm: float) -> tuple[float, float]:
         """(kpt, kit) for this demand and the torque the element carries now: constant here."""
@@ -86,6 +62,8 @@ class CascadePI:
         g = self.gains
         self.tau_model_nm = self.model.torque_at(state.deflection_rad)
         theta_dot = self.velocity.update(state.inner_angle_rad)
+        if self.passivity is not None:
+            tau_desired_nm -= self.passivity.torque_nm(state, self.tau_model_nm)
         self.kpt, self.kit = self.outer_gains(tau_desired_nm, self.tau_model_nm)
         e_tau = tau_desired_nm - self.tau_model_nm
         theta_dot_d = self.kpt * e_tau + self.torque_integral
@@ -147,6 +125,9 @@ def make_controller(params: ActuatorParams) -> CascadePI:
         controller = ScheduledCascadePI(c.scheduled, c.loop_rate_hz, params.drive, model)
     else:
         controller = CascadePI(c, c.loop_rate_hz, params.drive, model)
+    if c.passivity_damping_nms_per_rad:
+        controller.passivity = PassivityController(model, c.passivity_damping_nms_per_rad,
+                                                   1.0 / c.loop_rate_hz)
     if params.compensation.enabled:
         d = params.drive
         # The current acts the loop's delay later, and holds over a tick: aim at its middle.

@@ -18,7 +18,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy import signal
 
 from rrsea_bench.analysis.metrics import log_crossing
-from rrsea_bench.control.cascade import differentiator_coefficients
+from rrsea_bench.control.filters import differentiator_coefficients
 from rrsea_bench.model.params import ActuatorParams, CascadeGains
 
 F_MIN_HZ = 0.1       # the low end of every grid: there |T| is the loop's DC gain

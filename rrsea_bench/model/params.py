@@ -220,6 +220,10 @@ class ControllerParams(CascadeGains):
     kind: str = field("pi", choices=("pi", "scheduled"), doc="these gains, or [controller.scheduled]")
     scheduled: ScheduleParams = field(doc="the scheduled controller's gains and schedule")
     tuning: dict[str, Any] = field({}, doc="how `rrsea-bench tune` found the gains, if it did")
+    passivity_damping_nms_per_rad: float = field(0.0, range=(0.0, 100.0),
+                                                 doc="the passivity controller's damping on the output's "
+                                                     "speed, off the torque demand while the actuator has "
+                                                     "given out more energy than its spring stored; 0: off")
 
 
 @dataclass(frozen=True, kw_only=True)

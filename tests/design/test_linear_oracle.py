@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from rrsea_bench.analysis.metrics import DEG
-from rrsea_bench.control.cascade import Differentiator, differentiator_coefficients
+from rrsea_bench.control.filters import Differentiator, differentiator_coefficients
 from rrsea_bench.design.linear import LoopModel, _gain_margin_db, _phase_margin_deg
 from rrsea_bench.model.params import load_params
 
