@@ -4,17 +4,16 @@ the drive at zero current and the log closed with the reason."""
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pytest
 
-from rrsea_bench.errors import RunAborted
 from rrsea_bench.log.reader import load_run
 from rrsea_bench.model.params import load_params
 from rrsea_bench.model.thermal import ThermalParams, WindingTemperature
-from rrsea_bench.protocol import load_protocol
-from rrsea_bench.runner import run_protocol
 from rrsea_bench.types import DriveMode
+from tests.helpers import forked_cli
 from tests.helpers.twins import Attempt, run_until_judged
 
 DATA = Path(__file__).parents[1] / "data"
@@ -51,9 +50,12 @@ def _winding_stop(log_path: Path) -> tuple[int, float]:
 
 def test_a_run_that_would_overheat_the_winding_stops_at_its_limit_on_sim(tmp_path: Path) -> None:
     """30 A held: the winding reaches 120 °C after about 50 s, and the run stops there, not at the
-    end of its 80 s; every sample up to the stop is in the log."""
-    with pytest.raises(RunAborted, match=r"winding 120 °C .* reached winding_limit_c 120 °C"):
-        run_protocol(load_protocol(OVERHEAT), load_params("high"), "sim", tmp_path / "run", plots=False)
+    end of its 80 s: exit 3, the reason in one line and in the log, every sample up to the stop."""
+    done = forked_cli.run(["run", str(OVERHEAT), "--config", "high", "--out", "run", "--catalog", "none",
+                           "-q"], tmp_path)
+    assert done.returncode == 3, done.stderr
+    assert re.search(r"winding 120 °C .* reached winding_limit_c 120 °C", done.stderr), done.stderr
+    assert done.stderr.count("\n") == 1
     samples, last_t_s = _winding_stop(tmp_path / "run" / "run.mcap")
     assert 30.0 < last_t_s < 70.0
     assert samples == pytest.approx(last_t_s * 1000.0, abs=2)
