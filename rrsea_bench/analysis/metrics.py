@@ -349,6 +349,29 @@ def energy_flow(torque_nm: ArrayLike, output_angle_rad: ArrayLike, deflection_ra
     }
 
 
+def port_energy_trace(torque_nm: ArrayLike, output_angle_rad: ArrayLike, deflection_rad: ArrayLike,
+                      model: SpringModel) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Sample by sample: the energy the environment has put in, E = −∫τ dq (J), and the most
+    energy the spring has held so far (J): the passivity observer's two sides."""
+    tau = np.asarray(torque_nm, dtype=float)
+    energy = -np.concatenate(([0.0], np.cumsum(_trapezoids(tau, np.asarray(output_angle_rad, dtype=float)))))
+    lo, hi = model.deflection_limits_rad()
+    grid = np.linspace(lo, hi, 401)
+    tau_grid = model.torque_nm(grid)
+    work = np.concatenate(([0.0], np.cumsum(_trapezoids(tau_grid, grid))))
+
+    def held(beta: NDArray[np.float64]) -> NDArray[np.float64]:
+        """∫ τ dβ from the grid's low end, exact for the torque linear between grid points."""
+        i = np.clip(np.searchsorted(grid, beta, side="right") - 1, 0, len(grid) - 2)
+        d = np.clip(beta, lo, hi) - grid[i]
+        slope = (tau_grid[i + 1] - tau_grid[i]) / (grid[i + 1] - grid[i])
+        return work[i] + tau_grid[i] * d + 0.5 * slope * d * d
+
+    beta = np.asarray(deflection_rad, dtype=float)
+    stored = np.maximum.accumulate(held(beta) - held(np.zeros(1))[0])
+    return energy, stored
+
+
 def _trapezoids(y: NDArray[np.float64], x: NDArray[np.float64]) -> NDArray[np.float64]:
     """∫ y dx over each interval, by the trapezoid rule."""
     return 0.5 * (y[1:] + y[:-1]) * np.diff(x)

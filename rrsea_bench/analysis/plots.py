@@ -11,7 +11,7 @@ import numpy as np
 from matplotlib.figure import Figure  # drawn on its own Agg canvas: no global backend
 
 from rrsea_bench.analysis.analyses import Analysis, params_from_log
-from rrsea_bench.analysis.metrics import DEG
+from rrsea_bench.analysis.metrics import DEG, port_energy_trace
 from rrsea_bench.log import folder as runfolder
 from rrsea_bench.log.reader import RunLog
 from rrsea_bench.model.spring import SpringModel
@@ -123,6 +123,35 @@ def time_traces(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path]:
     ax_a.grid(alpha=0.3)
     _annotate(ax, analysis)
     return [save_figure(fig, out_dir / "traces.png")]
+
+
+def port_energy(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path]:
+    """The passivity observer over the run: the energy put in at the output, against minus what
+    the spring has held (below it, the actuator gave out energy of its own)."""
+    s = log.samples
+    params = params_from_log(log)
+    energy, stored = port_energy_trace(s.tau_model_nm, s.outer_angle_rad, s.deflection_rad,
+                                       SpringModel.from_params(params.spring))
+    t = s.t_s.to_numpy()
+    fig = Figure(figsize=(8, 3.6))
+    ax = fig.subplots()
+    ax.plot(t, energy, lw=1.0, label="energy put in at the output, −∫τ dq")
+    ax.plot(t, -stored, "k--", lw=0.9, label="− the most the spring has held")
+    margin = params.safety.passivity_margin_j
+    if margin is not None:
+        ax.plot(t, -stored - margin, ":", color="tab:red", lw=0.9, label="the observer's stop")
+    ax.fill_between(t, -stored, energy, where=energy < -stored, color="tab:red", alpha=0.3,
+                    label="given out beyond the spring's")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("energy (J)")
+    ax.set_title(f"{_title(log)}: passivity (min {analysis.metrics.get('energy_in_min_j', math.nan):.3g} J)")
+    ax.legend(loc="lower left", fontsize=8)
+    ax.grid(alpha=0.3)
+    return [save_figure(fig, out_dir / "energy.png")]
+
+
+def traces_and_energy(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path]:
+    return time_traces(log, analysis, out_dir) + port_energy(log, analysis, out_dir)
 
 
 def torque_constant(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path]:
@@ -278,7 +307,7 @@ def _annotate(ax: Any, analysis: Analysis) -> None:
 
 PLOTS: dict[str, Plotter] = {"quasi_static": quasi_static, "frequency_response": bode,
                              "tracking": time_traces, "steps": time_traces,
-                             "collision": time_traces, "interaction": time_traces,
+                             "collision": traces_and_energy, "interaction": traces_and_energy,
                              "torque_constant": torque_constant, "drag": drag,
                              "backlash": backlash, "cogging": cogging, "thermal": thermal}
 

@@ -179,10 +179,12 @@ class PassivityWatchdog:
         lo, hi = model.deflection_limits_rad()
         beta = np.linspace(lo, hi, self._POINTS)
         tau = model.torque_nm(beta)
-        # The energy stored at each grid deflection, ∫_0^β τ dβ (trapezoids out from rest).
+        # ∫ τ dβ from the grid's low end, exact for the torque linear between grid points.
         work = np.concatenate(([0.0], np.cumsum(0.5 * (tau[1:] + tau[:-1]) * np.diff(beta))))
-        self._stored = (work - float(np.interp(0.0, beta, work))).tolist()
         self._lo, self._step = float(lo), float((hi - lo) / (self._POINTS - 1))
+        self._work, self._tau_grid = work.tolist(), tau.tolist()
+        self._rest_j = 0.0
+        self._rest_j = self.stored_j(0.0)
         self.margin_j = margin_j
         self.energy_j = 0.0
         self.stored_max_j = 0.0
@@ -199,7 +201,9 @@ class PassivityWatchdog:
         """The energy the spring holds at `beta_rad` (J), held at its limits' value beyond them."""
         x = min(max((beta_rad - self._lo) / self._step, 0.0), self._POINTS - 1.0)
         i = min(int(x), self._POINTS - 2)
-        return self._stored[i] + (x - i) * (self._stored[i + 1] - self._stored[i])
+        d = (x - i) * self._step
+        tau, slope = self._tau_grid[i], (self._tau_grid[i + 1] - self._tau_grid[i]) / self._step
+        return self._work[i] + tau * d + 0.5 * slope * d * d - self._rest_j
 
     def observe(self, state: State, tau_nm: float) -> float:
         """Take this tick's sample; returns the energy given out beyond what the spring stored

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rrsea_bench.analysis.metrics import energy_flow
+from rrsea_bench.analysis.metrics import energy_flow, port_energy_trace
 from rrsea_bench.backend.safety import PassivityWatchdog
 from rrsea_bench.errors import RunAborted
 from rrsea_bench.log.reader import load_run
@@ -114,8 +114,15 @@ def test_an_active_loop_that_passes_every_other_limit_is_stopped_by_the_observer
     assert before["energy_in_j"] >= -(before["spring_energy_max_j"] + 0.05)
     assert at["energy_in_j"] < -(at["spring_energy_max_j"] + 0.05)
     calm = dataclasses.replace(high, safety=watched.safety)
-    assert run_protocol(load_protocol(TRANSPARENT), calm, "sim", tmp_path / "calm", plots=False,
-                        log_in_process=True).outcome == "PASS"
+    result = run_protocol(load_protocol(TRANSPARENT), calm, "sim", tmp_path / "calm", log_in_process=True)
+    assert result.outcome == "PASS"
+    # Its figure draws the observer's trace: the same sum as the metrics, sample by sample.
+    assert (tmp_path / "calm" / "energy.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    s = load_run(result.mcap_path).samples
+    energy, stored = port_energy_trace(s.tau_model_nm, s.outer_angle_rad, s.deflection_rad, model)
+    assert energy[-1] == pytest.approx(result.metrics["energy_in_j"], abs=1e-12)
+    assert energy.min() == pytest.approx(result.metrics["energy_in_min_j"], abs=1e-12)
+    assert stored[-1] == pytest.approx(result.metrics["spring_energy_max_j"], rel=1e-3, abs=1e-7)
 
 
 def test_the_margin_from_a_parameter_file_stops_the_cli_run_with_exit_3(tmp_path: Path) -> None:
