@@ -14,6 +14,7 @@ from rrsea_bench.analysis.analyses import Analysis, params_from_log
 from rrsea_bench.analysis.metrics import DEG, port_energy_trace
 from rrsea_bench.log import folder as runfolder
 from rrsea_bench.log.reader import RunLog
+from rrsea_bench.model.params import ActuatorParams
 from rrsea_bench.model.spring import SpringModel
 
 Plotter = Callable[[RunLog, Analysis, Path], list[Path]]
@@ -137,7 +138,7 @@ def port_energy(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path]:
     ax = fig.subplots()
     ax.plot(t, energy, lw=1.0, label="energy put in at the output, −∫τ dq")
     ax.plot(t, -stored, "k--", lw=0.9, label="− the most the spring has held")
-    margin = params.safety.passivity_margin_j
+    margin = passivity_margin_j(log, params)
     if margin is not None:
         ax.plot(t, -stored - margin, ":", color="tab:red", lw=0.9, label="the observer's stop")
     ax.fill_between(t, -stored, energy, where=energy < -stored, color="tab:red", alpha=0.3,
@@ -148,6 +149,16 @@ def port_energy(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path]:
     ax.legend(loc="lower left", fontsize=8)
     ax.grid(alpha=0.3)
     return [save_figure(fig, out_dir / "energy.png")]
+
+
+def passivity_margin_j(log: RunLog, params: ActuatorParams) -> float | None:
+    """The margin the run was watched with: a bench file's [limits] on hardware (recorded with
+    the run), else the parameter file's [safety]; None where it was not watched."""
+    bench = log.config.get("backend_settings", {}).get("bench")
+    if isinstance(bench, dict) and isinstance(limits := bench.get("limits"), dict):
+        margin = limits.get("passivity_margin_j")
+        return float(margin) if isinstance(margin, int | float) and not isinstance(margin, bool) else None
+    return params.safety.passivity_margin_j
 
 
 def traces_and_energy(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path]:

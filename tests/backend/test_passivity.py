@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from rrsea_bench.analysis.metrics import energy_flow, port_energy_trace
+from rrsea_bench.analysis.plots import passivity_margin_j
 from rrsea_bench.backend.safety import PassivityWatchdog
 from rrsea_bench.errors import RunAborted
 from rrsea_bench.log.reader import load_run
@@ -118,6 +119,7 @@ def test_an_active_loop_that_passes_every_other_limit_is_stopped_by_the_observer
     assert result.outcome == "PASS"
     # Its figure draws the observer's trace: the same sum as the metrics, sample by sample.
     assert (tmp_path / "calm" / "energy.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert passivity_margin_j(load_run(result.mcap_path), calm) == 0.05   # the stop line drawn
     s = load_run(result.mcap_path).samples
     energy, stored = port_energy_trace(s.tau_model_nm, s.outer_angle_rad, s.deflection_rad, model)
     assert energy[-1] == pytest.approx(result.metrics["energy_in_j"], abs=1e-12)
@@ -151,6 +153,7 @@ def test_the_margin_of_a_bench_file_stops_the_run_on_the_hardware_path(tmp_path:
     log = load_run(attempt.mcap)
     end = log.event("end")
     assert end is not None and end["last_command"]["current_a"] == 0.0
+    assert passivity_margin_j(log, load_params("high")) == 0.05   # energy.png's stop line: the bench's
     s = log.samples
     at = energy_flow(s.tau_model_nm.to_numpy(), s.outer_angle_rad.to_numpy(), s.deflection_rad.to_numpy(),
                      SpringModel.from_params(load_params("high").spring))
