@@ -334,18 +334,12 @@ def energy_flow(torque_nm: ArrayLike, output_angle_rad: ArrayLike, deflection_ra
     put into the actuator (J). Passive while E(t) never falls below minus the energy the spring
     can give back (∫ τ_e dβ at the largest deflection reached): the actuator then returns no
     more energy than it was given."""
-    tau = np.asarray(torque_nm, dtype=float)
-    q = np.asarray(output_angle_rad, dtype=float)
-    energy = -np.concatenate(([0.0], np.cumsum(_trapezoids(tau, q))))
-    beta = np.asarray(deflection_rad, dtype=float)
-    grid = np.linspace(0.0, 1.0, 201)
-    stored = max(float(np.sum(_trapezoids(model.torque_nm(b * grid), b * grid)))
-                 for b in (beta.min(), beta.max()))
+    energy, stored = port_energy_trace(torque_nm, output_angle_rad, deflection_rad, model)
     return {
         "energy_in_j": float(energy[-1]),
         "energy_in_min_j": float(energy.min()),
-        "spring_energy_max_j": stored,
-        "passive": float(energy.min() >= -stored),
+        "spring_energy_max_j": float(stored[-1]),
+        "passive": float(energy.min() >= -stored[-1]),
     }
 
 
@@ -355,20 +349,7 @@ def port_energy_trace(torque_nm: ArrayLike, output_angle_rad: ArrayLike, deflect
     energy the spring has held so far (J): the passivity observer's two sides."""
     tau = np.asarray(torque_nm, dtype=float)
     energy = -np.concatenate(([0.0], np.cumsum(_trapezoids(tau, np.asarray(output_angle_rad, dtype=float)))))
-    lo, hi = model.deflection_limits_rad()
-    grid = np.linspace(lo, hi, 401)
-    tau_grid = model.torque_nm(grid)
-    work = np.concatenate(([0.0], np.cumsum(_trapezoids(tau_grid, grid))))
-
-    def held(beta: NDArray[np.float64]) -> NDArray[np.float64]:
-        """∫ τ dβ from the grid's low end, exact for the torque linear between grid points."""
-        i = np.clip(np.searchsorted(grid, beta, side="right") - 1, 0, len(grid) - 2)
-        d = np.clip(beta, lo, hi) - grid[i]
-        slope = (tau_grid[i + 1] - tau_grid[i]) / (grid[i + 1] - grid[i])
-        return work[i] + tau_grid[i] * d + 0.5 * slope * d * d
-
-    beta = np.asarray(deflection_rad, dtype=float)
-    stored = np.maximum.accumulate(held(beta) - held(np.zeros(1))[0])
+    stored = np.maximum.accumulate(model.energy_j(deflection_rad))
     return energy, stored
 
 

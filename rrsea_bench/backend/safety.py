@@ -171,20 +171,8 @@ class PassivityWatchdog:
     more than its spring stores; one whose E falls below −(the spring's energy at the largest
     deflection reached + `margin_j`) is driving the person with energy of its own: a safe stop."""
 
-    _POINTS = 401
-
     def __init__(self, model: SpringModel, margin_j: float) -> None:
-        import numpy as np
-
-        lo, hi = model.deflection_limits_rad()
-        beta = np.linspace(lo, hi, self._POINTS)
-        tau = model.torque_nm(beta)
-        # ∫ τ dβ from the grid's low end, exact for the torque linear between grid points.
-        work = np.concatenate(([0.0], np.cumsum(0.5 * (tau[1:] + tau[:-1]) * np.diff(beta))))
-        self._lo, self._step = float(lo), float((hi - lo) / (self._POINTS - 1))
-        self._work, self._tau_grid = work.tolist(), tau.tolist()
-        self._rest_j = 0.0
-        self._rest_j = self.stored_j(0.0)
+        self.model = model
         self.margin_j = margin_j
         self.energy_j = 0.0
         self.stored_max_j = 0.0
@@ -197,14 +185,6 @@ class PassivityWatchdog:
         margin = settings.passivity_margin_j
         return None if margin is None else cls(model, margin)
 
-    def stored_j(self, beta_rad: float) -> float:
-        """The energy the spring holds at `beta_rad` (J), held at its limits' value beyond them."""
-        x = min(max((beta_rad - self._lo) / self._step, 0.0), self._POINTS - 1.0)
-        i = min(int(x), self._POINTS - 2)
-        d = (x - i) * self._step
-        tau, slope = self._tau_grid[i], (self._tau_grid[i + 1] - self._tau_grid[i]) / self._step
-        return self._work[i] + tau * d + 0.5 * slope * d * d - self._rest_j
-
     def observe(self, state: State, tau_nm: float) -> float:
         """Take this tick's sample; returns the energy given out beyond what the spring stored
         (J, ≤ 0 while passive)."""
@@ -212,7 +192,7 @@ class PassivityWatchdog:
         if self._q == self._q:
             self.energy_j -= 0.5 * (tau_nm + self._tau) * (q - self._q)
         self._tau, self._q = tau_nm, q
-        self.stored_max_j = max(self.stored_max_j, self.stored_j(state.deflection_rad))
+        self.stored_max_j = max(self.stored_max_j, self.model.energy_at(state.deflection_rad))
         return -(self.energy_j + self.stored_max_j)
 
     def check(self, state: State, tau_nm: float) -> str:

@@ -72,6 +72,19 @@ class SpringModel:
         k = self.stiffness_n_per_m * self.inner_radius_m * self.outer_radius_m
         return np.sum(k * (1.0 - self.rest_length_m / lengths) * np.sin(a), axis=-1)
 
+    def energy_j(self, beta_rad: ArrayLike) -> NDArray[np.float64]:
+        """∫_0^β τ_e dβ: what the springs hold at β beyond what they hold at β = 0, ½k·Σ(L − l0)²
+        less its value there (τ_e, eq. 4, is its derivative)."""
+        return self._held_j(beta_rad) - self._energy_at_zero_j
+
+    def _held_j(self, beta_rad: ArrayLike) -> NDArray[np.float64]:
+        stretch = self.spring_lengths_m(beta_rad) - self.rest_length_m
+        return 0.5 * self.stiffness_n_per_m * np.sum(stretch * stretch, axis=-1)
+
+    @cached_property
+    def _energy_at_zero_j(self) -> float:
+        return float(self._held_j(0.0))
+
     def stiffness_nm_per_rad(self, beta_rad: ArrayLike) -> NDArray[np.float64]:
         """K_eq(β) = dτ_e/dβ, analytic (paper eq. 5-6)."""
         a = self._angles(beta_rad)
@@ -100,6 +113,17 @@ class SpringModel:
         tau = self.stiffness_n_per_m * r1 * r2 * total
         object.__setattr__(self, "_memo", (memo_beta, tau))
         return tau
+
+    def energy_at(self, beta_rad: float) -> float:
+        """`energy_j` for one deflection, without numpy overhead."""
+        r1, r2, l0 = self.inner_radius_m, self.outer_radius_m, self.rest_length_m
+        c, d = r1 * r1 + r2 * r2, 2.0 * r1 * r2
+        beta_rad -= self.zero_offset_rad
+        total = 0.0
+        for phi, count in self._groups:  # type: ignore[attr-defined]
+            stretch = math.sqrt(c - d * math.cos(beta_rad + phi)) - l0
+            total += count * stretch * stretch
+        return 0.5 * self.stiffness_n_per_m * total - self._energy_at_zero_j
 
     # -- working space and inverse -------------------------------------------------------
 
