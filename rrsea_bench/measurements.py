@@ -28,7 +28,8 @@ _ENERGY = (
     M("energy_in_j", "J", "energy the environment put into the actuator over the run, −∫τ dq"),
     M("energy_in_min_j", "J", "its lowest point: most energy the actuator ever gave back"),
     M("spring_energy_max_j", "J", "energy the spring can store at the largest deflection reached", False),
-    M("passive", "", "1 if the actuator never returned more energy than it was given, else 0"),
+    M("passive", "", "1 if the actuator never returned more energy than it was given (or its spring, "
+      "and in impedance mode the virtual spring, held), else 0"),
 )
 _TRACKING = (
     M("rms_error_nm", "N·m", "RMS of spring-model torque − demand"),
@@ -93,6 +94,18 @@ DECLARED: dict[str, tuple[Measurement, ...]] = {
           for m in _INTERACTION if "torque" in m.name),
         M("motion_amplitude_deg", "°", "amplitude of the person's motion of the output (a lower limit: "
           "the handle was really moved)"),
+        M("motion_frequency_hz", "Hz", "frequency of the person's motion", limitable=False),
+        *_ENERGY,
+    ),
+    "impedance": (
+        M("rendered_stiffness_nm_per_rad", "N·m/rad", "the stiffness the person feels: −Re(τ/q) of the "
+          "spring torque over the output angle at the motion's frequency"),
+        M("rendered_damping_nms_per_rad", "N·m·s/rad", "the damping the person feels: −Im(τ/q)/ω there"),
+        M("rms_rendering_error_nm", "N·m", "RMS of spring-model torque − the demand −K_v·(q − q_0) − B_v·q̇"),
+        M("oscillation_rms_nm", "N·m", "RMS of the spring torque above 5× the motion's frequency once the "
+          "person holds still (from still_from_s + 0.5 s): what rings on that no motion drives (the "
+          "stability verdict's figure)"),
+        M("motion_amplitude_deg", "°", "amplitude of the output's motion at the person's frequency"),
         M("motion_frequency_hz", "Hz", "frequency of the person's motion", limitable=False),
         *_ENERGY,
     ),
@@ -191,12 +204,15 @@ ANALYSIS_NAMES: tuple[str, ...] = tuple(DECLARED)
 ANALYSIS_NEEDS: dict[str, dict[str, tuple[float, float]]] = {
     "collision": {"release_s": (0.0, 1e5)},        # when the handle is let go
     "interaction": {"motion_frequency_hz": (1e-3, 100.0)},  # the person's motion, for whole periods
+    "impedance": {"motion_frequency_hz": (1e-3, 100.0),   # the person's motion, for whole periods
+                  "still_from_s": (0.0, 1e5)},             # when the person stops moving and holds still
 }
 
 # Analyses of the actuator's response to its own excitation: with the drive off (mode "off")
 # there is none to analyse, which a protocol file is told before anything runs.
 DRIVEN_ANALYSES: frozenset[str] = frozenset({"quasi_static", "frequency_response", "tracking", "steps",
-                                             "torque_constant", "drag", "backlash", "cogging", "thermal"})
+                                             "torque_constant", "drag", "backlash", "cogging", "thermal",
+                                             "impedance"})
 
 TIMING: tuple[Measurement, ...] = (
     M("timing.lateness_median_us", "µs", "median lateness of a tick against its deadline"),

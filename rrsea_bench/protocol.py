@@ -4,7 +4,10 @@ A protocol names the fixture, the setpoint mode, an excitation and its analysis 
 pass/fail limits. Excitation values are in the mode's unit: torque → N·m, current → A,
 deflection → N·m too: the nominal model's deflection at that torque, so one file suits every
 configuration (clipped to `working_space_fraction` of the element's deflection limits);
-velocity → rad/s of the inner plate (the output, when it is free), held by the drive's own loop.
+velocity → rad/s of the inner plate (the output, when it is free), held by the drive's own loop;
+impedance → the output's rest angle q_0 in degrees, about which the [impedance] table's virtual
+stiffness and damping are rendered. An [impedance] table of lists is a grid (`impedance_range`):
+one run a point, each judged stable or not (sweep/zwidth.py).
 """
 
 from __future__ import annotations
@@ -29,7 +32,7 @@ if TYPE_CHECKING:
 
 MODES = {"off": SetpointMode.OFF, "torque": SetpointMode.TORQUE,
          "deflection": SetpointMode.DEFLECTION, "current": SetpointMode.CURRENT,
-         "velocity": SetpointMode.VELOCITY}
+         "velocity": SetpointMode.VELOCITY, "impedance": SetpointMode.IMPEDANCE}
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -255,6 +258,29 @@ EXCITATIONS: dict[str, type[Excitation]] = {c.kind: c for c in (Triangle, Sine, 
 
 
 @dataclass(frozen=True, kw_only=True)
+class RenderedImpedance:
+    """What `mode = "impedance"` renders at the output: τ_d = −K_v·(q − q_0) − B_v·q̇, q the
+    output's measured angle, q̇ its derivative through the controller's velocity filter."""
+
+    stiffness_nm_per_rad: float = field(range=(-1e4, 1e4), doc="virtual stiffness K_v")
+    damping_nms_per_rad: float = field(range=(-1e3, 1e3), doc="virtual damping B_v (negative: "
+                                                             "the actuator gives energy)")
+
+
+@dataclass(frozen=True, kw_only=True)
+class ImpedanceGrid:
+    """The [impedance] table: each a number, or a list of them for a grid of points."""
+
+    stiffness_nm_per_rad: list[float] = field(min_items=1, range=(-1e4, 1e4))
+    damping_nms_per_rad: list[float] = field(min_items=1, range=(-1e3, 1e3))
+
+    def points(self) -> list[RenderedImpedance]:
+        """Every (K_v, B_v), damping varying fastest."""
+        return [RenderedImpedance(stiffness_nm_per_rad=k, damping_nms_per_rad=b)
+                for k in self.stiffness_nm_per_rad for b in self.damping_nms_per_rad]
+
+
+@dataclass(frozen=True, kw_only=True)
 class ProtocolFile:
     """The TOML table of a protocol file, validated."""
 
@@ -270,6 +296,8 @@ class ProtocolFile:
                                                        "from the [analysis] table")
     excitation: dict[str, Any] = field()
     limits: dict[str, Limit] = field({})
+    impedance: dict[str, Any] = field({}, doc="with mode = \"impedance\": stiffness_nm_per_rad and "
+                                              "damping_nms_per_rad, each a number or a list (a grid)")
 
     def __post_init__(self) -> None:
         for name, limit in self.limits.items():
@@ -292,6 +320,38 @@ class Protocol:
     @property
     def mode(self) -> SetpointMode:
         return MODES[self.spec.mode]
+
+    def impedance_grid(self) -> ImpedanceGrid | None:
+        """The [impedance] table (checked when the file loaded); None in another mode."""
+        if self.spec.mode != "impedance":
+            return None
+        table = {k: v if isinstance(v, list) else [v] for k, v in self.spec.impedance.items()}
+        return from_table(ImpedanceGrid, table, str(self.path), "impedance")
+
+    @property
+    def is_grid(self) -> bool:
+        """An impedance grid: run point by point (sweep/zwidth.py), not as one run."""
+        grid = self.impedance_grid()
+        return grid is not None and len(grid.points()) > 1
+
+    @property
+    def impedance(self) -> RenderedImpedance | None:
+        """The one impedance this run renders; None in another mode. Raises ConfigError for
+        a grid (each of its points is a run of its own: `at`)."""
+        grid = self.impedance_grid()
+        if grid is None:
+            return None
+        points = grid.points()
+        if len(points) > 1:
+            raise ConfigError(f"{self.path}: [impedance] is a grid of {len(points)} points, one run each "
+                              f"(`rrsea-bench run {self.name}` runs them); a single run renders one")
+        return points[0]
+
+    def at(self, point: RenderedImpedance) -> Protocol:
+        """This protocol rendering only `point` (a grid's point as a run of its own)."""
+        table = {"stiffness_nm_per_rad": point.stiffness_nm_per_rad,
+                 "damping_nms_per_rad": point.damping_nms_per_rad}
+        return dataclasses.replace(self, spec=dataclasses.replace(self.spec, impedance=table))
 
     def duration_s(self) -> float:
         return self.spec.settle_s + self.excitation.duration_s()
@@ -343,6 +403,14 @@ def load_protocol(name_or_path: str | Path) -> Protocol:
     source = str(path)
     spec, excitation = spec_from_table(_analysis_table(read_toml(path), source), source)
     _check_limits_are_declared(spec, excitation, source)
+    if spec.mode == "impedance":
+        if not spec.impedance:
+            raise ConfigError(f"{source}: 'mode' = \"impedance\" renders the [impedance] table's "
+                              "stiffness_nm_per_rad and damping_nms_per_rad; the file has none")
+        Protocol(spec, excitation, path).impedance_grid()   # every key and value checked now
+    elif spec.impedance:
+        raise ConfigError(f"{source}: [impedance] is rendered only with 'mode' = \"impedance\" "
+                          f"(the file's mode: {spec.mode!r})")
     if spec.mode == "off" and spec.analysis in DRIVEN_ANALYSES:
         raise ConfigError(f"{source}: 'mode' = \"off\" leaves the drive unpowered, so analysis "
                           f"'{spec.analysis}' would have no response to analyse (use a driven mode: "

@@ -59,6 +59,8 @@ def default_out_dir(protocol: str, root: Path = Path("runs")) -> Path:
 def reference_signal(protocol: Protocol, params: ActuatorParams) -> Signal:
     """The protocol's reference on the tick grid, deflection targets resolved by the model."""
     signal_ = protocol.signal(1.0 / params.controller.loop_rate_hz)
+    if protocol.mode == SetpointMode.IMPEDANCE:   # the rest angle, in degrees in the file
+        return dataclasses.replace(signal_, value=np.radians(signal_.value))
     if protocol.mode != SetpointMode.DEFLECTION:
         return signal_
     model = SpringModel.from_params(params.spring)
@@ -101,6 +103,9 @@ def run_protocol(protocol: Protocol, params: ActuatorParams, backend: str | Back
     if spec.analysis not in ANALYSIS_NAMES:
         raise ConfigError(f"{protocol.path}: 'analysis' = {spec.analysis!r} is not one of: "
                           f"{', '.join(ANALYSIS_NAMES)}")
+    if protocol.is_grid:   # its points are runs of their own
+        raise ConfigError(f"{protocol.path}: [impedance] is a grid, one run a point (`rrsea-bench run "
+                          f"{protocol.name}` runs them); a single run renders one")
     reference = reference_signal(protocol, params)
     if isinstance(backend, str):
         backend = create_backend(backend, backend_options(protocol, params, **(settings or {})))
@@ -167,7 +172,7 @@ def _run(protocol: Protocol, params: ActuatorParams, backend: Backend, folder: R
                 try:
                     backend.activate()
                     folder.start()
-                    commander = Commander(controller, params.drive.belt_ratio)
+                    commander = Commander(controller, params.drive.belt_ratio, protocol.impedance)
                     loop = ControlLoop(backend, backend.clock(), commander, reference, protocol.mode,
                                        recorder, dt_s, progress, stop_check=stop.check)
                     loop.run()

@@ -32,6 +32,7 @@ class SetpointMode(enum.IntEnum):
     DEFLECTION = 2  # β_d in rad, through the driver's position loop
     CURRENT = 3     # motor current in A, open loop
     VELOCITY = 4    # the inner plate's speed in rad/s, through the driver's velocity loop
+    IMPEDANCE = 5   # the output's rest angle q_0 in rad: τ_d = −K_v·(q − q_0) − B_v·q̇ through the cascade PI
 
 
 class DriveMode(enum.IntEnum):

@@ -8,7 +8,7 @@ from typing import Any
 
 from rrsea_bench.errors import ConfigError
 from rrsea_bench.model.sim_params import FixtureParams
-from sim_backend.human import SeriesHandle, VoluntaryMotion
+from sim_backend.human import SeriesHandle, VoluntaryMotion, envelope
 
 
 class Fixture(ABC):
@@ -66,31 +66,32 @@ class Handle(Fixture):
     the person."""
 
     def __init__(self, params: FixtureParams, motion_amplitude_deg: float = 0.0,
-                 motion_frequency_hz: float = 0.2, fade_in_s: float = 1.0) -> None:
+                 motion_frequency_hz: float = 0.2, fade_in_s: float = 1.0,
+                 still_from_s: float = math.inf) -> None:
         self.inertia = params.handle_inertia_kg_m2
         self.k_arm = params.arm_stiffness_nm_per_rad
         self.b_arm = params.arm_damping_nms_per_rad
         self.amplitude_rad = math.radians(motion_amplitude_deg)
         self.omega = 2.0 * math.pi * motion_frequency_hz
         self.fade_in_s = fade_in_s
+        self.still_from_s = still_from_s   # the person stops moving (faded out over fade_in_s before)
         self.hand_torque_nm = 0.0
         # The simulated person and handle (sim_backend/human.py); None: the clean sine, a rigid handle.
         self.motion: VoluntaryMotion | None = None
         if params.motion_variability or params.tremor_deg:
             self.motion = VoluntaryMotion(self.amplitude_rad, motion_frequency_hz, fade_in_s,
                                           params.motion_variability, math.radians(params.tremor_deg),
-                                          params.tremor_frequency_hz, params.person_seed)
+                                          params.tremor_frequency_hz, params.person_seed, still_from_s)
         self.series: SeriesHandle | None = None
         if params.handle_stiffness_nm_per_rad:
             self.series = SeriesHandle(params.handle_stiffness_nm_per_rad, self.k_arm, self.b_arm)
 
     def person(self, t_s: float) -> tuple[float, float]:
-        """The person's intended angle and velocity: a sine faded in over fade_in_s."""
+        """The person's intended angle and velocity: a sine faded in over fade_in_s (and out
+        before still_from_s)."""
         if self.amplitude_rad == 0.0:
             return 0.0, 0.0
-        ramp, ramp_dot = 1.0, 0.0
-        if t_s < self.fade_in_s:
-            ramp, ramp_dot = t_s / self.fade_in_s, 1.0 / self.fade_in_s
+        ramp, ramp_dot = envelope(t_s, self.fade_in_s, self.still_from_s)
         s, c = math.sin(self.omega * t_s), math.cos(self.omega * t_s)
         a = self.amplitude_rad
         return a * ramp * s, a * (ramp_dot * s + ramp * self.omega * c)

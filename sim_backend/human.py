@@ -39,14 +39,28 @@ class Tremor:
         return self.x, self.v
 
 
+def envelope(t_s: float, fade_s: float, still_from_s: float = math.inf) -> tuple[float, float]:
+    """The motion's amplitude factor and its rate: up from 0 over fade_s, and, where the person
+    stops (still_from_s), down to 0 over the fade_s before it, then held still."""
+    up, up_dot = (t_s / fade_s, 1.0 / fade_s) if t_s < fade_s else (1.0, 0.0)
+    to_still = still_from_s - t_s
+    if to_still >= fade_s:
+        return up, up_dot
+    if to_still <= 0.0:
+        return 0.0, 0.0
+    down = to_still / fade_s
+    return up * down, up_dot * down - up / fade_s
+
+
 class VoluntaryMotion:
     """A sine whose amplitude and period each cycle draws anew (σ = variability, a fraction),
-    faded in over fade_in_s, plus tremor; advanced step by step."""
+    faded in over fade_in_s (and out before still_from_s, see envelope), plus tremor; advanced
+    step by step."""
 
     def __init__(self, amplitude_rad: float, frequency_hz: float, fade_in_s: float, variability: float,
-                 tremor_rms_rad: float, tremor_hz: float, seed: int) -> None:
+                 tremor_rms_rad: float, tremor_hz: float, seed: int, still_from_s: float = math.inf) -> None:
         self.rng = random.Random(seed)
-        self.amplitude_rad, self.fade_in_s = amplitude_rad, fade_in_s
+        self.amplitude_rad, self.fade_in_s, self.still_from_s = amplitude_rad, fade_in_s, still_from_s
         self.omega = 2.0 * math.pi * frequency_hz
         self.variability = variability
         self.tremor = Tremor(tremor_rms_rad, tremor_hz, self.rng) if tremor_rms_rad > 0.0 else None
@@ -61,9 +75,7 @@ class VoluntaryMotion:
 
     def step(self, t_s: float, dt_s: float) -> tuple[float, float]:
         """The intended angle and rate at t_s, then advance the phase by dt_s."""
-        ramp, ramp_dot = 1.0, 0.0
-        if t_s < self.fade_in_s:
-            ramp, ramp_dot = t_s / self.fade_in_s, 1.0 / self.fade_in_s
+        ramp, ramp_dot = envelope(t_s, self.fade_in_s, self.still_from_s)
         s, c = math.sin(self.phase), math.cos(self.phase)
         a = self.cycle_amplitude
         x, x_dot = a * ramp * s, a * (ramp_dot * s + ramp * self.cycle_omega * c)

@@ -131,6 +131,11 @@ def test_every_shipped_protocol_starts_on_every_configuration_within_its_limits(
     params = load_params(config)
     for name in builtin_protocols():
         whole = load_protocol(name)
+        if (grid := whole.impedance_grid()) is not None and whole.is_grid:
+            # A grid's points are runs of their own, its stiffest meant to go unstable: its softest
+            # rendering, at the damping nearest none, must start within the limits.
+            whole = whole.at(min(grid.points(),
+                                 key=lambda p: (p.stiffness_nm_per_rad, abs(p.damping_nms_per_rad))))
         start = dataclasses.replace(whole, excitation=FirstSeconds(whole.excitation, 3.0))
         try:
             run_protocol(start, params, "sim", tmp_path / name, plots=False, log_in_process=True)

@@ -243,6 +243,7 @@ ANALYSES: dict[str, Analyzer] = {
     "steps": _steps,
     "collision": _collision,
     "interaction": _interaction,
+    "impedance": lambda log, params: _characterisation("impedance").analyse(log, params),
     "torque_constant": _torque_constant,
     "drag": lambda log, params: _characterisation("drag").analyse(log, params),
     "backlash": lambda log, params: _characterisation("backlash").analyse(log, params),

@@ -329,12 +329,13 @@ def loop_timing(lateness_s: ArrayLike, busy_s: ArrayLike, dt_s: float) -> dict[s
 
 
 def energy_flow(torque_nm: ArrayLike, output_angle_rad: ArrayLike, deflection_rad: ArrayLike,
-                model: SpringModel) -> dict[str, float]:
+                model: SpringModel, held_j: ArrayLike | None = None) -> dict[str, float]:
     """Energy observer of the interaction port: E(t) = -∫ τ dq, the energy the environment has
-    put into the actuator (J). Passive while E(t) never falls below minus the energy the spring
-    can give back (∫ τ_e dβ at the largest deflection reached): the actuator then returns no
-    more energy than it was given."""
-    energy, stored = port_energy_trace(torque_nm, output_angle_rad, deflection_rad, model)
+    put into the actuator (J). Passive while E(t) never falls below minus the most energy the
+    spring (∫ τ_e dβ at the deflection reached) and `held_j`, sample by sample what else the
+    actuator may hold and give back (a virtual spring it renders), have held: the actuator
+    then returns no more energy than it was given."""
+    energy, stored = port_energy_trace(torque_nm, output_angle_rad, deflection_rad, model, held_j)
     return {
         "energy_in_j": float(energy[-1]),
         "energy_in_min_j": float(energy.min()),
@@ -344,13 +345,17 @@ def energy_flow(torque_nm: ArrayLike, output_angle_rad: ArrayLike, deflection_ra
 
 
 def port_energy_trace(torque_nm: ArrayLike, output_angle_rad: ArrayLike, deflection_rad: ArrayLike,
-                      model: SpringModel) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+                      model: SpringModel, held_j: ArrayLike | None = None
+                      ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Sample by sample: the energy the environment has put in, E = −∫τ dq (J), and the most
-    energy the spring has held so far (J): the passivity observer's two sides."""
+    energy the spring (and `held_j`, see energy_flow) has held so far (J): the passivity
+    observer's two sides."""
     tau = np.asarray(torque_nm, dtype=float)
     energy = -np.concatenate(([0.0], np.cumsum(_trapezoids(tau, np.asarray(output_angle_rad, dtype=float)))))
-    stored = np.maximum.accumulate(model.energy_j(deflection_rad))
-    return energy, stored
+    held = model.energy_j(deflection_rad)
+    if held_j is not None:
+        held = held + np.asarray(held_j, dtype=float)
+    return energy, np.maximum.accumulate(held)
 
 
 def _trapezoids(y: NDArray[np.float64], x: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -66,8 +66,11 @@ def phase_deg(h: np.ndarray) -> np.ndarray:
     return 90.0 - np.mod(90.0 - np.degrees(np.angle(h)), 360.0)
 
 
-def save_figure(fig: Figure, path: Path, dpi: int = 120) -> Path:
-    fig.tight_layout()
+def save_figure(fig: Figure, path: Path, dpi: int = 120, layout: bool = True) -> Path:
+    """`fig` as `path`, laid out tight unless the figure was laid out already (`layout=False`).
+    Raises OutputError (log/folder.py's rules: nothing written over that is not derived)."""
+    if layout:
+        fig.tight_layout()
     return runfolder.save_figure(fig, path, "--out", dpi)
 
 

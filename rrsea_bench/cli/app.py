@@ -46,7 +46,7 @@ from rrsea_bench.cli.output import (
     warn,
 )
 from rrsea_bench.cli.signals import ignore_stop_signals, stopped
-from rrsea_bench.cli.suite import run_suite
+from rrsea_bench.cli.suite import run_grid, run_suite
 from rrsea_bench.cli.view import keep_serving, start_dashboard
 from rrsea_bench.errors import AnalysisError, BenchError, ConfigError, RunAborted
 from rrsea_bench.log.folder import (
@@ -149,14 +149,15 @@ def run(
     global _crash_dir
     settings = {k: v for k, v in ctx.meta.get(BACKEND_SETTINGS, {}).items() if v is not None}
     files = backend_files(backend, settings)
+    # The suite's and a grid's runs are of no unit, kept in their own folder: what only one run
+    # can carry is refused rather than dropped without a word.
+    one_run_only = {"--unit": unit, "--operator": operator, "--station": station, "--note": note,
+                    "--compensation": compensation or None,
+                    "--catalog": None if catalog == "none" else catalog, "--junit": junit, "--rerun": rerun,
+                    "--rerun-file": rerun_file, "--serve-seconds": serve_seconds}
+    refused = [option for option, value in one_run_only.items() if value not in (None, "")]
     if protocol == "all":
-        # The suite's runs are the paper's, of no unit, kept in its own folder: what only one
-        # run can carry is refused rather than dropped without a word.
-        one_run_only = {"--unit": unit, "--operator": operator, "--station": station, "--note": note,
-                 "--compensation": compensation or None,
-                 "--catalog": None if catalog == "none" else catalog, "--junit": junit, "--rerun": rerun,
-                 "--rerun-file": rerun_file, "--serve-seconds": serve_seconds}
-        if refused := [option for option, value in one_run_only.items() if value not in (None, "")]:
+        if refused:
             raise fail(f"run all: {refused[0]} does not apply (the suite's runs are the paper's protocols "
                        "on the simulated configurations, in its own folder; `runs import DIR` indexes them)")
         run_suite(backend, out, settings, quiet, overwrite, config, controller, profile)
@@ -177,6 +178,12 @@ def run(
         for given, option in ((config, "--config"), *files):
             text_input(given, option)
         proto = load_protocol(protocol)
+        if proto.is_grid:   # impedance_range: a run a point, in its own folder
+            if refused:
+                raise ConfigError(f"run {proto.name}: {refused[0]} does not apply (a grid's runs, one a "
+                                  "point, are kept in its own folder)")
+            run_grid(proto, backend, out, settings, quiet, overwrite, config, controller)
+            return
         params = with_controller(load_params(config or "high"), controller)
         if compensation:
             params = with_compensation(params)

@@ -3,8 +3,9 @@ ours."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import typer
 
@@ -15,14 +16,41 @@ from rrsea_bench.errors import BenchError, ConfigError, RunAborted, Terminated
 from rrsea_bench.log.folder import folder_path
 from rrsea_bench.types import Outcome
 
+if TYPE_CHECKING:
+    from rrsea_bench.protocol import Protocol
+
+T = TypeVar("T")
+RunsProgress = Callable[[str, int, int], None]
 # Where an unexpected error's traceback goes (cli/main.py): the suite's folder once there is one.
 _crash_dir: Path | None = None
+
+
+def _with_bar(label: str, quiet: bool, out_dir: Path, work: Callable[[RunsProgress], T]) -> T:
+    """`work(progress)` under a bar of the runs done; a stop signal, an aborted run or another
+    bench error as the one line and exit code of a command of many runs."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    try:
+        with Progress(TextColumn("[bold]{task.description}"), BarColumn(),
+                      TextColumn("{task.completed}/{task.total}"), TimeRemainingColumn(),
+                      console=err_console, disable=no_bar(quiet), transient=True) as bar:
+            task = bar.add_task(label, total=1)
+
+            def progress(label: str, done: int, total: int) -> None:
+                bar.update(task, description=shown(label), completed=done, total=total)
+
+            return work(progress)
+    except (KeyboardInterrupt, Terminated) as cause:
+        raise fail(f"interrupted; finished runs are in {out_dir}", EXIT_ABORTED) from cause
+    except RunAborted as e:
+        raise fail(f"run aborted: {e}; logs in {out_dir}", EXIT_ABORTED) from e
+    except BenchError as e:
+        raise fail(str(e)) from e
 
 
 def run_suite(backend: str, out: str | None, settings: dict[str, Any], quiet: bool, overwrite: bool,
              config: str | None, controller: str | None, profile: str | None = None) -> None:
     global _crash_dir
-    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
     from rich.table import Table
 
     from rrsea_bench.runner import default_out_dir
@@ -51,23 +79,9 @@ def run_suite(backend: str, out: str | None, settings: dict[str, Any], quiet: bo
     except BenchError as e:
         raise fail(str(e)) from e
     _crash_dir = out_dir
-    try:
-        with Progress(TextColumn("[bold]{task.description}"), BarColumn(),
-                      TextColumn("{task.completed}/{task.total}"), TimeRemainingColumn(),
-                      console=err_console, disable=no_bar(quiet), transient=True) as bar:
-            task = bar.add_task("suite", total=1)
-
-            def progress(label: str, done: int, total: int) -> None:
-                bar.update(task, description=shown(label), completed=done, total=total)
-
-            suite = run_all(out_dir, backend=backend, progress=progress, settings=settings,
-                            overwrite=overwrite, profile=profile or "")
-    except (KeyboardInterrupt, Terminated) as cause:
-        raise fail(f"interrupted; finished runs are in {out_dir}", EXIT_ABORTED) from cause
-    except RunAborted as e:
-        raise fail(f"run aborted: {e}; logs in {out_dir}", EXIT_ABORTED) from e
-    except BenchError as e:
-        raise fail(str(e)) from e
+    suite = _with_bar("suite", quiet, out_dir, lambda progress: run_all(
+        out_dir, backend=backend, progress=progress, settings=settings, overwrite=overwrite,
+        profile=profile or ""))
     extra = (f"{profile} profile", "ratio", "profile was") if profile else ()
     table = Table("paper's figure", "config", "paper", "ours", "ratio", *extra, box=None)
     for row in suite.comparison:
@@ -88,3 +102,49 @@ def run_suite(backend: str, out: str | None, settings: dict[str, Any], quiet: bo
                   highlight=False)
     if not suite.all_passed:
         raise typer.Exit(EXIT_FAIL)
+
+
+def run_grid(protocol: Protocol, backend: str, out: str | None, settings: dict[str, Any], quiet: bool,
+             overwrite: bool, config: str | None, controller: str | None) -> None:
+    """`run impedance_range`: every point of the grid on --config, or on the simulated high,
+    medium and low; the Z-width map of each beside its prediction."""
+    global _crash_dir
+    from rich.table import Table
+
+    from rrsea_bench.model.params import load_params, with_controller
+    from rrsea_bench.runner import default_out_dir
+    from rrsea_bench.sweep.suite import CONFIGS
+    from rrsea_bench.sweep.zwidth import run_impedance_range
+
+    try:
+        for given, option in backend_files(backend, settings):
+            text_input(given, option)
+        if config is not None:
+            text_input(config, "--config")
+        # A bench has one spring: its grid runs on the unit's file; the simulator's on all three.
+        names = [config] if config is not None else (
+            ["high"] if backend_plugin(backend).load().realtime else list(CONFIGS))
+        configurations = [(Path(n).stem if n.endswith(".toml") else n,
+                           with_controller(load_params(n), controller)) for n in names]
+        out_dir = folder_path(out, "--out") or default_out_dir(protocol.name)
+    except BenchError as e:
+        raise fail(str(e)) from e
+    _crash_dir = out_dir
+    result = _with_bar(protocol.name, quiet, out_dir, lambda progress: run_impedance_range(
+        protocol, configurations, out_dir, backend=backend, settings=settings, progress=progress,
+        overwrite=overwrite))
+    table = Table("config", "controller", "stable", "K_v,max at B_v≈0", "predicted", "area", box=None)
+    for m in result.maps:
+        s = m.summary()
+
+        def number(x: float | None) -> str:
+            return "—" if x is None or x != x or x in (float("inf"), float("-inf")) else f"{x:.3g}"
+
+        table.add_row(shown(m.configuration), m.controller, f"{s['stable_points']}/{s['points']}",
+                      number(s['largest_stable_stiffness_nm_per_rad']),
+                      number(s['predicted_largest_stable_stiffness_nm_per_rad']),
+                      f"{s['stable_area_nm2_s_per_rad2']:.3g}")
+    console.print(table)
+    console.print("K_v in N·m/rad; area ∫ K_v,max dB_v in N·m/rad × N·m·s/rad", highlight=False)
+    console.print(f"[bold]DONE[/]  {shown(str(out_dir))}/zwidth.png  ({shown(str(out_dir))}/summary.md)",
+                  highlight=False, soft_wrap=True)

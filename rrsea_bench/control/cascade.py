@@ -16,6 +16,7 @@ from rrsea_bench.control.filters import Differentiator
 from rrsea_bench.control.passivity import PassivityController
 from rrsea_bench.model.params import ActuatorParams, CascadeGains, DriveParams, ScheduleParams
 from rrsea_bench.model.spring import SpringModel
+from rrsea_bench.protocol import RenderedImpedance
 from rrsea_bench.types import (
     Command,
     DriveMode,
@@ -24,8 +25,9 @@ from rrsea_bench.types import (
 )
 
 # Plain ints and members looked up once: the commander compares and builds with them each tick.
-_TORQUE, _DEFLECTION, _CURRENT, _VELOCITY = (int(SetpointMode.TORQUE), int(SetpointMode.DEFLECTION),
-                                             int(SetpointMode.CURRENT), int(SetpointMode.VELOCITY))
+_TORQUE, _DEFLECTION, _CURRENT, _VELOCITY, _IMPEDANCE = (
+    int(SetpointMode.TORQUE), int(SetpointMode.DEFLECTION), int(SetpointMode.CURRENT),
+    int(SetpointMode.VELOCITY), int(SetpointMode.IMPEDANCE))
 _CURRENT_MODE, _VELOCITY_MODE, _POSITION_MODE = DriveMode.CURRENT, DriveMode.VELOCITY, DriveMode.POSITION
 
 
@@ -138,23 +140,41 @@ def make_controller(params: ActuatorParams) -> CascadePI:
 
 
 class Commander:
-    """Turns a protocol's setpoint into the drive command for this tick."""
+    """Turns a protocol's setpoint into the drive command for this tick.
 
-    def __init__(self, controller: CascadePI, belt_ratio: float) -> None:
+    In impedance mode the setpoint is the output's rest angle q_0 (rad) and the torque demand
+    τ_d = −K_v·(q − q_0) − B_v·q̇ of `impedance` (a RenderedImpedance), q̇ through a filter like
+    the inner plate's; `tau_desired_nm` is the demand this tick made (NaN in the modes that make none
+    but torque, whose demand is the setpoint itself)."""
+
+    def __init__(self, controller: CascadePI, belt_ratio: float, impedance: RenderedImpedance | None = None
+                 ) -> None:
         self.controller = controller
         self.belt_ratio = belt_ratio
         self._motor_offset_rad = math.nan
+        self.tau_desired_nm = math.nan
+        self._k_v = self._b_v = 0.0
+        if impedance is not None:
+            self._k_v, self._b_v = impedance.stiffness_nm_per_rad, impedance.damping_nms_per_rad
+        self.output_velocity = Differentiator(controller.gains.velocity_filter_hz, controller.dt_s)
 
     def resync(self, state: State) -> None:
-        """After ticks were skipped: restart the velocity estimate from the drive's own."""
+        """After ticks were skipped: restart the velocity estimates, the inner plate's from the
+        drive's own, the output's from rest (no encoder there reports a speed)."""
         v = state.motor_velocity_rad_s / self.belt_ratio
         self.controller.velocity.restart(state.inner_angle_rad, v if v == v else 0.0)
+        self.output_velocity.restart(state.outer_angle_rad, 0.0)
 
     def command(self, mode: int, value: float, state: State) -> Command:
         # Commands positionally (mode, current_a, velocity_rad_s, position_rad): once a tick.
         controller = self.controller
         if mode == _TORQUE:
             return Command(_CURRENT_MODE, controller.update(value, state))
+        if mode == _IMPEDANCE:
+            q = state.outer_angle_rad
+            tau = -self._k_v * (q - value) - self._b_v * self.output_velocity.update(q)
+            self.tau_desired_nm = tau
+            return Command(_CURRENT_MODE, controller.update(tau, state))
         # Keep the torque estimate and the velocity filter current in every mode.
         inner = state.inner_angle_rad
         controller.tau_model_nm = controller.model.torque_at(inner - state.outer_angle_rad)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import gc
-import math
 from collections.abc import Callable
 
 from rrsea_bench.backend.base import Backend
@@ -62,7 +61,6 @@ class ControlLoop:
         n = len(values)
         mode = int(self.mode)
         torque_mode = self.mode == SetpointMode.TORQUE
-        nan = math.nan
         report_every = max(1, n // 200)
         dt = self.dt_s
         realtime = backend.realtime
@@ -107,7 +105,7 @@ class ControlLoop:
             # In STATE_FIELD_NAMES order: one tuple a tick is all the loop pays for the log.
             recorder.state((
                 k, t, phase, mode, setpoint,
-                setpoint if torque_mode else nan,
+                setpoint if torque_mode else commander.tau_desired_nm,
                 controller.tau_model_nm,
                 state.sensor_torque_nm,
                 state.deflection_rad,

@@ -36,7 +36,7 @@ _F = descriptor_pb2.FieldDescriptorProto
 ENUMS: dict[str, tuple[tuple[str, int], ...]] = {
     "SetpointMode": (("SETPOINT_MODE_OFF", 0), ("SETPOINT_MODE_TORQUE", 1),
                      ("SETPOINT_MODE_DEFLECTION", 2), ("SETPOINT_MODE_CURRENT", 3),
-                     ("SETPOINT_MODE_VELOCITY", 4)),
+                     ("SETPOINT_MODE_VELOCITY", 4), ("SETPOINT_MODE_IMPEDANCE", 5)),
     "DriveMode": (("DRIVE_MODE_OFF", 0), ("DRIVE_MODE_CURRENT", 1), ("DRIVE_MODE_VELOCITY", 2),
                   ("DRIVE_MODE_POSITION", 3)),
     "Fault": (("FAULT_NONE", 0), ("FAULT_DRIVE", 1), ("FAULT_ENCODER", 2), ("FAULT_TORQUE_SENSOR", 4),

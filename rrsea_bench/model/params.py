@@ -309,6 +309,15 @@ def simulated_spring(params: ActuatorParams) -> SpringParams:
     )
 
 
+def simulated_person(params: ActuatorParams) -> tuple[float, float, float, float]:
+    """The simulated person at the handle ([sim.fixtures]): the handle's inertia (kg·m²), the
+    arm's stiffness (N·m/rad) and damping (N·m·s/rad), the grip's stiffness (0: rigid), for a
+    linearised model of the output port (design/port.py)."""
+    f = params.sim.fixtures
+    return (f.handle_inertia_kg_m2, f.arm_stiffness_nm_per_rad, f.arm_damping_nms_per_rad,
+            f.handle_stiffness_nm_per_rad or 0.0)
+
+
 def same_unit(params: ActuatorParams, believed: SpringParams) -> ActuatorParams:
     """`params` with `believed` as its spring and [sim.plant] re-expressed against it, so that
     the simulated unit stays the one `params` describes."""

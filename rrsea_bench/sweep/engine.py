@@ -29,10 +29,10 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
 from rrsea_bench.config import to_toml
-from rrsea_bench.errors import BenchError, ConfigError, OutputError
+from rrsea_bench.errors import BenchError, ConfigError, OutputError, RunAborted
 from rrsea_bench.log.folder import safe_name, write_atomic
 from rrsea_bench.model.params import ActuatorParams
-from rrsea_bench.protocol import load_protocol
+from rrsea_bench.protocol import RenderedImpedance, load_protocol
 from rrsea_bench.sweep.spec import KEEP, SweepSpec, Task, load_sweep, tasks
 from rrsea_bench.sweep.worker_process import forkserver_context, orphan_exits
 from rrsea_bench.types import Outcome
@@ -372,15 +372,26 @@ class RunJob:
     out_dir: Path
     backend: str = "sim"
     settings: dict[str, Any] = field(default_factory=dict)   # the backend's own options
+    # A point of an impedance grid (`run impedance_range`): the protocol rendering only it. Such a
+    # run stopped by a limit is a result (an unstable point), not an error that ends the grid.
+    impedance: RenderedImpedance | None = None
 
 
 def _run_job(job: RunJob, side_by_side: bool = False) -> Any:
     """Side by side with other runs, each has one core: its log is written in its own process."""
     from rrsea_bench.runner import run_protocol
 
+    protocol = load_protocol(job.protocol)
+    if job.impedance is not None:
+        protocol = protocol.at(job.impedance)
     with orphan_exits():
-        return run_protocol(load_protocol(job.protocol), job.params, job.backend, job.out_dir,
-                            settings=job.settings, log_in_process=side_by_side)
+        try:
+            return run_protocol(protocol, job.params, job.backend, job.out_dir, settings=job.settings,
+                                log_in_process=side_by_side)
+        except RunAborted as e:
+            if job.impedance is None or e.result is None:
+                raise
+            return e.result
 
 
 def run_jobs(jobs: list[RunJob], workers: int | None = None,

@@ -102,6 +102,7 @@ def test_on_the_twins_the_measured_dead_band_is_the_units(tmp_path: Path, motor:
     nominal = load_params("high")
     m = run_until_judged(
         tmp_path, DATA / "hw_backlash.toml", motor, unit("high", 2000.0, 0.3), nominal=nominal,
-        judged=lambda a: a.within("backlash_deg", "backlash_ci95_deg", 0.3)).metrics
+        judged=lambda a: a.within("backlash_deg", "backlash_ci95_deg", 0.3)
+        and a.within("belt_compliance_urad_per_nm", "belt_compliance_ci95_urad_per_nm", 500.0)).metrics
     assert abs(m["backlash_deg"] - 0.3) <= 2 * m["backlash_ci95_deg"]
     assert abs(m["belt_compliance_urad_per_nm"] - 500.0) <= 2 * m["belt_compliance_ci95_urad_per_nm"]

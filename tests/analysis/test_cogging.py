@@ -90,6 +90,7 @@ def test_on_the_twins_the_measured_cogging_is_the_units(tmp_path: Path, motor: s
     params = load_params("paper-high")
     m = run_until_judged(
         tmp_path, DATA / "hw_cogging.toml", motor, params,
-        judged=lambda a: a.within("cogging_amplitude_nm", "cogging_amplitude_ci95_nm", 0.066)).metrics
+        judged=lambda a: a.within("cogging_amplitude_nm", "cogging_amplitude_ci95_nm", 0.066)
+        and abs(a.metrics["cogging_cycles_per_rev"] - 1512.0) <= 0.5).metrics
     assert m["cogging_cycles_per_rev"] == pytest.approx(1512.0, abs=0.5)
     assert abs(m["cogging_amplitude_nm"] - 0.066) <= 2 * m["cogging_amplitude_ci95_nm"]

@@ -36,8 +36,13 @@ def test_the_link_check_sees_a_broken_link(tmp_path: Path) -> None:
 
 
 def test_the_readmes_picture_is_made_from_a_real_run_by_the_script_it_names(tmp_path: Path) -> None:
-    assert "python docs/figures.py" in (ROOT / "README.md").read_text()
-    out = subprocess.run([sys.executable, str(ROOT / "docs" / "figures.py"), "--out", str(tmp_path)],
+    """The quasi-static picture is made again here; the Z-width one (`--only zwidth`, 180 runs) is
+    the command tests/sweep/test_zwidth.py runs on a smaller grid, and is shipped."""
+    readme = (ROOT / "README.md").read_text()
+    assert "python docs/figures.py" in readme and "python docs/figures.py --only zwidth" in readme
+    assert (ROOT / "docs" / "img" / "zwidth.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    out = subprocess.run([sys.executable, str(ROOT / "docs" / "figures.py"), "--out", str(tmp_path),
+                          "--only", "torque_deflection"],
                          capture_output=True, text=True, timeout=600, cwd=tmp_path,
                          env={**os.environ, "MPLBACKEND": "Agg"})
     assert out.returncode == 0, out.stderr

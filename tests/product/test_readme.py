@@ -27,9 +27,10 @@ Exceptions, each with its reason (EXCEPTIONS below):
   installed command, unchanged but for `-o` into its temporary folder, by
   test_tuning.py::test_tune_command_writes_a_file_that_runs_and_says_what_the_simulator_measured:
   here too only with RRSEA_README_SLOW=1, not to run it twice.
-- `calib fit-bench …` (54-72 s of simulated identification) and `sweep …` (28-67 s of simulated
-  runs): only with RRSEA_README_SLOW=1; the same commands on short logs and smaller files are
-  run by test_fit_bench.py and test_sweep.py.
+- `calib fit-bench …` (54-72 s of simulated identification), `sweep …` (28-67 s of simulated
+  runs) and `run impedance_range …` (180 simulated runs, 15 s on two quiet cores): only with
+  RRSEA_README_SLOW=1; the same commands on short logs and smaller files are run by
+  test_fit_bench.py, test_sweep.py and test_zwidth.py.
 
 Claims of the README kept by other tests (not repeated here), claim -> test:
 
@@ -181,6 +182,10 @@ EXCEPTIONS: list[tuple[Callable[[Command], bool], Callable[[Command, Session], R
     (lambda c: c.argv[:2] == ("rrsea-bench", "sweep"),
      _slow("28-67 s of simulated runs; the sweep command on smaller files: test_sweep.py"),
      "the same command is run by test_sweep on smaller files"),
+    (lambda c: c.argv[:3] == ("rrsea-bench", "run", "impedance_range"),
+     _slow("180 simulated runs (15 s on two quiet cores); the same command on a 15-point grid, and the "
+           "README's claims of it: test_zwidth.py"),
+     "the same command is run by test_zwidth on a smaller grid"),
     (_is_pi_tune, _slow("run as the installed command by test_tuning.py::test_tune_command_writes_a_file_"
                         "that_runs_and_says_what_the_simulator_measured (25 CPU-s)"),
      "the same command is run by test_tuning"),
