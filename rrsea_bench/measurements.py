@@ -109,6 +109,20 @@ DECLARED: dict[str, tuple[Measurement, ...]] = {
         M("motion_frequency_hz", "Hz", "frequency of the person's motion", limitable=False),
         *_ENERGY,
     ),
+    "output_impedance": (
+        M("transparency_floor_nms_per_rad", "N·m·s/rad", "the least |Z| over the coherent tones: how little "
+          "the person can feel"),
+        M("impedance_max_nms_per_rad", "N·m·s/rad", "the largest |Z| over the coherent tones"),
+        M("apparent_inertia_kg_m2", "kg·m²", "Im(Z)/ω over the coherent tones below half the peak's "
+          "frequency, where the loop renders its demand: the inertia the person feels"),
+        M("apparent_damping_nms_per_rad", "N·m·s/rad", "Re(Z) over the same tones: the damping the person "
+          "feels"),
+        M("peak_hz", "Hz", "the coherent tone where |Z| peaks (the loop against the spring): above it the "
+          "person feels the spring alone"),
+        M("coherent_tones", "", "tones whose coherence is at least 0.9", integer=True),
+        M("max_coherent_hz", "Hz", "the highest coherent tone", limitable=False),
+        M("motion_rms_deg", "°", "RMS of the output's motion (a lower limit: the handle was really moved)"),
+    ),
     "torque_constant": (
         M("torque_constant_nm_per_a", "N·m/A", "the unit's k_t: sensor torque per ampere, through the belt"),
         M("torque_constant_ci95_nm_per_a", "N·m/A", "its 95 % half-interval", limitable=False),
@@ -206,6 +220,9 @@ ANALYSIS_NEEDS: dict[str, dict[str, tuple[float, float]]] = {
     "interaction": {"motion_frequency_hz": (1e-3, 100.0)},  # the person's motion, for whole periods
     "impedance": {"motion_frequency_hz": (1e-3, 100.0),   # the person's motion, for whole periods
                   "still_from_s": (0.0, 1e5)},             # when the person stops moving and holds still
+    # The multisine that moves the handle (protocol.multisine_tones): its band, tones and period.
+    "output_impedance": {"min_hz": (1e-3, 500.0), "max_hz": (1e-3, 500.0), "tones": (1.0, 200.0),
+                         "period_s": (0.1, 1e3)},
 }
 
 # Analyses of the actuator's response to its own excitation: with the drive off (mode "off")

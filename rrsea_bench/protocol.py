@@ -253,6 +253,19 @@ class Staircase(Excitation):
         return value, segment.astype(np.int32)
 
 
+def multisine_tones(min_hz: float, max_hz: float, tones: int, period_s: float) -> list[float]:
+    """`tones` frequencies log-spaced from min_hz to max_hz, each moved to a whole number of cycles
+    a period (leak-free over whole periods), distinct: fewer where the period's grid is coarser
+    than the spacing. Raises ConfigError where none fits (a period shorter than a cycle of max_hz)."""
+    lo, hi = max(1, round(min_hz * period_s)), max(1, round(max_hz * period_s))
+    if tones < 1 or hi < lo:
+        raise ConfigError(f"a multisine of {tones} tones from {min_hz:g} to {max_hz:g} Hz over "
+                          f"{period_s:g} s has no frequency on its period's grid")
+    ratio = (hi / lo) ** (1.0 / max(1, tones - 1))
+    cycles = sorted({round(lo * ratio**i) for i in range(tones)})
+    return [c / period_s for c in cycles]
+
+
 EXCITATIONS: dict[str, type[Excitation]] = {c.kind: c for c in (Triangle, Sine, Constant, Steps, Chirp,
                                                                 Staircase)}
 

@@ -8,7 +8,8 @@ from typing import Any
 
 from rrsea_bench.errors import ConfigError
 from rrsea_bench.model.sim_params import FixtureParams
-from sim_backend.human import SeriesHandle, VoluntaryMotion, envelope
+from rrsea_bench.protocol import multisine_tones as multisine_tones_hz
+from sim_backend.human import Multisine, SeriesHandle, VoluntaryMotion, envelope
 
 
 class Fixture(ABC):
@@ -67,7 +68,9 @@ class Handle(Fixture):
 
     def __init__(self, params: FixtureParams, motion_amplitude_deg: float = 0.0,
                  motion_frequency_hz: float = 0.2, fade_in_s: float = 1.0,
-                 still_from_s: float = math.inf) -> None:
+                 still_from_s: float = math.inf, multisine_min_hz: float = 0.0,
+                 multisine_max_hz: float = 0.0, multisine_tones: int = 0,
+                 multisine_period_s: float = 0.0) -> None:
         self.inertia = params.handle_inertia_kg_m2
         self.k_arm = params.arm_stiffness_nm_per_rad
         self.b_arm = params.arm_damping_nms_per_rad
@@ -77,8 +80,12 @@ class Handle(Fixture):
         self.still_from_s = still_from_s   # the person stops moving (faded out over fade_in_s before)
         self.hand_torque_nm = 0.0
         # The simulated person and handle (sim_backend/human.py); None: the clean sine, a rigid handle.
-        self.motion: VoluntaryMotion | None = None
-        if params.motion_variability or params.tremor_deg:
+        self.motion: VoluntaryMotion | Multisine | None = None
+        if multisine_tones:   # the output impedance's excitation: tones instead of the one sine
+            tones = multisine_tones_hz(multisine_min_hz, multisine_max_hz, multisine_tones,
+                                       multisine_period_s)
+            self.motion = Multisine(self.amplitude_rad, tones, fade_in_s, still_from_s)
+        elif params.motion_variability or params.tremor_deg:
             self.motion = VoluntaryMotion(self.amplitude_rad, motion_frequency_hz, fade_in_s,
                                           params.motion_variability, math.radians(params.tremor_deg),
                                           params.tremor_frequency_hz, params.person_seed, still_from_s)

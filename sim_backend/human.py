@@ -89,6 +89,30 @@ class VoluntaryMotion:
         return x, x_dot
 
 
+class Multisine:
+    """The person's intended motion as a sum of sines at `tones_hz`, Schroeder's phases (a low
+    crest factor), each tone of the same speed amplitude: the lowest tone's angle amplitude is
+    amplitude_rad; faded in over fade_in_s (and out before still_from_s, see envelope). A bench's
+    second drive moving the handle, or a person told to: the output impedance's excitation."""
+
+    def __init__(self, amplitude_rad: float, tones_hz: list[float], fade_in_s: float,
+                 still_from_s: float = math.inf) -> None:
+        n = len(tones_hz)
+        self.omega = [2.0 * math.pi * f for f in tones_hz]
+        self.amplitude = [amplitude_rad * tones_hz[0] / f for f in tones_hz]
+        self.phase = [-math.pi * k * (k - 1) / n for k in range(1, n + 1)]
+        self.fade_in_s, self.still_from_s = fade_in_s, still_from_s
+
+    def step(self, t_s: float, dt_s: float) -> tuple[float, float]:
+        """The intended angle and rate at t_s."""
+        ramp, ramp_dot = envelope(t_s, self.fade_in_s, self.still_from_s)
+        x = x_dot = 0.0
+        for w, a, p in zip(self.omega, self.amplitude, self.phase, strict=True):
+            x += a * math.sin(w * t_s + p)
+            x_dot += a * w * math.cos(w * t_s + p)
+        return ramp * x, ramp_dot * x + ramp * x_dot
+
+
 class SeriesHandle:
     """The handle's compliance k_h in series with the arm (k_arm, b_arm): the massless point
     where they meet moves so that both carry the same torque (implicit Euler, stable at any dt)."""

@@ -244,6 +244,7 @@ ANALYSES: dict[str, Analyzer] = {
     "collision": _collision,
     "interaction": _interaction,
     "impedance": lambda log, params: _characterisation("impedance").analyse(log, params),
+    "output_impedance": lambda log, params: _characterisation("impedance").analyse_output(log, params),
     "torque_constant": _torque_constant,
     "drag": lambda log, params: _characterisation("drag").analyse(log, params),
     "backlash": lambda log, params: _characterisation("backlash").analyse(log, params),

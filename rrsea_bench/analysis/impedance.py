@@ -1,5 +1,7 @@
-"""Impedance mode: the virtual stiffness and damping the person feels at the handle, whether the
-actuator rendered them without an oscillation of its own, and the port's energy.
+"""What the person at the handle feels: in impedance mode, the virtual stiffness and damping, whether
+the actuator rendered them without an oscillation of its own, and the port's energy; and the
+output impedance Z(jω) at the tones of a multisine that moves the handle (analysis
+`output_impedance`, analyse_output: in transparent mode, the transparency floor).
 
 The person moves the handle, then holds still (the protocol's still_from_s). The rendered
 impedance is the spring torque's phasor over the output angle's at the motion frequency
@@ -14,6 +16,7 @@ forced response would count as an oscillation of its own.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
@@ -98,3 +101,112 @@ def analyse(log: RunLog, params: ActuatorParams) -> dict[str, float]:
                                s.deflection_rad.to_numpy(), SpringModel.from_params(params.spring),
                                held_j=virtual))
     return metrics
+
+
+# -- the output impedance: Z(jω) at the tones of a multisine that moves the handle ---------------
+
+COHERENT = 0.9   # γ² a tone's impedance is trusted at
+
+
+@dataclass(frozen=True)
+class ToneResponse:
+    """Per tone of the multisine: frequency (Hz), the torque per radian of output motion H = τ/q,
+    the output impedance Z = −H/(jω) (N·m·s/rad: the torque the person must apply per rad/s) and
+    the coherence γ² over the periods averaged."""
+
+    frequency_hz: NDArray[np.float64]
+    torque_per_rad: NDArray[np.complex128]
+    impedance: NDArray[np.complex128]
+    coherence: NDArray[np.float64]
+
+    @property
+    def coherent(self) -> NDArray[np.bool_]:
+        return self.coherence >= COHERENT
+
+
+def tone_response(t_s: NDArray[np.float64], output_angle_rad: NDArray[np.float64],
+                  torque_nm: NDArray[np.float64], tones_hz: list[float], period_s: float) -> ToneResponse:
+    """H at each tone from the whole periods after the first (the motion fades in over it): each
+    period's DFT at the tones, H = Σ T·Q* / Σ |Q|², γ² = |Σ T·Q*|² / (Σ|Q|² · Σ|T|²). Raises
+    DataError for fewer than two whole periods."""
+    t = np.asarray(t_s, dtype=float)
+    keep = whole_periods(t, 1.0 / period_s)
+    periods = round((t[keep][-1] - t[keep][0]) / period_s) if keep.any() else 0
+    if periods < 2:
+        raise DataError(f"output impedance analysis: {periods} whole period(s) of {period_s:g} s after the "
+                        "first; it averages two or more")
+    f = np.asarray(tones_hz, dtype=float)
+    tt = t[keep]
+    q, tau = np.asarray(output_angle_rad, dtype=float)[keep], np.asarray(torque_nm, dtype=float)[keep]
+    period = np.minimum(((tt - tt[0]) // period_s).astype(int), periods - 1)
+    basis = np.exp(-2j * np.pi * np.outer(tt, f))           # samples × tones
+
+    def dft(x: NDArray[np.float64]) -> NDArray[np.complex128]:
+        """Period by period (rows), at the tones (columns)."""
+        rows = [basis[period == p].T @ (x[period == p] - x[period == p].mean()) for p in range(periods)]
+        return np.stack(rows)
+
+    q_hat, tau_hat = dft(q), dft(tau)
+    cross = np.sum(tau_hat * np.conj(q_hat), axis=0)
+    q_power, tau_power = np.sum(np.abs(q_hat) ** 2, axis=0), np.sum(np.abs(tau_hat) ** 2, axis=0)
+    h = cross / q_power
+    coherence = np.abs(cross) ** 2 / np.maximum(q_power * tau_power, np.finfo(float).tiny)
+    return ToneResponse(f, h, -h / (2j * np.pi * f), coherence)
+
+
+def apparent_inertia_and_damping(response: ToneResponse) -> tuple[float, float, float]:
+    """(J, B, the peak's frequency): the inertia Im(Z)/ω (kg·m²) and damping Re(Z) (N·m·s/rad)
+    the person feels, averaged over the coherent tones below half the frequency where |Z| peaks.
+    There the loop renders its demand and what is left of the actuator is inertia-like; at the
+    peak the loop resonates against the spring, above it the person feels the spring alone (|Z|
+    falls as K/ω). NaN for J and B where no coherent tone lies that low. Raises DataError with
+    no coherent tone at all."""
+    coherent = response.coherent
+    if not coherent.any():
+        raise DataError(f"output impedance analysis: no tone is coherent (γ² ≥ {COHERENT})")
+    magnitude = np.where(coherent, np.abs(response.impedance), -np.inf)
+    peak_hz = float(response.frequency_hz[int(np.argmax(magnitude))])
+    low = coherent & (response.frequency_hz < 0.5 * peak_hz)
+    if not low.any():
+        return math.nan, math.nan, peak_hz
+    z, w = response.impedance[low], 2.0 * np.pi * response.frequency_hz[low]
+    return float(np.mean(z.imag / w)), float(np.mean(z.real)), peak_hz
+
+
+def multisine_of(log: RunLog) -> tuple[list[float], float]:
+    """The tones (Hz) and period (s) of the multisine the protocol recorded with the run moved
+    the handle with. Raises DataError as analysis_needs does."""
+    from rrsea_bench.analysis.analyses import analysis_needs
+    from rrsea_bench.protocol import multisine_tones
+
+    period = analysis_needs(log, "period_s")
+    tones = multisine_tones(analysis_needs(log, "min_hz"), analysis_needs(log, "max_hz"),
+                            int(analysis_needs(log, "tones")), period)
+    return tones, period
+
+
+def output_response(log: RunLog) -> ToneResponse:
+    """The run's output impedance from the spring torque at the measured deflection (what the
+    actuator applies at its output plate, as the paper measures torque). Raises DataError."""
+    tones, period = multisine_of(log)
+    s = log.samples[log.samples.phase >= 1]
+    if len(s) < 2:
+        raise DataError(f"{log.path}: output impedance analysis: no samples after the settle phase")
+    return tone_response(s.t_s.to_numpy(), s.outer_angle_rad.to_numpy(), s.tau_model_nm.to_numpy(), tones,
+                         period)
+
+
+def analyse_output(log: RunLog, params: ActuatorParams) -> dict[str, float]:
+    """The output impedance metrics (measurements.py). Raises DataError (too few periods or
+    coherent tones)."""
+    response = output_response(log)
+    inertia, damping, peak_hz = apparent_inertia_and_damping(response)
+    coherent = response.coherent
+    magnitude = np.abs(response.impedance[coherent])
+    s = log.samples[log.samples.phase >= 1]
+    return {"transparency_floor_nms_per_rad": float(magnitude.min()),
+            "impedance_max_nms_per_rad": float(magnitude.max()),
+            "apparent_inertia_kg_m2": inertia, "apparent_damping_nms_per_rad": damping, "peak_hz": peak_hz,
+            "coherent_tones": float(coherent.sum()),
+            "max_coherent_hz": float(response.frequency_hz[coherent].max()),
+            "motion_rms_deg": rms(s.outer_angle_rad.to_numpy() - s.outer_angle_rad.mean()) / DEG}

@@ -97,6 +97,32 @@ def bode(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path]:
     return [save_figure(fig, out_dir / "bode.png")]
 
 
+def output_impedance(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path]:
+    """|Z| and its phase at each tone, the coherent ones filled; the floor, the peak and the
+    inertia and damping felt."""
+    from rrsea_bench.analysis.impedance import output_response
+
+    r = output_response(log)
+    fig = Figure(figsize=(7.5, 6.5))
+    ax_m, ax_p = fig.subplots(2, 1, sharex=True)
+    for keep, style in ((r.coherent, {"color": "tab:blue"}),
+                        (~r.coherent, {"markerfacecolor": "none", "color": "tab:gray"})):
+        ax_m.loglog(r.frequency_hz[keep], np.abs(r.impedance[keep]), "o", ms=5, **style)
+        ax_p.semilogx(r.frequency_hz[keep], np.degrees(np.angle(r.impedance[keep])), "o", ms=5, **style)
+    ax_m.loglog(r.frequency_hz, np.abs(r.impedance), "-", color="tab:blue", lw=0.8, alpha=0.5)
+    ax_m.set_ylabel("|Z| (N·m·s/rad)")
+    ax_p.set_ylabel("phase of Z (°)")
+    ax_p.set_xlabel("frequency (Hz): filled, coherence ≥ 0.9")
+    ax_p.axhline(90.0, color="k", lw=0.6, ls=":")    # a mass
+    ax_p.axhline(-90.0, color="k", lw=0.6, ls=":")   # a spring
+    ax_p.grid(alpha=0.3, which="both")
+    m = analysis.metrics
+    _finish(ax_m, log, f"floor {m['transparency_floor_nms_per_rad']:.3g} N·m·s/rad, "
+            f"peak at {m['peak_hz']:.3g} Hz\nfelt below it: J {m['apparent_inertia_kg_m2']:.3g} kg·m², "
+            f"B {m['apparent_damping_nms_per_rad']:.3g} N·m·s/rad", legend="")
+    return [save_figure(fig, out_dir / "output_impedance.png")]
+
+
 def time_traces(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path]:
     """Desired, spring-estimated and sensor torque, the error, and the angles over the run."""
     s = log.samples
@@ -303,10 +329,12 @@ def thermal(log: RunLog, analysis: Analysis, out_dir: Path) -> list[Path]:
 
 
 def _finish(ax: Any, log: RunLog, note: str, *, legend: str = "upper left", note_right: bool = True) -> None:
-    """A characterisation figure's title, grid and legend, and its figures in a box at the bottom."""
+    """A characterisation figure's title, grid and legend (none: ""), and its figures in a box at
+    the bottom."""
     ax.set_title(_title(log))
     ax.grid(alpha=0.3)
-    ax.legend(loc=legend, fontsize=8 if legend != "upper left" else None)
+    if legend:
+        ax.legend(loc=legend, fontsize=8 if legend != "upper left" else None)
     ax.text(0.98 if note_right else 0.02, 0.04, note, transform=ax.transAxes,
             ha="right" if note_right else "left", va="bottom", fontsize=9, bbox=_NOTE_BOX)
 
@@ -323,6 +351,7 @@ PLOTS: dict[str, Plotter] = {"quasi_static": quasi_static, "frequency_response":
                              "tracking": time_traces, "steps": time_traces,
                              "collision": traces_and_energy, "interaction": traces_and_energy,
                              "torque_constant": torque_constant, "drag": drag,
+                             "output_impedance": output_impedance,
                              "backlash": backlash, "cogging": cogging, "thermal": thermal}
 
 

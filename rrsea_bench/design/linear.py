@@ -10,6 +10,7 @@ Margins are taken at the motor input, where both loops act: L = P·C_v·(D + σ�
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -70,9 +71,7 @@ class LoopModel:
 
     def _plant(self, k: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """θ per plate torque through the zero-order hold, N(z) / D(z), without the delay."""
-        j, b = self.inertia, self.damping
-        num, den, _ = signal.cont2discrete(([1.0 / j], [1.0, b / j, k / j]), self.dt_s, method="zoh")
-        return np.trim_zeros(np.ravel(num), "f"), np.asarray(den, dtype=float)
+        return _held_plant(self.inertia, self.damping, k, self.dt_s)
 
     def _polys(self, k: float, scale: float
                ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
@@ -158,6 +157,18 @@ class LoopModel:
             mid = math.sqrt(a * b)
             a, b = (a, mid) if reaches(np.array([mid]))[0] else (mid, b)
         return float(b)
+
+
+@functools.lru_cache(maxsize=4096)
+def _held_plant(j: float, b: float, k: float, dt_s: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """1/(J·s² + b·s + k) through the zero-order hold. Cached: the tuner asks for the figures of
+    hundreds of gains at each of a few stiffnesses, and half its time went into discretising the
+    same plant again (the arrays are never written to)."""
+    num, den, _ = signal.cont2discrete(([1.0 / j], [1.0, b / j, k / j]), dt_s, method="zoh")
+    plant = np.trim_zeros(np.ravel(num), "f").copy(), np.array(den, dtype=float)
+    for a in plant:
+        a.flags.writeable = False
+    return plant
 
 
 def _stable(char: NDArray[np.float64]) -> bool:

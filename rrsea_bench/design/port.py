@@ -18,10 +18,11 @@ tick is linear, so its columns are the matrix, with no hand-derived algebra to g
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 from scipy.linalg import expm
 
 from rrsea_bench.control.filters import differentiator_coefficients
@@ -86,33 +87,81 @@ class PortModel:
         m = expm(np.block([[a, bu[:, None]], [np.zeros((1, n + 1))]]) * self.dt_s)
         return m[:n, :n], m[:n, n]
 
-    def transition(self, k: float, stiffness_nm_per_rad: float, damping_nms_per_rad: float
-                   ) -> NDArray[np.float64]:
-        """The closed loop's one-tick transition matrix at spring stiffness k (N·m/rad),
-        rendering K_v = stiffness_nm_per_rad and B_v = damping_nms_per_rad."""
+    def _controller(self, k: float, stiffness_nm_per_rad: float, damping_nms_per_rad: float
+                    ) -> Callable[[float, float, NDArray[np.float64]], tuple[float, NDArray[np.float64]]]:
+        """control/cascade.py's tick in impedance mode at spring stiffness k: from θ and q read
+        and the memory (θ and q of the previous tick, their filtered rates, the outer and inner
+        integrators, then the plate torques still in the drive's delay, oldest first), the plate
+        torque acting over this tick and the memory after it."""
         g = loop_gains(self.params, k)
-        a_p, b_p = self._plant(k)
         a_f, b_f = differentiator_coefficients(g.velocity_filter_hz, self.dt_s)
         t, kv, bv, delay = self.dt_s, stiffness_nm_per_rad, damping_nms_per_rad, self.delay_ticks
-        n_p = a_p.shape[0]
 
-        def tick(x: NDArray[np.float64]) -> NDArray[np.float64]:
-            # x = plant, then θ and q of the previous tick, their filtered rates, the outer and
-            # inner integrators, then the plate torques still in the drive's delay (oldest first).
-            theta, q = x[0], x[2]
-            theta_prev, v_theta, q_prev, v_q, i_t, i_v = x[n_p:n_p + 6]
-            queued = x[n_p + 6:]
+        def control(theta: float, q: float, memory: NDArray[np.float64]) -> tuple[float, NDArray[np.float64]]:
+            theta_prev, v_theta, q_prev, v_q, i_t, i_v = memory[:6]
+            queued = memory[6:]
             v_theta = a_f * v_theta + b_f * (theta - theta_prev)
             v_q = a_f * v_q + b_f * (q - q_prev)
             e_tau = (-kv * q - bv * v_q) - k * (theta - q)
             e_vel = g.kpt * e_tau + i_t - v_theta
             u = g.kpv * e_vel + i_v
             acting, queued = (queued[0], np.append(queued[1:], u)) if delay else (u, queued)
-            return np.concatenate([a_p @ x[:n_p] + b_p * acting,
-                                   [theta, v_theta, q, v_q, i_t + g.kit * e_tau * t, i_v + g.kiv * e_vel * t],
-                                   queued])
+            kept = [theta, v_theta, q, v_q, i_t + g.kit * e_tau * t, i_v + g.kiv * e_vel * t]
+            return acting, np.concatenate([kept, queued])
 
-        return np.column_stack([tick(e) for e in np.eye(n_p + 6 + delay)])
+        return control
+
+    def transition(self, k: float, stiffness_nm_per_rad: float, damping_nms_per_rad: float
+                   ) -> NDArray[np.float64]:
+        """The closed loop's one-tick transition matrix at spring stiffness k (N·m/rad),
+        rendering K_v = stiffness_nm_per_rad and B_v = damping_nms_per_rad."""
+        a_p, b_p = self._plant(k)
+        control = self._controller(k, stiffness_nm_per_rad, damping_nms_per_rad)
+        n_p = a_p.shape[0]
+
+        def tick(x: NDArray[np.float64]) -> NDArray[np.float64]:
+            # x = the plant, then the controller's memory (see _controller).
+            acting, memory = control(x[0], x[2], x[n_p:])
+            return np.concatenate([a_p @ x[:n_p] + b_p * acting, memory])
+
+        return np.column_stack([tick(e) for e in np.eye(n_p + 6 + self.delay_ticks)])
+
+    def output_impedance(self, k: float, f_hz: ArrayLike, stiffness_nm_per_rad: float = 0.0,
+                         damping_nms_per_rad: float = 0.0) -> NDArray[np.complex128]:
+        """Z(e^{jωT}) at f_hz (N·m·s/rad): the torque the environment applies to the output per
+        rad/s of its motion, the output moved as it is told and the arm left out: the actuator
+        alone at its port, rendering K_v, B_v (0, 0: transparent).
+
+        The output's angle moves on between the ticks (a straight line from one sample to the
+        next, not held): through a stiff element the torque is k·(θ − q), a small difference of
+        two large angles, and a held q would misplace it by k·ωT/2 (18 % at 12 Hz on `low`)."""
+        j, b, dt = self.inertia, self.damping, self.dt_s
+        a = np.array([[0.0, 1.0], [-k / j, -b / j]])
+        inputs = np.array([[0.0, 0.0], [1.0 / j, k / j]])   # the plate torque and q
+        m = expm(np.block([[a, inputs], [np.zeros((2, 4))]]) * dt)
+        a_p, b_p = m[:2, :2], m[:2, 2:]
+        # q's rise within the tick, ∫ e^{A(T−τ)}·B_q·τ/T dτ, times (q_{k+1} − q_k).
+        lift = np.zeros((4, 4))
+        lift[:2, :2], lift[:2, 2], lift[2, 3] = a, inputs[:, 1], 1.0 / dt
+        ramp = expm(lift * dt)[:2, 3]
+        control = self._controller(k, stiffness_nm_per_rad, damping_nms_per_rad)
+
+        def tick(x: NDArray[np.float64], q: float) -> NDArray[np.float64]:
+            # x = θ, θ̇, then the controller's memory; q an input.
+            acting, memory = control(x[0], q, x[2:])
+            return np.concatenate([a_p @ x[:2] + b_p @ np.array([acting, q]), memory])
+
+        n = 8 + self.delay_ticks
+        a_cl = np.column_stack([tick(e, 0.0) for e in np.eye(n)])
+        b_cl = tick(np.zeros(n), 1.0)
+        b_ramp = np.zeros(n)
+        b_ramp[:2] = ramp
+        c = np.zeros(n)
+        c[0] = k   # the spring torque on the output, k·(θ − q): C·x + D·q
+        f = np.asarray(f_hz, dtype=float)
+        z = np.exp(2j * np.pi * f * dt)
+        h = np.array([c @ np.linalg.solve(zi * np.eye(n) - a_cl, b_cl + (zi - 1.0) * b_ramp) - k for zi in z])
+        return -h / (2j * np.pi * f)
 
     def spectral_radius(self, k: float, stiffness_nm_per_rad: float, damping_nms_per_rad: float) -> float:
         """The largest |pole|: below 1 the rendering is stable with this arm; how far above, how

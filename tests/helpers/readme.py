@@ -1,7 +1,8 @@
 """The README's commands, read from README.md itself (its "Use" block, "A lab's day, end to end" and
 the run catalogue's block), and how tests/product/test_readme.py runs each as its user would: in one
-folder (HOME and TMPDIR in it too), by the installed `rrsea-bench` script, with its exit code,
-output and time; one that serves until Ctrl-C is sent SIGINT once it says it serves."""
+folder (HOME and TMPDIR in it too), as the installed `rrsea-bench` script runs it (forked from a
+process that has imported the package: tests/helpers/forked_cli.py), with its exit code, output
+and time; one that serves until Ctrl-C, by the script itself, is sent SIGINT once it says it serves."""
 
 from __future__ import annotations
 
@@ -19,6 +20,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from tests.helpers import forked_cli
 from tests.helpers.processes import processes_with
 from tests.helpers.suite import SuiteRun
 
@@ -167,10 +169,16 @@ def _timeout(c: Command) -> float:
 
 
 def run_command(c: Command, s: Session) -> Ran:
+    """`rrsea-bench …` as a process of its own forked from one that has imported what every
+    command imports (tests/helpers/forked_cli.py: the script's process but for the interpreter's
+    start, which tests/cli/test_startup.py times on the script itself); `python …` as it is."""
     start = time.monotonic()
     try:
-        done = subprocess.run(_argv(c), cwd=s.root, env=s.env, capture_output=True, text=True,
-                              timeout=_timeout(c))
+        if c.argv[0] == "rrsea-bench":
+            done = forked_cli.run(list(c.argv[1:]), s.root, s.env, timeout=_timeout(c))
+        else:
+            done = subprocess.run(_argv(c), cwd=s.root, env=s.env, capture_output=True, text=True,
+                                  timeout=_timeout(c))
     except subprocess.TimeoutExpired as e:
         return Ran(c, None, time.monotonic() - start, _text(e.stdout),
                    _text(e.stderr) + f"\nTIMEOUT {e.timeout} s")

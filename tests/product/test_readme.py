@@ -2,8 +2,10 @@
 
 1. Every command of the README's "Use" block, and of docs/workflow.md's "A lab's day, end to
    end" and run catalogue's block ("is indexed in a catalogue"), is read from those files and
-   run unchanged, in order, in one temporary folder, by the `rrsea-bench` script of the venv
-   the tests run in (HOME and TMPDIR in that folder too): each must end with its exit code.
+   run unchanged, in order, in one temporary folder, as the `rrsea-bench` script of the venv
+   the tests run in runs it (HOME and TMPDIR in that folder too; each a process of its own,
+   forked from one that has imported the package, tests/helpers/forked_cli.py: the script's own
+   start is what tests/cli/test_startup.py runs): each must end with its exit code.
    What a command needs that the README leaves to the user is made beforehand (`_before`),
    from real runs of the commands before it wherever there is one. How the commands are read
    from README.md and run: tests/helpers/readme.py.
@@ -91,6 +93,7 @@ from typing import Any
 import pytest
 
 from rrsea_bench.model.params import ActuatorParams, load_params
+from tests.helpers import forked_cli
 from tests.helpers.readme import (
     CLI,
     TIMEOUT_S,
@@ -436,8 +439,7 @@ def test_readme_plan_datasheet_writes_every_figure_and_a_calibration_that_loads(
                  "case_capacity_j_per_k"):   # 15 minutes determine the whole network
         assert getattr(calibrated.thermal, name) == figures[f"thermal.{name}"], name
     assert calibrated.calibration["unit"] == "SN-1"
-    again = subprocess.run([CLI, *ran.command.argv[1:], "-q"], cwd=readme.root, env=readme.env,
-                           capture_output=True, text=True, timeout=600)
+    again = forked_cli.run([*ran.command.argv[1:], "-q"], readme.root, readme.env, timeout=600)
     assert again.returncode == 2 and "the plan finished before" in again.stderr, again.stderr
     assert json.loads((out / "datasheet.json").read_text()) == sheet   # nothing written over
 
@@ -461,8 +463,8 @@ def fitted_on_sn0042(readme: Session) -> tuple[Path, subprocess.CompletedProcess
     log = readme.folder(lambda c: c.block == "lab" and _is_run(c, "quasi_static")) / "run.mcap"
     out = readme.root / "claims" / "calib" / "sn0042.toml"
     out.parent.mkdir(parents=True)
-    done = subprocess.run([CLI, "calib", "fit", str(log), "-o", str(out)], cwd=readme.root, env=readme.env,
-                          capture_output=True, text=True, timeout=TIMEOUT_S)
+    done = forked_cli.run(["calib", "fit", str(log), "-o", str(out)], readme.root, readme.env,
+                          timeout=TIMEOUT_S)
     return out, done
 
 
@@ -484,9 +486,9 @@ def run_on_another_units_calibration(readme: Session, fitted_on_sn0042: tuple[Pa
     protocol = readme.root / "claims" / "tiny.toml"
     shutil.copy(ROOT / "tests" / "data" / "tiny_quasi_static.toml", protocol)
     out = readme.root / "claims" / "runs" / "sn0043"
-    done = subprocess.run([CLI, "run", str(protocol), "--config", str(calibration), "--unit", "SN-0043",
-                           "--out", str(out), "--catalog", "none", "-q"], cwd=readme.root, env=readme.env,
-                          capture_output=True, text=True, timeout=TIMEOUT_S)
+    done = forked_cli.run(["run", str(protocol), "--config", str(calibration), "--unit", "SN-0043",
+                           "--out", str(out), "--catalog", "none", "-q"], readme.root, readme.env,
+                          timeout=TIMEOUT_S)
     return out, done
 
 
