@@ -21,13 +21,12 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from rrsea_bench.analysis.metrics import energy_flow, rms, sine_fit, whole_periods
+from rrsea_bench.analysis.metrics import DEG, energy_flow, rms, sine_fit, whole_periods
 from rrsea_bench.errors import DataError
 from rrsea_bench.log.reader import RunLog
 from rrsea_bench.model.params import ActuatorParams
 from rrsea_bench.model.spring import SpringModel
 
-DEG = math.pi / 180.0
 # Above the motion's 5th harmonic: the spring's and friction's distortion of a slow motion puts
 # its 3rd and 4th harmonics there (measured: 3 % of the motion's torque on `high`), no ringing.
 OSCILLATION_HARMONIC = 5.0

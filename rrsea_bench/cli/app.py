@@ -306,8 +306,9 @@ def protocols() -> None:
     table = Table("protocol", "fixture", "mode", "duration", "description", box=None)
     for name in builtin_protocols():
         p = load_protocol(name)
-        table.add_row(name, p.spec.fixture, p.spec.mode, f"{p.duration_s():.0f} s",
-                      shown(p.spec.description))
+        grid = p.impedance_grid() if p.is_grid else None
+        duration = f"{p.duration_s():.0f} s" + (f" × {len(grid.points())} points" if grid else "")
+        table.add_row(name, p.spec.fixture, p.spec.mode, duration, shown(p.spec.description))
     console.print(table)
     console.print(f"configurations: {', '.join(builtin_configurations())}; "
                   f"backends: {', '.join(available_backends())}", highlight=False)

@@ -102,16 +102,19 @@ def test_run_impedance_range_writes_the_maps_and_overwrites_nothing(tmp_path: Pa
     moves the maps: without virtual damping the stiffer springs' torque loops hunt on the drive's
     friction […] (medium and low render less than without friction), while the soft `high`'s
     weakly unstable points are held by it (it renders more)" (README): at B_v = 0, against the
-    frictionless maps."""
+    frictionless maps (the small grid's row of B_v = 0 alone: what the claim is about)."""
+    row = tmp_path / "impedance_row.toml"
+    row.write_text(GRID.read_text().replace("damping_nms_per_rad = [-0.2, 0.0, 0.5]",
+                                            "damping_nms_per_rad = 0.0"))
     out = tmp_path / "zw"
-    argv = ["run", str(GRID), "--controller", "scheduled", "--out", str(out), "-q"]
+    argv = ["run", str(row), "--controller", "scheduled", "--out", str(out), "-q"]
     done = forked_cli.run(argv, tmp_path, timeout=600)
     assert done.returncode == 0, done.stderr
     assert "medium" in done.stdout and "zwidth.png" in done.stdout
     payload = json.loads((out / "zwidth.json").read_text())
     assert set(payload["maps"]) == {"high", "medium", "low"} and payload["protocol"] == "impedance_small"
     for m in payload["maps"].values():
-        assert len(m["grid"]) == 15
+        assert len(m["grid"]) == 5
         for point in m["grid"]:
             metrics = json.loads((out / point["folder"] / "metrics.json").read_text())
             assert metrics["outcome"] == point["outcome"]
@@ -134,6 +137,6 @@ def test_run_impedance_range_writes_the_maps_and_overwrites_nothing(tmp_path: Pa
     again = forked_cli.run(argv, tmp_path, timeout=600)
     assert again.returncode == 2 and len(again.stderr.strip().splitlines()) == 1, again.stderr
     assert (out / "zwidth.json").read_bytes() == before
-    one_run = forked_cli.run(["run", str(GRID), "--unit", "SN-1", "--out", str(tmp_path / "other")], tmp_path)
+    one_run = forked_cli.run(["run", str(row), "--unit", "SN-1", "--out", str(tmp_path / "other")], tmp_path)
     assert one_run.returncode == 2 and "--unit does not apply" in one_run.stderr
     assert not (tmp_path / "other").exists()
