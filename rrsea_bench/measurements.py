@@ -58,6 +58,9 @@ DECLARED: dict[str, tuple[Measurement, ...]] = {
         M("stiffness_max_nm_per_deg", "N·m/°", "largest measured stiffness"),
         M("model_stiffness_min_nm_per_deg", "N·m/°", "least model stiffness over the same deflections"),
         M("model_stiffness_max_nm_per_deg", "N·m/°", "largest model stiffness over the same deflections"),
+        M("mean_stiffness_nm_per_deg", "N·m/°", "least-squares slope of the binned torque over the sweep: "
+          "the element's stiffness over its range, steadier than its extremes (what an endurance run "
+          "watches)"),
         M("hysteresis_nm", "N·m", "half the torque gap between loading and unloading"),
         M("samples", "", "samples analysed", limitable=False, integer=True),
     ),

@@ -14,7 +14,8 @@ from __future__ import annotations
 import math
 from collections import Counter
 
-from rrsea_bench.model.params import ActuatorParams, SpringParams, simulated_spring
+from rrsea_bench.model.params import ActuatorParams, SpringParams
+from rrsea_bench.model.simulated import simulated_spring
 from rrsea_bench.model.spring import SpringModel
 from rrsea_bench.model.thermal import WindingTemperature
 from rrsea_bench.types import DriveMode
@@ -46,7 +47,7 @@ class Plant:
         self.unpowered_friction = friction.unpowered_nm
         self.stribeck = friction.stribeck_nm
         self.stribeck_inv_v2 = 1.0 / friction.stribeck_velocity_rad_s**2
-        self.h_max = params.spring.hysteresis_nm
+        self.h_max = simulated_spring(params).hysteresis_nm   # worn, where [sim.plant] wears it
         self.h_sigma = params.spring.hysteresis_stiffness_nm_per_rad
         self.loops = d.loops
         self.motor_torque_constant = d.torque_constant_nm_per_a

@@ -68,6 +68,7 @@ def quasi_static(deflection_rad: ArrayLike, sensor_torque_nm: ArrayLike,
         "stiffness_max_nm_per_deg": float(slope.max() * DEG),
         "model_stiffness_min_nm_per_deg": float(model_k.min() * DEG),
         "model_stiffness_max_nm_per_deg": float(model_k.max() * DEG),
+        "mean_stiffness_nm_per_deg": float(np.polyfit(b_mid, t_mid, 1)[0] * DEG),
         "hysteresis_nm": hysteresis,
         "samples": float(beta.size),
     }

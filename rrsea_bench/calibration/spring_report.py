@@ -14,7 +14,8 @@ from rrsea_bench.calibration.spring import FitResult, directions, fitted_torque
 from rrsea_bench.calibration.spring_data import CalibrationData
 from rrsea_bench.config import to_toml
 from rrsea_bench.log.folder import save_figure, write_atomic
-from rrsea_bench.model.params import ActuatorParams, SpringParams, file_table, same_unit
+from rrsea_bench.model.params import ActuatorParams, SpringParams, file_table
+from rrsea_bench.model.simulated import same_unit
 from rrsea_bench.model.spring import SpringModel
 
 

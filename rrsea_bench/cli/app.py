@@ -20,6 +20,7 @@ from rrsea_bench.backend.base import (
 from rrsea_bench.cli import bench as cli_bench
 from rrsea_bench.cli import calib as cli_calib
 from rrsea_bench.cli import design as cli_design
+from rrsea_bench.cli import endurance as cli_endurance
 from rrsea_bench.cli import logs as cli_logs
 from rrsea_bench.cli import plan as cli_plan
 from rrsea_bench.cli import runs as cli_runs
@@ -335,6 +336,7 @@ def version() -> None:
 # The commands in the order `--help` lists them (`run` is registered where it is defined), then
 # the groups.
 app.command(cls=BackendOptionsCommand)(cli_plan.plan)
+app.command(cls=BackendOptionsCommand)(cli_endurance.endurance)
 app.command()(cli_view.view)
 app.command()(cli_logs.analyze)
 app.command()(protocols)

@@ -26,7 +26,8 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.linalg import expm
 
 from rrsea_bench.control.filters import differentiator_coefficients
-from rrsea_bench.model.params import ActuatorParams, CascadeGains, simulated_person
+from rrsea_bench.model.params import ActuatorParams, CascadeGains
+from rrsea_bench.model.simulated import simulated_person
 
 
 @dataclass(frozen=True)

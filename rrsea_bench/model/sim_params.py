@@ -24,6 +24,19 @@ class PlantDeviation:
     # (i2rt-robotics/i2rt#16), and it varies unit to unit. `torque_constant` measures it.
     torque_constant_scale: float = field(1.0, range=(0.3, 2.0),
                                          doc="the unit's k_t over drive.torque_constant")
+    # Wear (off by default): the spring softening and its hysteresis growing with the load cycles
+    # the unit has done, as an endurance run measures them (sweep/endurance.py sets wear_cycles).
+    wear_cycles: float = field(0.0, range=(0.0, 1e9), doc="load cycles the simulated unit has done")
+    stiffness_wear_per_kcycle: float = field(0.0, range=(0.0, 0.5),
+                                             doc="fraction of the spring's stiffness lost per 1000 cycles")
+    hysteresis_wear_per_kcycle: float = field(0.0, range=(0.0, 10.0),
+                                              doc="fractional growth of its hysteresis per 1000 cycles")
+
+    def worn(self) -> tuple[float, float]:
+        """(stiffness, hysteresis) factors after wear_cycles: the stiffness never below half."""
+        kcycles = self.wear_cycles / 1000.0
+        return (max(0.5, 1.0 - self.stiffness_wear_per_kcycle * kcycles),
+                1.0 + self.hysteresis_wear_per_kcycle * kcycles)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -22,7 +22,8 @@ from rrsea_bench.config import to_toml
 from rrsea_bench.errors import ConfigError
 from rrsea_bench.log.folder import write_atomic
 from rrsea_bench.measurements import declared
-from rrsea_bench.model.params import ActuatorParams, file_table, with_measured_torque_constant
+from rrsea_bench.model.params import ActuatorParams, file_table
+from rrsea_bench.model.simulated import with_measured_torque_constant
 from rrsea_bench.sweep.plan import CHECK_STEP, PlanResult
 from rrsea_bench.types import Outcome
 

@@ -20,7 +20,8 @@ from rrsea_bench.config import field as config_field
 from rrsea_bench.config import from_table, read_toml
 from rrsea_bench.errors import ConfigError, RunAborted
 from rrsea_bench.log.folder import write_atomic
-from rrsea_bench.model.params import ActuatorParams, with_measured_torque_constant
+from rrsea_bench.model.params import ActuatorParams
+from rrsea_bench.model.simulated import with_measured_torque_constant
 from rrsea_bench.protocol import load_protocol
 from rrsea_bench.result import Output, RunRecord, RunResult
 from rrsea_bench.types import Outcome
@@ -82,6 +83,8 @@ def load_plan(name_or_path: str | Path) -> Plan:
             raise ConfigError(f"unknown plan '{name_or_path}' (built in: {known}; or a .toml file)")
     table = read_toml(path)
     source = str(path)
+    if "endurance" in table:
+        raise ConfigError(f"{source}: an endurance file, not a plan: `rrsea-bench endurance {name_or_path}`")
     unknown = set(table) - {"name", "description", "step"}
     if unknown:
         raise ConfigError(f"{source}: unknown key '{sorted(unknown)[0]}' (known: description, name, step)")

@@ -16,7 +16,8 @@ from rrsea_bench.calibration.spring import PARAMETERS, FitResult, fit
 from rrsea_bench.calibration.spring_data import check_data, data_from_csv, data_from_log
 from rrsea_bench.errors import DataError
 from rrsea_bench.log.reader import load_run
-from rrsea_bench.model.params import ActuatorParams, load_params, simulated_spring
+from rrsea_bench.model.params import ActuatorParams, load_params
+from rrsea_bench.model.simulated import simulated_spring
 from rrsea_bench.protocol import load_protocol
 from rrsea_bench.result import RunResult
 from rrsea_bench.runner import run_protocol

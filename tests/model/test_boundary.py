@@ -168,10 +168,11 @@ def test_fit_dynamics_writes_friction_and_delay_into_the_actuators_tables(tmp_pa
 
 
 def test_the_core_reads_nothing_of_sim_but_where_it_builds_the_simulated_unit() -> None:
-    """Only model/params.py (the simulated unit's spring, same_unit) may reach into [sim]."""
+    """Only model/params.py (which reads the file) and model/simulated.py (the simulated unit's
+    spring, same_unit, its age) may reach into [sim]."""
     readers = []
     for path in sorted(CORE.rglob("*.py")):
-        if path.relative_to(CORE) == Path("model/params.py"):
+        if path.relative_to(CORE) in (Path("model/params.py"), Path("model/simulated.py")):
             continue
         for node in ast.walk(ast.parse(path.read_text(), str(path))):
             if isinstance(node, ast.Attribute) and node.attr == "sim":

@@ -30,9 +30,10 @@ Exceptions, each with its reason (EXCEPTIONS below):
   test_tuning.py::test_tune_command_writes_a_file_that_runs_and_says_what_the_simulator_measured:
   here too only with RRSEA_README_SLOW=1, not to run it twice.
 - `calib fit-bench …` (54-72 s of simulated identification), `sweep …` (28-67 s of simulated
-  runs) and `run impedance_range …` (180 simulated runs, 15 s on two quiet cores): only with
-  RRSEA_README_SLOW=1; the same commands on short logs and smaller files are run by
-  test_fit_bench.py, test_sweep.py and test_zwidth.py.
+  runs), `run impedance_range …` (180 simulated runs, 15 s on two quiet cores) and `endurance …`
+  (10 000 simulated load cycles): only with RRSEA_README_SLOW=1; the same commands on short logs
+  and smaller files are run by test_fit_bench.py, test_sweep.py, test_zwidth.py and
+  test_endurance.py.
 
 Claims of the README kept by other tests (not repeated here), claim -> test:
 
@@ -185,6 +186,10 @@ EXCEPTIONS: list[tuple[Callable[[Command], bool], Callable[[Command, Session], R
     (lambda c: c.argv[:2] == ("rrsea-bench", "sweep"),
      _slow("28-67 s of simulated runs; the sweep command on smaller files: test_sweep.py"),
      "the same command is run by test_sweep on smaller files"),
+    (lambda c: c.argv[:2] == ("rrsea-bench", "endurance"),
+     _slow("10 000 simulated load cycles (three hours of simulated time); the same command on 200 cycles, "
+           "stopped by Ctrl-C and resumed: test_endurance.py"),
+     "the same command is run by test_endurance on a short file"),
     (lambda c: c.argv[:3] == ("rrsea-bench", "run", "impedance_range"),
      _slow("180 simulated runs (15 s on two quiet cores); the same command on a 15-point grid, and the "
            "README's claims of it: test_zwidth.py"),
