@@ -8,10 +8,10 @@ from typing import Annotated
 
 import typer
 
-from rrsea_bench.cli.options import BACKEND_SETTINGS, DEFAULT_BACKEND, backend_files, text_input
+from rrsea_bench.cli.options import BACKEND_SETTINGS, DEFAULT_BACKEND, one_unit_inputs
 from rrsea_bench.cli.output import EXIT_ABORTED, EXIT_FAIL, console, err_console, fail, no_bar, shown
 from rrsea_bench.cli.signals import stopped
-from rrsea_bench.errors import BenchError, ConfigError
+from rrsea_bench.errors import BenchError
 from rrsea_bench.log.folder import folder_path
 from rrsea_bench.types import Outcome
 
@@ -43,11 +43,7 @@ def endurance(
 
     settings = {k: v for k, v in ctx.meta.get(BACKEND_SETTINGS, {}).items() if v is not None}
     try:
-        if not unit.strip():
-            raise ConfigError("--unit: an endurance run ages one unit: give its serial number")
-        text_input(endurance_file, "ENDURANCE", named=True)
-        for given, option in ((config, "--config"), *backend_files(backend, settings)):
-            text_input(given, option)
+        one_unit_inputs(unit, "an endurance run ages", endurance_file, "ENDURANCE", config, backend, settings)
         spec = load_endurance(endurance_file)
         params = load_params(config or "high")
         out_dir = folder_path(out, "--out") or Path("runs") / f"{spec.name}-{unit}"

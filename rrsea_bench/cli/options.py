@@ -132,3 +132,15 @@ def backend_files(backend: str, settings: dict[str, Any]) -> list[tuple[Path, st
     options = {o.name: o for o in backend_plugin(backend).options}
     return [(Path(value), options[name].cli_flag) for name, value in settings.items()
             if name in options and options[name].type is Path]
+
+
+def one_unit_inputs(unit: str, what: str, named: str, argument: str, config: str | None, backend: str,
+                    settings: dict[str, Any]) -> None:
+    """The inputs of a command that runs one unit (`plan`, `endurance`): a serial number, the
+    file or built-in name `named` (the argument `argument`), --config and the backend's files,
+    each a readable text input. Raises ConfigError naming the option."""
+    if not unit.strip():
+        raise ConfigError(f"--unit: {what} one unit: give its serial number")
+    text_input(named, argument, named=True)
+    for given, option in ((config, "--config"), *backend_files(backend, settings)):
+        text_input(given, option)

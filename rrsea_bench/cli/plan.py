@@ -8,11 +8,11 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
-from rrsea_bench.cli.options import BACKEND_SETTINGS, DEFAULT_BACKEND, backend_files, text_input
+from rrsea_bench.cli.options import BACKEND_SETTINGS, DEFAULT_BACKEND, one_unit_inputs
 from rrsea_bench.cli.output import EXIT_ABORTED, EXIT_FAIL, console, err_console, fail, no_bar, shown
 from rrsea_bench.cli.runs import catalog_file
 from rrsea_bench.cli.signals import stopped
-from rrsea_bench.errors import BenchError, ConfigError
+from rrsea_bench.errors import BenchError
 from rrsea_bench.log.folder import folder_path
 from rrsea_bench.types import Outcome
 
@@ -53,11 +53,7 @@ def plan(
 
     settings = {k: v for k, v in ctx.meta.get(BACKEND_SETTINGS, {}).items() if v is not None}
     try:
-        if not unit.strip():
-            raise ConfigError("--unit: a plan measures one unit: give its serial number")
-        text_input(plan_file, "PLAN", named=True)
-        for given, option in ((config, "--config"), *backend_files(backend, settings)):
-            text_input(given, option)
+        one_unit_inputs(unit, "a plan measures", plan_file, "PLAN", config, backend, settings)
         the_plan = load_plan(plan_file)
         params = load_params(config or "high")
         out_dir = folder_path(out, "--out") or Path("runs") / f"{the_plan.name}-{unit}"

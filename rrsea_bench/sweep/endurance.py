@@ -31,6 +31,7 @@ from rrsea_bench.model.params import ActuatorParams
 from rrsea_bench.model.simulated import aged
 from rrsea_bench.protocol import Protocol, Sine, Triangle, load_protocol
 from rrsea_bench.result import RunRecord
+from rrsea_bench.sweep.plan import resumable_record
 from rrsea_bench.types import Outcome
 
 SCHEMA = "rrsea-bench.endurance/1"
@@ -166,18 +167,13 @@ class EnduranceResult:
 def _earlier(out_dir: Path, endurance: Endurance, unit: str) -> list[Block]:
     """The blocks an earlier attempt on this folder finished. Raises ConfigError where the
     folder holds something else, or another endurance's or unit's record."""
-    if out_dir.exists() and not out_dir.is_dir():
-        raise ConfigError(f"--out: {out_dir} is a file, not a folder")
-    path = out_dir / STATE_FILE
-    if not path.exists():
-        if out_dir.exists() and any(out_dir.iterdir()):
-            raise ConfigError(f"--out: {out_dir} is not empty and holds no endurance record ({STATE_FILE})")
+    state = resumable_record(out_dir, STATE_FILE, "endurance record")
+    if state is None:
         return []
     try:
-        state = json.loads(path.read_text())
         blocks = [Block(**b) for b in state["blocks"]]
-    except (OSError, ValueError, KeyError, TypeError) as e:
-        raise ConfigError(f"{path}: not an endurance record ({e})") from e
+    except (KeyError, TypeError) as e:
+        raise ConfigError(f"{out_dir / STATE_FILE}: not an endurance record ({e})") from e
     if state.get("file_sha256") != endurance.sha256 or state.get("unit") != unit:
         raise ConfigError(f"--out: {out_dir} holds the record of '{state.get('endurance')}' on unit "
                           f"'{state.get('unit')}'; this is '{endurance.name}' (as its file is now) on "

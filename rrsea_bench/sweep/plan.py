@@ -145,22 +145,37 @@ class PlanResult:
                 "steps": [vars(s) for s in self.steps]}
 
 
+def resumable_record(out_dir: Path, state_file: str, what: str) -> dict[str, Any] | None:
+    """The record (JSON) an earlier attempt left in out_dir/state_file; None for a folder not
+    there or empty. Raises ConfigError for a file where the folder goes, a folder holding other
+    things and no record, or a record that is no JSON."""
+    if out_dir.exists() and not out_dir.is_dir():
+        raise ConfigError(f"--out: {out_dir} is a file, not a folder")
+    path = out_dir / state_file
+    if not path.exists():
+        if out_dir.exists() and any(out_dir.iterdir()):
+            raise ConfigError(f"--out: {out_dir} is not empty and holds no {what} ({state_file}); it "
+                              "writes into a folder of its own")
+        return None
+    try:
+        state = json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        raise ConfigError(f"{path}: not a {what} ({e})") from e
+    if not isinstance(state, dict):
+        raise ConfigError(f"{path}: not a {what} (not a JSON object)")
+    return state
+
+
 def _earlier(out_dir: Path, plan: Plan, unit: str) -> list[StepRecord]:
     """The steps an earlier attempt of this plan on this unit finished, from its plan.json.
     Raises ConfigError where the folder holds another plan's or another unit's record."""
-    if out_dir.exists() and not out_dir.is_dir():
-        raise ConfigError(f"--out: {out_dir} is a file, not a folder")
-    path = out_dir / STATE_FILE
-    if not path.exists():
-        if out_dir.exists() and any(out_dir.iterdir()):
-            raise ConfigError(f"--out: {out_dir} is not empty and holds no plan's record ({STATE_FILE}); "
-                              "a plan writes into a folder of its own")
+    state = resumable_record(out_dir, STATE_FILE, "plan's record")
+    if state is None:
         return []
     try:
-        state = json.loads(path.read_text())
         steps = [StepRecord(**s) for s in state["steps"]]
-    except (OSError, ValueError, KeyError, TypeError) as e:
-        raise ConfigError(f"{path}: not a plan's record ({e})") from e
+    except (KeyError, TypeError) as e:
+        raise ConfigError(f"{out_dir / STATE_FILE}: not a plan's record ({e})") from e
     if state.get("plan_sha256") != plan.sha256 or state.get("unit") != unit:
         raise ConfigError(f"--out: {out_dir} holds the record of plan '{state.get('plan')}' on unit "
                           f"'{state.get('unit')}'; this is '{plan.name}' (as its file is now) on '{unit}': "
