@@ -15,6 +15,7 @@ itself and reads none of it.
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import hashlib
 import json
 import math
@@ -27,9 +28,10 @@ from rrsea_bench.config import data_dir, from_table, read_toml
 from rrsea_bench.config import field as config_field
 from rrsea_bench.errors import ConfigError, RunAborted
 from rrsea_bench.log.folder import write_atomic
+from rrsea_bench.measurements import declared
 from rrsea_bench.model.params import ActuatorParams
 from rrsea_bench.model.simulated import aged
-from rrsea_bench.protocol import Protocol, Sine, Triangle, load_protocol
+from rrsea_bench.protocol import MAX_TICKS, Protocol, Sine, Triangle, load_protocol
 from rrsea_bench.result import RunRecord
 from rrsea_bench.sweep.plan import resumable_record
 from rrsea_bench.types import Outcome
@@ -105,11 +107,17 @@ def load_endurance(name_or_path: str | Path) -> Endurance:
                           "excitation; a load profile is a sine or triangle, run `every` cycles a block")
     load = _cycles(load, table.every)
     measure = tuple(protocol(m, f"endurance.measure[{k + 1}]") for k, m in enumerate(table.measure))
-    names = {p.name for p in measure}
+    by_name = {p.name: p for p in measure}
     for rule in table.stop:
-        if rule.partition(".")[0] not in names:
+        name, _, metric = rule.partition(".")
+        if name not in by_name:
             raise ConfigError(f"{source}: 'endurance.stop.\"{rule}\"' names no measure protocol (measured: "
-                              f"{', '.join(sorted(names))}; write \"protocol.metric\")")
+                              f"{', '.join(sorted(by_name))}; write \"protocol.metric\")")
+        known = declared(by_name[name].spec.analysis, by_name[name].excitation.describe())
+        if metric not in known:
+            close = difflib.get_close_matches(metric, list(known), n=2)
+            raise ConfigError(f"{source}: 'endurance.stop.\"{rule}\"': {name} reports no '{metric}'"
+                              + (f" (did you mean {' or '.join(repr(c) for c in close)}?)" if close else ""))
     return Endurance(str(raw.get("name", path.stem)), str(raw.get("description", "")), table, load, measure,
                      path, hashlib.sha256(path.read_bytes()).hexdigest())
 
@@ -190,8 +198,14 @@ def run_endurance(endurance: Endurance, params: ActuatorParams, backend: str, ou
                   progress: Progress | None = None) -> EnduranceResult:
     """Measure, then load `every` cycles and measure again until the cycles are done or a drift
     rule or an aborted run stops it; the record in out_dir/endurance.json after each block, the
-    figure at the end. Raises ConfigError for an --out that holds something else; a Ctrl-C or a
-    stop signal propagates once the record is written (run again to resume)."""
+    figure at the end. Raises ConfigError for an --out that holds something else or a block too
+    long for one run; a Ctrl-C or a stop signal propagates once the record is written (run again
+    to resume)."""
+    ticks = endurance.load.duration_s() * params.controller.loop_rate_hz
+    if ticks > MAX_TICKS:   # found before the first measurement, not after it
+        raise ConfigError(f"{endurance.path}: 'endurance.every' = {endurance.table.every} cycles of "
+                          f"'{endurance.table.load}' is {ticks:.0f} ticks; a run is at most {MAX_TICKS} "
+                          "(its log is analysed in memory): measure more often")
     result = EnduranceResult(endurance, out_dir, record.unit, _earlier(out_dir, endurance, record.unit))
     result.resumed = len(result.blocks)
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -125,6 +125,10 @@ def test_a_bad_endurance_file_is_one_line_naming_the_file_and_key(tmp_path: Path
     unmeasured = written("unmeasured.toml", '"tiny_quasi_static.mean', '"quasi_static.mean')
     with pytest.raises(ConfigError, match="names no measure protocol"):
         load_endurance(unmeasured)
+    typo = written("typo.toml", "mean_stiffness_nm_per_deg", "mean_stifness_nm_per_deg")
+    with pytest.raises(ConfigError, match=r"reports no 'mean_stifness_nm_per_deg' \(did you mean "
+                                          "'mean_stiffness"):
+        load_endurance(typo)
     with pytest.raises(ConfigError, match="an endurance file, not a plan: `rrsea-bench endurance endurance`"):
         load_plan("endurance")
     assert load_endurance("endurance").blocks == 5
