@@ -432,6 +432,12 @@ def load_protocol(name_or_path: str | Path) -> Protocol:
         if need not in spec.analysis_options and need not in spec.fixture_options:
             raise ConfigError(f"{source}: analysis '{spec.analysis}' needs 'analysis.{need}' "
                               f"(write analysis = {{ kind = \"{spec.analysis}\", {need} = ... }})")
+    if spec.analysis == "output_impedance":   # the band, tones and period must make a multisine
+        o = spec.analysis_options
+        try:
+            multisine_tones(o["min_hz"], o["max_hz"], int(o["tones"]), o["period_s"])
+        except (ConfigError, KeyError) as e:
+            raise ConfigError(f"{source}: 'analysis': {e}") from e
     return Protocol(spec, excitation, path)
 
 

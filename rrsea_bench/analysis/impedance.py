@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rrsea_bench.analysis.metrics import DEG, energy_flow, rms, sine_fit, whole_periods
-from rrsea_bench.errors import DataError
+from rrsea_bench.errors import ConfigError, DataError
 from rrsea_bench.log.reader import RunLog
 from rrsea_bench.model.params import ActuatorParams
 from rrsea_bench.model.spring import SpringModel
@@ -179,8 +179,11 @@ def multisine_of(log: RunLog) -> tuple[list[float], float]:
     from rrsea_bench.protocol import multisine_tones
 
     period = analysis_needs(log, "period_s")
-    tones = multisine_tones(analysis_needs(log, "min_hz"), analysis_needs(log, "max_hz"),
-                            int(analysis_needs(log, "tones")), period)
+    try:
+        tones = multisine_tones(analysis_needs(log, "min_hz"), analysis_needs(log, "max_hz"),
+                                int(analysis_needs(log, "tones")), period)
+    except ConfigError as e:   # a log's recorded protocol, not a file the user gave: its data
+        raise DataError(f"{log.path}: {e}") from e
     return tones, period
 
 

@@ -15,7 +15,7 @@ import pytest
 
 from rrsea_bench.analysis.impedance import apparent_inertia_and_damping, output_response, tone_response
 from rrsea_bench.design.port import PortModel
-from rrsea_bench.errors import DataError
+from rrsea_bench.errors import ConfigError, DataError
 from rrsea_bench.log.reader import load_run
 from rrsea_bench.model.params import ActuatorParams, load_params, with_controller
 from rrsea_bench.model.spring import SpringModel
@@ -112,3 +112,11 @@ def test_the_loop_resonates_against_the_spring_the_later_the_stiffer_it_is() -> 
         peaks[config] = float(f[np.argmax(np.abs(PortModel(params).output_impedance(k, f)))])
     assert peaks["high"] < peaks["medium"]
     assert math.isfinite(peaks["high"])
+
+
+def test_a_multisine_with_no_tone_on_its_grid_is_refused_when_the_file_loads(tmp_path: Path) -> None:
+    text = (Path(__file__).resolve().parents[2] / "protocols" / "output_impedance.toml").read_text()
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text.replace("min_hz = 0.5, max_hz = 20.0", "min_hz = 30.0, max_hz = 20.0"))
+    with pytest.raises(ConfigError, match=r"bad\.toml: 'analysis': a multisine of 16 tones from 30 to 20 Hz"):
+        load_protocol(bad)
