@@ -287,6 +287,14 @@ class ImpedanceGrid:
     stiffness_nm_per_rad: list[float] = field(min_items=1, range=(-1e4, 1e4))
     damping_nms_per_rad: list[float] = field(min_items=1, range=(-1e3, 1e3))
 
+    def __post_init__(self) -> None:
+        # Each point is a run in a folder named by its values: a value twice would be one folder.
+        for name in ("stiffness_nm_per_rad", "damping_nms_per_rad"):
+            values = [f"{v:g}" for v in getattr(self, name)]
+            if len(set(values)) < len(values):
+                twice = next(v for v in values if values.count(v) > 1)
+                raise ConfigError(f"'impedance.{name}' holds {twice} twice: one run a point")
+
     def points(self) -> list[RenderedImpedance]:
         """Every (K_v, B_v), damping varying fastest."""
         return [RenderedImpedance(stiffness_nm_per_rad=k, damping_nms_per_rad=b)

@@ -122,6 +122,8 @@ def _protocol(tmp_path: Path, old: str, new: str) -> Path:
     ("damping_nms_per_rad = [-0.2, 0.0, 0.5]", 'damping_nms_per_rad = "high"', "must be a number"),
     ("stiffness_nm_per_rad = [20.0, 60.0, 110.0, 160.0, 240.0]", "stiffness_nm_per_rad = 1e9",
      "out of range"),
+    ("damping_nms_per_rad = [-0.2, 0.0, 0.5]", "damping_nms_per_rad = [0.5, 0.0, 0.5]", "holds 0.5 twice"),
+    ("damping_nms_per_rad = [-0.2, 0.0, 0.5]", "damping_nms_per_rad = nan", "must be a finite number"),
 ])
 def test_a_bad_impedance_table_is_one_line_naming_the_file_and_key(tmp_path: Path, old: str, new: str,
                                                                    says: str) -> None:
