@@ -36,10 +36,12 @@ def simulated_person(params: ActuatorParams) -> tuple[float, float, float, float
 
 def same_unit(params: ActuatorParams, believed: SpringParams) -> ActuatorParams:
     """`params` with `believed` as its spring and [sim.plant] re-expressed against it, so that
-    the simulated unit stays the one `params` describes."""
+    the simulated unit stays the one `params` describes (its wear so far folded in: the unit as
+    it is now, 0 cycles old, else a calibration of a worn unit would wear it twice)."""
     truth = simulated_spring(params)
     plant = dataclasses.replace(
         params.sim.plant,
+        wear_cycles=0.0,
         stiffness_scale=truth.stiffness_n_per_m / believed.stiffness_n_per_m,
         pretension_error_m=truth.pretension_m - believed.pretension_m,
         offset_error_deg=truth.offset_deg - believed.offset_deg,

@@ -18,7 +18,7 @@ from rrsea_bench.config import to_toml
 from rrsea_bench.errors import ConfigError
 from rrsea_bench.log.reader import load_run
 from rrsea_bench.model.params import ActuatorParams, file_table, load_params
-from rrsea_bench.model.simulated import aged, simulated_spring
+from rrsea_bench.model.simulated import aged, same_unit, simulated_spring
 from rrsea_bench.result import RunRecord
 from rrsea_bench.sweep.endurance import load_endurance, run_endurance
 from rrsea_bench.sweep.plan import load_plan
@@ -44,6 +44,11 @@ def test_the_wear_model_is_off_by_default_and_linear_in_cycles() -> None:
     worn = simulated_spring(aged(wearing(), 1000))
     assert worn.stiffness_n_per_m == pytest.approx(simulated_spring(p).stiffness_n_per_m * (1 - STIFFNESS))
     assert worn.hysteresis_nm == pytest.approx(p.spring.hysteresis_nm * (1 + HYSTERESIS))
+    # A calibration of the worn unit (same_unit: the fitted spring believed) is the unit as it is
+    # now: its simulated spring stays the worn one, not worn again by the cycles it had done.
+    believed = dataclasses.replace(p.spring, stiffness_n_per_m=0.9 * p.spring.stiffness_n_per_m)
+    recalibrated = same_unit(aged(wearing(), 1000), believed)
+    assert simulated_spring(recalibrated).stiffness_n_per_m == pytest.approx(worn.stiffness_n_per_m)
 
 
 def test_the_drift_rule_stops_at_the_first_measurement_past_it(tmp_path: Path) -> None:
