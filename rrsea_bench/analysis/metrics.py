@@ -117,10 +117,12 @@ def tracking(t: ArrayLike, desired: ArrayLike, measured: ArrayLike, frequency_hz
         raise DataError("tracking analysis: less than two whole periods recorded")
     t, d, y = t[keep], d[keep], y[keep]
     e = y - d
-    ratio = sine_fit(t, y, frequency_hz) / sine_fit(t, d, frequency_hz)
+    demand = sine_fit(t, d, frequency_hz)
+    # A demand with no sine in it (a log whose demand was never recorded) defines no gain.
+    ratio = sine_fit(t, y, frequency_hz) / demand if demand else complex(math.nan, math.nan)
     return {
         "rms_error_nm": rms(e),
-        "rms_error_pct_amplitude": 100.0 * rms(e) / abs(amplitude),
+        "rms_error_pct_amplitude": 100.0 * rms(e) / abs(amplitude) if amplitude else math.nan,
         "max_abs_error_nm": float(np.max(np.abs(e))),
         "gain": float(abs(ratio)),
         "phase_deg": float(np.degrees(np.angle(ratio))),

@@ -399,3 +399,13 @@ def test_a_step_run_that_never_settles_fails_on_its_settling_time(tmp_path: Path
     assert out["not_finite"]["settling_time_s_6nm"] == "nan (the data did not define it)"
     # the 2 N·m step was left alone: it still settles, and its figures did not change
     assert ringed.metrics["settling_time_s_2nm"] == clean.metrics["settling_time_s_2nm"]
+
+
+def test_tracking_a_demand_with_no_sine_defines_no_gain_and_raises_nothing() -> None:
+    """A log whose demand was never recorded (zeros): the RMS error is the response's, the gain,
+    phase and error in % of a zero amplitude are NaN (metrics.json's null with its reason)."""
+    t = np.arange(0.0, 3.0, 1e-3)
+    y = 0.5 * np.sin(2 * np.pi * t)
+    m = tracking(t, np.zeros_like(t), y, 1.0, 0.0)
+    assert m["rms_error_nm"] == pytest.approx(0.5 / np.sqrt(2), rel=1e-3)
+    assert all(np.isnan(m[k]) for k in ("gain", "phase_deg", "rms_error_pct_amplitude"))
