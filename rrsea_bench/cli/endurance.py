@@ -10,6 +10,7 @@ import typer
 
 from rrsea_bench.cli.options import BACKEND_SETTINGS, DEFAULT_BACKEND, one_unit_inputs
 from rrsea_bench.cli.output import EXIT_ABORTED, EXIT_FAIL, console, err_console, fail, no_bar, shown
+from rrsea_bench.cli.runs import catalog_file
 from rrsea_bench.cli.signals import stopped
 from rrsea_bench.errors import BenchError
 from rrsea_bench.log.folder import folder_path
@@ -29,6 +30,9 @@ def endurance(
     operator: Annotated[str, typer.Option(help="who runs the test")] = "",
     station: Annotated[str, typer.Option(help="the bench")] = "",
     note: Annotated[str, typer.Option(help="a note kept with every run")] = "",
+    catalog: Annotated[str | None, typer.Option(help="run catalogue: a file or postgresql://… URL "
+                                                     "(default catalog.sqlite beside its folder; "
+                                                     "'none': none)")] = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="no progress bar")] = False,
 ) -> None:
     """Cycle a load profile on one unit, re-measuring its figures every so many cycles, until the
@@ -38,6 +42,7 @@ def endurance(
     from rich.progress import BarColumn, Progress, TextColumn
 
     from rrsea_bench.model.params import load_params
+    from rrsea_bench.records.outputs import to_catalog
     from rrsea_bench.result import RunRecord
     from rrsea_bench.sweep.endurance import STATE_FILE, load_endurance, run_endurance
 
@@ -48,6 +53,8 @@ def endurance(
         params = load_params(config or "high")
         out_dir = folder_path(out, "--out") or Path("runs") / f"{spec.name}-{unit}"
         record = RunRecord(unit, operator, station, note)
+        where = catalog_file(catalog, out_dir.parent / "catalog.sqlite")
+        outputs = () if catalog == "none" else (to_catalog(catalog if catalog is not None else where),)
     except BenchError as e:
         raise fail(str(e)) from e
     try:
@@ -60,7 +67,7 @@ def endurance(
                 bar.update(task, description=shown(f"{spec.name}: {label}"), completed=done, total=total)
 
             result = run_endurance(spec, params, backend, out_dir, record=record, settings=settings,
-                                   progress=progress)
+                                   outputs=outputs, progress=progress)
     except stopped() as e:
         raise fail(f"interrupted; the record of the finished blocks is in {out_dir}/{STATE_FILE}: the same "
                    "command goes on with the remaining cycles", EXIT_ABORTED) from e

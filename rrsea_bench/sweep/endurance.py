@@ -32,7 +32,7 @@ from rrsea_bench.measurements import declared
 from rrsea_bench.model.params import ActuatorParams
 from rrsea_bench.model.simulated import aged
 from rrsea_bench.protocol import MAX_TICKS, Protocol, Sine, Triangle, load_protocol
-from rrsea_bench.result import RunRecord
+from rrsea_bench.result import Output, RunRecord
 from rrsea_bench.sweep.plan import resumable_record
 from rrsea_bench.types import Outcome
 
@@ -195,12 +195,14 @@ def _earlier(out_dir: Path, endurance: Endurance, unit: str) -> list[Block]:
 
 def run_endurance(endurance: Endurance, params: ActuatorParams, backend: str, out_dir: Path, *,
                   record: RunRecord, settings: Mapping[str, Any] | None = None,
-                  progress: Progress | None = None) -> EnduranceResult:
+                  outputs: tuple[Output, ...] = (), progress: Progress | None = None
+                  ) -> EnduranceResult:
     """Measure, then load `every` cycles and measure again until the cycles are done or a drift
     rule or an aborted run stops it; the record in out_dir/endurance.json after each block, the
-    figure at the end. Raises ConfigError for an --out that holds something else or a block too
-    long for one run; a Ctrl-C or a stop signal propagates once the record is written (run again
-    to resume)."""
+    figure at the end. Each run goes to `outputs` (the catalogue: every measurement a run of the
+    unit, so that `runs trend` follows its figures). Raises ConfigError for an --out that holds
+    something else or a block too long for one run; a Ctrl-C or a stop signal propagates once the
+    record is written (run again to resume)."""
     ticks = endurance.load.duration_s() * params.controller.loop_rate_hz
     if ticks > MAX_TICKS:   # found before the first measurement, not after it
         raise ConfigError(f"{endurance.path}: 'endurance.every' = {endurance.table.every} cycles of "
@@ -221,12 +223,12 @@ def run_endurance(endurance: Endurance, params: ActuatorParams, backend: str, ou
                 load = endurance.load if cycles - done_before == t.every else _cycles(endurance.load,
                                                                                       cycles - done_before)
                 _run_into(block, index, load, "load", aged(params, done_before), backend, out_dir, settings,
-                          record)
+                          record, outputs)
             for protocol in endurance.measure:
                 if progress:
                     progress(f"{cycles}/{t.cycles} cycles: {protocol.name}", index, len(marks))
                 _run_into(block, index, protocol, protocol.name, aged(params, cycles), backend, out_dir,
-                          settings, record)
+                          settings, record, outputs)
         except RunAborted as e:
             result.stopped = f"aborted at {done_before}-{cycles} cycles: {e}"
             _save(result)
@@ -243,7 +245,8 @@ def run_endurance(endurance: Endurance, params: ActuatorParams, backend: str, ou
 
 
 def _run_into(block: Block, index: int, protocol: Protocol, tag: str, params: ActuatorParams, backend: str,
-              out_dir: Path, settings: Mapping[str, Any] | None, record: RunRecord) -> None:
+              out_dir: Path, settings: Mapping[str, Any] | None, record: RunRecord,
+              outputs: tuple[Output, ...]) -> None:
     """One run of block `index` into a folder of its own (NNN-tag, or NNN-tag.2 … where an
     interrupted attempt left one); a measurement's metrics into the block's figures as
     "protocol.metric". Raises RunAborted as run_protocol does."""
@@ -255,7 +258,7 @@ def _run_into(block: Block, index: int, protocol: Protocol, tag: str, params: Ac
         folder = f"{index:03d}-{tag}.{attempt}"
     block.folders[tag] = folder
     done = run_protocol(protocol, params, backend, out_dir / folder, settings=settings, record=record,
-                        plots=False)
+                        plots=False, outputs=outputs)
     if done.outcome != Outcome.PASS:
         block.outcome = Outcome.FAIL
     if tag != "load":

@@ -19,6 +19,7 @@ from rrsea_bench.errors import ConfigError
 from rrsea_bench.log.reader import load_run
 from rrsea_bench.model.params import ActuatorParams, file_table, load_params
 from rrsea_bench.model.simulated import aged, same_unit, simulated_spring
+from rrsea_bench.records.catalog import Catalog
 from rrsea_bench.result import RunRecord
 from rrsea_bench.sweep.endurance import load_endurance, run_endurance
 from rrsea_bench.sweep.plan import load_plan
@@ -107,6 +108,18 @@ def test_after_ctrl_c_the_same_command_runs_only_the_remaining_cycles(tmp_path: 
     assert all((out / f / "metrics.json").read_bytes() == data for f, data in kept.items())
     # The loads that ran to their end: 160 cycles in all, none twice.
     assert sum(_load_cycles(out, b["folders"]["load"]) for b in blocks if "load" in b["folders"]) == 160
+    # Every measurement is a run of the unit in the catalogue beside the folder: its trend is there.
+    catalog = Catalog(tmp_path / "catalog.sqlite", create=False)
+    try:
+        entries = catalog.find(unit=["SN-9"], protocol=["tiny_quasi_static"])
+        measured = {Path(e.path).parent.name for e in entries}
+    finally:
+        catalog.close()
+    assert {b["folders"]["tiny_quasi_static"] for b in blocks} <= measured
+    trend = forked_cli.run(["runs", "trend", "mean_stiffness_nm_per_deg", "--unit", "SN-9", "--catalog",
+                            str(tmp_path / "catalog.sqlite"), "-o", str(tmp_path / "trend.png")], tmp_path)
+    assert trend.returncode == 0, trend.stderr
+    assert (tmp_path / "trend.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_a_bad_endurance_file_is_one_line_naming_the_file_and_key(tmp_path: Path) -> None:
