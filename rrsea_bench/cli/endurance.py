@@ -10,7 +10,7 @@ import typer
 
 from rrsea_bench.cli.options import BACKEND_SETTINGS, DEFAULT_BACKEND, one_unit_inputs
 from rrsea_bench.cli.output import EXIT_ABORTED, EXIT_FAIL, console, err_console, fail, no_bar, shown
-from rrsea_bench.cli.runs import catalog_file
+from rrsea_bench.cli.runs import catalog_outputs
 from rrsea_bench.cli.signals import stopped
 from rrsea_bench.errors import BenchError
 from rrsea_bench.log.folder import folder_path
@@ -42,7 +42,6 @@ def endurance(
     from rich.progress import BarColumn, Progress, TextColumn
 
     from rrsea_bench.model.params import load_params
-    from rrsea_bench.records.outputs import to_catalog
     from rrsea_bench.result import RunRecord
     from rrsea_bench.sweep.endurance import STATE_FILE, load_endurance, run_endurance
 
@@ -53,8 +52,7 @@ def endurance(
         params = load_params(config or "high")
         out_dir = folder_path(out, "--out") or Path("runs") / f"{spec.name}-{unit}"
         record = RunRecord(unit, operator, station, note)
-        where = catalog_file(catalog, out_dir.parent / "catalog.sqlite")
-        outputs = () if catalog == "none" else (to_catalog(catalog if catalog is not None else where),)
+        outputs = catalog_outputs(catalog, out_dir)
     except BenchError as e:
         raise fail(str(e)) from e
     try:

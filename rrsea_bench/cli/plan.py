@@ -10,7 +10,7 @@ import typer
 
 from rrsea_bench.cli.options import BACKEND_SETTINGS, DEFAULT_BACKEND, one_unit_inputs
 from rrsea_bench.cli.output import EXIT_ABORTED, EXIT_FAIL, console, err_console, fail, no_bar, shown
-from rrsea_bench.cli.runs import catalog_file
+from rrsea_bench.cli.runs import catalog_outputs
 from rrsea_bench.cli.signals import stopped
 from rrsea_bench.errors import BenchError
 from rrsea_bench.log.folder import folder_path
@@ -47,7 +47,6 @@ def plan(
 
     from rrsea_bench.model.params import load_params
     from rrsea_bench.records.datasheet import CALIBRATION_FILE, DATASHEET_FILE, write_datasheet
-    from rrsea_bench.records.outputs import to_catalog
     from rrsea_bench.result import RunRecord
     from rrsea_bench.sweep.plan import NOT_APPLICABLE, STATE_FILE, load_plan, run_plan
 
@@ -58,8 +57,7 @@ def plan(
         params = load_params(config or "high")
         out_dir = folder_path(out, "--out") or Path("runs") / f"{the_plan.name}-{unit}"
         record = RunRecord(unit, operator, station, note)
-        where = catalog_file(catalog, out_dir.parent / "catalog.sqlite")
-        outputs = () if catalog == "none" else (to_catalog(catalog if catalog is not None else where),)
+        outputs = catalog_outputs(catalog, out_dir)
     except BenchError as e:
         raise fail(str(e)) from e
     try:

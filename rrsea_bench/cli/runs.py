@@ -24,7 +24,7 @@ from rrsea_bench.types import Outcome
 if TYPE_CHECKING:  # the catalogue (SQLAlchemy), JUnit XML, tables: imported when a `runs` command runs
     from rrsea_bench.records.catalog import Catalog
     from rrsea_bench.records.schema import Metric, RunEntry
-    from rrsea_bench.result import RunResult
+    from rrsea_bench.result import Output, RunResult
 
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
@@ -375,6 +375,16 @@ def catalog_file(given: str | None, default: Path = Path("runs") / "catalog.sqli
     if text == "none" or (("://" in text) and not text.startswith("sqlite:")):
         return None
     return Path(text.split("sqlite:///", 1)[-1]) if text.startswith("sqlite:") else Path(text).expanduser()
+
+
+def catalog_outputs(catalog: str | None, out_dir: Path) -> tuple[Output, ...]:
+    """The catalogue output of a command of many runs (`plan`, `endurance`) into out_dir: the
+    `--catalog` given, catalog.sqlite beside the folder by default, none for 'none'."""
+    from rrsea_bench.records.outputs import to_catalog
+
+    if catalog == "none":
+        return ()
+    return (to_catalog(catalog if catalog is not None else out_dir.parent / "catalog.sqlite"),)
 
 
 def _output(given: Path | None, option: str, catalog: str | None) -> Path | None:
