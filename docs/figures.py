@@ -4,7 +4,10 @@
 
 - torque_deflection_high.png: quasi_static on the simulated `high` configuration, as the run drew it;
 - zwidth.png: `run impedance_range --controller scheduled` on high, medium and low, the Z-width
-  maps overlaid as the command drew them (180 runs: some 15 s on two cores).
+  maps overlaid as the command drew them (180 runs: some 15 s on two cores);
+- report_page.png, catalogue_site.png: a sine_tracking run's report.html, and the unit page of
+  `runs site` over a few runs of two units, each as headless Chromium shows it (Playwright and
+  Debian's chromium: the [test] extra and `apt-get install chromium`).
 
 The runs go into a scratch folder; only their figures are kept.
 """
@@ -40,7 +43,47 @@ def zwidth(scratch: Path, out: Path) -> str:
     return f"{len(result.maps)} maps: wrote {out / 'zwidth.png'}"
 
 
-FIGURES = {"torque_deflection": torque_deflection, "zwidth": zwidth}
+def _screenshot(page_path: Path, picture: Path, height: int) -> None:
+    import shutil as sh
+
+    from playwright.sync_api import sync_playwright
+
+    from rrsea_bench.report import CHROMIUM_ARGS
+
+    chromium = sh.which("chromium") or sh.which("chromium-browser")
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=chromium, args=list(CHROMIUM_ARGS))
+        page = browser.new_page(viewport={"width": 1100, "height": height})
+        page.goto(page_path.as_uri())
+        page.wait_for_function("document.querySelectorAll('figure.chart:not([data-rendered])').length === 0")
+        page.screenshot(path=str(picture))
+        browser.close()
+
+
+def report_page(scratch: Path, out: Path) -> str:
+    result = rrsea_bench.run("sine_tracking", "medium", out=scratch / "st",
+                             record=rrsea_bench.RunRecord(unit="SN-0042", operator="ana", station="bench-1"))
+    _screenshot(scratch / "st" / "report.html", out / "report_page.png", 1500)
+    return f"{result.outcome}: wrote {out / 'report_page.png'}"
+
+
+def catalogue_site(scratch: Path, out: Path) -> str:
+    from rrsea_bench.records.catalog import Catalog
+    from rrsea_bench.records.site import write_site
+
+    catalog = scratch / "runs" / "catalog.sqlite"
+    for n, (unit, config) in enumerate([("SN-0042", "medium"), ("SN-0042", "medium"), ("SN-0042", "medium"),
+                                        ("SN-0043", "high")]):
+        rrsea_bench.run("quasi_static", config, out=scratch / "runs" / f"qs-{n}", settings={"seed": n},
+                        record=rrsea_bench.RunRecord(unit=unit), outputs=[rrsea_bench.to_catalog(catalog)])
+    with Catalog(catalog) as cat:
+        write_site(cat, scratch / "runs" / "site")
+    _screenshot(scratch / "runs" / "site" / "units" / "SN-0042.html", out / "catalogue_site.png", 1100)
+    return f"wrote {out / 'catalogue_site.png'}"
+
+
+FIGURES = {"torque_deflection": torque_deflection, "zwidth": zwidth, "report_page": report_page,
+           "catalogue_site": catalogue_site}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -234,6 +234,20 @@ DRIVEN_ANALYSES: frozenset[str] = frozenset({"quasi_static", "frequency_response
                                              "torque_constant", "drag", "backlash", "cogging", "thermal",
                                              "impedance"})
 
+# A Z-width map's figures (`run impedance_range`, one map a configuration): not a run's analysis,
+# but what the catalogue keeps of each map so that `runs trend` follows it across units.
+ZWIDTH_MAP_KIND = "rrsea-bench Z-width map"   # what a map's zwidth-<config>.json says it is
+ZWIDTH_MAP: tuple[Measurement, ...] = (
+    M("largest_stable_stiffness_nm_per_rad", "N·m/rad",
+      "the largest virtual stiffness rendered stably at the virtual damping nearest 0"),
+    M("predicted_largest_stable_stiffness_nm_per_rad", "N·m/rad", "the same, by the linearised loop"),
+    M("stable_area_nm2_s_per_rad2", "N·m/rad·N·m·s/rad", "the stable region's area in the K_v–B_v plane"),
+    M("stable_points", "", "grid points rendered stably", integer=True),
+    M("points", "", "grid points measured", integer=True),
+    M("agreeing_with_prediction", "", "points whose verdict the linearised loop predicts", integer=True),
+    M("spring_stiffness_nm_per_rad", "N·m/rad", "the spring's stiffness at rest", False),
+)
+
 TIMING: tuple[Measurement, ...] = (
     M("timing.lateness_median_us", "µs", "median lateness of a tick against its deadline"),
     M("timing.lateness_p99_us", "µs", "99th percentile of tick lateness"),

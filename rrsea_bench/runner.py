@@ -158,8 +158,11 @@ def _run(protocol: Protocol, params: ActuatorParams, backend: Backend, folder: R
     def aborted(payload: dict[str, Any] | None) -> RunResult | None:
         if payload is None:
             return None
-        return kept(RunResult(out_dir, payload["outcome"], payload, record, time.perf_counter() - wall0,
-                              loop.tick * dt_s if loop else 0.0))
+        result = RunResult(out_dir, payload["outcome"], payload, record, time.perf_counter() - wall0,
+                           loop.tick * dt_s if loop else 0.0)
+        if plots:   # what the log holds up to the abort, and why, on the page as well
+            _write_report(out_dir, None, payload, (), result.warnings)
+        return kept(result)
 
     with StopSignals() as stop:
         try:
@@ -254,8 +257,24 @@ def _run(protocol: Protocol, params: ActuatorParams, backend: Backend, folder: R
                 figures = plot_run(log, analysis, out_dir)
             except OSError as e:  # the log and the metrics are safe; a figure is not worth failing for
                 warnings.append(f"plots not written in {out_dir} ({e.strerror or e})")
+            _write_report(out_dir, log, payload, figures, warnings)
         return kept(RunResult(out_dir, analysis.outcome, payload, record, wall_s,
                               loop.tick * dt_s if loop else 0.0, analysis, figures, warnings, log))
+
+
+def _write_report(out_dir: Path, log: RunLog | None, payload: dict[str, Any] | None, figures: Sequence[Path],
+                  warnings: list[str]) -> None:
+    """report.html beside the log; one that cannot be written is a warning (`rrsea-bench report`
+    makes it again from the log)."""
+    from rrsea_bench.log.reader import load_run
+    from rrsea_bench.report.run_page import write_run_report
+
+    try:
+        log = log or load_run(out_dir / "run.mcap", recover=True)
+        write_run_report(out_dir, log, payload or {}, figures)
+    except (BenchError, OSError) as e:
+        warnings.append(f"report.html not written in {out_dir} ({e}); `rrsea-bench report {out_dir}` "
+                        "makes it")
 
 
 def close_log(recorder: RunRecorder, reason: str, loop: ControlLoop | None, backend: Backend,
@@ -417,7 +436,7 @@ def _metadata(protocol: Protocol, params: ActuatorParams, backend: str,
         "backend": backend,
         "seed": str(seed),
         "version": __version__,
-        "git_commit": _git_commit(),
+        "git_commit": git_commit(),
         "started_utc": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
     }
     flat = {k: str(v) for k, v in _flatten(params.to_dict()).items()}
@@ -443,7 +462,8 @@ def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
     return out
 
 
-def _git_commit() -> str:
+def git_commit() -> str:
+    """The commit this package was run from ("unknown" outside a git checkout)."""
     try:
         here = Path(__file__).resolve().parent
         out = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True,

@@ -179,11 +179,16 @@ def run(
         for given, option in ((config, "--config"), *files):
             text_input(given, option)
         proto = load_protocol(protocol)
-        if proto.is_grid:   # impedance_range: a run a point, in its own folder
-            if refused:
-                raise ConfigError(f"run {proto.name}: {refused[0]} does not apply (a grid's runs, one a "
+        if proto.is_grid:   # impedance_range: a run a point, in its own folder; its maps catalogued
+            grid_only = [o for o in refused if o not in ("--unit", "--operator", "--station", "--note",
+                                                          "--catalog")]
+            if grid_only:
+                raise ConfigError(f"run {proto.name}: {grid_only[0]} does not apply (a grid's runs, one a "
                                   "point, are kept in its own folder)")
-            run_grid(proto, backend, out, settings, quiet, overwrite, config, controller)
+            from rrsea_bench.result import RunRecord
+
+            run_grid(proto, backend, out, settings, quiet, overwrite, config, controller,
+                     RunRecord(unit, operator, station, note), catalog)
             return
         params = with_controller(load_params(config or "high"), controller)
         if compensation:
@@ -339,6 +344,7 @@ app.command(cls=BackendOptionsCommand)(cli_plan.plan)
 app.command(cls=BackendOptionsCommand)(cli_endurance.endurance)
 app.command()(cli_view.view)
 app.command()(cli_logs.analyze)
+app.command()(cli_logs.report)
 app.command()(protocols)
 app.command()(backends)
 app.command()(cli_logs.inspect)

@@ -1,6 +1,6 @@
-"""The commands on a run's log: `analyze` (metrics.json and the plots again), `inspect` (what
-it holds) and `recover` (a finished copy of a damaged one); plain functions with typer annotations
-that rrsea_bench.cli.app registers."""
+"""The commands on a run's log: `analyze` (metrics.json and the plots again), `report` (its
+report.html again), `inspect` (what it holds) and `recover` (a finished copy of a damaged one);
+plain functions with typer annotations that rrsea_bench.cli.app registers."""
 
 from __future__ import annotations
 
@@ -88,10 +88,13 @@ def analyze(log: Annotated[Path, typer.Argument(help="a run.mcap file")],
         raise fail(str(e)) from e
     verdict_given(EXIT_OK if analysis.outcome == Outcome.PASS else EXIT_FAIL)
     if plots:
+        from rrsea_bench.report.run_page import REPORT_NAME, write_run_report
+
         try:
-            plot_run(run_log, analysis, out_dir)
+            figures = plot_run(run_log, analysis, out_dir)
+            write_run_report(out_dir, run_log, analysis.to_dict(), figures, out_dir / REPORT_NAME)
         except OSError as e:
-            warn(f"plots not written in {out_dir} ({e.strerror or e})")
+            warn(f"plots or report.html not written in {out_dir} ({e.strerror or e})")
     if as_json:
         cli_runs.print_json(analysis.to_dict())
     else:
@@ -100,6 +103,37 @@ def analyze(log: Annotated[Path, typer.Argument(help="a run.mcap file")],
         console.print(f"[bold]{analysis.outcome}[/]  {written}", highlight=False)
     if analysis.outcome != Outcome.PASS:
         raise typer.Exit(EXIT_FAIL)
+
+
+def report(run: Annotated[Path, typer.Argument(metavar="RUN|LOG", help="a run folder or a run's .mcap log")],
+           out: Annotated[str | None, typer.Option("-o", "--out", help="the page to write (default: "
+                                                   "report.html in the run folder, LOG.html beside a log)")]
+           = None,
+           recover: Annotated[bool, typer.Option("--recover", help="skip corrupt chunks")] = False,
+           ) -> None:
+    """Make a run's report.html from its log alone: verdict, record, metrics, timing, traces."""
+    from rrsea_bench.report.run_page import REPORT_NAME, payload_of, write_run_report
+
+    try:
+        log = run / "run.mcap" if run.is_dir() else run
+        if run.is_dir() and not log.is_file():
+            raise ConfigError(f"{run}: no run.mcap in this folder")
+        own = log.parent / REPORT_NAME if log.name == "run.mcap" else log.with_suffix(".html")
+        target = output_path(out, "-o") or own
+        refuse_inputs(target, [log], "-o", rewrites=own)
+        if target.suffix.lower() not in (".html", ".htm"):
+            raise ConfigError(f"-o: {target} is not .html; a report is a web page")
+        check_writable_file(target, "-o")
+        run_log = read_run_log(log, recover)
+        payload = payload_of(run_log) if log.name == "run.mcap" else run_log.recorded_metrics()
+        if payload is None:   # a log cut short, or a copy without its verdict: the verdict from its samples
+            payload = analysis_of(run_log).to_dict()
+        figures = sorted(log.parent.glob("*.png")) if log.name == "run.mcap" else []
+        write_run_report(log.parent, run_log, payload, figures, target)
+    except BenchError as e:
+        raise fail(str(e)) from e
+    console.print(f"wrote {shown(str(target))}: {shown(str(payload.get('outcome', 'unjudged')))}",
+                  highlight=False)
 
 
 def inspect(log: Annotated[Path, typer.Argument(help="a run.mcap file")],

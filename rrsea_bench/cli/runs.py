@@ -28,7 +28,7 @@ if TYPE_CHECKING:  # the catalogue (SQLAlchemy), JUnit XML, tables: imported whe
 
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
-                  help="The catalogue of every run: find, show, compare, trend, export.")
+                  help="The catalogue of every run: find, show, compare, trend, export, site.")
 
 CatalogOption = Annotated[str | None, typer.Option(
     "--catalog", help="an SQLite file or postgresql://user@host/db (default runs/catalog.sqlite)")]
@@ -215,25 +215,59 @@ def trend(
     metric: Annotated[str, typer.Argument(help="a metric's name, e.g. stiffness_max_nm_per_deg")],
     out: Annotated[Path, typer.Option("-o", "--out", help="the figure (.png, .svg, .pdf)")],
     unit: Annotated[list[str] | None, typer.Option("--unit", help="only this unit (repeatable)")] = None,
+    config: Annotated[list[str] | None, typer.Option(
+        "--config", help="only this spring configuration, e.g. high (repeatable)")] = None,
     catalog: CatalogOption = None,
     as_json: JsonOption = False,
 ) -> None:
-    """A metric across units and time: how stiffness or tracking error drifts."""
+    """A metric across units and time: how stiffness, tracking error or a Z-width map drifts."""
     try:
         figure = _output(out, "-o", catalog)
         assert figure is not None
         with _open(catalog) as cat:
-            points = cat.trend(metric, unit or ())
+            points = cat.trend(metric, unit or (), config or ())
         _save(plot_trend(metric, points), figure)
     except BenchError as e:
         raise fail(str(e)) from e
     if as_json:
         print_json([{"id": e.id, "started_utc": e.to_dict()["started_utc"], "unit_serial": e.unit_serial,
-                      "value": m.value, "unit": m.unit, "passed": m.passed} for e, m in points])
+                      "configuration": e.configuration, "protocol": e.protocol, "value": m.value,
+                      "unit": m.unit, "passed": m.passed} for e, m in points])
         return
     serials = ", ".join(sorted({e.unit_serial or "(no unit)" for e, _ in points}))
     console.print(f"wrote {shown(str(figure))}: {shown(metric)} in {len(points)} runs of {shown(serials)}",
                   highlight=False)
+
+
+@app.command("site")
+def site(
+    out: Annotated[Path, typer.Option("--out", help="the site's folder (new, or a site made before)")],
+    serve: Annotated[bool, typer.Option("--serve", help="then serve it on 127.0.0.1 until Ctrl-C")] = False,
+    port: Annotated[int, typer.Option("--port", min=0, max=65535, help="with --serve (0: any free port)")]
+    = 8000,
+    catalog: CatalogOption = None,
+) -> None:
+    """The catalogue as a static web site: runs filtered by unit, protocol, outcome and date; a
+    page a unit with its runs and trends; two runs compared. Each run links to its report.html."""
+    from rrsea_bench.records.site import serving, write_site
+
+    try:
+        folder_path(out, "--out")
+        if (own := catalog_file(catalog)) is not None:
+            refuse_inputs(out / "index.html", [own], "--out")
+        with _open(catalog) as cat:
+            written = write_site(cat, out)
+        console.print(f"wrote {shown(str(out / 'index.html'))} ({len(written)} pages)", highlight=False)
+        if not serve:
+            return
+        with serving(out, port) as (url, run_server):
+            console.print(f"serving {url} (127.0.0.1 only; Ctrl-C stops)", highlight=False)
+            try:
+                run_server()
+            except KeyboardInterrupt:
+                console.print("stopped", highlight=False)
+    except BenchError as e:
+        raise fail(str(e)) from e
 
 
 @app.command("export")
@@ -290,11 +324,15 @@ def plot_compare(entries: Sequence[RunEntry]) -> Any:
     from matplotlib.figure import Figure
 
     from rrsea_bench.log.reader import load_run  # here: only a figure needs the samples
+    from rrsea_bench.records.ingest import MAP_ANALYSIS
 
     fig = Figure(figsize=(9, 6.5), layout="constrained")
     ax_tau, ax_beta = fig.subplots(2, 1, sharex=True)
     for e in entries:
         log_path = Path(e.path)
+        if e.analysis == MAP_ANALYSIS:
+            raise DataError(f"run {e.id}: a Z-width map ({log_path.name}), no trace to overlay; "
+                            "compare its figures without -o")
         if not log_path.is_file():
             raise DataError(f"run {e.id}: its log {log_path} is gone (moved? `runs import` its folder again)")
         s = load_run(log_path, recover=True).samples
@@ -314,15 +352,23 @@ def plot_compare(entries: Sequence[RunEntry]) -> Any:
 
 
 def plot_trend(metric: str, points: Sequence[tuple[RunEntry, Metric]]) -> Any:
-    """One series per unit against the run's start time; failed checks crossed, limits drawn."""
+    """One series per unit (and configuration, where a unit's runs span several) against the
+    run's start time; failed checks crossed, limits drawn."""
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(9, 4.8), layout="constrained")
     ax = fig.subplots()
     by_unit: dict[str, list[tuple[Any, float, bool | None]]] = {}
+    # A reconfigurable unit's figure differs by spring: one line through high and low is no trend.
+    configurations: dict[str | None, set[str | None]] = {}
+    for e, _ in points:
+        configurations.setdefault(e.unit_serial, set()).add(e.configuration)
+    several = any(len(c) > 1 for c in configurations.values())
     for e, m in points:
         if m.value is not None:
-            by_unit.setdefault(e.unit_serial or "(no unit)", []).append((e.started_utc, m.value, m.passed))
+            serial = e.unit_serial or "(no unit)"
+            key = f"{serial} · {e.configuration or '?'}" if several else serial
+            by_unit.setdefault(key, []).append((e.started_utc, m.value, m.passed))
     for serial, series in sorted(by_unit.items()):
         ax.plot([t for t, _, _ in series], [v for _, v, _ in series], "o-", ms=4, lw=1, label=serial)
         bad = [(t, v) for t, v, passed in series if passed is False]
@@ -337,7 +383,7 @@ def plot_trend(metric: str, points: Sequence[tuple[RunEntry, Metric]]) -> Any:
     ax.set_xlabel("run started (UTC)")
     ax.grid(alpha=0.3)
     if by_unit:
-        ax.legend(fontsize=8, title="unit")
+        ax.legend(fontsize=8, title="unit · configuration" if several else "unit")
     else:
         ax.text(0.5, 0.5, "no finite value", ha="center", transform=ax.transAxes)
     fig.autofmt_xdate()

@@ -18,6 +18,8 @@ from rrsea_bench.types import Outcome
 
 if TYPE_CHECKING:
     from rrsea_bench.protocol import Protocol
+    from rrsea_bench.result import RunRecord
+    from rrsea_bench.sweep.zwidth import ZWidthResult
 
 T = TypeVar("T")
 RunsProgress = Callable[[str, int, int], None]
@@ -105,9 +107,11 @@ def run_suite(backend: str, out: str | None, settings: dict[str, Any], quiet: bo
 
 
 def run_grid(protocol: Protocol, backend: str, out: str | None, settings: dict[str, Any], quiet: bool,
-             overwrite: bool, config: str | None, controller: str | None) -> None:
+             overwrite: bool, config: str | None, controller: str | None, record: RunRecord | None = None,
+             catalog: str | None = None) -> None:
     """`run impedance_range`: every point of the grid on --config, or on the simulated high,
-    medium and low; the Z-width map of each beside its prediction."""
+    medium and low; the Z-width map of each beside its prediction, its runs and maps into the
+    catalogue (`catalog`: a file or URL, default catalog.sqlite beside the folder; "none")."""
     global _crash_dir
     from rich.table import Table
 
@@ -132,7 +136,12 @@ def run_grid(protocol: Protocol, backend: str, out: str | None, settings: dict[s
     _crash_dir = out_dir
     result = _with_bar(protocol.name, quiet, out_dir, lambda progress: run_impedance_range(
         protocol, configurations, out_dir, backend=backend, settings=settings, progress=progress,
-        overwrite=overwrite))
+        overwrite=overwrite, record=record))
+    if catalog != "none":
+        try:
+            catalogue_grid(catalog if catalog is not None else out_dir.parent / "catalog.sqlite", result)
+        except BenchError as e:   # the grid's files hold it all: said, not fatal
+            err_console.print(f"[yellow]warning:[/] {shown(str(e))}", highlight=False, soft_wrap=True)
     table = Table("config", "controller", "stable", "K_v,max at B_v≈0", "predicted", "area", box=None)
     for m in result.maps:
         s = m.summary()
@@ -148,3 +157,20 @@ def run_grid(protocol: Protocol, backend: str, out: str | None, settings: dict[s
     console.print("K_v in N·m/rad; area ∫ K_v,max dB_v in N·m/rad × N·m·s/rad", highlight=False)
     console.print(f"[bold]DONE[/]  {shown(str(out_dir))}/zwidth.png  ({shown(str(out_dir))}/summary.md)",
                   highlight=False, soft_wrap=True)
+
+
+def catalogue_grid(catalog: str | Path, result: ZWidthResult) -> None:
+    """Every point's run, then each map (its figures: `runs trend largest_stable_stiffness_nm_per_rad`),
+    into the catalogue. Raises BenchError, saying `runs import` adds them later, when it cannot."""
+    from rrsea_bench.records.catalog import Catalog
+    from rrsea_bench.sweep.zwidth import map_file
+
+    try:
+        with Catalog(catalog) as cat:
+            for m in result.maps:
+                for p in m.points:
+                    cat.index_run(result.out_dir / p.folder)
+                cat.index_map(result.out_dir / map_file(m.configuration))
+    except BenchError as e:
+        raise BenchError(f"not in the catalogue: {e} (`rrsea-bench runs import {result.out_dir}` "
+                         "adds the grid later)") from e

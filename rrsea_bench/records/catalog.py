@@ -28,7 +28,15 @@ from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.engine import Connection, Engine
 
 from rrsea_bench.errors import BenchError, ConfigError, DataError, redact
-from rrsea_bench.records.ingest import check_columns, has_calibration, read_calibration_file, read_run
+from rrsea_bench.records.ingest import (
+    MAP_FILES,
+    check_columns,
+    has_calibration,
+    is_map,
+    read_calibration_file,
+    read_map,
+    read_run,
+)
 from rrsea_bench.records.schema import (
     OUTCOMES,
     SCHEMA_VERSION,
@@ -141,6 +149,12 @@ class Catalog:
                 self._upsert_calibration(conn, calibration)
         return run_id
 
+    def index_map(self, path: str | Path) -> int:
+        """Index one Z-width map (a zwidth-<config>.json `run impedance_range` wrote) as an entry
+        of its own (analysis "zwidth", its figures as metrics) and return its id; DataError for
+        a file that is not a map's record. Re-indexing it replaces its entry and keeps its id."""
+        return self._index_entry(*read_map(path))
+
     def index_calibration(self, path: str | Path, *, unit: str | None = None) -> int:
         """Index a parameter file written by `calib fit` (one with a [calibration] table);
         `unit` fills the serial where the file names none."""
@@ -150,8 +164,8 @@ class Catalog:
             return self._upsert_calibration(conn, entry)
 
     def import_tree(self, root: str | Path) -> ImportReport:
-        """Rebuild the catalogue from the logs under `root` (recursively): index every MCAP log
-        and calibration file there, and forget entries under `root` whose log is gone."""
+        """Rebuild the catalogue from the logs under `root` (recursively): index every MCAP log,
+        Z-width map and calibration file there, and forget entries under `root` whose file is gone."""
         root = Path(root)
         if not root.is_dir():
             raise ConfigError(f"{root}: no such folder" if not root.exists() else f"{root}: not a folder")
@@ -165,6 +179,12 @@ class Catalog:
             if found.get("warning"):
                 report.warnings.append(found["warning"])
             report.runs.append(self._index_entry(entry, found))
+        for map_path in sorted(root.rglob(MAP_FILES)):
+            if is_map(map_path):
+                try:
+                    report.runs.append(self.index_map(map_path))
+                except DataError as e:
+                    report.skipped.append(str(e))
         for toml in sorted(root.rglob("*.toml")):
             if has_calibration(toml):
                 try:
@@ -218,25 +238,31 @@ class Catalog:
             self._attach_metrics(conn, [entry])
         return entry
 
-    def trend(self, metric: str, unit: Sequence[str] = ()) -> list[tuple[RunEntry, Metric]]:
-        """Every run that measured `metric` (of these units, if given), oldest first; the runs
-        carry only id, start, unit, protocol, outcome and path."""
-        about = (runs.c.id, runs.c.started_utc, runs.c.unit_serial, runs.c.protocol, runs.c.outcome,
-                 runs.c.path)
+    def trend(self, metric: str, unit: Sequence[str] = (),
+              configuration: Sequence[str] = ()) -> list[tuple[RunEntry, Metric]]:
+        """Every run (or map) that measured `metric` (of these units and spring configurations,
+        if given), oldest first; the entries carry only id, start, unit, configuration, protocol,
+        outcome and path. A metric none measured is a ConfigError naming those that are known."""
+        about = (runs.c.id, runs.c.started_utc, runs.c.unit_serial, runs.c.configuration, runs.c.protocol,
+                 runs.c.outcome, runs.c.path)
         q = (sa.select(*about, metrics.c.value, metrics.c.unit, metrics.c.limit_min, metrics.c.limit_max,
                        metrics.c.passed)
              .join(metrics, metrics.c.run_id == runs.c.id).where(metrics.c.name == metric)
              .order_by(runs.c.started_utc, runs.c.id))
         if unit:
             q = q.where(runs.c.unit_serial.in_(list(unit)))
+        if configuration:
+            q = q.where(runs.c.configuration.in_(list(configuration)))
         with self._reading() as conn:
             rows = conn.execute(q).all()
             if not rows:
                 known = conn.execute(sa.select(metrics.c.name).distinct().order_by(metrics.c.name)
                                      .limit(40)).scalars().all()
-                which = f" of unit {', '.join(unit)}" if unit else ""
-                raise ConfigError(f"metric {metric!r}: no run{which} in {self.name} measured it"
-                                  + (f" (known: {', '.join(known)})" if known else ""))
+                which = " ".join(part for part in (f"of unit {', '.join(unit)}" if unit else "",
+                                                   f"on {', '.join(configuration)}" if configuration else "")
+                                 if part)
+                raise ConfigError(f"metric {metric!r}: no run{' ' + which if which else ''} in {self.name} "
+                                  "measured it" + (f" (known: {', '.join(known)})" if known else ""))
         n = len(about)
         return [(RunEntry(dict(zip((c.name for c in about), r[:n], strict=True))), Metric(metric, *r[n:]))
                 for r in rows]

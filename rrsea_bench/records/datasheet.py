@@ -24,6 +24,7 @@ from rrsea_bench.log.folder import write_atomic
 from rrsea_bench.measurements import declared
 from rrsea_bench.model.params import ActuatorParams, file_table
 from rrsea_bench.model.simulated import with_measured_torque_constant
+from rrsea_bench.report.summary_page import write_summary_page
 from rrsea_bench.sweep.plan import CHECK_STEP, PlanResult
 from rrsea_bench.types import Outcome
 
@@ -150,4 +151,34 @@ def write_datasheet(result: PlanResult, params: ActuatorParams) -> list[Path]:
     sheet_text = json.dumps(sheet, indent=2, allow_nan=False) + "\n"
     written = [write_atomic(out / DATASHEET_FILE, sheet_text, "--out")]
     written.append(write_atomic(out / CALIBRATION_FILE, text, "--out"))
+    why = "every step PASSed" if result.outcome == Outcome.PASS else "; ".join(
+        f"{Path(s.protocol).stem}: {s.outcome}" + (f" ({s.reason})" if s.reason else "")
+        for s in result.steps if s.outcome not in (Outcome.PASS, "n/a"))
+    written.append(write_summary_page(datasheet_markdown(result, figs, made), out, verdict=result.outcome,
+                                      why=why))
     return written
+
+
+def datasheet_markdown(result: PlanResult, figs: dict[str, dict[str, Any]], made: str) -> str:
+    """The datasheet as a person reads it: every figure with its interval, unit and run."""
+    def cell(text: Any) -> str:
+        return str(text).replace("|", "\\|").replace("\n", " ")
+
+    lines = [f"# Datasheet of unit {cell(result.unit or '(none given)')}", "",
+             f"Plan `{cell(result.plan.name)}` ({cell(result.plan.description)}), made {made} UTC, "
+             f"from the runs in this folder.", "",
+             "| figure | value | ± 95 % | unit | meaning | run |", "|---|---|---|---|---|---|"]
+    for name, f in figs.items():
+        value = f["value"]
+        shown = f"{value:.4g}" if isinstance(value, int | float) and math.isfinite(value) else "—"
+        ci = f["ci95"]
+        ci_shown = f"{ci:.2g}" if isinstance(ci, int | float) and math.isfinite(ci) else ""
+        flag = "" if f["within_limits"] else " FAIL:"
+        lines.append(f"| {cell(name)} |{flag} {shown} | {ci_shown} | {cell(f['unit'])} | {cell(f['doc'])} | "
+                     f"[{cell(f['run'])}]({f['run']}/metrics.json) |")
+    lines += ["", "## Steps", "", "| step | outcome | why |", "|---|---|---|"]
+    for step in result.steps:
+        where = f"[{cell(Path(step.protocol).stem)}]({step.folder}/metrics.json)" if step.folder else cell(
+            Path(step.protocol).stem)
+        lines.append(f"| {where} | {cell(step.outcome)} | {cell(step.reason)} |")
+    return "\n".join(lines) + "\n"

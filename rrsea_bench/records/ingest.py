@@ -1,5 +1,6 @@
-"""What a run folder (its run.mcap, and metrics.json where the log holds no verdict of its own)
-and a calibration file hold, as the catalogue's entries: read, checked against its columns."""
+"""What a run folder (its run.mcap, and metrics.json where the log holds no verdict of its own),
+a Z-width map (zwidth-<config>.json) and a calibration file hold, as the catalogue's entries:
+read, checked against its columns."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from rrsea_bench.errors import ConfigError, DataError
-from rrsea_bench.measurements import declared
+from rrsea_bench.measurements import ZWIDTH_MAP, ZWIDTH_MAP_KIND, declared
 from rrsea_bench.records.schema import Metric, as_float, as_int, file_time, naive_utc, parse_time, runs
 from rrsea_bench.types import Outcome
 
@@ -21,6 +22,8 @@ if TYPE_CHECKING:
 
 
 RECORD_KEYS = ("unit", "operator", "station", "note")   # the MCAP "record" metadata we read
+MAP_FILES = "zwidth-*.json"   # what `runs import` reads as maps beside the logs
+MAP_ANALYSIS = "zwidth"   # a map's entry's analysis: no run's, so never taken for a log
 
 
 def read_run(run_dir: str | Path, log: RunLog | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -163,6 +166,48 @@ def _metrics(payload: dict[str, Any], known: dict[str, Any]) -> list[Metric]:
                           as_float(check.get("max")),
                           bool(check["pass"]) if check.get("pass") is not None else None))
     return out
+
+
+def is_map(path: Path) -> bool:
+    """A file `run impedance_range` wrote as one map's record (by its name and what it says)."""
+    try:
+        return path.is_file() and ZWIDTH_MAP_KIND.encode() in path.read_bytes()[:200]
+    except OSError:
+        return False
+
+
+def read_map(path: str | Path) -> tuple[dict[str, Any], dict[str, Any]]:
+    """A Z-width map's catalogue entry (runs columns: the map's file as its path, analysis
+    "zwidth", outcome PASS: every point measured) and its figures as metrics. Raises DataError,
+    naming the file, for one that is not a map's record or whose values do not fit."""
+    where = Path(path)
+    try:
+        payload = _load_json(where.read_bytes(), str(where))
+    except OSError as e:
+        raise DataError(f"{where}: cannot read ({e.strerror})") from e
+    if payload.get("kind") != ZWIDTH_MAP_KIND:
+        raise DataError(f"{where}: not a Z-width map's record (its kind is not {ZWIDTH_MAP_KIND!r})")
+    try:
+        record = payload.get("record") or {}
+        started = parse_time(payload.get("started_utc"), f"{where}: started_utc") or file_time(where)
+        entry: dict[str, Any] = {
+            "path": str(where.absolute()), "started_utc": started, "protocol": payload.get("protocol"),
+            "analysis": MAP_ANALYSIS, "outcome": Outcome.PASS, "backend": payload.get("backend"),
+            "configuration": payload.get("configuration"), "parameters_file": None,
+            "parameters_sha256": None, "seed": None, "version": payload.get("version"),
+            "git_commit": payload.get("git_commit"),
+            **{column: (str(record[key]) if record.get(key) else None) for column, key in
+               (("unit_serial", "unit"), ("operator", "operator"), ("station", "station"), ("note", "note"))},
+            "end_reason": "completed", "samples": as_int(payload["metrics"].get("points")),
+            "sim_s": as_float(payload.get("sim_s")), "wall_s": as_float(payload.get("wall_s")),
+            "indexed_utc": naive_utc(dt.datetime.now(dt.UTC)),
+        }
+        metrics = _metrics({"metrics": payload["metrics"]}, {m.name: m for m in ZWIDTH_MAP})
+    except (TypeError, ValueError, AttributeError, KeyError) as e:
+        raise DataError(f"{where}: not of the shape rrsea-bench writes a map in "
+                        f"({type(e).__name__}: {str(e)[:120]})") from e
+    check_columns(entry, metrics, where)
+    return entry, {"metrics": metrics, "calibration": None, "warning": None}
 
 
 def _calibration_of_run(params: dict[str, Any], path: str | None,

@@ -33,6 +33,7 @@ from rrsea_bench.errors import BenchError, ConfigError, OutputError, RunAborted
 from rrsea_bench.log.folder import safe_name, write_atomic
 from rrsea_bench.model.params import ActuatorParams
 from rrsea_bench.protocol import RenderedImpedance, load_protocol
+from rrsea_bench.result import RunRecord
 from rrsea_bench.sweep.spec import KEEP, SweepSpec, Task, load_sweep, tasks
 from rrsea_bench.sweep.worker_process import forkserver_context, orphan_exits
 from rrsea_bench.types import Outcome
@@ -375,6 +376,7 @@ class RunJob:
     # A point of an impedance grid (`run impedance_range`): the protocol rendering only it. Such a
     # run stopped by a limit is a result (an unstable point), not an error that ends the grid.
     impedance: RenderedImpedance | None = None
+    record: RunRecord | None = None   # the unit, operator, station and note the log keeps
 
 
 def _run_job(job: RunJob, side_by_side: bool = False) -> Any:
@@ -387,7 +389,7 @@ def _run_job(job: RunJob, side_by_side: bool = False) -> Any:
     with orphan_exits():
         try:
             return run_protocol(protocol, job.params, job.backend, job.out_dir, settings=job.settings,
-                                log_in_process=side_by_side)
+                                record=job.record, log_in_process=side_by_side)
         except RunAborted as e:
             if job.impedance is None or e.result is None:
                 raise

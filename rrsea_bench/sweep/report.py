@@ -13,6 +13,7 @@ import pandas as pd
 
 from rrsea_bench.log.folder import safe_name, save_figure, write_atomic
 from rrsea_bench.protocol import load_protocol
+from rrsea_bench.report.summary_page import write_summary_page
 from rrsea_bench.types import Limit, Outcome
 
 if TYPE_CHECKING:
@@ -67,7 +68,12 @@ def write_report(result: SweepResult) -> None:
         if pareto:
             figures.append(pareto)
     result.figures = figures
-    write_atomic(out / "summary.md", summary_markdown(result, frame), "--out")
+    markdown = summary_markdown(result, frame)
+    write_atomic(out / "summary.md", markdown, "--out")
+    outcome = (Outcome.PASS if result.all_passed else Outcome.FAIL) if result.complete else "unjudged"
+    write_summary_page(markdown, out, verdict=outcome, why=(
+        "every point PASSed" if outcome == Outcome.PASS else "points outside their limits: the yield below"
+        if outcome == Outcome.FAIL else "interrupted: the points that finished"))
 
 
 def protocol_limits(spec: SweepSpec) -> dict[str, dict[str, Limit]]:

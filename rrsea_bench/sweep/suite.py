@@ -22,6 +22,7 @@ from rrsea_bench.model.paper import FIGURES, PEERS, role_in_profile
 from rrsea_bench.model.paper import PROTOCOLS as PAPER_PROTOCOLS
 from rrsea_bench.model.params import PROFILES, load_params, with_controller
 from rrsea_bench.protocol import builtin_protocols
+from rrsea_bench.report.summary_page import write_summary_page
 from rrsea_bench.result import RunResult
 from rrsea_bench.sweep.engine import RunJob, run_jobs
 from rrsea_bench.types import Outcome
@@ -250,7 +251,11 @@ def write_summary(suite: SuiteResult) -> None:
                "figures": [p.name for p in suite.figures],
                "sim_s": suite.sim_s, "wall_s": suite.wall_s}
     write_atomic(suite.out_dir / "summary.json", json.dumps(payload, indent=2, default=float) + "\n")
-    write_atomic(suite.out_dir / "summary.md", summary_markdown(suite))
+    markdown = summary_markdown(suite)
+    write_atomic(suite.out_dir / "summary.md", markdown)
+    write_summary_page(markdown, suite.out_dir, verdict=Outcome.PASS if suite.all_passed else Outcome.FAIL,
+                       why="every run PASSed" if suite.all_passed
+                       else "not PASS: " + ", ".join(suite.not_passed()))
 
 
 def summary_markdown(suite: SuiteResult) -> str:

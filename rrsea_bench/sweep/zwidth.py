@@ -7,11 +7,15 @@ rendering τ_d = −K_v·q − B_v·q̇ while the person moves the handle. A poi
 PASSes: it completed, and the oscillation the motion does not explain stayed within the protocol's
 limits. One a safety limit stopped (it rang up to a deflection or speed limit) is not, and its
 reason is kept. A row's boundary is the largest K_v rendered stably with every softer K_v of the
-row stable too. OUT/zwidth.json, zwidth.png (the maps overlaid) and summary.md hold the result.
+row stable too. OUT/zwidth.json, zwidth.png (the maps overlaid) and summary.md hold the result;
+OUT/zwidth-<config>.json each map alone, with the unit it measured: the catalogue's entry for the
+map (records/ingest.py read_map), so `runs trend` follows a map's figures across units.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import datetime as dt
 import json
 import math
 from collections.abc import Callable, Sequence
@@ -24,10 +28,12 @@ import numpy as np
 from rrsea_bench.design.port import PortModel
 from rrsea_bench.errors import ConfigError
 from rrsea_bench.log.folder import RunFolder, holds_suite, write_atomic
+from rrsea_bench.measurements import ZWIDTH_MAP, ZWIDTH_MAP_KIND
 from rrsea_bench.model.params import ActuatorParams
 from rrsea_bench.model.spring import SpringModel
 from rrsea_bench.protocol import Protocol, RenderedImpedance
-from rrsea_bench.result import RunResult
+from rrsea_bench.report.summary_page import write_summary_page
+from rrsea_bench.result import RunRecord, RunResult
 from rrsea_bench.sweep.engine import RunJob, run_jobs
 from rrsea_bench.types import Outcome
 
@@ -64,6 +70,8 @@ class ZWidthMap:
     controller: str
     spring_stiffness_nm_per_rad: float   # at rest, where the prediction linearises the spring
     points: list[ZWidthPoint]
+    wall_s: float = 0.0   # its runs' loops, summed
+    sim_s: float = 0.0
     predicted: dict[float, float] = field(default_factory=dict)   # B_v → predicted largest K_v
     predicted_curve: dict[float, float] = field(default_factory=dict)   # the same, finely in B_v
 
@@ -134,12 +142,17 @@ def point_folder(configuration: str, point: RenderedImpedance) -> str:
     return f"{configuration}-k{point.stiffness_nm_per_rad:g}-b{point.damping_nms_per_rad:g}"
 
 
+def map_file(configuration: str) -> str:
+    return f"zwidth-{configuration}.json"   # records/ingest.py MAP_FILES
+
+
 def run_impedance_range(protocol: Protocol, configurations: Sequence[tuple[str, ActuatorParams]],
                         out_dir: Path, *, backend: str = "sim", settings: dict[str, Any] | None = None,
                         progress: GridProgress | None = None, overwrite: bool = False,
-                        workers: int | None = None) -> ZWidthResult:
+                        workers: int | None = None, record: RunRecord | None = None) -> ZWidthResult:
     """Every point of the protocol's [impedance] grid on every (name, parameters) configuration,
-    into out_dir, then zwidth.json, zwidth.png and summary.md there.
+    into out_dir, then zwidth.json, zwidth.png, summary.md and each map's zwidth-<config>.json
+    there. `record` (the unit measured, by whom, where) goes into every run's log and each map.
 
     out_dir is a RunFolder: a grid already there is refused unless `overwrite` (moved aside).
     A point's run stopped by a limit or a fault is a result: not stable, its reason kept. Raises
@@ -150,9 +163,11 @@ def run_impedance_range(protocol: Protocol, configurations: Sequence[tuple[str, 
         raise ConfigError(f"{protocol.path}: 'mode' = {protocol.spec.mode!r}; an impedance range renders "
                           "the [impedance] grid of mode = \"impedance\"")
     plan = [(name, params, point) for name, params in configurations for point in grid.points()]
+    record = record or RunRecord()
+    started = dt.datetime.now(dt.UTC)
     with RunFolder(out_dir, overwrite=overwrite, holds=holds_suite) as folder:
         jobs = [RunJob(str(protocol.path), params, folder.path / point_folder(name, point), backend,
-                       dict(settings or {}), impedance=point) for name, params, point in plan]
+                       dict(settings or {}), impedance=point, record=record) for name, params, point in plan]
         try:
             results = run_jobs(jobs, workers=workers, progress=progress)
         finally:
@@ -166,8 +181,30 @@ def run_impedance_range(protocol: Protocol, configurations: Sequence[tuple[str, 
         write_atomic(folder.path / "zwidth.json", json.dumps(_strict({
             "protocol": protocol.name, "figure": result.figure.name,
             "maps": {m.configuration: m.summary() for m in maps}}), indent=2) + "\n")
-        write_atomic(folder.path / "summary.md", summary_markdown(result))
+        for m in maps:
+            write_atomic(folder.path / map_file(m.configuration),
+                         json.dumps(_strict(map_record(m, protocol.name, backend, started, record)),
+                                    indent=2) + "\n")
+        markdown = summary_markdown(result)
+        write_atomic(folder.path / "summary.md", markdown)
+        write_summary_page(markdown, folder.path)
         return result
+
+
+def map_record(m: ZWidthMap, protocol: str, backend: str, started: dt.datetime,
+               record: RunRecord) -> dict[str, Any]:
+    """One map as the catalogue reads it: what measured it, on which unit, and its figures."""
+    from rrsea_bench import __version__
+    from rrsea_bench.runner import git_commit
+
+    summary = m.summary()
+    return {"kind": ZWIDTH_MAP_KIND, "protocol": protocol, "configuration": m.configuration,
+            "controller": m.controller, "backend": backend,
+            "started_utc": started.isoformat(timespec="seconds"), "version": __version__,
+            "git_commit": git_commit(), "record": dataclasses.asdict(record),
+            "wall_s": m.wall_s, "sim_s": m.sim_s,
+            "metrics": {m.name: summary[m.name] for m in ZWIDTH_MAP},
+            "units": {m.name: m.unit for m in ZWIDTH_MAP}, "map": summary}
 
 
 def zwidth_map(name: str, params: ActuatorParams, runs: Sequence[tuple[RenderedImpedance, RunResult]]
@@ -181,7 +218,8 @@ def zwidth_map(name: str, params: ActuatorParams, runs: Sequence[tuple[RenderedI
                           {m: v for m, v in result.metrics.items() if not m.startswith("timing.")},
                           model.spectral_radius(k, point.stiffness_nm_per_rad, point.damping_nms_per_rad))
               for point, result in runs]
-    m = ZWidthMap(name, params.controller.kind, k, points)
+    m = ZWidthMap(name, params.controller.kind, k, points, wall_s=sum(r.wall_s for _, r in runs),
+                  sim_s=sum(r.sim_s for _, r in runs))
     dampings = m.dampings()
     m.predicted = predicted_boundary(model, k, dampings)
     fine = np.linspace(min(dampings), max(dampings), PREDICTION_POINTS) if len(dampings) > 1 else dampings
@@ -231,6 +269,11 @@ def summary_markdown(result: ZWidthResult) -> str:
                 cells.append("" if p is None else ("S" if p.stable else "×")
                              + ("" if p.stable == p.predicted_stable else " (p)"))
             lines.append(f"| {kv:g} | " + " | ".join(cells) + " |")
+        lines += ["", "| point | outcome | why |", "|---|---|---|"] + [
+            f"| [K_v {p.stiffness_nm_per_rad:g}, B_v {p.damping_nms_per_rad:g}]({p.folder}/metrics.json) | "
+            f"{p.outcome} | {p.reason.replace('|', '/')} |" for p in m.points]
+    if result.figure is not None:
+        lines += ["", "## The maps overlaid", "", f"![Z-width maps]({result.figure.name})"]
     return "\n".join(lines) + "\n"
 
 

@@ -22,7 +22,8 @@ def test_run_writes_log_metrics_and_plot_under_runs_by_default(tmp_path: Path) -
     result = cli("run", "quasi_static", "--backend", "sim", "--seed", "3", cwd=tmp_path)
     assert result.returncode == 0, result.stderr
     (folder,) = (tmp_path / "runs").glob("quasi_static-*")
-    assert {p.name for p in folder.iterdir()} == {"run.mcap", "metrics.json", "torque_deflection.png"}
+    assert {p.name for p in folder.iterdir()} == {"run.mcap", "metrics.json", "torque_deflection.png",
+                                                 "report.html"}
     metrics = json.loads((folder / "metrics.json").read_text())
     assert metrics["outcome"] == "PASS"
     assert "rms_error_nm" in result.stdout and "PASS" in result.stdout

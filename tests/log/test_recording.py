@@ -104,6 +104,10 @@ def test_an_aborted_run_keeps_every_sample_before_the_abort_and_the_reason(
     assert end["last_command"] == {"mode": 1, "current_a": 0.0, "velocity_rad_s": 0.0,
                                    "position_rad": 0.0}
     assert backend.last_command is not None and backend.last_command.current_a == 0.0
+    # Its page says so, over every sample up to the abort.
+    page = (tmp_path / "report.html").read_text()
+    assert 'id="verdict">ABORTED<' in page and reason.split(":")[0] in page
+    assert 'data-chart="torque" data-samples="1500"' in page
 
 
 def _start_cli_run(tmp_path: Path) -> tuple[subprocess.Popen[bytes], Path]:

@@ -17,7 +17,7 @@ LAYERS: tuple[frozenset[str], ...] = tuple(frozenset(layer) for layer in (
     {"types", "log", "model", "measurements"},       # what every stage passes on, logs, the actuator
     {"protocol", "backend", "analysis"},             # the reference, the bench, the metrics
     {"control", "viz"},                              # the loop that joins them, the dashboards
-    {"runner", "result"},                            # one run, end to end, and what it leaves
+    {"runner", "result", "report"},                  # one run, end to end, and what it leaves
     {"calibration", "design", "sweep", "records"},   # what is made of runs
     {"hw", "cli", "api", "sim_backend", "__main__"}, # the plug-ins, the command line, the Python API
 ))

@@ -178,6 +178,15 @@ def lab_workflow(lab: Path, catalog: str, tmp: Path) -> None:
     only_b = as_json("trend", "stiffness_max_nm_per_deg", "--unit", "SN-B", "-o", str(tmp / "b.png"), *c)
     assert [p["unit_serial"] for p in only_b] == ["SN-B"]
 
+    # The same site from either database: a row a run (with its outcome), a page a unit.
+    site = invoke("site", "--out", str(tmp / "site"), *c)
+    assert site.exit_code == 0, site.output
+    index = (tmp / "site" / "index.html").read_text()
+    rows = re.findall(r'<tr data-unit="([^"]*)"[^>]*data-outcome="([^"]*)"[^>]*data-id="(\d+)"', index)
+    assert sorted((int(i), u, o) for u, o, i in rows) == sorted(
+        (e["id"], e["unit_serial"], e["outcome"]) for e in as_json("list", *c))
+    assert sorted(p.name for p in (tmp / "site" / "units").iterdir()) == ["SN-A.html", "SN-B.html"]
+
     exported = invoke("export", "--parquet", str(tmp / "parquet"), *c)
     assert exported.exit_code == 0, exported.output
     runs = pd.read_parquet(tmp / "parquet" / "runs.parquet")
@@ -423,6 +432,33 @@ def test_errors_name_the_file_or_field(lab: Path, tmp_path: Path) -> None:
     assert "a figure is .png" in error("trend", "x", "-o", str(tmp_path / "t.txt"), *c)
     (tmp_path / "fig.png").mkdir()
     assert "is a folder" in error("trend", "x", "-o", str(tmp_path / "fig.png"), *c)
+
+
+def test_a_crafted_map_file_is_skipped_with_its_name(tmp_path: Path) -> None:
+    """A zwidth-*.json that says it is a map but is not of a map's shape, or is no map at all:
+    `runs import` names it and indexes the rest (exit 2); one that is not a map is not read."""
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    kind = '"kind": "rrsea-bench Z-width map"'
+    (runs / "zwidth-high.json").write_text("{" + kind + ', "metrics": [1, 2]}')
+    (runs / "zwidth-low.json").write_text("{" + kind + ', "metrics": {"points": 3}, "started_utc": "soon"}')
+    (runs / "zwidth-medium.json").write_text('{"kind": "my own notes"}')   # not a map: not read
+    good = {"kind": "rrsea-bench Z-width map", "protocol": "impedance_range", "configuration": "x",
+            "started_utc": "2026-01-02T03:04:05+00:00", "record": {"unit": "SN-Z"},
+            "metrics": {"largest_stable_stiffness_nm_per_rad": 42.0, "points": 3}}
+    (runs / "zwidth-x.json").write_text(json.dumps(good))
+    catalog = ("--catalog", str(tmp_path / "c.sqlite"))
+    imported = invoke("import", str(runs), *catalog)
+    assert imported.exit_code == 2, imported.output
+    assert "zwidth-high.json: not of the shape" in imported.stderr
+    assert "zwidth-low.json: started_utc: 'soon' is not an ISO 8601 time" in imported.stderr
+    assert "zwidth-medium.json" not in imported.stderr
+    entries = as_json("list", *catalog)
+    assert [(e["unit_serial"], e["configuration"], e["analysis"]) for e in entries] == [
+        ("SN-Z", "x", "zwidth")]
+    shown = as_json("show", str(entries[0]["id"]), *catalog)
+    assert shown["metrics"]["largest_stable_stiffness_nm_per_rad"]["value"] == 42.0
+    assert shown["metrics"]["largest_stable_stiffness_nm_per_rad"]["unit"] == "N·m/rad"
 
 
 # -- JUnit -----------------------------------------------------------------------------------------

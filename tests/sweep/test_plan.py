@@ -74,7 +74,16 @@ def test_a_step_that_fails_stops_the_plan_when_it_says_so(tmp_path: Path) -> Non
     assert "torque_constant_ratio" in result.steps[0].reason
     assert not (tmp_path / "p" / "02-hw_drag").exists()
     written = write_datasheet(result, load_params("medium"))
-    assert [p.name for p in written] == ["datasheet.json", "calibration.toml"]
+    assert [p.name for p in written] == ["datasheet.json", "calibration.toml", "report.html"]
+    # The datasheet's page: its verdict, each figure as datasheet.json holds it, the run linked.
+    page = (tmp_path / "p" / "report.html").read_text()
+    sheet = json.loads((tmp_path / "p" / "datasheet.json").read_text())
+    assert 'id="verdict">FAIL<' in page and "not run" in page
+    for name, figure in sheet["figures"].items():
+        assert f"<td>{name}</td>" in page
+        assert f"{figure['value']:.4g}" in page
+    folder = result.steps[0].folder
+    assert f'href="{folder}/report.html"' in page and (tmp_path / "p" / folder / "report.html").is_file()
 
 
 def test_an_interrupted_plan_resumes_with_what_is_left(tmp_path: Path) -> None:

@@ -166,6 +166,9 @@ def test_local_sweep_writes_results_summary_figures_and_kept_runs(local_referenc
     assert "g0000-s000 sweep_quasi_static: FAIL: rms_error_pct_peak" in summary
     for name in ("metrics_sweep_quasi_static.png", "yield.png", "pareto.png"):
         assert (local_reference / name).stat().st_size > 5_000
+    page = (local_reference / "report.html").read_text()   # the yield a point, the figures inline
+    assert 'id="verdict">FAIL<' in page and "<td>50 %</td>" in page
+    assert page.count('class="figure"') == 3 and page.count("data:image/png;base64,") == 3
 
 
 def test_dask_cluster_goes_on_with_a_local_sweep_to_the_same_metrics(cluster, local_reference: Path,
@@ -243,6 +246,7 @@ def test_an_interrupted_sweep_keeps_what_finished_and_resume_runs_the_rest(local
     first = _frame(out)
     assert len(first) == 2
     assert "**incomplete**: 2 of 4 runs" in (out / "summary.md").read_text()
+    assert 'id="verdict">unjudged<' in (out / "report.html").read_text()
     assert not (out / "yield.png").exists()  # figures come with the complete sweep
     # A new sweep into the same folder is refused; --resume goes on.
     refused = CliRunner().invoke(app, ["sweep", str(TINY), "--out", str(out), "-q"])

@@ -133,10 +133,67 @@ def test_run_impedance_range_writes_the_maps_and_overwrites_nothing(tmp_path: Pa
     assert low < high
     assert (out / "zwidth.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "| medium | scheduled |" in (out / "summary.md").read_text()
+    page = (out / "report.html").read_text()   # the summary's page: the maps inline, no file beside
+    assert "data:image/png;base64," in page and 'src="zwidth.png"' not in page
     before = (out / "zwidth.json").read_bytes()
     again = forked_cli.run(argv, tmp_path, timeout=600)
     assert again.returncode == 2 and len(again.stderr.strip().splitlines()) == 1, again.stderr
     assert (out / "zwidth.json").read_bytes() == before
-    one_run = forked_cli.run(["run", str(row), "--unit", "SN-1", "--out", str(tmp_path / "other")], tmp_path)
-    assert one_run.returncode == 2 and "--unit does not apply" in one_run.stderr
-    assert not (tmp_path / "other").exists()
+    one_run = forked_cli.run(["run", str(row), "--junit", str(tmp_path / "j.xml"), "--out",
+                              str(tmp_path / "other")], tmp_path)
+    assert one_run.returncode == 2 and "--junit does not apply" in one_run.stderr
+    assert not (tmp_path / "other").exists() and not (tmp_path / "j.xml").exists()
+
+
+def test_a_maps_figures_are_catalogued_and_trend_across_units(tmp_path: Path) -> None:
+    """"each map's figures go into the catalogue beside its runs […]: `runs trend
+    largest_stable_stiffness_nm_per_rad --config high` follows a map across units" (README).
+    Two units' maps of a two-point row, each into the catalogue by `run` and again by `runs
+    import` of the folders alone (the files are the truth): the same figures, the map's file gone
+    and its entry goes with it. Planted: the map indexed from the combined zwidth.json's first map
+    (every configuration the same figures), or the record not passed to the points' runs."""
+    row = tmp_path / "row.toml"
+    row.write_text(GRID.read_text()
+                   .replace("damping_nms_per_rad = [-0.2, 0.0, 0.5]", "damping_nms_per_rad = 0.0")
+                   .replace("[20.0, 60.0, 110.0, 160.0, 240.0]", "[20.0, 240.0]"))
+    catalog = tmp_path / "catalog.sqlite"
+    for unit, config in (("SN-1", "high"), ("SN-2", "low")):
+        done = forked_cli.run(["run", str(row), "--config", config, "--controller", "scheduled",
+                               "--unit", unit, "--operator", "ana", "--out", str(tmp_path / unit), "-q"],
+                              tmp_path, timeout=300)
+        assert done.returncode == 0, done.stderr
+    maps = {unit: json.loads((tmp_path / unit / f"zwidth-{config}.json").read_text())
+            for unit, config in (("SN-1", "high"), ("SN-2", "low"))}
+    assert maps["SN-1"]["record"]["unit"] == "SN-1" and maps["SN-2"]["configuration"] == "low"
+
+    def trend(*args: str, at: Path = catalog) -> list[dict[str, object]]:
+        done = forked_cli.run(["runs", "trend", "largest_stable_stiffness_nm_per_rad", "-o",
+                               str(tmp_path / "t.png"), "--catalog", str(at), "--json", *args], tmp_path)
+        assert done.returncode == 0, done.stderr
+        return json.loads(done.stdout)
+
+    points = trend()
+    assert [(p["unit_serial"], p["configuration"]) for p in points] == [("SN-1", "high"), ("SN-2", "low")]
+    for p in points:
+        combined = json.loads((tmp_path / str(p["unit_serial"]) / "zwidth.json").read_text())
+        assert p["value"] == combined["maps"][p["configuration"]]["largest_stable_stiffness_nm_per_rad"]
+        assert p["unit"] == "N·m/rad"
+    assert [p["unit_serial"] for p in trend("--config", "high")] == ["SN-1"]
+    listed = json.loads(forked_cli.run(["runs", "list", "--catalog", str(catalog), "--unit", "SN-2",
+                                        "--json"], tmp_path).stdout)
+    assert len(listed) == 3 and {r["analysis"] for r in listed} == {"impedance", "zwidth"}
+    assert all(r["operator"] == "ana" for r in listed)   # the record reached every point's log
+    mapped = next(r for r in listed if r["analysis"] == "zwidth")
+    refused = forked_cli.run(["runs", "compare", str(mapped["id"]), str(listed[0]["id"] if listed[0] != mapped
+                                                                       else listed[1]["id"]),
+                              "-o", str(tmp_path / "c.png"), "--catalog", str(catalog)], tmp_path)
+    assert refused.returncode == 2 and "Z-width map" in refused.stderr and not (tmp_path / "c.png").exists()
+    rebuilt = tmp_path / "rebuilt.sqlite"
+    for unit in ("SN-1", "SN-2"):
+        done = forked_cli.run(["runs", "import", str(tmp_path / unit), "--catalog", str(rebuilt)], tmp_path)
+        assert done.returncode == 0, done.stderr
+    assert [(p["unit_serial"], p["configuration"], p["value"]) for p in trend(at=rebuilt)] == \
+        [(p["unit_serial"], p["configuration"], p["value"]) for p in points]
+    (tmp_path / "SN-2" / "zwidth-low.json").unlink()
+    forked_cli.run(["runs", "import", str(tmp_path / "SN-2"), "--catalog", str(rebuilt)], tmp_path)
+    assert [p["unit_serial"] for p in trend(at=rebuilt)] == ["SN-1"]
