@@ -125,7 +125,7 @@ def report(run: Annotated[Path, typer.Argument(metavar="RUN|LOG", help="a run fo
             raise ConfigError(f"-o: {target} is not .html; a report is a web page")
         check_writable_file(target, "-o")
         run_log = read_run_log(log, recover)
-        payload = payload_of(run_log) if log.name == "run.mcap" else run_log.recorded_metrics()
+        payload = payload_of(run_log)
         if payload is None:   # a log cut short, or a copy without its verdict: the verdict from its samples
             payload = analysis_of(run_log).to_dict()
         figures = sorted(log.parent.glob("*.png")) if log.name == "run.mcap" else []

@@ -11,7 +11,8 @@ import pytest
 
 from tests.helpers.suite import SuiteRun
 
-pytestmark = pytest.mark.xdist_group("run_all")   # the one worker that has run the suite
+# The one worker that runs the suite (conftest.py suite_run) runs this module too.
+pytestmark = pytest.mark.xdist_group("run_all")
 
 
 def test_the_suite_page_marks_the_papers_rows_and_links_every_run(suite_run: SuiteRun,
