@@ -351,9 +351,10 @@ class Protocol:
 
     @property
     def is_grid(self) -> bool:
-        """An impedance grid: run point by point (sweep/zwidth.py), not as one run."""
-        grid = self.impedance_grid()
-        return grid is not None and len(grid.points()) > 1
+        """An impedance grid: run point by point (sweep/zwidth.py), not as one run. A list in
+        [impedance] makes one, of a single point too (its run records that point alone)."""
+        lists = (isinstance(v, list) for v in self.spec.impedance.values())
+        return self.spec.mode == "impedance" and any(lists)
 
     @property
     def impedance(self) -> RenderedImpedance | None:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -96,19 +97,31 @@ def test_what_the_person_feels_at_a_stable_point_is_the_rendered_stiffness(linea
                     assert p.outcome == "FAIL" and "oscillation_rms_nm" in p.reason
 
 
-def test_run_impedance_range_writes_the_maps_and_overwrites_nothing(tmp_path: Path,
-                                                                   linear_maps: ZWidthResult) -> None:
+@pytest.fixture(scope="module")
+def row_grid(tmp_path_factory: pytest.TempPathFactory
+             ) -> tuple[Path, list[str], subprocess.CompletedProcess[str]]:
+    """The README's command on the small grid's row of B_v = 0, on high, medium and low, for unit
+    SN-1 by ana: its folder's parent (where the catalogue goes), its arguments, what it did."""
+    root = tmp_path_factory.mktemp("row")
+    row = root / "impedance_row.toml"
+    row.write_text(GRID.read_text().replace("damping_nms_per_rad = [-0.2, 0.0, 0.5]",
+                                            "damping_nms_per_rad = 0.0"))
+    argv = ["run", str(row), "--controller", "scheduled", "--unit", "SN-1", "--operator", "ana",
+            "--out", str(root / "SN-1"), "-q"]
+    return root, argv, forked_cli.run(argv, root, timeout=600)
+
+
+def test_run_impedance_range_writes_the_maps_and_overwrites_nothing(
+        tmp_path: Path, linear_maps: ZWidthResult,
+        row_grid: tuple[Path, list[str], subprocess.CompletedProcess[str]]) -> None:
     """The README's command on the small grid: high, medium and low with friction. "Friction
     moves the maps: without virtual damping the stiffer springs' torque loops hunt on the drive's
     friction […] (medium and low render less than without friction), while the soft `high`'s
     weakly unstable points are held by it (it renders more)" (README): at B_v = 0, against the
     frictionless maps (the small grid's row of B_v = 0 alone: what the claim is about)."""
-    row = tmp_path / "impedance_row.toml"
-    row.write_text(GRID.read_text().replace("damping_nms_per_rad = [-0.2, 0.0, 0.5]",
-                                            "damping_nms_per_rad = 0.0"))
-    out = tmp_path / "zw"
-    argv = ["run", str(row), "--controller", "scheduled", "--out", str(out), "-q"]
-    done = forked_cli.run(argv, tmp_path, timeout=600)
+    root, argv, done = row_grid
+    out = root / "SN-1"
+    row = Path(argv[1])
     assert done.returncode == 0, done.stderr
     assert "medium" in done.stdout and "zwidth.png" in done.stdout
     payload = json.loads((out / "zwidth.json").read_text())
@@ -136,7 +149,7 @@ def test_run_impedance_range_writes_the_maps_and_overwrites_nothing(tmp_path: Pa
     page = (out / "report.html").read_text()   # the summary's page: the maps inline, no file beside
     assert "data:image/png;base64," in page and 'src="zwidth.png"' not in page
     before = (out / "zwidth.json").read_bytes()
-    again = forked_cli.run(argv, tmp_path, timeout=600)
+    again = forked_cli.run(argv, root, timeout=600)
     assert again.returncode == 2 and len(again.stderr.strip().splitlines()) == 1, again.stderr
     assert (out / "zwidth.json").read_bytes() == before
     one_run = forked_cli.run(["run", str(row), "--junit", str(tmp_path / "j.xml"), "--out",
@@ -145,26 +158,27 @@ def test_run_impedance_range_writes_the_maps_and_overwrites_nothing(tmp_path: Pa
     assert not (tmp_path / "other").exists() and not (tmp_path / "j.xml").exists()
 
 
-def test_a_maps_figures_are_catalogued_and_trend_across_units(tmp_path: Path) -> None:
+def test_a_maps_figures_are_catalogued_and_trend_across_units(
+        tmp_path: Path, row_grid: tuple[Path, list[str], subprocess.CompletedProcess[str]]) -> None:
     """"each map's figures go into the catalogue beside its runs […]: `runs trend
     largest_stable_stiffness_nm_per_rad --config high` follows a map across units" (README).
-    Two units' maps of a two-point row, each into the catalogue by `run` and again by `runs
-    import` of the folders alone (the files are the truth): the same figures, the map's file gone
-    and its entry goes with it. Planted: the map indexed from the combined zwidth.json's first map
-    (every configuration the same figures), or the record not passed to the points' runs."""
-    row = tmp_path / "row.toml"
-    row.write_text(GRID.read_text()
-                   .replace("damping_nms_per_rad = [-0.2, 0.0, 0.5]", "damping_nms_per_rad = 0.0")
-                   .replace("[20.0, 60.0, 110.0, 160.0, 240.0]", "[20.0, 240.0]"))
-    catalog = tmp_path / "catalog.sqlite"
-    for unit, config in (("SN-1", "high"), ("SN-2", "low")):
-        done = forked_cli.run(["run", str(row), "--config", config, "--controller", "scheduled",
-                               "--unit", unit, "--operator", "ana", "--out", str(tmp_path / unit), "-q"],
-                              tmp_path, timeout=300)
-        assert done.returncode == 0, done.stderr
-    maps = {unit: json.loads((tmp_path / unit / f"zwidth-{config}.json").read_text())
-            for unit, config in (("SN-1", "high"), ("SN-2", "low"))}
-    assert maps["SN-1"]["record"]["unit"] == "SN-1" and maps["SN-2"]["configuration"] == "low"
+    Unit SN-1's three maps (row_grid) and SN-2's one-point map on low (a list of one value is a
+    grid: its run recorded that point alone, which analysed), each into the catalogue by
+    `run` and again by `runs import` of the folders alone (the files are the truth): the same
+    figures; a map's file gone, its entry goes with it. Planted: the map indexed from the combined
+    zwidth.json's first map (every configuration the same figures), or the record not passed to
+    the points' runs."""
+    root, argv, done = row_grid
+    assert done.returncode == 0, done.stderr
+    one_point = tmp_path / "one_point.toml"
+    one_point.write_text(Path(argv[1]).read_text().replace("[20.0, 60.0, 110.0, 160.0, 240.0]", "[20.0]"))
+    second = forked_cli.run(["run", str(one_point), "--config", "low", "--controller", "scheduled",
+                             "--unit", "SN-2", "--operator", "bo", "--out", str(root / "SN-2"), "-q"],
+                            root, timeout=300)
+    assert second.returncode == 0, second.stderr
+    catalog = root / "catalog.sqlite"   # beside the grids' folders: the default
+    sn2 = json.loads((root / "SN-2" / "zwidth-low.json").read_text())
+    assert sn2["record"]["unit"] == "SN-2" and sn2["configuration"] == "low"
 
     def trend(*args: str, at: Path = catalog) -> list[dict[str, object]]:
         done = forked_cli.run(["runs", "trend", "largest_stable_stiffness_nm_per_rad", "-o",
@@ -173,27 +187,27 @@ def test_a_maps_figures_are_catalogued_and_trend_across_units(tmp_path: Path) ->
         return json.loads(done.stdout)
 
     points = trend()
-    assert [(p["unit_serial"], p["configuration"]) for p in points] == [("SN-1", "high"), ("SN-2", "low")]
+    assert [(p["unit_serial"], p["configuration"]) for p in points] == [
+        ("SN-1", "high"), ("SN-1", "medium"), ("SN-1", "low"), ("SN-2", "low")]
     for p in points:
-        combined = json.loads((tmp_path / str(p["unit_serial"]) / "zwidth.json").read_text())
+        combined = json.loads((root / str(p["unit_serial"]) / "zwidth.json").read_text())
         assert p["value"] == combined["maps"][p["configuration"]]["largest_stable_stiffness_nm_per_rad"]
         assert p["unit"] == "N·m/rad"
     assert [p["unit_serial"] for p in trend("--config", "high")] == ["SN-1"]
     listed = json.loads(forked_cli.run(["runs", "list", "--catalog", str(catalog), "--unit", "SN-2",
                                         "--json"], tmp_path).stdout)
-    assert len(listed) == 3 and {r["analysis"] for r in listed} == {"impedance", "zwidth"}
-    assert all(r["operator"] == "ana" for r in listed)   # the record reached every point's log
-    mapped = next(r for r in listed if r["analysis"] == "zwidth")
-    refused = forked_cli.run(["runs", "compare", str(mapped["id"]), str(listed[0]["id"] if listed[0] != mapped
-                                                                       else listed[1]["id"]),
-                              "-o", str(tmp_path / "c.png"), "--catalog", str(catalog)], tmp_path)
+    assert sorted(r["analysis"] for r in listed) == ["impedance", "zwidth"]
+    assert all(r["operator"] == "bo" for r in listed)   # the record reached the point's log too
+    mapped, point = sorted(listed, key=lambda r: r["analysis"] == "impedance")
+    refused = forked_cli.run(["runs", "compare", str(mapped["id"]), str(point["id"]), "-o",
+                              str(tmp_path / "c.png"), "--catalog", str(catalog)], tmp_path)
     assert refused.returncode == 2 and "Z-width map" in refused.stderr and not (tmp_path / "c.png").exists()
     rebuilt = tmp_path / "rebuilt.sqlite"
     for unit in ("SN-1", "SN-2"):
-        done = forked_cli.run(["runs", "import", str(tmp_path / unit), "--catalog", str(rebuilt)], tmp_path)
+        done = forked_cli.run(["runs", "import", str(root / unit), "--catalog", str(rebuilt)], tmp_path)
         assert done.returncode == 0, done.stderr
-    assert [(p["unit_serial"], p["configuration"], p["value"]) for p in trend(at=rebuilt)] == \
-        [(p["unit_serial"], p["configuration"], p["value"]) for p in points]
-    (tmp_path / "SN-2" / "zwidth-low.json").unlink()
-    forked_cli.run(["runs", "import", str(tmp_path / "SN-2"), "--catalog", str(rebuilt)], tmp_path)
-    assert [p["unit_serial"] for p in trend(at=rebuilt)] == ["SN-1"]
+    assert sorted((p["unit_serial"], p["configuration"], p["value"]) for p in trend(at=rebuilt)) == \
+        sorted((p["unit_serial"], p["configuration"], p["value"]) for p in points)
+    (root / "SN-2" / "zwidth-low.json").unlink()
+    forked_cli.run(["runs", "import", str(root / "SN-2"), "--catalog", str(rebuilt)], tmp_path)
+    assert [p["unit_serial"] for p in trend(at=rebuilt)] == ["SN-1"] * 3
