@@ -24,7 +24,7 @@ from rrsea_bench.cli import suite as cli_suite
 from rrsea_bench.cli.app import add_plugin_commands, app, core_command
 from rrsea_bench.cli.output import EXIT_ABORTED, EXIT_BUG, EXIT_USAGE, err_console, error, quiet_output
 from rrsea_bench.cli.signals import ignore_stop_signals, stopped, terminated
-from rrsea_bench.errors import STOP_SIGNALS, BenchError, redact, remember_secrets
+from rrsea_bench.errors import STOP_SIGNALS, BenchError, Terminated, redact, remember_secrets
 
 TYPER_INTERRUPTED = 130   # typer.core: `except KeyboardInterrupt: raise Exit(130)`
 
@@ -86,11 +86,27 @@ def _main() -> None:
               f"(a file name is at most 255 bytes, a path 4096)")
         sys.exit(EXIT_USAGE)
     except Exception as e:
+        if _interrupted_inside(e):   # Ctrl-C inside a class body Python wraps (an import typer makes late)
+            error("interrupted")
+            sys.exit(EXIT_ABORTED)
         _bug(e)
     if code == TYPER_INTERRUPTED:   # typer turns a Ctrl-C no command caught into this, silently
         error("interrupted")
         sys.exit(EXIT_ABORTED)
     sys.exit(code if isinstance(code, int) else 0)
+
+
+def _interrupted_inside(e: BaseException) -> bool:
+    """A KeyboardInterrupt (or a stop signal) that Python wrapped into another error: a Ctrl-C
+    landing in `__set_name__` while a module imports comes out as a RuntimeError caused by it."""
+    seen: set[int] = set()
+    cause: BaseException | None = e
+    while cause is not None and id(cause) not in seen:
+        if isinstance(cause, KeyboardInterrupt | Terminated):
+            return True
+        seen.add(id(cause))
+        cause = cause.__cause__ or cause.__context__
+    return False
 
 
 def _bug(e: BaseException) -> NoReturn:

@@ -21,6 +21,8 @@ from rrsea_bench.report.page import Chart, Page, Series, cell, esc, number, reco
 
 REPORT_NAME = "report.html"
 DEG = 180.0 / math.pi
+# The run's figures the page's own charts already draw (the torque and angle traces): not inlined.
+DRAWN_HERE = frozenset({"traces.png"})
 
 
 def run_page(log: RunLog, payload: dict[str, Any], figures: Sequence[Path] = ()) -> str:
@@ -44,11 +46,11 @@ def run_page(log: RunLog, payload: dict[str, Any], figures: Sequence[Path] = ())
     page.add("Metrics", _metrics_table(payload))
     page.add("Loop timing", _timing(log, payload))
     page.add("Traces", "".join(page.chart(c) for c in _charts(log)))
-    if figures:
+    if any(p.name not in DRAWN_HERE for p in figures):
         page.add("Figures", "".join(
             f'<figure><figcaption>{esc(p.name)}</figcaption><img class="figure" alt="{esc(p.stem)}" '
             f'src="data:image/png;base64,{base64.b64encode(p.read_bytes()).decode("ascii")}"></figure>'
-            for p in figures if p.suffix == ".png" and p.is_file()))
+            for p in figures if p.suffix == ".png" and p.name not in DRAWN_HERE and p.is_file()))
     page.add("Configuration", _configuration(log))
     events = [e for e in log.events if e.get("kind") not in ("phase",)]
     if events:

@@ -79,3 +79,21 @@ def test_bad_input_is_one_line_and_exit_code_2(tmp_path: Path, args: list[str], 
     assert message in lines[0]
     assert "Traceback" not in result.stderr + result.stdout
     assert not (tmp_path / "runs").exists()  # nothing ran
+
+
+def test_a_ctrl_c_python_wrapped_into_another_error_is_an_interruption() -> None:
+    """A Ctrl-C landing in `__set_name__` while a module imports (typer imports pydantic while it
+    parses options) comes out of Python as a RuntimeError caused by the KeyboardInterrupt: the
+    CLI says "interrupted", exit 3, not "a bug" (found by the Ctrl-C test of test_crafted_logs)."""
+    from rrsea_bench.cli.main import _interrupted_inside
+
+    class Interrupting:
+        def __set_name__(self, owner: type, name: str) -> None:
+            raise KeyboardInterrupt
+
+    try:
+        type("Imported", (), {"value": Interrupting()})
+    except RuntimeError as e:
+        wrapped: BaseException = e
+    assert isinstance(wrapped, RuntimeError) and _interrupted_inside(wrapped)
+    assert not _interrupted_inside(RuntimeError("a bug")) and not _interrupted_inside(ValueError())
