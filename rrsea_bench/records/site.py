@@ -11,6 +11,7 @@ of the disk: a path the site does not link to is a 404.
 from __future__ import annotations
 
 import datetime as dt
+import hashlib
 import http.server
 import json
 import os
@@ -61,7 +62,12 @@ def write_site(cat: Catalog, out: Path) -> list[Path]:
 
 
 def unit_page_path(serial: str) -> str:
-    return f"units/{safe_name(serial)}.html"
+    """The unit's page; a serial that is not a safe file name as it is gets its digest too, so
+    that two such serials ("SN/1", "SN_1") never share a page."""
+    name = safe_name(serial)
+    if name != serial:
+        name += "-" + hashlib.sha256(serial.encode()).hexdigest()[:8]
+    return f"units/{name}.html"
 
 
 def report_of(entry: RunEntry) -> Path | None:

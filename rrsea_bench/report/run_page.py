@@ -89,9 +89,13 @@ def _verdict(outcome: str, payload: dict[str, Any], log: RunLog) -> str:
     why = ("every check within its limits" if outcome == "PASS" and not failures
            else "; ".join(str(f) for f in failures) or f"ended: {log.end_reason or 'no end event'}")
     damage = log.warning()
-    return (f'<p class="why"><span class="verdict {esc(outcome)}" id="verdict">{esc(outcome)}</span>'
+    # A log read past damage no longer backs the verdict recorded at the run's end (the catalogue
+    # indexes it unjudged): the page shows that verdict as the run's, not the page's.
+    badge = "unjudged" if damage else outcome
+    said = f"{outcome} as recorded" if damage else outcome
+    return (f'<p class="why"><span class="verdict {esc(badge)}" id="verdict">{esc(said)}</span>'
             f'<span id="why">{esc(why)}</span></p>'
-            + (f'<p class="note">{esc(damage)}</p>' if damage else ""))
+            + (f'<p class="note">{esc(damage)}; the samples shown are those left</p>' if damage else ""))
 
 
 def _metrics_table(payload: dict[str, Any]) -> str:

@@ -153,6 +153,8 @@ CASES: list[tuple[str, list[str], str, int]] = [
     ("report onto a page that is no page", ["report", "{tmp}/R", "-o", "{tmp}/page.txt"], "is not .html", 2),
     ("report of a foreign MCAP", ["report", "{tmp}/foreign.mcap"], "foreign.mcap", 2),
     ("report of a ten-byte log", ["report", "{tmp}/ten_bytes.mcap"], "ten_bytes.mcap", 2),
+    ("report of a damaged log", ["report", "{tmp}/flipped.mcap"], "--recover reads the rest", 2),
+    ("report of a log with no sample", ["report", "{tmp}/empty.mcap"], "holds no samples", 2),
     ("runs site onto a file", ["runs", "site", "--out", "{tmp}/a_file", "--catalog", "{tmp}/none.sqlite"],
      "none.sqlite", 2),
     ("runs site with no catalogue", ["runs", "site", "--out", "{tmp}/suite"], "no catalogue at", 2),

@@ -179,6 +179,16 @@ def test_report_makes_the_page_again_from_the_log_alone(runs: dict[str, Path], t
     original = (runs["tiny"] / "report.html").read_text()
     metric_rows = re.compile(r'<td data-key="[^"]+">.*?</tr>')
     assert metric_rows.findall(page) == metric_rows.findall(original) != []
+    damaged = tmp_path / "damaged.mcap"   # a byte flipped mid-log: read past with --recover
+    data = bytearray(copy.read_bytes())
+    data[len(data) // 2] ^= 0x10
+    damaged.write_bytes(bytes(data))
+    done = forked_cli.run(["report", str(damaged), "--recover"], tmp_path)
+    assert done.returncode == 0, done.stderr
+    shown = (tmp_path / "damaged.html").read_text()
+    left = len(load_run(damaged, recover=True).samples)
+    assert 'class="verdict unjudged" id="verdict">PASS as recorded<' in shown
+    assert f'data-chart="torque" data-samples="{left}"' in shown and left < len(load_run(copy).samples)
     refused = forked_cli.run(["report", str(runs["tiny"]), "-o", str(runs["tiny"] / "metrics.json")],
                              tmp_path)
     assert refused.returncode == 2 and "metrics.json" in refused.stderr

@@ -145,3 +145,30 @@ def test_site_refuses_a_folder_it_did_not_make(lab: Path, tmp_path: Path) -> Non
                            str(lab / "runs" / "catalog.sqlite")], tmp_path)
     assert done.returncode == 2 and len(done.stderr.strip().splitlines()) == 1, done.stderr
     assert "did not write" in done.stderr and (mine / "index.html").read_text() == "my own page"
+
+
+def test_a_units_name_is_text_on_every_page_and_never_shares_a_page(tmp_path: Path, open_page: Any) -> None:
+    """A serial or note that is markup, or a path: shown as text, run by nothing; two serials
+    that make the same file name ("SN/1", "SN_1") get pages of their own."""
+    import datetime as dt
+
+    from rrsea_bench.records.schema import Metric, RunEntry
+    from rrsea_bench.records.site import compare_page, index_page, unit_page, unit_page_path
+
+    hostile = "<script>document.title='owned'</script>"
+    entries = [RunEntry({"id": i, "path": str(tmp_path / f"r{i}" / "run.mcap"),
+                         "started_utc": dt.datetime(2026, 1, 1 + i), "protocol": "p", "configuration": "c",
+                         "unit_serial": serial, "operator": hostile, "station": "", "note": hostile,
+                         "outcome": "PASS"}, {"x": Metric("x", float(i), "N·m")})
+               for i, serial in enumerate((hostile, "SN/1", "SN_1"), start=1)]
+    paths = {unit_page_path(e.unit_serial) for e in entries}
+    assert len(paths) == 3 and all(p.startswith("units/") and "/" not in p[6:] for p in paths)
+    (tmp_path / "units").mkdir()
+    pages = {"index.html": index_page(entries, tmp_path, "c.sqlite"),
+             "compare.html": compare_page(entries, tmp_path),
+             unit_page_path(hostile): unit_page(hostile, entries[:1], tmp_path)}
+    for name, html in pages.items():
+        (tmp_path / name).write_text(html)
+        seen = open_page((tmp_path / name).as_uri())
+        assert seen.page.title() != "owned" and seen.errors == [], name
+        assert hostile in seen.page.text_content("body"), name
