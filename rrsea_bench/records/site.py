@@ -37,8 +37,9 @@ REPORT = "report.html"
 
 
 def write_site(cat: Catalog, out: Path) -> list[Path]:
-    """The site of every run in `cat` into `out`; the pages written. Raises ConfigError for an
-    `out` that holds files this command did not make (nothing of them is written over)."""
+    """The site of every run in `cat` into `out`; the pages written (a unit page of an earlier
+    site here whose unit is gone is removed). Raises ConfigError for an `out` that holds files
+    this command did not make (nothing of them is written over)."""
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out: {out} is a file, not a folder")
     if out.is_dir() and any(out.iterdir()) and not (out / SITE_MARK).is_file():
@@ -54,6 +55,9 @@ def write_site(cat: Catalog, out: Path) -> list[Path]:
     for serial, runs in sorted(by_unit.items()):
         written.append(write_atomic(out / unit_page_path(serial), unit_page(serial, runs, out), "--out"))
     written.append(write_atomic(out / "compare.html", compare_page(entries, out), "--out"))
+    # A unit no longer in the catalogue: its page, made by an earlier site here, goes too.
+    for stale in set((out / "units").glob("*.html")) - set(written):
+        stale.unlink()
     made = {"catalog": cat.name, "made_utc": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
             "runs": len(entries), "units": sorted(by_unit), "reports": sorted(
                 {r["report"] for r in rows if r["report"]})}

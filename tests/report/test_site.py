@@ -147,6 +147,22 @@ def test_site_refuses_a_folder_it_did_not_make(lab: Path, tmp_path: Path) -> Non
     assert "did not write" in done.stderr and (mine / "index.html").read_text() == "my own page"
 
 
+def test_a_site_made_again_drops_the_page_of_a_unit_gone(lab: Path, tmp_path: Path) -> None:
+    """The same folder made again from a catalogue without SN-B: SN-B's page goes, SN-A's stays."""
+    site = tmp_path / "site"
+
+    def make(catalog: Path) -> list[str]:
+        done = forked_cli.run(["runs", "site", "--out", str(site), "--catalog", str(catalog)], tmp_path)
+        assert done.returncode == 0, done.stderr
+        return sorted(p.name for p in (site / "units").iterdir())
+
+    assert make(lab / "runs" / "catalog.sqlite") == ["SN-A.html", "SN-B.html"]
+    with Catalog(tmp_path / "only_a.sqlite") as cat:
+        for n in range(3):   # the lab's runs r0-r2 are SN-A's, r3 SN-B's
+            cat.index_run(lab / "runs" / f"r{n}")
+    assert make(tmp_path / "only_a.sqlite") == ["SN-A.html"]
+
+
 def test_a_units_name_is_text_on_every_page_and_never_shares_a_page(tmp_path: Path, open_page: Any) -> None:
     """A serial or note that is markup, or a path: shown as text, run by nothing; two serials
     that make the same file name ("SN/1", "SN_1") get pages of their own."""
