@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import re
-import shutil
 import statistics
 import sys
 import tempfile
@@ -24,13 +23,12 @@ from pathlib import Path
 from rrsea_bench.log.reader import load_run
 from rrsea_bench.model.params import load_params
 from rrsea_bench.protocol import load_protocol
-from rrsea_bench.report import CHROMIUM_ARGS
+from rrsea_bench.report import CHARTS_DRAWN_JS, CHROMIUM_ARGS, chromium_path
 from rrsea_bench.report.run_page import payload_of, run_page
 from rrsea_bench.runner import run_protocol
 
 BUDGET_BYTES = 1_500_000
 BUDGET_OPEN_S = 1.0
-DRAWN = "document.querySelectorAll('figure.chart:not([data-rendered])').length === 0"
 MINUTE_OF_TRACKING = """
 name = "sine_tracking_minute"
 fixture = "locked"
@@ -50,7 +48,7 @@ def main() -> int:
     parser.add_argument("--repeat", type=int, default=7)
     parser.add_argument("--seconds", type=float, default=60.0)
     args = parser.parse_args()
-    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
+    chromium = chromium_path()
     if chromium is None:
         print("no Chromium here: apt-get install chromium", file=sys.stderr)
         return 2
@@ -79,7 +77,7 @@ def main() -> int:
                 ctx = browser.new_context()
                 page = ctx.new_page()
                 page.goto(page_path.as_uri())
-                page.wait_for_function(DRAWN)
+                page.wait_for_function(CHARTS_DRAWN_JS)
                 opened.append(page.evaluate("performance.now()") / 1000.0)   # since the navigation began
                 ctx.close()
             browser.close()

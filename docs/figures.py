@@ -44,18 +44,16 @@ def zwidth(scratch: Path, out: Path) -> str:
 
 
 def _screenshot(page_path: Path, picture: Path, height: int) -> None:
-    import shutil as sh
-
     from playwright.sync_api import sync_playwright
 
-    from rrsea_bench.report import CHROMIUM_ARGS
+    from rrsea_bench.report import CHARTS_DRAWN_JS, CHROMIUM_ARGS, chromium_path
 
-    chromium = sh.which("chromium") or sh.which("chromium-browser")
+    chromium = chromium_path()
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=chromium, args=list(CHROMIUM_ARGS))
         page = browser.new_page(viewport={"width": 1100, "height": height})
         page.goto(page_path.as_uri())
-        page.wait_for_function("document.querySelectorAll('figure.chart:not([data-rendered])').length === 0")
+        page.wait_for_function(CHARTS_DRAWN_JS)
         page.screenshot(path=str(picture))
         browser.close()
 

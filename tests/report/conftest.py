@@ -4,18 +4,13 @@ report pages. Every request a page makes is recorded: a report must fetch nothin
 from __future__ import annotations
 
 import os
-import shutil
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
 import pytest
 
-from rrsea_bench.report import CHROMIUM_ARGS
-
-
-def chromium_path() -> str | None:
-    return next((p for p in (shutil.which("chromium"), shutil.which("chromium-browser")) if p), None)
+from rrsea_bench.report import CHROMIUM_ARGS, chromium_path
 
 
 @pytest.fixture(scope="session")
