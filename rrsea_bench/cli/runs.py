@@ -241,7 +241,7 @@ def trend(
 
 @app.command("site")
 def site(
-    out: Annotated[Path, typer.Option("--out", help="the site's folder (new, or a site made before)")],
+    out: Annotated[str, typer.Option("--out", help="the site's folder (new, or a site made before)")],
     serve: Annotated[bool, typer.Option("--serve", help="then serve it on 127.0.0.1 until Ctrl-C")] = False,
     port: Annotated[int, typer.Option("--port", min=0, max=65535, help="with --serve (0: any free port)")]
     = 8000,
@@ -252,15 +252,17 @@ def site(
     from rrsea_bench.records.site import serving, write_site
 
     try:
-        folder_path(out, "--out")
+        # A str, not a Path: typer's Path makes "" the working folder, said here as empty.
+        folder = folder_path(out, "--out")
+        assert folder is not None
         if (own := catalog_file(catalog)) is not None:
-            refuse_inputs(out / "index.html", [own], "--out")
+            refuse_inputs(folder / "index.html", [own], "--out")
         with _open(catalog) as cat:
-            written = write_site(cat, out)
-        console.print(f"wrote {shown(str(out / 'index.html'))} ({len(written)} pages)", highlight=False)
+            written = write_site(cat, folder)
+        console.print(f"wrote {shown(str(folder / 'index.html'))} ({len(written)} pages)", highlight=False)
         if not serve:
             return
-        with serving(out, port) as (url, run_server):
+        with serving(folder, port) as (url, run_server):
             console.print(f"serving {url} (127.0.0.1 only; Ctrl-C stops)", highlight=False)
             try:
                 run_server()

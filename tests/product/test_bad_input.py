@@ -158,6 +158,7 @@ CASES: list[tuple[str, list[str], str, int]] = [
     ("runs site onto a file", ["runs", "site", "--out", "{tmp}/a_file", "--catalog", "{tmp}/none.sqlite"],
      "none.sqlite", 2),
     ("runs site with no catalogue", ["runs", "site", "--out", "{tmp}/suite"], "no catalogue at", 2),
+    ("runs site --out empty (not the working folder)", ["runs", "site", "--out", ""], "--out: empty path", 2),
     ("runs site on a port past 65535", ["runs", "site", "--out", "{tmp}/X", "--serve", "--port", "70000"],
      "'--port': Input should be less than or equal to 65535", 2),
     ("analyze --out empty", ["analyze", "{tmp}/R/run.mcap", "--out", ""], "--out: empty path", 2),
