@@ -71,6 +71,11 @@ class TwinPlant:
         self._reading: Reading | None = None
         self._command_expires_step = 0
         self._reading_step = -1
+        # The fixture's clock (a person's motion, a collision's release) starts when the drive is
+        # first switched on: an operator waits for the run. A person already moving when the
+        # start-up checks read the encoders is rightly refused, and on a loaded machine those
+        # checks come a second late.
+        self._fixture_started = False
 
     @property
     def t_s(self) -> float:
@@ -98,11 +103,14 @@ class TwinPlant:
                 # The drive's position loop works in its own frame: the offset comes off here.
                 plant.step(dt, c.mode, c.current_a, c.velocity_rad_s, c.position_rad - self.motor_offset_rad)
             self._steps += 1
+        if not self._fixture_started:
+            plant.t_s = 0.0
 
     def set_command(self, command: Command | PdCommand) -> None:
         with self.lock:
             self.advance()
             self.command = command
+            self._fixture_started |= isinstance(command, PdCommand) or command.mode != DriveMode.OFF
             self._command_expires_step = self._steps + round(COMMAND_TIMEOUT_S / self.dt_s)
             self._reading = None
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 
 import numpy as np
 import pytest
@@ -144,3 +145,25 @@ def test_the_simulated_drives_velocity_loop_does_not_wind_up_at_its_current_limi
     assert abs(plant.theta_dot) < 1e-3
     plant.run(round(1e-3 / dt), dt, DriveMode.VELOCITY, 0.0, -30.0, 0.0)
     assert plant.current_a <= limit - kp * 30.0 / 2
+
+
+def test_the_twins_person_waits_for_the_drive_to_be_switched_on() -> None:
+    """On the twins the person moving the handle starts when the drive is first switched on, as
+    an operator waits for the run: the start-up checks read the encoders at rest however late a
+    loaded machine lets them run (they refused a run, "deflection -3.14° with the drive off",
+    when the person had started a second early). Planted: twin_plant.py never holds the
+    fixture's clock (`plant.t_s = 0.0` left out): the handle moves before the drive is on."""
+    from sim_backend.twin_plant import TwinPlant
+
+    person = {"motion_amplitude_deg": 15.0, "motion_frequency_hz": 0.2}
+    twin = TwinPlant(load_params("high"), "handle", person)
+    start = time.perf_counter()
+    while time.perf_counter() - start < 1.5:    # past the motion's 1 s fade-in, were it running
+        assert abs(math.degrees(twin.read().outer_rad)) < 0.2
+        time.sleep(0.01)
+    twin.set_command(Command(DriveMode.CURRENT, current_a=0.0))
+    moved = 0.0
+    while twin.plant.t_s < 1.5:                 # the fixture's own time: a held-off thread waits longer
+        moved = max(moved, abs(math.degrees(twin.read().outer_rad)))
+        time.sleep(0.01)
+    assert moved > 5.0   # the 15° sine, faded in over its first second
