@@ -52,9 +52,11 @@ class Twin:
     def __init__(self, params: ActuatorParams, *, motor: str = "innfos", transport: str = "virtual",
                  fixture: str = "locked", fixture_options: dict[str, Any] | None = None, seed: int = 0,
                  faults: Faults | None = None, torque_sensor: bool = True, mit_master_id: int = 0,
-                 mit_reply_dlc: int = 7) -> None:
+                 mit_reply_dlc: int = 7, person_waits: bool = True) -> None:
         """An MIT drive replies as bgkatz/motorcontrol does: on `mit_master_id`, with
-        `mit_reply_dlc` bytes (7 as the firmware today, 6 as before 2023, 8 as CubeMars)."""
+        `mit_reply_dlc` bytes (7 as the firmware today, 6 as before 2023, 8 as CubeMars). The
+        fixture (a person's motion) starts when the drive is first switched on, or at once where
+        not `person_waits` (someone moving the handle of a bench that only watches)."""
         if motor not in ("innfos", "mit"):
             raise ValueError(f"twin: unknown motor '{motor}' (innfos, mit)")
         if transport not in ("virtual", "slcan"):
@@ -62,7 +64,8 @@ class Twin:
         self.params = params
         self.motor, self.transport = motor, transport
         self.faults = faults or Faults()
-        self.plant = TwinPlant(params, fixture, fixture_options, seed, motor_offset_rad=MOTOR_OFFSET_RAD)
+        self.plant = TwinPlant(params, fixture, fixture_options, seed, motor_offset_rad=MOTOR_OFFSET_RAD,
+                               person_waits=person_waits)
         self._pty: tuple[int, int, str] | None = None
         self._switch_interval: float | None = None
         if transport == "virtual":

@@ -55,7 +55,7 @@ class TwinPlant:
 
     def __init__(self, params: ActuatorParams, fixture: str = "locked",
                  fixture_options: dict[str, object] | None = None, seed: int = 0,
-                 motor_offset_rad: float = 0.0) -> None:
+                 motor_offset_rad: float = 0.0, person_waits: bool = True) -> None:
         self.params = params
         sim = params.sim
         self.plant = Plant(params, make_fixture(fixture, dict(fixture_options or {}), sim.fixtures))
@@ -75,7 +75,7 @@ class TwinPlant:
         # first switched on: an operator waits for the run. A person already moving when the
         # start-up checks read the encoders is rightly refused, and on a loaded machine those
         # checks come a second late.
-        self._fixture_started = False
+        self._fixture_started = not person_waits
 
     @property
     def t_s(self) -> float:
@@ -92,6 +92,8 @@ class TwinPlant:
         plant, dt, c = self.plant, self.dt_s, self.command
         expires = self._command_expires_step
         while self._steps < target:
+            if not self._fixture_started:
+                plant.t_s = 0.0   # held at every step: the person starts from stillness, not a twitch
             if self._steps >= expires and (isinstance(c, PdCommand) or c.mode == DriveMode.CURRENT):
                 plant.step(dt, DriveMode.CURRENT, 0.0, 0.0, 0.0)
             elif isinstance(c, PdCommand):
@@ -103,8 +105,6 @@ class TwinPlant:
                 # The drive's position loop works in its own frame: the offset comes off here.
                 plant.step(dt, c.mode, c.current_a, c.velocity_rad_s, c.position_rad - self.motor_offset_rad)
             self._steps += 1
-        if not self._fixture_started:
-            plant.t_s = 0.0
 
     def set_command(self, command: Command | PdCommand) -> None:
         with self.lock:

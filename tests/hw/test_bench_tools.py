@@ -425,7 +425,7 @@ def test_zero_writes_the_offsets_keeping_comments_and_the_old_values(tmp_path: P
 
 def test_zero_refuses_when_the_actuator_moves_and_writes_nothing(tmp_path: Path) -> None:
     moving = {"motion_amplitude_deg": 10.0, "motion_frequency_hz": 1.0, "fade_in_s": 0.01}
-    with Twin(PARAMS, fixture="handle", fixture_options=moving) as twin:
+    with Twin(PARAMS, fixture="handle", fixture_options=moving, person_waits=False) as twin:
         bench = tmp_path / "bench.toml"
         twin.write_bench(bench)
         old = bench.read_bytes()
@@ -442,7 +442,7 @@ def test_zero_refuses_when_the_actuator_moves_and_writes_nothing(tmp_path: Path)
 @pytest.mark.parametrize("motor", ["innfos", "mit"])
 def test_monitor_records_the_bench_with_the_drive_disabled(tmp_path: Path, motor: str) -> None:
     moving = {"motion_amplitude_deg": 5.0, "motion_frequency_hz": 2.0, "fade_in_s": 0.01}
-    with Twin(PARAMS, motor=motor, fixture="handle", fixture_options=moving) as twin:
+    with Twin(PARAMS, motor=motor, fixture="handle", fixture_options=moving, person_waits=False) as twin:
         bench = tmp_path / "bench.toml"
         twin.write_bench(bench)
         mcap = tmp_path / "monitor.mcap"
@@ -464,6 +464,31 @@ def test_monitor_records_the_bench_with_the_drive_disabled(tmp_path: Path, motor
     analyzed = CliRunner().invoke(app, ["analyze", str(mcap), "--out", str(tmp_path / "A")])
     assert analyzed.exit_code == 2, analyzed.output
     assert "the log of `bench monitor`, not of a protocol's run" in analyzed.output
+
+
+def test_monitor_waits_for_a_silent_drive_no_longer_than_the_bench_files_timeout(tmp_path: Path) -> None:
+    """A drive that stops answering holds each reading up by its watchdog's timeout_ms, and no
+    more: the monitor goes on at about one reading per timeout, each saying the drive is silent.
+    The bound is a minimum over the readings, which a loaded machine only makes longer, not
+    shorter. Planted: hw/monitor.py, `motor.collect(now + timeout_ms * 1e-2)` (milliseconds taken
+    for centiseconds): a reading every 200 ms instead of every 20."""
+    from rrsea_bench.hw.monitor import monitor
+
+    with Twin(PARAMS) as twin:
+        bench = tmp_path / "bench.toml"
+        twin.write_bench(bench, **{"motor.timeout_ms": 20.0})
+        seen: list[tuple[float, str]] = []
+
+        def on_reading(reading: Any) -> None:
+            if not seen:   # silent from the second reading on
+                twin.faults.kind, twin.faults.after_s = FaultKind.CAN_DROP, 0.0
+            seen.append((time.perf_counter(), reading.drive))
+
+        monitor(bench, PARAMS, on_reading, seconds=1.0, rate_hz=100.0)
+    silent = seen[1:]
+    assert len(silent) >= 5
+    assert min(np.diff([t for t, _ in silent])) < 0.1    # 20 ms a reading, however loaded
+    assert all("no reply for" in drive for _, drive in silent[1:]), silent[-1][1]
 
 
 def test_monitor_feeds_the_rerun_dashboard(tmp_path: Path) -> None:
