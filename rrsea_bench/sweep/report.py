@@ -267,7 +267,9 @@ def pareto_front(x: np.ndarray, y: np.ndarray, sx: float = 1.0, sy: float = 1.0)
     return np.array(front, dtype=int)
 
 
-def _sense(limits: dict[str, dict[str, Limit]], name: str) -> float:
+def better_sense(limits: dict[str, dict[str, Limit]], name: str) -> float:
+    """+1 where less of `protocol.metric` is better, −1 where more is: a metric only bounded from
+    below (a bandwidth, a margin) is to be raised; an error, or one without limits, lowered."""
     proto, metric = name.split(".", 1)
     limit = limits.get(proto, {}).get(metric)
     return -1.0 if limit is not None and limit.min is not None and limit.max is None else 1.0
@@ -290,7 +292,7 @@ def pareto_figure(frame: pd.DataFrame, spec: SweepSpec, limits: dict[str, dict[s
     if both.empty:
         return None
     x, y = both[pair[0]].to_numpy(dtype=float), both[pair[1]].to_numpy(dtype=float)
-    front = pareto_front(x, y, _sense(limits, pair[0]), _sense(limits, pair[1]))
+    front = pareto_front(x, y, better_sense(limits, pair[0]), better_sense(limits, pair[1]))
     fig, axes = _figure(1, 1, 6.0, 4.5)
     ax = axes[0, 0]
     colour_by = next(iter(spec.grid), None)

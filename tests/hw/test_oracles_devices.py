@@ -386,13 +386,14 @@ def test_a_plate_encoder_reads_its_direction_first_then_its_offset(direction: in
 OFF, VELOCITY, POSITION = int(DriveMode.OFF), int(DriveMode.VELOCITY), int(DriveMode.POSITION)
 
 
-def _plant_params(loop: str, spring_removed: bool = False) -> ActuatorParams:
+def _plant_params(loop: str, spring_removed: bool = False, motor_damping: float = 0.0) -> ActuatorParams:
     """`high`, its drive-chain effects off ("plain", Plant.run) or only the paper profile's
     1 kHz current-loop lag on ("effects", Plant._run_effects: a lag the drive's open bridge
     zeroes when off, so the unpowered physics is the same). spring_removed: the element's
     springs at the file's least stiffness (1 N/m) and no hitch friction, so that nothing but
     friction acts on a coasting plate (at most 2·m·k·r1·r2, bounded below)."""
-    p = PARAMS
+    p = dataclasses.replace(PARAMS, drive=dataclasses.replace(PARAMS.drive,
+                                                              motor_damping_nms_per_rad=motor_damping))
     if loop == "effects":
         p = dataclasses.replace(p, drive=dataclasses.replace(p.drive, current_loop_bandwidth_hz=1000.0))
     if spring_removed:
@@ -401,8 +402,9 @@ def _plant_params(loop: str, spring_removed: bool = False) -> ActuatorParams:
     return p
 
 
-def _plant(loop: str, spring_removed: bool = False) -> tuple[Plant, ActuatorParams, float]:
-    p = _plant_params(loop, spring_removed)
+def _plant(loop: str, spring_removed: bool = False, motor_damping: float = 0.0
+           ) -> tuple[Plant, ActuatorParams, float]:
+    p = _plant_params(loop, spring_removed, motor_damping)
     plant = Plant(p, LockedOutput())
     assert (plant.effects is not None) == (loop == "effects")
     return plant, p, 1.0 / p.controller.loop_rate_hz / p.sim.substeps
@@ -416,8 +418,10 @@ def _off_friction(p: ActuatorParams) -> tuple[float, float, float]:
     return inertia, damping, f.coulomb_nm + f.unpowered_nm
 
 
+@pytest.mark.parametrize("motor_damping", [0.0, 4e-3])   # b_m: Table I's 0, and a unit's own
 @pytest.mark.parametrize("loop", ["plain", "effects"])
-def test_a_coasting_plate_with_the_drive_off_stops_as_the_closed_form_says(loop: str) -> None:
+def test_a_coasting_plate_with_the_drive_off_stops_as_the_closed_form_says(loop: str,
+                                                                            motor_damping: float) -> None:
     """Spun up to 30 rad/s at the plate by the drive's velocity loop, then the drive off: with
     J·ω' = -b·ω - F the velocity is ω(t) = (ω0 + F/b)·e^(-b·t/J) - F/b until it stops at
     t* = (J/b)·ln(1 + b·ω0/F), having turned (J/b)·(ω0 - (F/b)·ln(1 + b·ω0/F)). Tolerances:
@@ -427,8 +431,10 @@ def test_a_coasting_plate_with_the_drive_off_stops_as_the_closed_form_says(loop:
     Plant caught: sim_backend/plant.py, Plant.run, `coulomb = self.coulomb + self.unpowered_friction`
     -> `coulomb = self.coulomb` ("plain"); and in Plant._run_effects
     `coulomb = self.coulomb + (self.unpowered_friction if mode == _OFF else 0.0)` -> `coulomb = self.coulomb`
-    ("effects"). Either way the plate coasts on 0.12 N·m instead of 1.62 N·m."""
-    plant, p, dt = _plant(loop, spring_removed=True)
+    ("effects"). Either way the plate coasts on 0.12 N·m instead of 1.62 N·m. And
+    `self.damping = self.n * d.motor_damping_nms_per_rad` (the motor's damping referred through
+    the belt once, not squared): a motor with b_m > 0 coasts too far."""
+    plant, p, dt = _plant(loop, spring_removed=True, motor_damping=motor_damping)
     inertia, b, friction = _off_friction(p)
     s = p.spring
     # r2 of the simulated unit's own springs: the file's pretension plus the unit's error.

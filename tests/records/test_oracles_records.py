@@ -104,8 +104,9 @@ def test_a_byte_flipped_in_an_attachment_is_found_by_its_crc(tmp_path: Path, a_l
 def test_a_catalogue_fed_runs_out_of_time_order_keeps_each_units_first_and_last(tmp_path: Path,
                                                                                  a_log: Path) -> None:
     """A unit's first and last seen are the earliest and the latest of its runs, in whatever
-    order they are indexed (runs import walks folders by name, not by time). Plant:
-    catalog._saw_unit keeps the later time as first_seen."""
+    order they are indexed (runs import walks folders by name, not by time), and its trend runs
+    oldest first. Plants: catalog._saw_unit keeps the later time as first_seen; Catalog.trend
+    ordered by `runs.c.id` (the order indexed) instead of the start."""
     times = ["2026-05-01T08:00:00+00:00", "2026-02-01T08:00:00+00:00", "2026-09-01T08:00:00+00:00"]
     logs = [rewrite(a_log, tmp_path / f"r{i}" / "run.mcap", metadata={"run": {"started_utc": t}})
             for i, t in enumerate(times)]
@@ -113,6 +114,9 @@ def test_a_catalogue_fed_runs_out_of_time_order_keeps_each_units_first_and_last(
         for log in logs:   # May, then February, then September
             cat.index_run(log)
         unit = {u["serial"]: u for u in cat.tables()["units"]}["SN-7"]
+        metric = next(iter(cat.find(with_metrics=True)[0].metrics))
+        trend = [entry.started_utc for entry, _ in cat.trend(metric, unit=["SN-7"])]
+    assert trend == [dt.datetime(2026, 2, 1, 8), dt.datetime(2026, 5, 1, 8), dt.datetime(2026, 9, 1, 8)]
     assert unit["first_seen_utc"] == dt.datetime(2026, 2, 1, 8)
     assert unit["last_seen_utc"] == dt.datetime(2026, 9, 1, 8)
 
