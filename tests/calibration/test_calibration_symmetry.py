@@ -30,10 +30,13 @@ TRUTH = {"stiffness_n_per_m": 19500.0, "zero_offset_deg": 0.05, "sensor_bias_nm"
 
 
 def blind_csv(path: Path, offset_deg: float, *, seed: int = 4, pretension_m: float = 0.0005,
-              configuration: int = 2) -> Path:
+              configuration: int = 2, noise_correlation: float = 0.0) -> Path:
     """Two slow ±25° sweeps of a unit built from the paper's equations: its torque plus sensor
     bias, hysteresis (± by direction) and 0.02 N·m noise, quantised to the Mini58's 1/160 N·m;
-    17-bit encoder counts whose zero is 0.05° off."""
+    17-bit encoder counts whose zero is 0.05° off. `noise_correlation`: the noise's AR(1)
+    coefficient sample to sample (0: white), as a filtered sensor's or a drifting bias's."""
+    from scipy.signal import lfilter
+
     rng = np.random.default_rng(seed)
     spring = dataclasses.replace(load_params("medium").spring, configuration=configuration,
                                  offset_deg=offset_deg, pretension_m=pretension_m,
@@ -42,7 +45,8 @@ def blind_csv(path: Path, offset_deg: float, *, seed: int = 4, pretension_m: flo
     beta = math.radians(25.0) * np.sin(2 * np.pi * t / 20.0)
     direction = np.sign(np.gradient(beta))
     tau = (spec_torque_nm(spring, beta) + TRUTH["sensor_bias_nm"] + TRUTH["hysteresis_nm"] * direction
-           + 0.02 * rng.standard_normal(t.size))
+           + 0.02 * lfilter([math.sqrt(1.0 - noise_correlation**2)], [1.0, -noise_correlation],
+                            rng.standard_normal(t.size)))
     q = 0.001 * np.sin(2 * np.pi * t / 7.0)   # the output held, not perfectly
     theta = q + beta + math.radians(TRUTH["zero_offset_deg"])
     pd.DataFrame({"t": t, "theta": np.round(theta * COUNTS / (2 * np.pi)),

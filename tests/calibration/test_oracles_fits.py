@@ -277,3 +277,23 @@ def test_sine_tracking_error_is_the_rms_over_whole_periods_after_the_first_only(
     assert m["phase_deg"] == pytest.approx(0.0, abs=1e-7)
     assert m["sensor_rms_error_nm"] == pytest.approx(abs(c_sensor), rel=1e-9)
     assert m["sensor_max_abs_error_nm"] == pytest.approx(abs(c_sensor), rel=1e-9)
+
+
+def test_spring_fit_intervals_cover_the_truth_of_40_blind_units_with_correlated_noise(tmp_path: Path) -> None:
+    """The spring fit's 95 % intervals, over 40 blind units made from the paper's equations
+    (tests/helpers/spec_spring.py) whose sensor noise is correlated sample to sample (AR(1),
+    0.99 at 200 Hz: about a second): neighbouring deflection bins then share their error, and an
+    interval that counted each bin as independent would be a third as wide as it ought to be.
+    Each parameter's interval holds its truth in at least 33 of the 40 (35–39 measured; p = 0.95
+    gives fewer than 33 about once in 2000). Planted: calibration/spring.py,
+    `cov = scale2 * pinv(J'J)` without the autocorrelation inflation: 11–12 of 40 for the encoder
+    zero, the sensor bias and the hysteresis."""
+    from tests.calibration.test_calibration_symmetry import TRUTH, blind_csv, covers, fitted
+
+    truth = {**TRUTH, "offset_deg": 1.5, "pretension_m": 0.0005}
+    held = dict.fromkeys(truth, 0)
+    for seed in range(40):
+        result = fitted(blind_csv(tmp_path / f"unit{seed}.csv", 1.5, seed=seed, noise_correlation=0.99))
+        for name, true in truth.items():
+            held[name] += covers(result, name, true)
+    assert all(n >= 33 for n in held.values()), held
