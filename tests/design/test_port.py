@@ -4,6 +4,7 @@ unit states): with a handle too heavy to move and no arm, the two are one loop."
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -18,12 +19,19 @@ from rrsea_bench.model.spring import SpringModel
 HELD = Arm(handle_inertia_kg_m2=1e12, stiffness_nm_per_rad=0.0, damping_nms_per_rad=0.0)
 
 
+@pytest.mark.parametrize("motor_damping", [0.0, 4e-3])   # b_m: Table I's 0, and a unit's own
 @pytest.mark.parametrize("controller", ["pi", "scheduled"])
 @pytest.mark.parametrize("config", ["high", "medium", "low"])
-def test_with_the_output_held_the_poles_are_the_locked_loops(config: str, controller: str) -> None:
+def test_with_the_output_held_the_poles_are_the_locked_loops(config: str, controller: str,
+                                                             motor_damping: float) -> None:
     """Every pole of LoopModel's characteristic polynomial is a pole of the port model's tick
-    (to 1e-6); what the port model adds is the held output's own (at z = 1) and its filter's."""
+    (to 1e-6); what the port model adds is the held output's own (at z = 1) and its filter's.
+    With a motor damping of its own, both refer it to the plate through the belt ratio squared.
+    Planted: design/port.py, `d.belt_ratio * d.motor_damping_nms_per_rad` (passed with Table I's
+    b_m = 0 in every shipped file)."""
     params = with_controller(load_params(config), controller)
+    params = dataclasses.replace(params, drive=dataclasses.replace(params.drive,
+                                                                   motor_damping_nms_per_rad=motor_damping))
     k = float(SpringModel.from_params(params.spring).stiffness_nm_per_rad(0.0))
     locked = LoopModel(params, loop_gains(params, k)).poles(k)
     port = np.linalg.eigvals(PortModel(params, HELD).transition(k, 0.0, 0.0))
