@@ -159,6 +159,9 @@ def _read_records(path: Path, f: IO[bytes], recover: bool) -> tuple[Records, Dam
     damage = Damage(size, finished=False)
     out = Records()
     offset = len(MAGIC)
+    # DataEnd's CRC covers what has no CRC of its own: the metadata (the run's record), the
+    # message indexes, the header. The chunks' and attachments' own CRCs say which one broke.
+    crc = zlib.crc32(MAGIC)
     while True:
         f.seek(offset)
         header = f.read(_RECORD_HEADER.size)
@@ -182,7 +185,14 @@ def _read_records(path: Path, f: IO[bytes], recover: bool) -> tuple[Records, Dam
         body = f.read(length)
         if opcode in (Opcode.DATA_END, Opcode.FOOTER):
             damage.finished = True
+            stored = struct.unpack_from("<I", body)[0] if opcode == Opcode.DATA_END and length >= 4 else 0
+            if stored and stored != crc and not damage.corrupt:
+                _corrupt(path, recover, damage, f"the data section before byte {offset} fails its CRC "
+                                                "(a metadata or index record is corrupt)")
+            if damage.finished and not damage.corrupt:
+                _check_summary(path, f, size, recover, damage)
             break
+        crc = zlib.crc32(body, zlib.crc32(header, crc))
         try:
             _take(opcode, body, out)
         except _BROKEN as e:
@@ -195,6 +205,33 @@ def _read_records(path: Path, f: IO[bytes], recover: bool) -> tuple[Records, Dam
                 out.chunks += 1
         offset = body_at + length
     return out, (damage if damage.any else None)
+
+
+def _corrupt(path: Path, recover: bool, damage: Damage, what: str) -> None:
+    """A DataError saying what, or (recover) a note of it in the damage."""
+    if not recover:
+        raise DataError(f"{path}: {what}; --recover reads the rest")
+    damage.corrupt.append(what)
+
+
+_FOOTER = struct.Struct("<BQQQI")   # opcode, length, summary start, summary offset start, summary CRC
+
+
+def _check_summary(path: Path, f: IO[bytes], size: int, recover: bool, damage: Damage) -> None:
+    """The summary section (the schemas, channels, statistics and indexes other MCAP tools read
+    instead of the data) against the footer's CRC of it. This reader does not use it, but a log
+    whose index lies would mislead every viewer; `rrsea-bench recover` writes a fresh one."""
+    at = size - len(MAGIC) - _FOOTER.size
+    if at < len(MAGIC):
+        return
+    f.seek(at)
+    footer = f.read(_FOOTER.size)
+    opcode, length, start, _, stored = _FOOTER.unpack(footer)
+    if opcode != Opcode.FOOTER or length != _FOOTER.size - 9 or not stored or not 0 < start <= at:
+        return
+    f.seek(start)
+    if zlib.crc32(footer[:-4], zlib.crc32(f.read(at - start))) != stored:
+        _corrupt(path, recover, damage, f"the summary section at byte {start} (its index) fails its CRC")
 
 
 def _take(opcode: int, body: bytes, out: Records) -> None:

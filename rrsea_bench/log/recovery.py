@@ -29,7 +29,7 @@ def recover_log(path: Path, out: Path) -> tuple[RunLog, int, str]:
 
 
 def _write_copy(f: IO[bytes], records: Records, log: RunLog, note: str) -> int:
-    writer = Writer(f, compression=CompressionType.ZSTD)
+    writer = Writer(f, compression=CompressionType.ZSTD, enable_data_crcs=True)
     writer.start(profile="", library="rrsea-bench recover")
     schema_ids: dict[int, int] = {}
     channel_ids: dict[int, int] = {}

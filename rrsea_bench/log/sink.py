@@ -112,7 +112,7 @@ class McapSink:
                  attachments: dict[str, tuple[str, bytes]], config: dict[str, Any],
                  start_ns: int, flush_every_s: float = FLUSH_EVERY_S) -> None:
         self._stream: IO[bytes] = open(path, "wb")  # noqa: SIM115 - closed in finish()
-        w = self._writer = Writer(self._stream, compression=CompressionType.ZSTD)
+        w = self._writer = Writer(self._stream, compression=CompressionType.ZSTD, enable_data_crcs=True)
         w.start(profile="", library="rrsea-bench")
         self.start_ns = start_ns
         schema = w.register_schema(STATE_SCHEMA_NAME, "protobuf", _SCHEMA_BYTES)

@@ -101,6 +101,49 @@ def test_a_byte_flipped_in_an_attachment_is_found_by_its_crc(tmp_path: Path, a_l
     assert len(load_run(flipped, recover=True).samples) == len(load_run(a_log).samples)
 
 
+# The MCAP spec's opcodes (mcap.dev/spec), each record framed as opcode (1 byte), length (u64 LE).
+RECORD_KINDS = {0x01: "header", 0x02: "footer", 0x03: "schema", 0x04: "channel", 0x06: "chunk",
+                0x07: "message index", 0x08: "chunk index", 0x09: "attachment", 0x0A: "attachment index",
+                0x0B: "statistics", 0x0C: "metadata", 0x0D: "metadata index", 0x0E: "summary offset",
+                0x0F: "data end"}
+
+
+def _records(raw: bytes) -> dict[str, tuple[int, int]]:
+    """The first record of each kind: (offset, body length), walked by the spec's framing."""
+    found: dict[str, tuple[int, int]] = {}
+    at = 8                                        # after the magic
+    while at < len(raw) - 8:
+        opcode, length = raw[at], int.from_bytes(raw[at + 1:at + 9], "little")
+        found.setdefault(RECORD_KINDS.get(opcode, hex(opcode)), (at, length))
+        at += 9 + length
+    return found
+
+
+@pytest.mark.parametrize("kind", sorted(set(RECORD_KINDS.values())))
+def test_a_bit_flipped_in_any_kind_of_record_is_found_and_recover_keeps_the_samples(
+        tmp_path: Path, a_log: Path, kind: str) -> None:
+    """A bit flipped in the middle of each kind of record our logs carry makes the log refused in
+    one line (chunks and attachments by their own CRCs; the metadata, the message indexes and
+    the header by the data section's CRC in DataEnd; the summary's schemas, channels, statistics
+    and indexes, which other MCAP tools read instead of the data, by the footer's CRC of them),
+    and `--recover` still reads every sample a flip outside a chunk left intact.
+    Plants: the metadata (the run's unit, its parameters) flipped and read as if whole, which
+    it was before DataEnd carried a CRC; mcap_records._check_summary not called."""
+    raw = bytearray(a_log.read_bytes())
+    records = _records(bytes(raw))
+    assert kind in records, sorted(records)
+    at, length = records[kind]
+    raw[at + 9 + length // 2] ^= 0x04
+    flipped = tmp_path / "flipped.mcap"
+    flipped.write_bytes(bytes(raw))
+    with pytest.raises(DataError) as refused:
+        load_run(flipped)
+    assert str(flipped) in str(refused.value) and "\n" not in str(refused.value)
+    recovered = load_run(flipped, recover=True)
+    if kind != "chunk":
+        assert len(recovered.samples) == len(load_run(a_log).samples)
+
+
 def test_a_catalogue_fed_runs_out_of_time_order_keeps_each_units_first_and_last(tmp_path: Path,
                                                                                  a_log: Path) -> None:
     """A unit's first and last seen are the earliest and the latest of its runs, in whatever
