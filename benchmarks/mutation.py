@@ -6,6 +6,16 @@
     python benchmarks/mutation.py safety --survivors   # also list the mutants no test killed
     python benchmarks/mutation.py recording --tests-rev HEAD   # today's code against a commit's tests
     python benchmarks/mutation.py recording --only 'rrsea_bench.log.recorder.xǁRecorderǁ*'   # some functions
+    python benchmarks/mutation.py --every --sample 20     # every module of rrsea_bench/ and sim_backend/
+    python benchmarks/mutation.py --every --table docs/mutation.md   # write the table of what was measured
+    python benchmarks/mutation.py --guards rrsea_bench/log/recovery.py   # the tests that reach a module
+
+The six trusted modules are each measured in full against a chosen test subset. `--every` mutates
+every module at once and lets mutmut find, per function, the tests that call it (its stats run, the
+suite under two xdist workers but for the slow, PostgreSQL, twin and own-signal tests); it checks a
+random sample of each module's mutants (`--sample N`, seeded), since all of them (about 40 000)
+would take a day. Its tree and results stay in --state (default /tmp/rrsea-mutation-<commit>): a run
+stopped by --timeout-min goes on where it was when started again, and --guards reads the stats.
 
 mutmut (3.x) does the mutating: it mutates a copy (never the work tree), finds which tests reach
 each mutated function and forks a warm pytest process per mutant, so a mutant costs a fraction of
@@ -106,8 +116,14 @@ def nest_data_packages(tree: Path) -> None:
 # otherwise stopped only by mutmut's own limit, 15x the estimated time of all the function's tests:
 # minutes per mutant for the Recorder. No unmutated test takes a tenth of HANG_S, even at nice 15.
 HANG_S = 60
-HANG_GUARD = f'''"""Mutation runs: a test still running after {HANG_S} s is a hang; exit at once (killed)."""
+
+
+def hang_guard(seconds: int = HANG_S) -> str:
+    """A pytest plugin: a test still running after `seconds` is a hang; exit at once (killed)."""
+    return f'''"""Mutation runs: a test still running after {seconds} s (or $RRSEA_MUTATION_HANG_S) is a
+hang; exit at once (killed)."""
 import faulthandler
+import os
 import sys
 
 import pytest
@@ -115,7 +131,8 @@ import pytest
 
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_protocol(item, nextitem):
-    faulthandler.dump_traceback_later({HANG_S}, exit=True, file=sys.__stderr__)  # (sys.stderr: captured)
+    seconds = float(os.environ.get("RRSEA_MUTATION_HANG_S", {seconds}))
+    faulthandler.dump_traceback_later(seconds, exit=True, file=sys.__stderr__)  # (sys.stderr: captured)
     try:
         yield
     finally:
@@ -127,7 +144,7 @@ def write_config(tree: Path, target: Target) -> None:
     """mutmut reads [tool.mutmut] from pyproject.toml first, else [mutmut] from setup.cfg."""
     tests = [t for t in target.tests if t.startswith("-") or not t.startswith("tests/")
              or (tree / t).exists()]  # a test file a commit does not have yet is left out
-    (tree / "mutmut_hang_guard.py").write_text(HANG_GUARD)   # copied beside the mutants, importable
+    (tree / "mutmut_hang_guard.py").write_text(hang_guard())   # copied beside the mutants, importable
     lines = ["[mutmut]", "source_paths = rrsea_bench", "only_mutate =",
              *(f"    {m}" for m in target.mutate),
              "also_copy =", "    sim_backend", "    mutmut_hang_guard.py",
@@ -210,12 +227,34 @@ def main() -> None:
                              "'rrsea_bench.backend.safety.x*'); repeatable")
     parser.add_argument("--timeout-min", type=float, default=15.0, help="per module (default 15)")
     parser.add_argument("--survivors", action="store_true", help="list the mutants that survived")
+    every = parser.add_argument_group("every module (--every)")
+    every.add_argument("--every", action="store_true", help="every module of rrsea_bench/ and sim_backend/")
+    every.add_argument("--sample", type=int, default=20, help="mutants checked per module (default 20)")
+    every.add_argument("--seed", type=int, default=0, help="of the sample (default 0)")
+    every.add_argument("--state", type=Path, help="tree and results (default /tmp/rrsea-mutation-<commit>)")
+    every.add_argument("--table", type=Path, help="write the scores measured so far to this markdown file")
+    every.add_argument("--map", action="store_true", help="write benchmarks/test_map.json from the stats")
+    every.add_argument("--guards", metavar="MODULE", help="print the tests that call MODULE's functions")
     args = parser.parse_args()
+    if args.guards:   # needs neither mutmut nor a state folder: the committed map
+        from mutation_every import guards
+        print("\n".join(guards(args.guards)))
+        return
     if shutil.which("mutmut", path=str(Path(sys.executable).parent)) is None:
         sys.exit("mutation: mutmut is not installed here (pip install -e '.[mutation]')")
     unknown = sorted(set(args.modules) - set(TARGETS))
     if unknown:
         sys.exit(f"mutation: unknown module {', '.join(unknown)} (one of {', '.join(TARGETS)})")
+    if args.every or args.table or args.map:
+        import mutation_every as whole
+        state = args.state or whole.state_dir(args.rev)
+        if args.every:
+            whole.run(state, args.rev, args.sample, args.seed, args.timeout_min)
+        if args.map:
+            print(f"wrote {whole.write_map(state)}")
+        if args.table:
+            whole.write_table(state, args.table, args.sample, args.seed)
+        return
     for name in args.modules or TARGETS:
         score(name, args.rev, args.timeout_min, args.survivors, args.tests_rev, tuple(args.only))
 
