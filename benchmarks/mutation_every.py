@@ -64,13 +64,13 @@ def pytest_sessionfinish(session, exitstatus):
 # work is in the fast tests' functions too); `postgres` needs a server a mutation run does not
 # start; `twin` runs the 1 kHz loop against the device twins in real time, which the stats run's
 # recording of every call slows past what a loop and its watchdogs bear (a run aborts for a
-# velocity limit, a start-up check reads a moved handle); `processes` reaches the code in the
-# installed command's own process, whose calls the stats run never sees (and a module with one
-# such test is marked whole: about half the suite, whose stats run on two cores took longer than
-# 15 min); the signal tests send a signal to their own process, which in the stats run is
-# mutmut's; the check that pytest runs on two workers reads the addopts this tree changes. What
-# these leave untested shows as "no tests" in the table.
-TEST_POOL = ("tests", "-m", "not slow and not postgres and not twin and not processes",
+# velocity limit, a start-up check reads a moved handle); the signal tests send a signal to their
+# own process, which in the stats run is mutmut's; the check that pytest runs on two workers
+# reads the addopts this tree changes. The `processes` tests stay: what they reach in the
+# installed command's own process the stats run does not see, but they reach the rest in theirs
+# (a module with one such test is marked whole: half the suite). What the pool leaves untested
+# shows as "no tests" in the table.
+TEST_POOL = ("tests", "-m", "not slow and not postgres and not twin",
              "-k", "not signal and not sigterm and not sigint and not killed_run and not on_two_workers")
 # The files tests read beside the packages (protocols, parameter files, the README's commands).
 DATA = ("protocols", "calib", "examples", "plans", "docs", "benchmarks", "README.md",
@@ -183,14 +183,16 @@ def table(state: Path, n: int, seed: int) -> tuple[str, list[tuple[str, str]]]:
         lo, hi = wilson(killed, checked)
         score = f"{100 * killed / checked:.0f} %" if checked else "—"
         span = f"{100 * lo:.0f}–{100 * hi:.0f} %" if checked else "—"
+        reached = checked - statuses["no tests"]
+        where = f"{100 * killed / reached:.0f} %" if reached else "—"
         rows.append(f"| `{module}` | {len(codes)} | {checked} | {killed} | {statuses['survived']} | "
-                    f"{statuses['no tests']} | {statuses['timeout']} | {score} | {span} |")
+                    f"{statuses['no tests']} | {statuses['timeout']} | {score} | {span} | {where} |")
         if checked:
             total_w += len(codes)
             total_k += len(codes) * killed / checked
             all_mutants += len(codes)
-    head = ["| module | mutants | checked | killed | survived | no tests | timeout | score | 95 % interval |",
-            "|---|---:|---:|---:|---:|---:|---:|---:|---|"]
+    head = ["| module | mutants | checked | killed | survived | no tests | timeout | score | 95 % interval "
+            "| where a pool test reaches |", "|---|---:|---:|---:|---:|---:|---:|---:|---|---:|"]
     overall = (f"\nEvery checked module together, each weighted by its mutants: "
                f"**{100 * total_k / total_w:.1f} %** of {all_mutants} mutants.\n") if total_w else ""
     return "\n".join(head + rows) + "\n" + overall, survivors

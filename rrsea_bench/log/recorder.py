@@ -232,12 +232,15 @@ class Recorder(RunRecorder):
 
     def _failure(self, line: bytes | None, what: str) -> DataError:
         """The writer's own one-line reason, if it gave one, as the error to raise."""
-        if line is None and self._process.stdout is not None and self._process.poll() is not None:
+        code = self._process.poll()
+        if code is None:   # the pipe broke before the OS reaped the writer (a loaded machine)
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                code = self._process.wait(timeout=2.0)
+        if line is None and self._process.stdout is not None and code is not None:
             with contextlib.suppress(OSError, ValueError):
                 line = self._process.stdout.read()
         said = (self._said + (line or b"")).decode(errors="replace").strip().splitlines()
         said = [s.removeprefix("error: ") for s in said if s.startswith("error: ")]
-        code = self._process.poll()
         if said and code == WRITER_DISK_FULL:
             return DiskFull(said[-1])
         if said:
