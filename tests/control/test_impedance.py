@@ -77,6 +77,11 @@ def test_a_simulated_run_logs_the_demand_it_rendered_and_the_person_feels_the_st
     m = result.metrics
     assert m["rendered_stiffness_nm_per_rad"] == pytest.approx(60.0, rel=0.07)
     assert m["oscillation_rms_nm"] < 0.005 and m["motion_amplitude_deg"] > 0.1
+    # The rendering error is what the spring gave against what was asked: small beside the demand
+    # (mutant survivor: `rms(tau + desired)`, the sum, twice the demand).
+    moving = s[s.phase >= 1].tau_desired_nm.to_numpy()
+    demand = float(np.sqrt(np.mean(moving**2)))
+    assert 0.0 < m["rms_rendering_error_nm"] < 0.3 * demand
 
 
 def test_the_rest_angle_is_the_excitation_in_degrees(tmp_path: Path) -> None:
