@@ -81,10 +81,17 @@ def test_tremor_spectrum_peaks_at_its_frequency_with_its_rms() -> None:
 
 
 def test_voluntary_motion_varies_cycle_to_cycle_by_its_spread() -> None:
+    """Each cycle draws its amplitude and period anew, where the angle crosses zero, so the angle
+    never jumps: no step is larger than the fastest cycle's (1.5 a at 1.5 ω, the draws' clip)
+    plus the fade-in's. Mutant survivor: the cycle wrapped at `2.0 / math.pi`, where sin ≠ 0: a
+    new amplitude jumped the hand's angle."""
+    a, f, dt = math.radians(15), 0.2, 0.01
+
     def periods(variability: float) -> np.ndarray:
-        m = VoluntaryMotion(math.radians(15), 0.2, 1.0, variability, 0.0, 10.0, seed=1)
-        t = np.arange(0, 400, 0.01)
-        x = np.array([m.step(s, 0.01)[0] for s in t])
+        m = VoluntaryMotion(a, f, 1.0, variability, 0.0, 10.0, seed=1)
+        t = np.arange(0, 400, dt)
+        x = np.array([m.step(s, dt)[0] for s in t])
+        assert np.max(np.abs(np.diff(x))) <= 1.05 * (2.25 * a * 2 * math.pi * f * dt + a * dt / 1.0)
         up = t[1:][(x[:-1] < 0) & (x[1:] >= 0)]  # each cycle starts rising through zero
         return np.diff(up)
     clean, varied = periods(0.0), periods(0.08)
