@@ -106,6 +106,17 @@ def test_handle_compliance_in_series_with_the_arm() -> None:
         for _ in range(20000):  # hold the hand 0.1 rad from the handle: the steady pull
             torque = handle.torque_nm(DT, 0.0, 0.1, 0.0)
         assert torque == pytest.approx(0.1 * k_h * k_arm / (k_h + k_arm), rel=1e-6)
+    # The hand moving at v, the handle held: b·ẏ = b·v + k_arm·(v·t − y) − k_h·y settles to
+    # y = c·t + d, c = k_arm·v/(k_h + k_arm), d = b·(v − c)/(k_h + k_arm), after its 3 ms lag.
+    # Mutant survivor: `self.y - dt_s * x_dot` (the arm's damping pulling against the motion).
+    v, b = 0.5, 0.8
+    handle = SeriesHandle(k_h, k_arm, b)
+    steps = 2000
+    for k in range(1, steps + 1):
+        torque = handle.torque_nm(DT, 0.0, v * k * DT, v)
+    c = k_arm * v / (k_h + k_arm)
+    d = b * (v - c) / (k_h + k_arm)
+    assert torque == pytest.approx(k_h * (c * steps * DT + d), rel=2e-3)
 
 
 def test_cogging_repeats_with_its_period_and_reaches_the_locked_sensor() -> None:
