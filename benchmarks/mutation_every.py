@@ -64,13 +64,14 @@ def pytest_sessionfinish(session, exitstatus):
 # work is in the fast tests' functions too); `postgres` needs a server a mutation run does not
 # start; `twin` runs the 1 kHz loop against the device twins in real time, which the stats run's
 # recording of every call slows past what a loop and its watchdogs bear (a run aborts for a
-# velocity limit, a start-up check reads a moved handle); the signal tests send a signal to their
-# own process, which in the stats run is mutmut's; the check that pytest runs on two workers
-# reads the addopts this tree changes. The `processes` tests stay: what they reach in the
-# installed command's own process the stats run does not see, but they reach the rest in theirs
-# (a module with one such test is marked whole: half the suite). What the pool leaves untested
-# shows as "no tests" in the table.
-TEST_POOL = ("tests", "-m", "not slow and not postgres and not twin",
+# velocity limit, a start-up check reads a moved handle); `processes` starts the installed
+# command or the writer, whose calls the stats run does not see; with them (a module with one
+# such test is marked whole: half the suite) both xdist workers of the stats run died ("node
+# down: not properly terminated") after 23 min, cause not yet found; the signal tests send a
+# signal to their own process, which in the stats run is mutmut's; the check that pytest runs on
+# two workers reads the addopts this tree changes. What the pool leaves untested shows as "no
+# tests" in the table.
+TEST_POOL = ("tests", "-m", "not slow and not postgres and not twin and not processes",
              "-k", "not signal and not sigterm and not sigint and not killed_run and not on_two_workers")
 # The files tests read beside the packages (protocols, parameter files, the README's commands).
 DATA = ("protocols", "calib", "examples", "plans", "docs", "benchmarks", "README.md",
@@ -166,8 +167,8 @@ def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
     return max(0.0, centre - half), min(1.0, centre + half)
 
 
-def table(state: Path, n: int, seed: int) -> tuple[str, list[tuple[str, str]]]:
-    """The markdown table of every module's sampled score, and the survivors (module, mutant)."""
+def table(state: Path, n: int, seed: int) -> tuple[str, list[tuple[str, str, str]]]:
+    """The markdown table of every module's sampled score, and the survivors (module, mutant, status)."""
     from mutmut.stats import status_by_exit_code
     rows, survivors = [], []
     total_w = total_k = 0.0
@@ -178,7 +179,7 @@ def table(state: Path, n: int, seed: int) -> tuple[str, list[tuple[str, str]]]:
         statuses = Counter(status_by_exit_code[codes[m]] for m in sample(codes, n, seed))
         checked = sum(c for s, c in statuses.items() if s not in UNCOUNTED)
         killed = sum(c for s, c in statuses.items() if s in KILLED)
-        survivors += [(module, m) for m in sample(codes, n, seed)
+        survivors += [(module, m, status_by_exit_code[codes[m]]) for m in sample(codes, n, seed)
                       if status_by_exit_code[codes[m]] in ("survived", "no tests", "suspicious")]
         lo, hi = wilson(killed, checked)
         score = f"{100 * killed / checked:.0f} %" if checked else "—"
@@ -270,8 +271,11 @@ def write_table(state: Path, page: Path, n: int, seed: int) -> None:
     """Put the scores (and the sample's survivors) between the page's markers; the rest of the page,
     the reading of the survivors, is written by hand and kept."""
     scores, survivors = table(state, n, seed)
-    diffs = diffs_of(state / "tree", survivors)
-    listed = "\n".join(f"- `{m}` `{name.rsplit('.', 1)[-1]}`: {diffs[name]}" for m, name in survivors)
+    diffs = diffs_of(state / "tree", [(m, name) for m, name, _ in survivors])
+    # The reached ones first: those are the survivors a test could have killed.
+    ordered = sorted(survivors, key=lambda x: (x[2] == "no tests", x[0], x[1]))
+    listed = "\n".join(f"- {status}: `{m}` `{name.rsplit('.', 1)[-1]}`: {diffs[name]}"
+                       for m, name, status in ordered)
     block = (f"{BEGIN}\n\nSample of {n} mutants per module, seed {seed}, tree {state.name}.\n\n{scores}\n"
              f"<details><summary>The sample's {len(survivors)} survivors</summary>\n\n{listed}\n\n"
              f"</details>\n\n{END}")
