@@ -189,7 +189,7 @@ def _read_records(path: Path, f: IO[bytes], recover: bool) -> tuple[Records, Dam
             if stored and stored != crc and not damage.corrupt:
                 _corrupt(path, recover, damage, f"the data section before byte {offset} fails its CRC "
                                                 "(a metadata or index record is corrupt)")
-            if damage.finished and not damage.corrupt:
+            if not damage.corrupt:
                 _check_summary(path, f, size, recover, damage)
             break
         crc = zlib.crc32(body, zlib.crc32(header, crc))
