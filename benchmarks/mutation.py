@@ -236,6 +236,8 @@ def main() -> None:
     every.add_argument("--map", action="store_true", help="write benchmarks/test_map.json from the stats")
     every.add_argument("--guards", metavar="MODULE", help="print the tests that call MODULE's functions")
     args = parser.parse_args()
+    if args.sample < 1 or args.timeout_min <= 0:
+        parser.error("--sample is at least 1 and --timeout-min above 0")
     if args.guards:   # needs neither mutmut nor a state folder: the committed map
         from mutation_every import guards
         print("\n".join(guards(args.guards)))

@@ -176,11 +176,12 @@ def table(state: Path, n: int, seed: int) -> tuple[str, list[tuple[str, str, str
     for module, codes in mutants_by_module(state / "tree").items():
         if not codes:
             continue
-        statuses = Counter(status_by_exit_code[codes[m]] for m in sample(codes, n, seed))
+        drawn = {m: status_by_exit_code[codes[m]] for m in sample(codes, n, seed)}
+        statuses = Counter(drawn.values())
         checked = sum(c for s, c in statuses.items() if s not in UNCOUNTED)
         killed = sum(c for s, c in statuses.items() if s in KILLED)
-        survivors += [(module, m, status_by_exit_code[codes[m]]) for m in sample(codes, n, seed)
-                      if status_by_exit_code[codes[m]] in ("survived", "no tests", "suspicious")]
+        survivors += [(module, m, status) for m, status in drawn.items()
+                      if status in ("survived", "no tests", "suspicious")]
         lo, hi = wilson(killed, checked)
         score = f"{100 * killed / checked:.0f} %" if checked else "—"
         span = f"{100 * lo:.0f}–{100 * hi:.0f} %" if checked else "—"
@@ -279,6 +280,8 @@ def write_table(state: Path, page: Path, n: int, seed: int) -> None:
     block = (f"{BEGIN}\n\nSample of {n} mutants per module, seed {seed}, tree {state.name}.\n\n{scores}\n"
              f"<details><summary>The sample's {len(survivors)} survivors</summary>\n\n{listed}\n\n"
              f"</details>\n\n{END}")
+    if page.is_dir():
+        sys.exit(f"mutation: --table {page}: a folder, not a page")
     text = page.read_text() if page.exists() else f"# Mutation scores\n\n{BEGIN}\n{END}\n"
     if BEGIN not in text or END not in text:
         sys.exit(f"mutation: {page}: has no {BEGIN} … {END} markers to write between")
