@@ -65,9 +65,9 @@ def pytest_sessionfinish(session, exitstatus):
 # start; `twin` runs the 1 kHz loop against the device twins in real time, which the stats run's
 # recording of every call slows past what a loop and its watchdogs bear (a run aborts for a
 # velocity limit, a start-up check reads a moved handle); `processes` starts the installed
-# command or the writer, whose calls the stats run does not see; with them (a module with one
-# such test is marked whole: half the suite) both xdist workers of the stats run died ("node
-# down: not properly terminated") after 23 min, cause not yet found; the signal tests send a
+# command or the writer, whose calls the stats run does not see (marked per test by what it
+# runs: tests/helpers/markers.py; with them in, both xdist workers of the stats run died
+# ("node down: not properly terminated") after 23 min, cause not yet found); the signal tests send a
 # signal to their own process, which in the stats run is mutmut's; the check that pytest runs on
 # two workers reads the addopts this tree changes. What the pool leaves untested shows as "no
 # tests" in the table.

@@ -530,10 +530,24 @@ def test_impedance_mode_over_the_hardware_path_renders_what_it_does_on_the_simul
     m = attempt.metrics
     assert abs(m["rendered_stiffness_nm_per_rad"] / 40.0 - 1.0) < 0.08
     assert m["oscillation_rms_nm"] < 0.02 and m["motion_amplitude_deg"] > 0.2
-    s = load_run(attempt.mcap).samples
+    assert _damper_follows_the_handle(attempt.mcap, 1.0 / params.controller.loop_rate_hz) > 0.9
+
+
+def _damper_follows_the_handle(mcap: Path, dt_s: float) -> float:
+    """How the demand's damper part, −(τ_d + K_v·q)/B_v (the controller's filtered q̇), goes
+    with the handle's speed by the log's own times: their correlation over the ticks that came
+    on time. The controller differentiates at its nominal period, so a tick the machine held
+    off (or the one that caught up after it) is a spike there and not in the log's speed; such
+    ticks, and the 10 after each (the filter's memory: 150 Hz is 1 ms), are left out."""
+    s = load_run(mcap).samples
     q = s.outer_angle_rad.to_numpy()
     demand = s.tau_desired_nm.to_numpy()
-    # The spring part of the demand exactly; the damper's through the controller's filter of q.
+    assert np.isfinite(demand).all()
     rate = (demand + 40.0 * q) / -0.5
-    speed = np.diff(q) / np.diff(s.t_s.to_numpy())   # by the log's own times: a skipped tick is a gap
-    assert np.isfinite(demand).all() and np.corrcoef(rate[1:], speed)[0, 1] > 0.9
+    interval = np.diff(s.t_s.to_numpy())
+    speed = np.diff(q) / interval
+    off_time = np.abs(interval / dt_s - 1.0) > 0.5
+    disturbed = np.convolve(off_time, np.ones(11), mode="full")[: len(off_time)] > 0
+    keep = ~disturbed
+    assert keep.mean() > 0.5, f"only {keep.mean():.0%} of the ticks came on time"
+    return float(np.corrcoef(rate[1:][keep], speed[keep])[0, 1])

@@ -21,7 +21,7 @@ import socket
 import struct
 import time
 import uuid
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -490,4 +490,88 @@ def test_a_spring_torque_below_the_unpowered_breakaway_does_not_back_drive_the_p
             # From rest, a constant net torque τ_s - F against viscous b:
             # ω(t) = -(τ_s - F)/b·(1 - e^(-b·t/J)), the spring's change over one step negligible.
             expected = -(tau_s - friction) / b * (1.0 - math.exp(-b * dt / inertia))
+            assert plant.theta_dot == pytest.approx(expected, rel=0.02)
+
+
+def _with_stribeck(p: ActuatorParams, stribeck_nm: float, velocity_rad_s: float) -> ActuatorParams:
+    return dataclasses.replace(p, friction=dataclasses.replace(
+        p.friction, stribeck_nm=stribeck_nm, stribeck_velocity_rad_s=velocity_rad_s))
+
+
+@pytest.mark.parametrize("loop", ["plain", "effects"])
+def test_a_coasting_plate_with_stribeck_friction_follows_its_equation_of_motion(loop: str) -> None:
+    """Every shipped file has F_s = 0, so the Stribeck term is otherwise dormant. With F_s =
+    1 N·m and v_s = 3 rad/s the coasting plate obeys J·ω' = -b·ω - F - F_s·e^(-(ω/v_s)²): no
+    closed form, so scipy's RK45 (rtol 1e-9) integrates it, once with the springs' push
+    counted for and once against (as the coast-down test above). The plant's velocity stays
+    between the two, to 1 % of ω0, and stops when they do, to two steps.
+
+    Plant caught: sim_backend/plant.py `exp(-theta_dot * theta_dot * inv_v2)` ->
+    `exp(-theta_dot / theta_dot * inv_v2)` (a ZeroDivisionError at rest); and
+    `self.stribeck_inv_v2 = 1.0 / friction.stribeck_velocity_rad_s**2` -> `... ** 3` (the
+    breakaway part fades at a third of the speed: the plate coasts on past where it stops)."""
+    from scipy.integrate import solve_ivp
+
+    p = _with_stribeck(_plant_params(loop, spring_removed=True), 1.0, 3.0)
+    plant, dt = Plant(p, LockedOutput()), 1.0 / p.controller.loop_rate_hz / p.sim.substeps
+    inertia, b, friction = _off_friction(p)
+    s = p.spring
+    r2 = s.inner_radius_m + s.rest_length_m + s.pretension_m + p.sim.plant.pretension_error_m
+    spring_bound = 2 * s.pairs * s.stiffness_n_per_m * p.sim.plant.stiffness_scale * s.inner_radius_m * r2
+
+    plant.run(round(0.4 / dt), dt, VELOCITY, 0.0, 60.0, 0.0)
+    w0 = plant.theta_dot
+    assert w0 == pytest.approx(60.0 / p.drive.belt_ratio, rel=1e-3)
+
+    def solve(f: float) -> tuple[Callable[[float], float], float]:
+        """ω(t) with the friction f, and when it stops."""
+        def slowing(_t: float, w: list[float]) -> list[float]:
+            return [-(b * w[0] + f + 1.0 * math.exp(-((w[0] / 3.0) ** 2))) / inertia]
+
+        def stopped(_t: float, w: list[float]) -> float:
+            return w[0]
+
+        stopped.terminal = True  # type: ignore[attr-defined]
+        out = solve_ivp(slowing, (0.0, 10.0), [w0], events=stopped, dense_output=True, rtol=1e-9, atol=1e-9)
+        t_stop = float(out.t_events[0][0])
+        return (lambda t: float(out.sol(t)[0]) if t < t_stop else 0.0), t_stop
+
+    (fast, t_fast), (slow, t_slow) = solve(friction - spring_bound), solve(friction + spring_bound)
+    stopped_at = math.nan
+    for k in range(1, round(1.5 * t_fast / dt) + 1):
+        plant.run(1, dt, OFF, 0.0, 0.0, 0.0)
+        t = k * dt
+        assert slow(t) - 0.01 * w0 <= plant.theta_dot <= fast(t) + 0.01 * w0, f"t = {t * 1e3:.2f} ms"
+        if plant.theta_dot == 0.0 and math.isnan(stopped_at):
+            stopped_at = t
+    assert t_slow - 2 * dt <= stopped_at <= t_fast + 2 * dt
+    assert plant.theta_dot == 0.0
+
+
+@pytest.mark.parametrize("loop", ["plain", "effects"])
+def test_the_stribeck_breakaway_holds_a_spring_torque_the_coulomb_friction_alone_would_not(loop: str) -> None:
+    """At rest the friction is F + F_s (e^0 = 1). The plate held 12° into the spring, the drive
+    off: with F_s 0.2 N·m more than τ_s − F it stays; with 0.2 N·m less it starts back with the
+    first step's velocity −(τ_s − F − F_s)/b·(1 − e^(−b·dt/J)), to 2 %.
+
+    Plant caught: sim_backend/plant.py `dv += dv_stribeck * exp(...)` -> `dv -= ...` (the
+    breakaway torque helping the spring: the plate leaves at once), and the same in
+    Plant._run_effects."""
+    plant, p, dt = _plant(loop)
+    plant.run(round(2.0 / dt), dt, POSITION, 0.0, 0.0, p.drive.belt_ratio * math.radians(12.0))
+    inertia, b, friction = _off_friction(p)
+    tau_s = plant.spring_torque_nm
+    assert tau_s > friction, "the hold must be past the breakaway without Stribeck"
+    for margin_nm, moves in ((0.2, False), (-0.2, True)):
+        stribeck = tau_s - friction + margin_nm
+        plant = Plant(_with_stribeck(p, stribeck, 3.0), LockedOutput())
+        plant.run(round(2.0 / dt), dt, POSITION, 0.0, 0.0, p.drive.belt_ratio * math.radians(12.0))
+        theta, held = plant.theta, plant.spring_torque_nm
+        assert held == pytest.approx(tau_s, rel=1e-9)
+        plant.run(1, dt, OFF, 0.0, 0.0, 0.0)
+        if not moves:
+            plant.run(round(0.5 / dt), dt, OFF, 0.0, 0.0, 0.0)
+            assert plant.theta == pytest.approx(theta, abs=1e-12) and plant.theta_dot == 0.0
+        else:
+            expected = -(held - friction - stribeck) / b * (1.0 - math.exp(-b * dt / inertia))
             assert plant.theta_dot == pytest.approx(expected, rel=0.02)

@@ -214,3 +214,26 @@ def test_times_with_a_utc_offset_are_the_same_instants_in_the_catalogue(tmp_path
                        "c": dt.datetime(2026, 5, 1, 9, 0)}
     assert _listed(catalog, "--since", "2026-05-01T10:00+02:00") == ["c", "b"]
     assert _listed(catalog, "--since", "2026-05-01T08:00") == ["c", "b"]   # no offset: UTC
+
+
+def test_a_metric_or_limit_no_column_can_compare_is_indexed_as_no_value(a_log: Path, tmp_path: Path) -> None:
+    """A metrics.json written by another tool with Python's default `json.dumps` may hold
+    Infinity and NaN (ours is strict JSON: tests/test_records.py). SQLite keeps an infinite
+    REAL, so a trend or a `runs find --where` against it would compare with infinity; the
+    catalogue holds no value instead, for the metric and for each limit, and keeps the rest.
+
+    Plant caught: records/schema.py as_float `x if math.isfinite(x)` -> `x if not math.isnan(x)`
+    (the catalogue then held inf for the metric and the limit)."""
+    payload = json.loads(load_run(a_log).attachments["metrics.json"])
+    name = next(iter(payload["metrics"]))
+    payload["metrics"].update({name: float("inf"), "extra_nan": float("nan"), "extra_ok": 2.5})
+    payload.setdefault("checks", {})[name] = {"value": float("inf"), "min": float("-inf"), "max": 1e999,
+                                              "pass": False}
+    run = tmp_path / "R"
+    rewrite(a_log, run / "run.mcap", attachments={"metrics.json": json.dumps(payload).encode()})
+    assert json.loads(load_run(run / "run.mcap").attachments["metrics.json"])["metrics"][name] == float("inf")
+    with Catalog(tmp_path / "c.sqlite") as cat:
+        metrics = cat.get(cat.index_run(run)).metrics
+    assert metrics[name].value is None and metrics[name].limit_min is None and metrics[name].limit_max is None
+    assert metrics[name].passed is False
+    assert metrics["extra_nan"].value is None and metrics["extra_ok"].value == 2.5

@@ -1,0 +1,135 @@
+"""Which tests start processes of their own, read from the code each one runs: its body, the
+fixtures it uses and the helpers they call, followed through its module, the conftest files and
+the test modules it imports from, until one names `subprocess` or `forked_cli`. A module with one
+such test is not marked whole: the rest of its tests stay in `pytest -m "not processes"`."""
+
+from __future__ import annotations
+
+import ast
+from functools import cache
+from pathlib import Path
+
+PROCESS_WORDS = ("subprocess", "forked_cli")
+TESTS = Path(__file__).resolve().parents[1]
+REPO = TESTS.parent
+
+Key = tuple[Path, str]   # a top-level name in a test file: (file, name)
+
+
+class _Module:
+    """A file's top-level definitions: what each names, and where each imported name lives."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        source = path.read_text()
+        tree = ast.parse(source)
+        self.names: dict[str, set[str]] = {}     # definition -> the names it refers to
+        self.direct: set[str] = set()              # definitions whose own code names a process word
+        self.imported: dict[str, Key] = {}        # name -> where it is defined
+        self.modules: dict[str, Path] = {}        # name -> a test file imported as a module
+        for node in tree.body:
+            if isinstance(node, ast.ImportFrom) and node.module and node.module.split(".")[0] == "tests":
+                self._import(node)
+            for name in _defined(node):
+                referred = _referred(node)
+                self.names.setdefault(name, set()).update(referred)
+                if referred & set(PROCESS_WORDS):
+                    self.direct.add(name)
+
+    def _import(self, node: ast.ImportFrom) -> None:
+        base = REPO.joinpath(*(node.module or "").split("."))
+        for alias in node.names:
+            local = alias.asname or alias.name
+            if base.with_suffix(".py").is_file():
+                self.imported[local] = (base.with_suffix(".py"), alias.name)
+            elif (base / f"{alias.name}.py").is_file():
+                self.modules[local] = base / f"{alias.name}.py"
+
+    def resolve(self, name: str, attribute: str | None = None) -> Key | None:
+        if name in self.names:
+            return self.path, name
+        if name in self.imported:
+            return self.imported[name]
+        if name in self.modules and attribute:
+            return self.modules[name], attribute
+        return None
+
+
+def _defined(node: ast.stmt) -> list[str]:
+    if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+        return [node.name]
+    if isinstance(node, ast.Assign):
+        return [t.id for t in node.targets if isinstance(t, ast.Name)]
+    if isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name):
+        return [node.target.id]
+    return []
+
+
+def _referred(node: ast.AST) -> set[str]:
+    """The bare names code refers to, and its `module.attribute` pairs (as "module.attribute"),
+    but for those in type annotations: a `subprocess.CompletedProcess` return type runs nothing."""
+    found: set[str] = set()
+    todo = [node]
+    while todo:
+        sub = todo.pop()
+        if isinstance(sub, ast.Name):
+            found.add(sub.id)
+        elif isinstance(sub, ast.Attribute) and isinstance(sub.value, ast.Name):
+            found.add(f"{sub.value.id}.{sub.attr}")
+        todo.extend(child for field, child in _children(sub) if field not in ("annotation", "returns"))
+    return found
+
+
+def _children(node: ast.AST) -> list[tuple[str, ast.AST]]:
+    out: list[tuple[str, ast.AST]] = []
+    for field, value in ast.iter_fields(node):
+        for child in value if isinstance(value, list) else [value]:
+            if isinstance(child, ast.AST):
+                out.append((field, child))
+    return out
+
+
+@cache
+def _module(path: Path) -> _Module:
+    return _Module(path)
+
+
+@cache
+def starts_processes(key: Key) -> bool:
+    """Whether the definition `key` names a process word, itself or through what it refers to."""
+    seen: set[Key] = set()
+    todo = [key]
+    while todo:
+        path, name = todo.pop()
+        if (path, name) in seen or not path.is_file():
+            continue
+        seen.add((path, name))
+        module = _module(path)
+        if name in module.direct:
+            return True
+        for ref in module.names.get(name, ()):
+            head, _, attribute = ref.partition(".")
+            target = module.resolve(head, attribute or None)
+            if target is not None:
+                todo.append(target)
+    return False
+
+
+def fixture_key(test_file: Path, fixture: str) -> Key | None:
+    """Where a fixture of the suite is defined for a test in `test_file`: its module, else the
+    nearest conftest.py above it; None for pytest's own (tmp_path, monkeypatch, ...)."""
+    if fixture in _module(test_file).names:
+        return test_file, fixture
+    for folder in test_file.parents:
+        conftest = folder / "conftest.py"
+        if conftest.is_file() and fixture in _module(conftest).names:
+            return conftest, fixture
+        if folder == TESTS:
+            break
+    return None
+
+
+def starts_own_processes(test_file: Path, function: str, fixtures: set[str]) -> bool:
+    """Whether a test (by its file, function name and every fixture it uses) starts a process."""
+    keys = [(test_file, function), *(fixture_key(test_file, f) for f in fixtures)]
+    return any(key is not None and starts_processes(key) for key in keys)
