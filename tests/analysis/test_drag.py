@@ -16,6 +16,7 @@ from rrsea_bench.control.cascade import Commander, make_controller
 from rrsea_bench.errors import DataError
 from rrsea_bench.log.reader import load_run
 from rrsea_bench.model.params import ActuatorParams, load_params
+from rrsea_bench.model.spring import SpringModel
 from rrsea_bench.protocol import load_protocol
 from rrsea_bench.runner import run_protocol
 from rrsea_bench.types import DriveMode, SetpointMode, State
@@ -156,4 +157,7 @@ def test_on_the_twins_the_measured_friction_is_the_units(tmp_path: Path, motor: 
         assert abs(error) <= bound
     s = load_run(result.mcap_path).samples
     assert s.inner_angle_rad.max() > math.pi or s.inner_angle_rad.min() < -math.pi
-    assert np.degrees(np.abs(s.deflection_rad)).max() < 10.0
+    # A turn miscounted is a deflection of 360° less the spring's; the spring's own stays inside
+    # its working space (31° on high) even where a loaded machine held the loop off (10.7° seen).
+    lo, hi = SpringModel.from_params(truth.spring).deflection_limits_rad()
+    assert lo <= s.deflection_rad.min() and s.deflection_rad.max() <= hi

@@ -40,7 +40,7 @@ from rrsea_bench.errors import (
 from rrsea_bench.hw.backend import HardwareBackend
 from rrsea_bench.hw.bench import load_bench
 from rrsea_bench.log.reader import load_run
-from rrsea_bench.model.params import load_params, with_controller
+from rrsea_bench.model.params import ActuatorParams, load_params, with_controller
 from rrsea_bench.protocol import load_protocol
 from rrsea_bench.runner import backend_options, run_protocol
 from rrsea_bench.types import Fault
@@ -520,7 +520,8 @@ def test_the_current_clamp_is_the_drives_own_range_where_that_is_the_least(
 def test_impedance_mode_over_the_hardware_path_renders_what_it_does_on_the_simulator(tmp_path: Path) -> None:
     """A virtual spring of 40 N·m/rad and damper of 0.5 N·m·s/rad on the INNFOS twin, the person
     moving the handle then holding still: the stiffness felt within 8 % of K_v (on the simulator:
-    4.6 %), nothing ringing once still, and the log's demand −K_v·q − B_v·q̇ of its own angles."""
+    4.6 %), nothing ringing once still, and the log's demand −K_v·q − B_v·q̇ of its own angles
+    (a check that once took the log's times and failed on a loaded machine: held-off ticks)."""
     params = with_controller(load_params("high"), "scheduled")
     attempt = run_until_judged(
         tmp_path, DATA / "hw_impedance.toml", "innfos", params,
@@ -530,24 +531,24 @@ def test_impedance_mode_over_the_hardware_path_renders_what_it_does_on_the_simul
     m = attempt.metrics
     assert abs(m["rendered_stiffness_nm_per_rad"] / 40.0 - 1.0) < 0.08
     assert m["oscillation_rms_nm"] < 0.02 and m["motion_amplitude_deg"] > 0.2
-    assert _damper_follows_the_handle(attempt.mcap, 1.0 / params.controller.loop_rate_hz) > 0.9
+    assert _demand_off_the_logged_angles_nm(attempt.mcap, params) < 1e-9
 
 
-def _damper_follows_the_handle(mcap: Path, dt_s: float) -> float:
-    """How the demand's damper part, −(τ_d + K_v·q)/B_v (the controller's filtered q̇), goes
-    with the handle's speed by the log's own times: their correlation over the ticks that came
-    on time. The controller differentiates at its nominal period, so a tick the machine held
-    off (or the one that caught up after it) is a spike there and not in the log's speed; such
-    ticks, and the 10 after each (the filter's memory: 150 Hz is 1 ms), are left out."""
+def _demand_off_the_logged_angles_nm(mcap: Path, params: ActuatorParams) -> float:
+    """How far the log's demand is from −K_v·q − B_v·q̇ of the log's own handle angles, q̇ the
+    controller's derivative written out here: ω_c·s/(s + ω_c) by backward Euler at the nominal
+    period, y_k = (y_{k-1} + ω_c·(q_k − q_{k-1}))/(1 + ω_c·dt), restarted from rest on the tick
+    after a gap of skipped ticks (the loop resyncs its estimates there). Exact on any machine:
+    a tick the machine held off is in the log as it was computed."""
     s = load_run(mcap).samples
-    q = s.outer_angle_rad.to_numpy()
+    q, tick = s.outer_angle_rad.to_numpy(), s.tick.to_numpy()
     demand = s.tau_desired_nm.to_numpy()
     assert np.isfinite(demand).all()
-    rate = (demand + 40.0 * q) / -0.5
-    interval = np.diff(s.t_s.to_numpy())
-    speed = np.diff(q) / interval
-    off_time = np.abs(interval / dt_s - 1.0) > 0.5
-    disturbed = np.convolve(off_time, np.ones(11), mode="full")[: len(off_time)] > 0
-    keep = ~disturbed
-    assert keep.mean() > 0.5, f"only {keep.mean():.0%} of the ticks came on time"
-    return float(np.corrcoef(rate[1:][keep], speed[keep])[0, 1])
+    c = params.controller
+    cutoff_hz = c.scheduled.velocity_filter_hz if c.kind == "scheduled" else c.velocity_filter_hz
+    wc, wc_dt = 2 * math.pi * cutoff_hz, 2 * math.pi * cutoff_hz / c.loop_rate_hz
+    rate = np.zeros_like(q)
+    for k in range(1, len(q)):
+        if tick[k] == tick[k - 1] + 1:
+            rate[k] = (rate[k - 1] + wc * (q[k] - q[k - 1])) / (1.0 + wc_dt)
+    return float(np.max(np.abs(demand - (-40.0 * q - 0.5 * rate))))
