@@ -1,6 +1,6 @@
 """The `processes` marker goes to the tests that start a process, not to their whole module
-(tests/helpers/markers.py): `pytest -m "not processes"` keeps the rest of a module with one
-command-line test in it."""
+(tests/helpers/markers.py). README: "`processes` is read from what each test runs, so a module
+with one command-line test keeps its other tests in `pytest -m "not processes"`"."""
 
 from __future__ import annotations
 
