@@ -114,14 +114,17 @@ def nest_data_packages(tree: Path) -> None:
 
 # A mutant that makes a test wait forever (a timeout turned into None, a poll that never ends) is
 # otherwise stopped only by mutmut's own limit, 15x the estimated time of all the function's tests:
-# minutes per mutant for the Recorder. No unmutated test takes a tenth of HANG_S, even at nice 15.
+# minutes per mutant for the Recorder. No test of the six modules' subsets takes a tenth of
+# HANG_S, even at nice 15. The guard's exit ends the process it runs in: a test longer than it
+# on unmutated code is counted a kill, or takes an xdist worker down with it ("node down").
 HANG_S = 60
 
 
 def hang_guard(seconds: int = HANG_S) -> str:
-    """A pytest plugin: a test still running after `seconds` is a hang; exit at once (killed)."""
-    return f'''"""Mutation runs: a test still running after {seconds} s (or $RRSEA_MUTATION_HANG_S) is a
-hang; exit at once (killed)."""
+    """A pytest plugin: a test still running after `seconds` (or $RRSEA_MUTATION_HANG_S; 0: no
+    guard) is a hang; exit at once (killed)."""
+    return f'''"""Mutation runs: a test still running after {seconds} s (or $RRSEA_MUTATION_HANG_S; 0:
+no guard) is a hang; exit at once (killed)."""
 import faulthandler
 import os
 import sys
@@ -132,7 +135,8 @@ import pytest
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_protocol(item, nextitem):
     seconds = float(os.environ.get("RRSEA_MUTATION_HANG_S", {seconds}))
-    faulthandler.dump_traceback_later(seconds, exit=True, file=sys.__stderr__)  # (sys.stderr: captured)
+    if seconds > 0:
+        faulthandler.dump_traceback_later(seconds, exit=True, file=sys.__stderr__)  # (sys.stderr: captured)
     try:
         yield
     finally:

@@ -65,11 +65,12 @@ def pytest_sessionfinish(session, exitstatus):
 # start; `twin` runs the 1 kHz loop against the device twins in real time, which the stats run's
 # recording of every call slows past what a loop and its watchdogs bear (a run aborts for a
 # velocity limit, a start-up check reads a moved handle); `processes` starts the installed
-# command or the writer, whose calls the stats run does not see (marked per test by what it
-# runs: tests/helpers/markers.py; with them in, both xdist workers of the stats run died
-# ("node down: not properly terminated") after 23 min, cause not yet found); the signal tests send a
-# signal to their own process, which in the stats run is mutmut's; the check that pytest runs on
-# two workers reads the addopts this tree changes. What the pool leaves untested shows as "no
+# command or the writer, whose calls the stats run does not see (both marked per test by what
+# it runs: tests/helpers/markers.py; with them in, both xdist workers of the stats run died
+# ("node down: not properly terminated") after 23 min, likely the hang guard's exit, which the
+# stats run no longer arms); the signal tests send a signal to their own process, which in the
+# stats run is mutmut's; the check that pytest runs on two workers reads the addopts this tree
+# changes. What the pool leaves untested shows as "no
 # tests" in the table.
 TEST_POOL = ("tests", "-m", "not slow and not postgres and not twin and not processes",
              "-k", "not signal and not sigterm and not sigint and not killed_run and not on_two_workers")
@@ -77,6 +78,7 @@ TEST_POOL = ("tests", "-m", "not slow and not postgres and not twin and not proc
 DATA = ("protocols", "calib", "examples", "plans", "docs", "benchmarks", "README.md",
         "requirements-test.txt", ".ci")
 MAP_FILE = ROOT / "benchmarks" / "test_map.json"
+POOL_HANG_S = 900
 SEED_MUTANTS = "rrsea_bench.errors.x*"   # a few mutants, checked with the first run's stats
 
 
@@ -136,13 +138,16 @@ def run(state: Path, rev: str | None, n: int, seed: int, timeout_min: float) -> 
     t0 = time.monotonic()
     if not (tree / "mutants" / "mutmut-stats.json").exists():
         # The stats run records every call of every function: the longest simulated tests take
-        # minutes there, not the seconds they take plainly.
-        os.environ["RRSEA_MUTATION_HANG_S"] = "600"
+        # many times the ~100 s they take plainly, and nothing is mutated yet, so nothing hangs:
+        # no guard (its exit took whole xdist workers down). Its own bound is the timeout.
+        os.environ["RRSEA_MUTATION_HANG_S"] = "0"
         out, _ = mutmut(tree, "run", "--max-children", "1", SEED_MUTANTS, timeout_s=60 * timeout_min)
         if not (tree / "mutants" / "mutmut-stats.json").exists():
             sys.exit(f"mutation: the stats run did not finish\n{out[-3000:]}")
         print(f"generated and collected stats in {time.monotonic() - t0:.0f} s", flush=True)
-    os.environ.pop("RRSEA_MUTATION_HANG_S", None)
+    # The pool's longest tests (the blind-unit fits) take ~100 s plainly on a 2 GHz machine: a
+    # guard near that would count their every mutant killed.
+    os.environ["RRSEA_MUTATION_HANG_S"] = str(POOL_HANG_S)
     from mutmut.stats import status_by_exit_code
     todo = [name for codes in mutants_by_module(tree).values() for name in sample(codes, n, seed)
             if status_by_exit_code[codes[name]] == "not checked"]

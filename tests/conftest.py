@@ -16,28 +16,25 @@ from rrsea_bench.model.params import load_params
 from rrsea_bench.protocol import load_protocol
 from rrsea_bench.result import RunResult
 from rrsea_bench.runner import run_protocol
-from tests.helpers.markers import starts_own_processes
+from tests.helpers.markers import PROCESS_WORDS, TWIN_WORDS, runs_any
 from tests.helpers.suite import RUN_ALL_ARGV, SuiteRun
 
 # What a test needs beyond this process, as markers to select by (`pytest -m "not twin"`): read
-# from its module's source, or (processes) from the code the test itself runs
-# (tests/helpers/markers.py), so that a new test is marked without anyone remembering to. The
-# markers are registered in pyproject.toml.
+# from the code the test itself runs (tests/helpers/markers.py) or its module's name, so that a
+# new test is marked without anyone remembering to. The markers are registered in pyproject.toml.
 SLOW_MODULES = {"test_suite.py", "test_sweep.py", "test_fit_bench.py", "test_readme.py"}
-_sources: dict[Path, str] = {}
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     for item in items:
         path = Path(str(item.fspath))
-        source = _sources.setdefault(path, path.read_text() if path.is_file() else "")
         fixtures = set(getattr(item, "fixturenames", ()))
-        if any(uses in source for uses in ("Twin(", "start_until_bench_file", "run_until_judged")):
+        function = getattr(item, "originalname", None) or item.name
+        if runs_any(path, function, fixtures, TWIN_WORDS):
             item.add_marker(pytest.mark.twin)       # device twins: slcan over a pty, UDP, a virtual bus
         if "postgres" in fixtures:
             item.add_marker(pytest.mark.postgres)   # a PostgreSQL server started for the test
-        function = getattr(item, "originalname", None) or item.name
-        if starts_own_processes(path, function, fixtures):
+        if runs_any(path, function, fixtures, PROCESS_WORDS):
             item.add_marker(pytest.mark.processes)  # the installed command, a writer of its own
         if path.name in SLOW_MODULES or any(m.name == "xdist_group" for m in item.iter_markers()):
             item.add_marker(pytest.mark.slow)

@@ -1,7 +1,8 @@
-"""Which tests start processes of their own, read from the code each one runs: its body, the
-fixtures it uses and the helpers they call, followed through its module, the conftest files and
-the test modules it imports from, until one names `subprocess` or `forked_cli`. A module with one
-such test is not marked whole: the rest of its tests stay in `pytest -m "not processes"`."""
+"""What a test needs beyond its process, read from the code it runs: its body, the fixtures it
+uses and the helpers they call, followed through its module, the conftest files and the test
+modules it imports from, until one names a word of the marker's: `subprocess` or `forked_cli`
+(`processes`), a device twin (`twin`). A module with one such test is not marked whole: the rest
+of its tests stay in `pytest -m "not processes"` and `-m "not twin"`."""
 
 from __future__ import annotations
 
@@ -9,7 +10,9 @@ import ast
 from functools import cache
 from pathlib import Path
 
-PROCESS_WORDS = ("subprocess", "forked_cli")
+PROCESS_WORDS = frozenset({"subprocess", "forked_cli"})
+# The twins (slcan over a pty, UDP, a virtual bus, in real time) and the helpers that start them.
+TWIN_WORDS = frozenset({"Twin", "TwinPlant", "start_until_bench_file", "run_until_judged"})
 TESTS = Path(__file__).resolve().parents[1]
 REPO = TESTS.parent
 
@@ -24,17 +27,13 @@ class _Module:
         source = path.read_text()
         tree = ast.parse(source)
         self.names: dict[str, set[str]] = {}     # definition -> the names it refers to
-        self.direct: set[str] = set()              # definitions whose own code names a process word
         self.imported: dict[str, Key] = {}        # name -> where it is defined
         self.modules: dict[str, Path] = {}        # name -> a test file imported as a module
         for node in tree.body:
             if isinstance(node, ast.ImportFrom) and node.module and node.module.split(".")[0] == "tests":
                 self._import(node)
             for name in _defined(node):
-                referred = _referred(node)
-                self.names.setdefault(name, set()).update(referred)
-                if referred & set(PROCESS_WORDS):
-                    self.direct.add(name)
+                self.names.setdefault(name, set()).update(_referred(node))
 
     def _import(self, node: ast.ImportFrom) -> None:
         base = REPO.joinpath(*(node.module or "").split("."))
@@ -95,8 +94,8 @@ def _module(path: Path) -> _Module:
 
 
 @cache
-def starts_processes(key: Key) -> bool:
-    """Whether the definition `key` names a process word, itself or through what it refers to."""
+def reaches(key: Key, words: frozenset[str]) -> bool:
+    """Whether the definition `key` names one of `words`, itself or through what it refers to."""
     seen: set[Key] = set()
     todo = [key]
     while todo:
@@ -105,9 +104,10 @@ def starts_processes(key: Key) -> bool:
             continue
         seen.add((path, name))
         module = _module(path)
-        if name in module.direct:
+        referred = module.names.get(name, set())
+        if referred & words:
             return True
-        for ref in module.names.get(name, ()):
+        for ref in referred:
             head, _, attribute = ref.partition(".")
             target = module.resolve(head, attribute or None)
             if target is not None:
@@ -129,7 +129,8 @@ def fixture_key(test_file: Path, fixture: str) -> Key | None:
     return None
 
 
-def starts_own_processes(test_file: Path, function: str, fixtures: set[str]) -> bool:
-    """Whether a test (by its file, function name and every fixture it uses) starts a process."""
+def runs_any(test_file: Path, function: str, fixtures: set[str], words: frozenset[str]) -> bool:
+    """Whether a test (by its file, function name and every fixture it uses) runs code that
+    names one of `words`."""
     keys = [(test_file, function), *(fixture_key(test_file, f) for f in fixtures)]
-    return any(key is not None and starts_processes(key) for key in keys)
+    return any(key is not None and reaches(key, words) for key in keys)

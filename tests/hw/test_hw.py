@@ -359,6 +359,7 @@ def _quasi_static_mismatch(result: subprocess.CompletedProcess[str], metrics: Pa
     return ", ".join(wrong)
 
 
+@pytest.mark.twin   # `rrsea-bench twin` as a process: no Twin in this code to mark it by
 def test_quasi_static_over_slcan_against_a_twin_process_matches_the_simulator(tmp_path: Path) -> None:
     """The same (short) sweep, configuration and plant as a sim run; a mismatch while the log
     shows the machine held the loop off is tried again, then skipped, saying so."""

@@ -1,6 +1,7 @@
-"""The `processes` marker goes to the tests that start a process, not to their whole module
-(tests/helpers/markers.py). README: "`processes` is read from what each test runs, so a module
-with one command-line test keeps its other tests in `pytest -m "not processes"`"."""
+"""The `processes` and `twin` markers go to the tests that start a process or a device twin,
+not to their whole module (tests/helpers/markers.py). README: "`processes` and `twin` are read
+from what each test runs, so a module with one command-line or twin test keeps its other tests
+in `pytest -m "not processes"`"."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.helpers.markers import starts_own_processes
+from tests.helpers.markers import PROCESS_WORDS, TWIN_WORDS, runs_any
 
 TESTS = Path(__file__).resolve().parents[1]
 
@@ -46,6 +47,20 @@ def test_only_an_annotation(): assert _shape
 def test_none(): assert 1 + 1 == 2
 def test_fixture_starts(started): pass
 def test_fixture_plain(plain): pass
+
+from sim_backend.twin import Twin
+from tests.helpers.twins import run_until_judged
+
+def _on_twin():
+    with Twin(None) as twin:
+        return twin
+
+def _judge(twin: Twin) -> bool:
+    return True
+
+def test_twin_direct(): _on_twin()
+def test_twin_helper(tmp_path): run_until_judged(tmp_path, None, "innfos", None, judged=_judge)
+def test_twin_annotation_only(): assert _judge(None)
 '''
 
 
@@ -60,7 +75,17 @@ def test_a_test_is_marked_by_what_it_runs(tmp_path: Path, test: str, fixtures: s
                                           marked: bool) -> None:
     module = tmp_path / "test_example.py"
     module.write_text(MODULE)
-    assert starts_own_processes(module, test, fixtures) is marked
+    assert runs_any(module, test, fixtures, PROCESS_WORDS) is marked
+
+
+@pytest.mark.parametrize(("test", "marked"), [
+    ("test_twin_direct", True), ("test_twin_helper", True), ("test_twin_annotation_only", False),
+    ("test_direct", False),
+])
+def test_a_test_is_marked_twin_by_what_it_runs(tmp_path: Path, test: str, marked: bool) -> None:
+    module = tmp_path / "test_example.py"
+    module.write_text(MODULE)
+    assert runs_any(module, test, set(), TWIN_WORDS) is marked
 
 
 @pytest.mark.parametrize(("path", "test", "fixtures", "marked"), [
@@ -77,4 +102,17 @@ def test_the_suites_own_tests_are_marked_by_what_they_run(path: str, test: str, 
                                                           marked: bool) -> None:
     module = TESTS / path
     assert f"def {test}(" in module.read_text(), f"{path} has no {test}: name another"
-    assert starts_own_processes(module, test, fixtures) is marked
+    assert runs_any(module, test, fixtures, PROCESS_WORDS) is marked
+
+
+@pytest.mark.parametrize(("path", "test", "marked"), [
+    # The twins' runs of a module of blind-unit fits: those alone.
+    ("analysis/test_drag.py", "test_on_the_twins_the_measured_friction_is_the_units", True),
+    ("analysis/test_drag.py", "test_blind_simulated_units_give_their_own_friction_within_its_interval",
+     False),
+    ("hw/test_bench_tools.py", "test_check_of_a_missing_bench_file_is_one_line", False),
+])
+def test_the_suites_own_tests_are_marked_twin_by_what_they_run(path: str, test: str, marked: bool) -> None:
+    module = TESTS / path
+    assert f"def {test}(" in module.read_text(), f"{path} has no {test}: name another"
+    assert runs_any(module, test, {"tmp_path"}, TWIN_WORDS) is marked

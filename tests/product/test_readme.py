@@ -517,6 +517,7 @@ def test_readme_catalog_none_keeps_a_run_out_of_the_catalogue(
     assert str((out / "run.mcap").resolve()) not in _catalogued(readme)
 
 
+@pytest.mark.twin   # `rrsea-bench twin` as a process: no Twin in this code to mark it by
 def test_readme_on_hw_the_station_defaults_to_the_bench_files_name(tmp_path: Path) -> None:
     """"(on `hw` the station defaults to the bench file's `name`)": a run against the twins
     (`rrsea-bench twin --write-bench twin.toml &`, as the README starts them) with no --station."""
