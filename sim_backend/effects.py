@@ -73,32 +73,32 @@ class Belt:
         self.k = stiffness_nm_per_rad
         self.half_width = 0.5 * backlash_rad
 
-    def deflection(self, s_rad: float, spring: Callable[[float], tuple[float, float]], offset_nm: float,
+    def deflection(self, s_rad: float, spring: Callable[[float], float], offset_nm: float,
                    guess_rad: float) -> float:
-        """β = θ − q for a belt input s = θ_a − q, where the element carries T(β) = τ(β) + offset
-        and `spring(β)` gives (τ(β), dτ/dβ)."""
+        """β = θ − q for a belt input s = θ_a − q, where the element carries T(β) = spring(β) + offset."""
         hw, k = self.half_width, self.k
-        if spring(s_rad - hw)[0] + offset_nm > 0.0:   # the spring pulls back on a belt stretched forward
-            return _solve(spring, offset_nm - k * (s_rad - hw), k, guess_rad)
-        if spring(s_rad + hw)[0] + offset_nm < 0.0:   # ... or backward
-            return _solve(spring, offset_nm - k * (s_rad + hw), k, guess_rad)
+
+        def torque(beta: float) -> float:
+            return spring(beta) + offset_nm
+
+        if torque(s_rad - hw) > 0.0:      # the spring pulls back on a belt stretched forward
+            return _solve(lambda b: torque(b) - k * (s_rad - hw - b), k, guess_rad)
+        if torque(s_rad + hw) < 0.0:      # ... or backward
+            return _solve(lambda b: torque(b) - k * (s_rad + hw - b), k, guess_rad)
         # In the dead band the belt carries nothing: the plate goes where the spring is relaxed.
-        return min(max(_solve(spring, offset_nm, 0.0, guess_rad), s_rad - hw), s_rad + hw)
+        return min(max(_solve(torque, 0.0, guess_rad), s_rad - hw), s_rad + hw)
 
 
-def _solve(spring: Callable[[float], tuple[float, float]], constant_nm: float, belt_nm_per_rad: float,
-           x: float) -> float:
-    """The β where τ(β) + constant + k_belt·β = 0, by Newton from x with the spring's own
-    stiffness (the element is stiffening, so the function is increasing). With the exact slope
-    the error after a step of h is about (f''/2f')·h², so a step under 1e-9 rad leaves < 1e-15."""
+def _solve(f: Callable[[float], float], slope_extra: float, x: float) -> float:
+    """Newton on an increasing f, the slope by a finite difference; 1e-12 rad is enough."""
     for _ in range(8):
-        torque, stiffness = spring(x)
-        slope = stiffness + belt_nm_per_rad
+        y = f(x)
+        slope = (f(x + 1e-7) - y) / 1e-7
         if slope <= 0.0:
-            slope = belt_nm_per_rad or 1.0
-        step = (torque + constant_nm + belt_nm_per_rad * x) / slope
+            slope = slope_extra or 1.0
+        step = y / slope
         x -= step
-        if abs(step) < 1e-9:
+        if abs(step) < 1e-12:
             break
     return x
 

@@ -219,7 +219,7 @@ class Plant:
             if belt is None:
                 theta = theta_a
             else:
-                theta = q + belt.deflection(theta_a - q, spring.torque_and_stiffness_at, tau_h, beta_old)
+                theta = q + belt.deflection(theta_a - q, spring.torque_at, tau_h, beta_old)
             beta = theta - q
             if self.h_max > 0.0:  # Dahl, as in `run`
                 d_beta = beta - beta_old

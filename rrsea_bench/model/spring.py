@@ -114,23 +114,6 @@ class SpringModel:
         object.__setattr__(self, "_memo", (memo_beta, tau))
         return tau
 
-    def torque_and_stiffness_at(self, beta_rad: float) -> tuple[float, float]:
-        """(τ_e(β), K_eq(β)) for one deflection, in one pass over the springs: what a Newton
-        step on the element needs (the simulated belt's, every plant step)."""
-        r1, r2, l0 = self.inner_radius_m, self.outer_radius_m, self.rest_length_m
-        c, d, bend = r1 * r1 + r2 * r2, 2.0 * r1 * r2, l0 * r1 * r2
-        beta_rad -= self.zero_offset_rad
-        torque = stiffness = 0.0
-        for phi, count in self._groups:  # type: ignore[attr-defined]
-            a = beta_rad + phi
-            cos_a, sin_a = math.cos(a), math.sin(a)
-            length = math.sqrt(c - d * cos_a)
-            stretched = 1.0 - l0 / length
-            torque += count * stretched * sin_a
-            stiffness += count * (bend * sin_a * sin_a / (length * length * length) + stretched * cos_a)
-        scale = self.stiffness_n_per_m * r1 * r2
-        return scale * torque, scale * stiffness
-
     def energy_at(self, beta_rad: float) -> float:
         """`energy_j` for one deflection, without numpy overhead."""
         r1, r2, l0 = self.inner_radius_m, self.outer_radius_m, self.rest_length_m

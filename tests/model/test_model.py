@@ -73,22 +73,6 @@ def test_torque_is_odd_and_scalar_path_matches_vector_path() -> None:
     np.testing.assert_allclose([m.torque_at(b) for b in beta], m.torque_nm(beta), rtol=1e-12)
 
 
-@pytest.mark.parametrize("zero_deg", [0.0, 1.5])
-def test_the_one_pass_torque_and_stiffness_are_the_spec_formulas(zero_deg: float) -> None:
-    """The simulated belt's Newton step takes τ_e and K_eq from one pass over the springs: both
-    against the paper's equations 4-6 as tests/helpers/spec_spring.py writes them (K_eq there a
-    central difference: 1e-6)."""
-    p = load_params("medium").spring
-    p = dataclasses.replace(p, zero_offset_deg=zero_deg) if zero_deg else p
-    m = SpringModel.from_params(p)
-    lo, hi = m.deflection_limits_rad()
-    for b in np.linspace(lo, hi, 41)[1:-1]:
-        torque, stiffness = m.torque_and_stiffness_at(float(b))
-        beta = float(b) - math.radians(zero_deg)
-        assert torque == pytest.approx(spec_torque_nm(p, beta), rel=1e-9, abs=1e-12)
-        assert stiffness == pytest.approx(spec_stiffness_nm_per_rad(p, beta), rel=1e-6)
-
-
 def test_forces_follow_hookes_law_and_are_tension_everywhere_in_working_space() -> None:
     m = model(configuration=2, offset_deg=20.0)
     lo, hi = m.deflection_limits_rad()

@@ -35,8 +35,8 @@ def test_dead_band_carries_nothing_inside_and_the_stretch_beyond() -> None:
 def test_belt_with_backlash_in_series_with_a_linear_spring() -> None:
     k_belt, k_spring, hw = 1000.0, 50.0, math.radians(0.25)
     belt = Belt(k_belt, 2 * hw)
-    def spring(b: float) -> tuple[float, float]:
-        return k_spring * b, k_spring
+    def spring(b: float) -> float:
+        return k_spring * b
     for s in np.linspace(-0.99 * hw, 0.99 * hw, 9):  # inside the dead band the spring is relaxed
         assert belt.deflection(float(s), spring, 0.0, 0.0) == pytest.approx(0.0, abs=1e-12)
     for s in (1.5 * hw, 4 * hw, -3 * hw):  # beyond it the two springs share the stretch
