@@ -24,8 +24,7 @@ class _Module:
 
     def __init__(self, path: Path) -> None:
         self.path = path
-        source = path.read_text()
-        tree = ast.parse(source)
+        tree = ast.parse(path.read_text())
         self.names: dict[str, set[str]] = {}     # definition -> the names it refers to
         self.imported: dict[str, Key] = {}        # name -> where it is defined
         self.modules: dict[str, Path] = {}        # name -> a test file imported as a module
@@ -116,21 +115,23 @@ def reaches(key: Key, words: frozenset[str]) -> bool:
 
 
 def fixture_key(test_file: Path, fixture: str) -> Key | None:
-    """Where a fixture of the suite is defined for a test in `test_file`: its module, else the
-    nearest conftest.py above it; None for pytest's own (tmp_path, monkeypatch, ...)."""
-    if fixture in _module(test_file).names:
-        return test_file, fixture
+    """Where a fixture of the suite is defined for a test in `test_file` (or imported into it):
+    its module, else the nearest conftest.py above it; None for pytest's own (tmp_path, ...)."""
+    found = _module(test_file).resolve(fixture)
     for folder in test_file.parents:
-        conftest = folder / "conftest.py"
-        if conftest.is_file() and fixture in _module(conftest).names:
-            return conftest, fixture
-        if folder == TESTS:
+        if found is not None or folder == TESTS.parent:
             break
-    return None
+        conftest = folder / "conftest.py"
+        if conftest.is_file():
+            found = _module(conftest).resolve(fixture)
+    return found
 
 
 def runs_any(test_file: Path, function: str, fixtures: set[str], words: frozenset[str]) -> bool:
     """Whether a test (by its file, function name and every fixture it uses) runs code that
-    names one of `words`."""
-    keys = [(test_file, function), *(fixture_key(test_file, f) for f in fixtures)]
+    names one of `words`. A test that is not a top-level function (a method of a class) is
+    judged by its whole module, as every test was before."""
+    module = _module(test_file)
+    own = [(test_file, function)] if function in module.names else [(test_file, n) for n in module.names]
+    keys = [*own, *(fixture_key(test_file, f) for f in fixtures)]
     return any(key is not None and reaches(key, words) for key in keys)
