@@ -385,7 +385,11 @@ def test_a_stop_signal_ramps_the_current_to_zero_then_powers_the_drive_off(tmp_p
     `bench check` then finds it so), exit code 3, and the log holds every sample and the reason."""
     with Twin(PARAMS, transport="slcan") as twin:
         bench = tmp_path / "bench.toml"
-        twin.write_bench(bench, **{"motor.ramp_s": 0.05})
+        # The devices' watchdogs at their loosest: a loaded machine once held the twin's encoder
+        # off 50 ms before the signal, a fault that ended the run first (they have tests of their own).
+        twin.write_bench(bench, **{"motor.ramp_s": 0.05, "motor.timeout_ms": 1000.0,
+                                   "encoders.inner.timeout_ms": 1000.0, "encoders.outer.timeout_ms": 1000.0,
+                                   "torque_sensor.timeout_ms": 1000.0})
         run = subprocess.Popen([CLI, "run", str(HW_SHORT), "--backend", "hw", "--bench", str(bench),
                                 "--out", str(tmp_path / "run"), "-q"], text=True,
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE)

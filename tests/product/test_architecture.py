@@ -158,18 +158,23 @@ def test_no_module_is_over_500_lines() -> None:
 
 
 def test_the_markers_select_what_the_readme_says() -> None:
-    """`pytest -m "not twin and not slow"` (README): the twins' tests left out, the others kept."""
+    """`pytest -m "not twin and not slow"` (README): the twins' tests left out, the others kept,
+    test by test: test_hw.py's codec and bench-file tests stay, its runs on the twins go."""
     import subprocess
     import sys
 
-    chosen = subprocess.run([sys.executable, "-m", "pytest", "--collect-only", "-q", "-n", "0", "-p",
+    chosen = subprocess.run([sys.executable, "-m", "pytest", "--collect-only", "-n", "0", "-p",
                              "no:cacheprovider", "-m", "not twin and not slow",
                              "tests/hw/test_hw.py", "tests/model/test_model.py", "tests/sweep/test_suite.py"],
                             capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert chosen.returncode == 0, chosen.stdout + chosen.stderr
-    # addopts' -q and this -q: one line per file, "tests/model/test_model.py: 32".
-    files = [line.split(":")[0] for line in chosen.stdout.splitlines() if line.startswith("tests/")]
-    assert files == ["tests/model/test_model.py"], chosen.stdout
+    ids = [line for line in chosen.stdout.splitlines() if "::" in line]
+    assert {i.split("::")[0] for i in ids} == {"tests/hw/test_hw.py", "tests/model/test_model.py"}, ids
+    hw = {i.split("::")[1].split("[")[0] for i in ids if i.startswith("tests/hw/")}
+    assert "test_a_garbled_slcan_line_costs_one_frame_not_the_run" in hw, hw
+    assert not hw & {"test_impedance_mode_over_the_hardware_path_renders_what_it_does_on_the_simulator",
+                     "test_quasi_static_over_slcan_against_a_twin_process_matches_the_simulator",
+                     "test_a_stop_signal_ramps_the_current_to_zero_then_powers_the_drive_off"}, hw
 
 
 def test_the_code_says_its_reasons_not_issue_numbers() -> None:
