@@ -410,6 +410,14 @@ def _plant(loop: str, spring_removed: bool = False, motor_damping: float = 0.0
     return plant, p, 1.0 / p.controller.loop_rate_hz / p.sim.substeps
 
 
+def _spring_push_bound(p: ActuatorParams) -> float:
+    """The most the springs left by `spring_removed` push with, 2·m·k·r1·r2 (N·m), r2 the
+    simulated unit's own: the file's pretension plus the unit's error."""
+    s = p.spring
+    r2 = s.inner_radius_m + s.rest_length_m + s.pretension_m + p.sim.plant.pretension_error_m
+    return 2 * s.pairs * s.stiffness_n_per_m * p.sim.plant.stiffness_scale * s.inner_radius_m * r2
+
+
 def _off_friction(p: ActuatorParams) -> tuple[float, float, float]:
     """(J, b, F) at the inner plate with the drive off, from the parameter file."""
     d, f = p.drive, p.friction
@@ -436,10 +444,7 @@ def test_a_coasting_plate_with_the_drive_off_stops_as_the_closed_form_says(loop:
     the belt once, not squared): a motor with b_m > 0 coasts too far."""
     plant, p, dt = _plant(loop, spring_removed=True, motor_damping=motor_damping)
     inertia, b, friction = _off_friction(p)
-    s = p.spring
-    # r2 of the simulated unit's own springs: the file's pretension plus the unit's error.
-    r2 = s.inner_radius_m + s.rest_length_m + s.pretension_m + p.sim.plant.pretension_error_m
-    spring_bound = 2 * s.pairs * s.stiffness_n_per_m * p.sim.plant.stiffness_scale * s.inner_radius_m * r2
+    spring_bound = _spring_push_bound(p)
 
     plant.run(round(0.4 / dt), dt, VELOCITY, 0.0, 60.0, 0.0)   # 60 rad/s at the motor
     w0, theta0 = plant.theta_dot, plant.theta
@@ -512,12 +517,11 @@ def test_a_coasting_plate_with_stribeck_friction_follows_its_equation_of_motion(
     breakaway part fades at a third of the speed: the plate coasts on past where it stops)."""
     from scipy.integrate import solve_ivp
 
-    p = _with_stribeck(_plant_params(loop, spring_removed=True), 1.0, 3.0)
+    stribeck_nm, v_s = 1.0, 3.0
+    p = _with_stribeck(_plant_params(loop, spring_removed=True), stribeck_nm, v_s)
     plant, dt = Plant(p, LockedOutput()), 1.0 / p.controller.loop_rate_hz / p.sim.substeps
     inertia, b, friction = _off_friction(p)
-    s = p.spring
-    r2 = s.inner_radius_m + s.rest_length_m + s.pretension_m + p.sim.plant.pretension_error_m
-    spring_bound = 2 * s.pairs * s.stiffness_n_per_m * p.sim.plant.stiffness_scale * s.inner_radius_m * r2
+    spring_bound = _spring_push_bound(p)
 
     plant.run(round(0.4 / dt), dt, VELOCITY, 0.0, 60.0, 0.0)
     w0 = plant.theta_dot
@@ -526,7 +530,7 @@ def test_a_coasting_plate_with_stribeck_friction_follows_its_equation_of_motion(
     def solve(f: float) -> tuple[Callable[[float], float], float]:
         """ω(t) with the friction f, and when it stops."""
         def slowing(_t: float, w: list[float]) -> list[float]:
-            return [-(b * w[0] + f + 1.0 * math.exp(-((w[0] / 3.0) ** 2))) / inertia]
+            return [-(b * w[0] + f + stribeck_nm * math.exp(-((w[0] / v_s) ** 2))) / inertia]
 
         def stopped(_t: float, w: list[float]) -> float:
             return w[0]
