@@ -177,7 +177,7 @@ def _run(protocol: Protocol, params: ActuatorParams, backend: Backend, folder: R
                     folder.start()
                     commander = Commander(controller, params.drive.belt_ratio, protocol.impedance)
                     loop = ControlLoop(backend, backend.clock(), commander, reference, protocol.mode,
-                                       recorder, dt_s, progress, stop_check=stop.check)
+                                       recorder, dt_s, progress, stops=stop)
                     loop.run()
                 finally:
                     stop.hold()  # from here on a signal must not cut the safe stop short
@@ -381,7 +381,8 @@ def backend_options(protocol: Protocol, params: ActuatorParams, **settings: Any)
 
 class StopSignals:
     """Each stop signal (SIGINT, SIGTERM, SIGHUP, SIGQUIT) stops a run once. The first raises
-    where the loop is (KeyboardInterrupt, Terminated); any later one, and any arriving once
+    where the loop is (KeyboardInterrupt, Terminated), or, while the loop is `deferring` (a command
+    sent, its tick not yet logged), once the loop checks; any later one, and any arriving once
     `hold()` was called (the safe stop, the log's close, the verdict), is counted and ignored,
     so those always run to their end."""
 
@@ -389,6 +390,7 @@ class StopSignals:
 
     def __init__(self) -> None:
         self.stopping = False
+        self.deferring = False
         self.caught: int | None = None   # the signal that stopped the run
         self.ignored: list[int] = []
         self._previous: dict[int, Any] = {}
@@ -417,7 +419,8 @@ class StopSignals:
             return
         self.stopping = True
         self.caught = signum
-        self._raise(signum)
+        if not self.deferring:
+            self._raise(signum)
 
     @staticmethod
     def _raise(signum: int) -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import gc
 from collections.abc import Callable
+from typing import Protocol
 
 from rrsea_bench.backend.base import Backend
 from rrsea_bench.backend.clock import Clock
@@ -18,13 +19,25 @@ ProgressCallback = Callable[[int, int], None]
 # How often the loop asks whether a stop signal's exception was lost: within 64 ticks of it.
 STOP_CHECK_TICKS = 64
 
+
+class StopGate(Protocol):
+    """The run's stop signals as the loop sees them (the runner's StopSignals). While `deferring`,
+    a signal is only noted (`caught`): a command the drive was sent is always logged with its tick."""
+
+    deferring: bool
+    caught: int | None
+
+    def check(self) -> None:
+        """Raise the stop a signal asked for, if one did."""
+
+
 class ControlLoop:
     """Runs one protocol signal through a backend; `tick` and `t_s` say how far it got."""
 
     def __init__(self, backend: Backend, clock: Clock, commander: Commander, signal: Signal,
                  mode: SetpointMode, recorder: RunRecorder, dt_s: float,
                  progress: ProgressCallback | None = None,
-                 stop_check: Callable[[], None] | None = None) -> None:
+                 stops: StopGate | None = None) -> None:
         self.backend = backend
         self.clock = clock
         self.commander = commander
@@ -33,8 +46,7 @@ class ControlLoop:
         self.recorder = recorder
         self.dt_s = dt_s
         self.progress = progress
-        # Raises the stop a signal asked for where its handler's exception was lost (StopSignals).
-        self.stop_check = stop_check
+        self.stops = stops
         self.tick = 0
         self.t_s = 0.0
         self.skipped = 0   # ticks skipped after overruns (real time only)
@@ -64,6 +76,7 @@ class ControlLoop:
         report_every = max(1, n // 200)
         dt = self.dt_s
         realtime = backend.realtime
+        stops = self.stops
         t0 = clock.now()
         phase = -1
         k = -1
@@ -99,7 +112,10 @@ class ControlLoop:
                 controller.tau_model_nm = controller.model.torque_at(state.deflection_rad)
                 command = ZERO_CURRENT
             else:
-                # What the backend really sent (clamped to its limits) is what the log holds.
+                # What the backend really sent (clamped to its limits) is what the log holds: a stop
+                # signal from here to the tick's record waits for the record.
+                if stops is not None:
+                    stops.deferring = True
                 command = backend.write(commander.command(mode, setpoint, state))
             busy = clock.now() - t0 - t
             # In STATE_FIELD_NAMES order: one tuple a tick is all the loop pays for the log.
@@ -125,10 +141,14 @@ class ControlLoop:
             ))
             if fault is not None:
                 raise fault
+            if stops is not None:
+                stops.deferring = False
+                # A signal held for the record, or one whose exception was lost (a finalizer the
+                # collector ran at that moment swallows it): checked at once, or every 64 ticks.
+                if stops.caught is not None or k % STOP_CHECK_TICKS == 0:
+                    stops.check()
             if self.progress is not None and k % report_every == 0:
                 self.progress(k, n)
-            if self.stop_check is not None and k % STOP_CHECK_TICKS == 0:
-                self.stop_check()
         self.tick = n
         if self.progress is not None:
             self.progress(n, n)

@@ -116,8 +116,12 @@ PATIENT = {f"{device}.timeout_ms": 1000.0
 
 
 def test_limit_on_the_current_clamps_what_the_drive_is_sent(tmp_path: Path) -> None:
+    """The clamp alone: the sine's half-periods at the clamp swing the plate at up to ~120 rad/s
+    at the motor, the bench's default velocity limit (a loaded machine's late ticks once went 0.1
+    over it), so that limit is set well clear of it here; it has tests of its own."""
     assert PARAMS.drive.current_limit_a > BENCH_CURRENT_A
-    run = run_on_twin(tmp_path, **PATIENT, **{"limits.current_a": BENCH_CURRENT_A})
+    run = run_on_twin(tmp_path, **PATIENT,
+                      **{"limits.current_a": BENCH_CURRENT_A, "limits.velocity_rad_s": 500.0})
     assert run.error is None, run.error
     sent = current_setpoints(run.twin.drive.received)
     # INNFOS current setpoints are 24-bit fractions of 33 A: a quantum is 2e-6 A.

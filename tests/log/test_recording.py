@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from rrsea_bench.backend.base import BackendOptions
-from rrsea_bench.errors import BackendError, DataError, RunAborted
+from rrsea_bench.errors import BackendError, DataError, RunAborted, Terminated
 from rrsea_bench.log.reader import load_run
 from rrsea_bench.log.recorder import Recorder
 from rrsea_bench.log.schema import STATE_FIELD_NAMES
@@ -28,7 +28,7 @@ from rrsea_bench.model.spring import SpringModel
 from rrsea_bench.protocol import load_protocol
 from rrsea_bench.result import RunResult
 from rrsea_bench.runner import backend_options, run_protocol
-from rrsea_bench.types import State
+from rrsea_bench.types import ZERO_CURRENT, Command, DriveMode, State
 from sim_backend.backend import SimBackend
 from tests.helpers.recording import finished, plain_read, row
 
@@ -178,6 +178,43 @@ def test_a_stop_signal_whose_exception_a_finalizer_swallowed_still_stops_the_run
     assert events[-1]["reason"] == "interrupted (Ctrl-C)"
     assert 1000 < len(states) <= 1000 + 64 + 1
     assert events[-1]["last_command"]["current_a"] == 0.0
+
+
+class SignalledWhileSending(SimBackend):
+    """The simulated bench, which sends its own process a SIGTERM while it sends the command of
+    the tick at 1 s: the handler runs there, the command already sent."""
+
+    def __init__(self, options: BackendOptions) -> None:
+        super().__init__(options)
+        self.sent: list[Command] = []            # every command the drive got
+        self.signalled: Command | None = None    # the one it was getting when the signal came
+
+    def _write(self, command: Command) -> None:
+        super()._write(command)
+        self.sent.append(command)
+        if self.signalled is None and abs(self.time_s - 1.0) < 1e-9:
+            self.signalled = command
+            os.kill(os.getpid(), signal.SIGTERM)
+            for _ in range(1000):   # the handler runs at one of these bytecodes, still in here
+                pass
+
+
+def test_a_stop_signal_while_a_command_is_sent_waits_for_its_tick_to_be_logged(
+        tmp_path: Path, short_protocol: Path) -> None:
+    """Every command the drive got is in the log with its tick: the run stops after the tick's
+    record. (Seen in CI: a SIGQUIT between the send and the record; the safe stop's ramp then
+    started from a current the log never held. Planted: the loop not deferring the signal.)"""
+    protocol, params = load_protocol(short_protocol), load_params("medium")
+    backend = SignalledWhileSending(backend_options(protocol, params))
+    with pytest.raises(Terminated):
+        run_protocol(protocol, params, backend, tmp_path)
+    states, events, _ = plain_read(tmp_path / "run.mcap")
+    assert events[-1]["reason"] == "Terminated: SIGTERM"
+    assert [s[0] for s in states] == list(range(1001))   # ticks 0 … 1000, the last one signalled
+    last, signalled = states[-1][2], backend.signalled
+    assert signalled is not None and signalled.mode == DriveMode.POSITION
+    assert (last.command_mode, last.position_command_rad) == (int(signalled.mode), signalled.position_rad)
+    assert backend.sent[-1] == ZERO_CURRENT == Command(**events[-1]["last_command"])   # the safe stop
 
 
 def test_a_killed_run_still_leaves_a_finished_log(tmp_path: Path) -> None:
