@@ -62,42 +62,48 @@ def friction_law(speed_rad_s: NDArray[np.float64], coulomb_nm: float, viscous_nm
     return law
 
 
-def _design(v: NDArray[np.float64], v_s: float) -> NDArray[np.float64]:
-    s = np.sign(v)
-    return np.column_stack([s, v, s * np.exp(-(v / v_s) ** 2), np.ones_like(v)])
-
-
 def _fit_law(v: NDArray[np.float64], tau: NDArray[np.float64], v_s_grid: NDArray[np.float64]
              ) -> tuple[NDArray[np.float64], float, float]:
     """(F_c, b, F_s, τ_0), v_s and the residual sum of squares: least squares at each v_s of the
     grid, then v_s refined between the best node's neighbours; the best fit whose Stribeck part is
-    not below zero, or (friction that does not rise towards rest) the law with F_s = 0, v_s NaN."""
+    not below zero, or (friction that does not rise towards rest) the law with F_s = 0, v_s NaN.
+
+    Only the Stribeck column depends on v_s: F_s is the fit of what the other three columns leave
+    of the torque to what they leave of that column (Frisch-Waugh-Lovell), for every v_s at once."""
     from scipy.optimize import minimize_scalar
 
-    def solve(v_s: float) -> tuple[NDArray[np.float64], float]:
-        design = _design(v, v_s)
-        coef = np.asarray(np.linalg.lstsq(design, tau, rcond=None)[0], dtype=np.float64)
-        return coef, float(np.sum((tau - design @ coef) ** 2))
+    s = np.sign(v)
+    q, r = np.linalg.qr(np.column_stack([s, v, np.ones_like(v)]))   # F_c, b, τ_0
 
-    plain = _design(v, 1.0)[:, [0, 1, 3]]
-    plain_coef = np.linalg.lstsq(plain, tau, rcond=None)[0]
-    plain_ssr = float(np.sum((tau - plain @ plain_coef) ** 2))
+    def left(x: NDArray[np.float64]) -> NDArray[np.float64]:   # what the three columns leave of x
+        return x - q @ (q.T @ x)
+
+    tau_left = left(tau)
+    plain_ssr = float(tau_left @ tau_left)
+
+    def stribeck(v_s: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        g = left(s[:, None] * np.exp(-(v[:, None] / v_s) ** 2))
+        with np.errstate(divide="ignore", invalid="ignore"):   # a column the others explain: no fit
+            f_s = (g.T @ tau_left) / np.einsum("ij,ij->j", g, g)
+        rest = tau_left[:, None] - g * f_s
+        # A Stribeck part below zero (or none to fit): the law without it, so that the cost is
+        # continuous (a part that falls to zero is that law), which the refinement needs.
+        return f_s, np.where(f_s >= 0.0, np.einsum("ij,ij->j", rest, rest), plain_ssr)
 
     def cost(log_v_s: float) -> float:
-        # Where the Stribeck part would be below zero, the law without it: the cost is continuous
-        # (a part that falls to zero is that law), which the refinement needs.
-        coef, ssr = solve(math.exp(log_v_s))
-        return ssr if coef[2] >= 0.0 else plain_ssr
+        return float(stribeck(np.array([math.exp(log_v_s)]))[1][0])
 
-    costs = [cost(math.log(x)) for x in v_s_grid]
+    costs = stribeck(v_s_grid)[1]
     k = int(np.argmin(costs))
     lo, hi = math.log(v_s_grid[max(k - 1, 0)]), math.log(v_s_grid[min(k + 1, len(v_s_grid) - 1)])
     refined = minimize_scalar(cost, bounds=(lo, hi), method="bounded", options={"xatol": 1e-4})
     v_s = math.exp(float(refined.x)) if refined.fun <= costs[k] else float(v_s_grid[k])
-    coef, ssr = solve(v_s)
-    if coef[2] >= 0.0 and ssr < plain_ssr:
-        return coef, v_s, ssr
-    return np.array([plain_coef[0], plain_coef[1], 0.0, plain_coef[2]]), math.nan, plain_ssr
+    f_s, ssr = (float(x[0]) for x in stribeck(np.array([v_s])))
+    if not f_s >= 0.0 or not ssr < plain_ssr:
+        f_s, v_s, ssr = 0.0, math.nan, plain_ssr
+    g = s * np.exp(-(v / v_s) ** 2) if f_s else np.zeros_like(v)
+    c_f, b, tau_0 = np.linalg.solve(r, q.T @ (tau - f_s * g))
+    return np.array([c_f, b, f_s, tau_0]), v_s, ssr
 
 
 def fit_drag(speed_rad_s: NDArray[np.float64], torque_nm: NDArray[np.float64],
