@@ -4,10 +4,15 @@ README and .ci/run must install it (a stale lock is found here, not by a red CI 
 
 from __future__ import annotations
 
+import os
 import re
+import shutil
+import subprocess
+import sys
 import tomllib
 from pathlib import Path
 
+import pytest
 from packaging.markers import default_environment
 from packaging.requirements import Requirement
 from packaging.utils import canonicalize_name
@@ -74,3 +79,21 @@ def test_pytest_runs_the_suite_on_two_workers_keeping_the_run_all_group_on_one()
     for path in users:
         assert re.search(r'^pytestmark = pytest\.mark\.xdist_group\("run_all"\)$',
                          path.read_text(), re.M), path.relative_to(ROOT)
+
+
+def test_python3_in_this_folder_is_the_distributions_where_pyenv_manages_it() -> None:
+    """README: `.python-version` says `system`, so pyenv's `python3` here is the distribution's
+    CPython (PGO and LTO: the simulator about 1.5× as fast as on pyenv's own build)."""
+    assert (ROOT / ".python-version").read_text().split() == ["system"]
+    if shutil.which("pyenv") is None:
+        pytest.skip("no pyenv here: python3 is whatever the machine has")
+    # As the README's commands meet it: before any virtual environment is active (a venv's own
+    # python3 is what pyenv calls `system` while it is), and no PYENV_VERSION outranking the file.
+    venv_bin = str(Path(sys.prefix) / "bin")
+    env = {k: v for k, v in os.environ.items() if k not in ("PYENV_VERSION", "VIRTUAL_ENV")}
+    env["PATH"] = os.pathsep.join(p for p in env.get("PATH", "").split(os.pathsep) if p != venv_bin)
+    found = subprocess.run(["pyenv", "which", "python3"], cwd=ROOT, env=env, capture_output=True, text=True)
+    root = subprocess.run(["pyenv", "root"], env=env, capture_output=True, text=True).stdout.strip()
+    assert found.returncode == 0 and root, found.stderr
+    python3 = Path(found.stdout.strip()).resolve()
+    assert not python3.is_relative_to(Path(root).resolve()), f"{python3}: pyenv's own build, not the system's"
