@@ -42,8 +42,9 @@ def synthetic_cycle(rng: np.random.Generator, backlash_rad: float, compliance: f
 
 def test_the_fit_recovers_a_known_dead_band_and_its_interval_covers_95_percent() -> None:
     """Oracle: four cycles from the law with noise, 100 times (no resolution floor): the dead band
-    and compliance within their intervals 88-100 % of the time (Student's t on three degrees of
-    freedom; at 95 %, below 88 % one time in 200), whatever the sensor's zero."""
+    and compliance within their intervals 88-98 % of the time (Student's t on three degrees of
+    freedom; at 95 %, below 88 % one seed in 200, above 98 % one in 27; this seed: 93 %), whatever
+    the sensor's zero. Planted: the scatter not divided by √n (intervals twice as wide: 99-100 %)."""
     rng = np.random.default_rng(8)
     hits = np.zeros(2)
     for _ in range(100):
@@ -51,7 +52,7 @@ def test_the_fit_recovers_a_known_dead_band_and_its_interval_covers_95_percent()
         fit = fit_backlash([synthetic_cycle(rng, 0.005, 4e-4, zero) for _ in range(4)], 0.3)
         hits += [abs(fit.backlash_rad - 0.005) <= fit.backlash_ci95_rad,
                  abs(fit.compliance_rad_per_nm - 4e-4) <= fit.compliance_ci95_rad_per_nm]
-    assert (hits / 100 >= 0.88).all(), hits / 100
+    assert ((hits / 100 >= 0.88) & (hits / 100 <= 0.98)).all(), hits / 100
 
 
 def test_the_fit_needs_cycles_that_load_the_belt_both_ways() -> None:

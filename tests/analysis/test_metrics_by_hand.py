@@ -163,6 +163,20 @@ def test_collision_recovery_threshold_window_and_hold_by_hand() -> None:
     assert one["recovery_time_s"] == pytest.approx(0.1, abs=1e-9)
 
 
+def test_collision_recovery_counts_a_last_exit_that_never_comes_back() -> None:
+    """Recovered at 1.5 s, out of the band at 2.0-2.1 s and back, then out again from 2.5 s to
+    the end: two exits (and one return). Planted: entries counted for exits (the same number
+    whenever the error ends inside the band)."""
+    t = np.arange(3000) * 1e-3
+    e = np.zeros_like(t)
+    e[1000:1500] = 2.0
+    e[2000:2100] = 0.3
+    e[2500:] = 0.3
+    m = collision_recovery(t, e, t_release=1.0, desired=5.0)   # band 0.25, hold 0.1 s
+    assert m["recovery_time_s"] == pytest.approx(0.5, abs=1e-9)
+    assert m["band_exits_after_recovery"] == 2
+
+
 def test_collision_recovery_edges() -> None:
     t = np.arange(3000) * 1e-3
     e = np.zeros_like(t)

@@ -96,6 +96,17 @@ def test_innfos_saturates_instead_of_wrapping() -> None:
     assert innfos.to_iq(1e9, 24) == 2**31 - 1 and innfos.to_iq(-1e9, 24) == -(2**31)
 
 
+def test_innfos_temperature_below_zero_is_below_zero() -> None:
+    """0x5F then IQ8 °C, a signed int16: -5 °C is 0xFB00 (a cold lab, or a sensor's fault reading),
+    never 251 °C (which the winding limit would stop a run for). Planted: decoded unsigned."""
+    assert innfos.decode_temperature(bytes([0x5F, 0xFB, 0x00])) == -5.0
+    assert innfos.decode_temperature(bytes([0x5F, 0x7F, 0xFF])) == 32767 / 256
+    for celsius in (-40.0, -0.5, 0.0, 24.75, 110.0):
+        assert innfos.decode_temperature(innfos.encode_temperature(celsius)) == celsius
+    # IQ8 in 16 bits ends below 128 °C: a hotter twin saturates there, it does not wrap to cold.
+    assert innfos.decode_temperature(innfos.encode_temperature(150.0)) == 32767 / 256
+
+
 def test_innfos_bad_frames() -> None:
     with pytest.raises(ValueError, match="CVP"):
         innfos.decode_cvp(bytes(8), 33.0)

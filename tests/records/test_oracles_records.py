@@ -214,6 +214,14 @@ def test_times_with_a_utc_offset_are_the_same_instants_in_the_catalogue(tmp_path
                        "c": dt.datetime(2026, 5, 1, 9, 0)}
     assert _listed(catalog, "--since", "2026-05-01T10:00+02:00") == ["c", "b"]
     assert _listed(catalog, "--since", "2026-05-01T08:00") == ["c", "b"]   # no offset: UTC
+    # The bounds are [since, until): a run that started at the very instant is in from `since`
+    # and out until it (a day's runs by since = the day, until = the next, each run in one day).
+    # Planted: `started_utc >= since` -> `>` passed the suite before these lines.
+    assert _listed(catalog, "--since", "2026-05-01T10:30+02:00") == ["c", "b"]
+    with Catalog(catalog) as cat:
+        b_started = dt.datetime(2026, 5, 1, 8, 30, tzinfo=dt.UTC)
+        assert [Path(e.path).parent.name for e in cat.find(until=b_started)] == ["a"]
+        assert [Path(e.path).parent.name for e in cat.find(since=b_started)] == ["c", "b"]
 
 
 def test_a_metric_or_limit_no_column_can_compare_is_indexed_as_no_value(a_log: Path, tmp_path: Path) -> None:
