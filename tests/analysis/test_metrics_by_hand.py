@@ -261,3 +261,15 @@ def test_collision_recovery_a_one_sample_hold_and_the_window_edge() -> None:
     e[2200] = 1.1
     e[2500] = 1.5
     assert collision_recovery(t, e, 2.0, 5.0)["impact_time_s"] == pytest.approx(2.5)
+
+
+def test_the_plotted_phase_runs_on_past_minus_180_degrees() -> None:
+    """The Bode plots' phase (analysis/plots.py phase_deg) lies in (−270°, 90°]: a loop's phase
+    past −180° at its resonance stays below it (−200°, not +160°), and +90° stays +90°.
+    Planted: the plain angle of h, (−180°, 180°], passed the suite before this test."""
+    from rrsea_bench.analysis.plots import phase_deg
+
+    given = np.array([90.0, 45.0, 0.0, -90.0, -179.0, -181.0, -200.0, -269.0])
+    h = 2.0 * np.exp(1j * np.radians(given))
+    assert phase_deg(h) == pytest.approx(given, abs=1e-9)
+    assert phase_deg(np.exp(1j * np.radians(np.array([-271.0, 100.0])))) == pytest.approx([89.0, -260.0])

@@ -14,7 +14,7 @@ from rrsea_bench.errors import ConfigError
 from rrsea_bench.model.params import BeltParams, load_params
 from rrsea_bench.types import DriveMode
 from sim_backend.effects import Belt, FirstOrderLag, TransportDelay, dead_band, periodic_torque
-from sim_backend.fixtures import Handle, LockedOutput
+from sim_backend.fixtures import FreeOutput, Handle, LockedOutput
 from sim_backend.human import SeriesHandle, Tremor, VoluntaryMotion
 from sim_backend.plant import Plant
 
@@ -222,3 +222,28 @@ def test_the_motor_encoder_reads_the_belts_motor_end(current_a: float) -> None:
                 assert abs(torque) > 0.5
                 stretch = torque / belt.k + math.copysign(belt.half_width, torque)
                 assert lead == pytest.approx(stretch, abs=1e-9)
+
+
+def test_a_free_output_under_a_constant_torque_spins_up_to_torque_over_damping() -> None:
+    """Oracle: J·q̈ = τ − b·q̇ from rest is q̇ = (τ/b)(1 − e^(−t·b/J)), q its integral; the plate's
+    backward step within 1 % of it at 1 kHz after one and three time constants, and at τ/b for
+    good. Planted: the damping not multiplied by dt in the step (b/dt felt: 1000× the drag)."""
+    fixtures = load_params("high").sim.fixtures
+    plate = FreeOutput(fixtures)
+    j, b, tau, dt = plate.inertia, plate.damping, 0.05, 1e-3
+    assert j > 0.0 and b > 0.0
+    time_constant = j / b
+    steps = round(5.0 * time_constant / dt)
+    speed = []
+    for k in range(steps):
+        plate.step(k * dt, dt, tau)
+        speed.append(plate.q_dot_rad_s)
+    for n_tau in (1.0, 3.0):
+        k = round(n_tau * time_constant / dt)
+        assert speed[k - 1] == pytest.approx(tau / b * (1.0 - math.exp(-n_tau)), rel=0.01)
+    t = steps * dt
+    angle = tau / b * (t - time_constant * (1.0 - math.exp(-t / time_constant)))
+    assert plate.q_rad == pytest.approx(angle, rel=0.01)
+    for _ in range(steps):
+        plate.step(0.0, dt, tau)
+    assert plate.q_dot_rad_s == pytest.approx(tau / b, rel=1e-3)
