@@ -83,7 +83,7 @@ def test_pytest_runs_the_suite_on_two_workers_keeping_the_run_all_group_on_one()
 
 def test_python3_in_this_folder_is_the_distributions_where_pyenv_manages_it() -> None:
     """README: `.python-version` says `system`, so pyenv's `python3` here is the distribution's
-    CPython (PGO and LTO: the simulator about 1.5× as fast as on pyenv's own build)."""
+    CPython (PGO and LTO: the simulator 1.4-1.5× as fast as on pyenv's own build)."""
     assert (ROOT / ".python-version").read_text().split() == ["system"]
     if shutil.which("pyenv") is None:
         pytest.skip("no pyenv here: python3 is whatever the machine has")
