@@ -112,6 +112,11 @@ def test_bandwidth_gain_crossings_and_peak_by_hand() -> None:
     assert bandwidth_hz(f[:5], h[:5], coherence[:5], 0.5, 64.0, min_coherence=0.5)["max_coherent_hz"] == 16.0
     with pytest.raises(DataError, match=r"^frequency response: only 4 frequencies with coherence ≥ 0.5$"):
         bandwidth_hz(f[:4], h[:4], coherence[:4], 0.5, 64.0, min_coherence=0.5)
+    # G0 is the mean of the first three, not the first alone: |H| = 1.8, 2, 2.2 there gives 2.
+    # Planted: G0 = the first bin passed the suite before this line.
+    sloped = np.array([1.8, 2.0, 2.2, 1.0, 0.2, 2.4]) * np.exp(1j * np.radians(phase_deg))
+    assert bandwidth_hz(f, sloped, coherence, 0.5, 64.0, min_coherence=0.5)["low_frequency_gain"] == \
+        pytest.approx(2.0, rel=1e-12)
 
 
 def test_octave_smoothing_window_by_hand() -> None:

@@ -506,7 +506,8 @@ def test_junit_has_a_case_per_run_and_checked_metric(tmp_path: Path) -> None:
     aborted = {"outcome": "ABORTED", "reason": "safety: torque 33 N·m > 32 N·m\x00", "samples": 10}
     error = {"outcome": "ERROR", "reason": "the analysis cannot run"}
     passed = {"protocol": "sine", "outcome": "PASS", "end_reason": "completed", "checks": {}}
-    results = [RunResult.from_metrics(fail, tmp_path / "step", record=RunRecord(unit="SN-A", operator="ana")),
+    results = [RunResult.from_metrics(fail, tmp_path / "step", record=RunRecord(unit="SN-A", operator="ana"),
+                                      wall_s=2.25),
                RunResult.from_metrics(nan, tmp_path),
                RunResult.from_metrics(aborted, tmp_path, name="collision"),
                RunResult.from_metrics(error, tmp_path, name="qs"),
@@ -517,6 +518,9 @@ def test_junit_has_a_case_per_run_and_checked_metric(tmp_path: Path) -> None:
     suites = {s.get("name"): s for s in root}
     assert list(suites) == ["step", "chirp", "collision", "qs", "sine"]
     assert (root.get("tests"), root.get("failures"), root.get("errors")) == ("8", "4", "2")
+    # The whole's time is the runs' sum (planted: the last run's alone passed the suite before).
+    times = (root.get("time"), suites["step"].get("time"), suites["sine"].get("time"))
+    assert times == ("3.750", "2.250", "1.500")
     step = suites["step"]
     assert [c.get("name") for c in step.iter("testcase")] == ["run", "overshoot_pct_6nm",
                                                               "settling_time_s_6nm"]
