@@ -77,16 +77,13 @@ class Belt:
                    guess_rad: float) -> float:
         """β = θ − q for a belt input s = θ_a − q, where the element carries T(β) = spring(β) + offset."""
         hw, k = self.half_width, self.k
-
-        def torque(beta: float) -> float:
-            return spring(beta) + offset_nm
-
-        if torque(s_rad - hw) > 0.0:      # the spring pulls back on a belt stretched forward
-            return _solve(lambda b: torque(b) - k * (s_rad - hw - b), k, guess_rad)
-        if torque(s_rad + hw) < 0.0:      # ... or backward
-            return _solve(lambda b: torque(b) - k * (s_rad + hw - b), k, guess_rad)
+        forward, backward = s_rad - hw, s_rad + hw
+        if spring(forward) + offset_nm > 0.0:      # the spring pulls back on a belt stretched forward
+            return _solve(lambda b: spring(b) + offset_nm - k * (forward - b), k, guess_rad)
+        if spring(backward) + offset_nm < 0.0:     # ... or backward
+            return _solve(lambda b: spring(b) + offset_nm - k * (backward - b), k, guess_rad)
         # In the dead band the belt carries nothing: the plate goes where the spring is relaxed.
-        return min(max(_solve(torque, 0.0, guess_rad), s_rad - hw), s_rad + hw)
+        return min(max(_solve(lambda b: spring(b) + offset_nm, 0.0, guess_rad), forward), backward)
 
 
 def _solve(f: Callable[[float], float], slope_extra: float, x: float) -> float:

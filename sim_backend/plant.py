@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
+from collections.abc import Callable
 
 from rrsea_bench.model.params import ActuatorParams, SpringParams
 from rrsea_bench.model.simulated import simulated_spring
@@ -70,6 +71,7 @@ class Plant:
         self._lag: FirstOrderLag | None = None
         self._delay: TransportDelay[tuple[float, float, float]] | None = None
         self._effects_dt = 0.0
+        self._effects_spring: Callable[[float], float] = self.spring.torque_at
         # The winding and case ([thermal] of the unit), heated by the true current.
         self.winding = WindingTemperature(params.thermal)
 
@@ -159,6 +161,22 @@ class Plant:
         # The winding heated by the steps' current (time constants of seconds: its last value).
         self.winding.step(current, steps * dt)
 
+    def _spring_torque(self) -> Callable[[float], float]:
+        """τ_e,true(β): SpringModel.torque_at, operation for operation, without its memo and method
+        call (the belt's solve evaluates it some eight times a step)."""
+        zero, groups, l0, c, d, k = self._spring_constants
+        sqrt, cos, sin = math.sqrt, math.cos, math.sin
+
+        def torque(beta: float) -> float:
+            b = beta - zero
+            total = 0.0
+            for phi, count in groups:
+                a = b + phi
+                total += count * (1.0 - l0 / sqrt(c - d * cos(a))) * sin(a)
+            return k * total
+
+        return torque
+
     def _run_effects(self, steps: int, dt: float, mode: int, current_a: float, velocity_rad_s: float,
                      position_rad: float) -> None:
         """`run` with the drive-chain effects: the command delayed, the current lagging, cogging and
@@ -169,65 +187,73 @@ class Plant:
             self._effects_dt = dt
             self._lag = FirstOrderLag(fx.current_loop_hz, dt) if fx.current_loop_hz else None
             self._delay = TransportDelay(fx.transport_delay_s, dt, (0.0, 0.0, 0.0))
-        lag, delay, belt = self._lag, self._delay, fx.belt
+            self._effects_spring = self._spring_torque()
+        lag, delay, belt, spring = self._lag, self._delay, fx.belt, self._effects_spring
         assert delay is not None
-        n, limit, loops, fixture, spring = self.n, self.current_limit_a, self.loops, self.fixture, self.spring
+        n, limit, loops, fixture = self.n, self.current_limit_a, self.loops, self.fixture
         coulomb = self.coulomb + (self.unpowered_friction if mode == _OFF else 0.0)
         j_eff = fx.inertia_kg_m2 + self.damping * dt
         dv_coulomb = coulomb * dt / j_eff
         dv_stribeck = self.stribeck * dt / j_eff
         driven, position = mode != _CURRENT and mode != _OFF, mode == _POSITION
+        # The parameters as locals: the loop runs once a plant step, and reads each of them there.
+        j_drive, torque_per_amp, inv_v2 = fx.inertia_kg_m2, self.torque_per_amp, self.stribeck_inv_v2
+        ripple, ripple_cycles = fx.ripple_fraction, fx.ripple_cycles_per_rev
+        cogging, cogging_cycles = fx.cogging_nm, fx.cogging_cycles_per_rev
+        h_max, h_sigma, moves = self.h_max, self.h_sigma, fixture.moves
         theta, theta_a, omega, tau_h, tau_s = self.theta, self.theta_a, self.theta_dot, self.tau_h, \
             self.spring_torque_nm
+        vel_integral, t_s = self._vel_integral, self.t_s
         q = fixture.q_rad
         current = self.current_a
         for _ in range(steps):
             i_cmd, velocity, target = delay.step((current_a, velocity_rad_s, position_rad))
             if mode == _OFF:
-                ref, self._vel_integral = 0.0, 0.0
+                ref, vel_integral = 0.0, 0.0
             elif driven:
                 if position:
                     vmax = loops.max_velocity_rad_s
                     velocity = max(-vmax, min(vmax, loops.position_kp_per_s * (target - n * theta_a)))
                 e = velocity - n * omega
-                ref = loops.velocity_kp_a_s_per_rad * e + self._vel_integral
+                ref = loops.velocity_kp_a_s_per_rad * e + vel_integral
                 if -limit < ref < limit:
-                    self._vel_integral += loops.velocity_ki_a_per_rad * e * dt
+                    vel_integral += loops.velocity_ki_a_per_rad * e * dt
             else:
-                ref, self._vel_integral = i_cmd, 0.0
+                ref, vel_integral = i_cmd, 0.0
             ref = max(-limit, min(limit, ref))
             current = lag.step(ref) if lag is not None else ref
             if mode == _OFF and lag is not None:
                 lag.y = current = 0.0  # a disabled drive's bridge is open: no current to decay
             angle_m = n * theta_a  # the motor output's angle
-            torque = self.torque_per_amp * current
-            if fx.ripple_fraction:
-                torque *= 1.0 + fx.ripple_fraction * math.sin(fx.ripple_cycles_per_rev * angle_m)
-            if fx.cogging_nm:  # acts powered or not: the magnets pull on the stator teeth
-                torque += n * periodic_torque(angle_m, fx.cogging_nm, fx.cogging_cycles_per_rev)
+            torque = torque_per_amp * current
+            if ripple:
+                torque *= 1.0 + ripple * math.sin(ripple_cycles * angle_m)
+            if cogging:  # acts powered or not: the magnets pull on the stator teeth
+                torque += n * periodic_torque(angle_m, cogging, cogging_cycles)
             # The motor end: friction as in `run` (viscous implicitly, Coulomb as stick-slip).
-            v_free = (fx.inertia_kg_m2 * omega + (torque - tau_s) * dt) / j_eff
+            v_free = (j_drive * omega + (torque - tau_s) * dt) / j_eff
             dv = dv_coulomb
             if dv_stribeck:
-                dv += dv_stribeck * math.exp(-omega * omega * self.stribeck_inv_v2)
+                dv += dv_stribeck * math.exp(-omega * omega * inv_v2)
             omega = 0.0 if abs(v_free) <= dv else v_free - math.copysign(dv, v_free)
             theta_a += omega * dt
             beta_old = theta - q
-            if fixture.moves:
-                fixture.step(self.t_s, dt, tau_s)
+            if moves:
+                fixture.step(t_s, dt, tau_s)
                 q = fixture.q_rad
             if belt is None:
                 theta = theta_a
             else:
-                theta = q + belt.deflection(theta_a - q, spring.torque_at, tau_h, beta_old)
+                theta = q + belt.deflection(theta_a - q, spring, tau_h, beta_old)
             beta = theta - q
-            if self.h_max > 0.0:  # Dahl, as in `run`
+            if h_max > 0.0:  # Dahl, as in `run`
                 d_beta = beta - beta_old
                 signed = tau_h if d_beta > 0.0 else -tau_h
-                tau_h = tau_h + self.h_sigma * d_beta * (1.0 - signed / self.h_max)
-                tau_h = max(-self.h_max, min(self.h_max, tau_h))
-            tau_s = spring.torque_at(beta) + tau_h
-            self.t_s += dt
+                tau_h = tau_h + h_sigma * d_beta * (1.0 - signed / h_max)
+                tau_h = max(-h_max, min(h_max, tau_h))
+            tau_s = spring(beta) + tau_h
+            t_s += dt
+        self._vel_integral, self.t_s = vel_integral, t_s
         self.current_a = current
         self.theta, self.theta_a, self.theta_dot, self.tau_h, self.spring_torque_nm = \
             theta, theta_a, omega, tau_h, tau_s

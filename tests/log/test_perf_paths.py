@@ -117,12 +117,14 @@ def test_messages_laid_out_otherwise_are_decoded_one_by_one() -> None:
     assert _decode_layout(SeaState.DESCRIPTOR, [b"", plain])["tick"].tolist() == [0, 5]  # type: ignore[index]
 
 
-@pytest.mark.parametrize("config", ["high", "low"])
+@pytest.mark.parametrize("config", ["high", "low", "paper-high", "paper-low"])
 @pytest.mark.parametrize("fixture", ["locked", "handle"])
 def test_the_plant_run_in_one_go_is_the_plant_stepped_and_its_spring_the_model(config: str,
                                                                                fixture: str) -> None:
     """Plant.run(n) against n calls of step, through every drive mode and a moving output; the
-    spring torque it keeps is SpringModel.torque_at's, to the last bit, plus the hysteresis."""
+    spring torque it keeps is SpringModel.torque_at's, to the last bit, plus the hysteresis. The
+    paper profiles take the drive-chain effects' loop (its belt, delay, lag, cogging, ripple),
+    whose spring is a closure of its own."""
     params = load_params(config)
     options = {"motion_amplitude_deg": 10.0, "motion_frequency_hz": 2.0} if fixture == "handle" else {}
 
