@@ -13,7 +13,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rrsea_bench.analysis.impedance import apparent_inertia_and_damping, output_response, tone_response
+from rrsea_bench.analysis.impedance import (
+    ToneResponse,
+    apparent_inertia_and_damping,
+    output_response,
+    tone_response,
+)
 from rrsea_bench.design.port import PortModel
 from rrsea_bench.errors import ConfigError, DataError
 from rrsea_bench.log.reader import load_run
@@ -120,3 +125,20 @@ def test_a_multisine_with_no_tone_on_its_grid_is_refused_when_the_file_loads(tmp
     bad.write_text(text.replace("min_hz = 0.5, max_hz = 20.0", "min_hz = 30.0, max_hz = 20.0"))
     with pytest.raises(ConfigError, match=r"bad\.toml: 'analysis': a multisine of 16 tones from 30 to 20 Hz"):
         load_protocol(bad)
+
+
+def test_the_felt_inertia_and_damping_are_read_below_half_the_peak_alone() -> None:
+    """By hand: Z = B + jωJ (J = 0.02 kg·m², B = 0.3 N·m·s/rad) at 1-4 Hz, a resonance at 10 Hz
+    (|Z| = 40) and 6 and 8 Hz on its flank (Z = 5 + 2j), one incoherent tone at 2.5 Hz that would
+    say otherwise: J and B are those of 1-4 Hz exactly, the peak 10 Hz. Planted: the band up to
+    the peak (6 and 8 Hz averaged in) passed the suite before this test."""
+    f = np.array([1.0, 2.0, 2.5, 3.0, 4.0, 6.0, 8.0, 10.0, 12.0])
+    w = 2.0 * np.pi * f
+    z = 0.3 + 1j * w * 0.02
+    z[2] = 9.0 + 9.0j                 # incoherent: left out
+    z[5] = z[6] = 5.0 + 2.0j          # the resonance's flank
+    z[7], z[8] = 40.0 + 0.0j, 8.0 + 1.0j
+    coherence = np.where(f == 2.5, 0.5, 0.99)
+    response = ToneResponse(f, -z * 1j * w, z, coherence)
+    j, b, peak = apparent_inertia_and_damping(response)
+    assert (j, b, peak) == pytest.approx((0.02, 0.3, 10.0), rel=1e-12)

@@ -130,8 +130,13 @@ def test_csv_in_radians_or_counts_gives_the_same_fit(runs: dict[str, Path], tmp_
                   "tau": s.tau_sensor_nm}).to_csv(tmp_path / "counts.csv", index=False)
     spring = load_params("medium").spring
     names = {"time": "time", "inner": "theta", "outer": "q", "torque": "tau"}
+    # A count is 2π/2^17 rad exactly (planted: 2π/(2^17 − 1), 8 ppm off, passed the fits' 1e-3).
+    from_counts = data_from_csv(tmp_path / "counts.csv", **names, counts_per_rev=counts)
+    written = pd.read_csv(tmp_path / "counts.csv")
+    per_count = 2 * np.pi / counts
+    assert np.array_equal(from_counts.deflection_rad, (written.theta - written.q).to_numpy() * per_count)
     a = fit(data_from_csv(tmp_path / "rad.csv", **names), spring)
-    b = fit(data_from_csv(tmp_path / "counts.csv", **names, counts_per_rev=counts), spring)
+    b = fit(from_counts, spring)
     c, _ = fitted(runs["medium"])
     for name in a.values:
         assert a.values[name] == pytest.approx(c.values[name], rel=1e-6, abs=1e-9)
