@@ -266,6 +266,25 @@ def test_scheduled_gains_interpolate_the_table_exactly() -> None:
         assert (kpt, kit) == pytest.approx((float(want[0]), float(want[1])), rel=1e-4), tau
 
 
+@pytest.mark.parametrize("config", ["high", "medium", "low"])
+def test_scheduled_gains_beyond_the_table_are_its_ends(config: str) -> None:
+    """A demand past the element's torque range (a bad setpoint, the model's torque at a limit)
+    gets the gains at the table's end, never an extrapolation of its last step: on `low` the end
+    is not flat, and 50 N·m past it the unclamped fraction gave K_pt 0.074 for 0.101. Planted:
+    the interpolation fraction unclamped passed the suite before this test."""
+    params = load_params(config)
+    model = SpringModel.from_params(params.spring)
+    s = params.controller.scheduled
+    lo, hi = model.torque_limits_nm()
+
+    def gains_at(tau_nm: float) -> tuple[float, float]:   # a fresh controller's, at rest
+        controller = ScheduledCascadePI(s, params.controller.loop_rate_hz, params.drive, model)
+        return controller.outer_gains(tau_nm, 0.0)
+
+    for end, beyond in ((hi, hi + 50.0), (lo, lo - 50.0)):
+        assert gains_at(beyond) == gains_at(end), (config, beyond)
+
+
 def test_cascade_pi_fresh_state_and_anti_windup_on_a_small_push() -> None:
     """Before the first tick: no torque estimate, not saturated. Saturated with a push of only
     0.001 N·m further in (e·i ≪ 1): the integrators still stay frozen."""
