@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from collections.abc import Callable
 
 from rrsea_bench.model.params import ActuatorParams, SpringParams
 from rrsea_bench.model.simulated import simulated_spring
@@ -71,7 +70,7 @@ class Plant:
         self._lag: FirstOrderLag | None = None
         self._delay: TransportDelay[tuple[float, float, float]] | None = None
         self._effects_dt = 0.0
-        self._effects_spring: Callable[[float], float] = self.spring.torque_at
+        self._effects_spring = self.spring.torque_function()   # the belt's solve calls it ~8 times a step
         # The winding and case ([thermal] of the unit), heated by the true current.
         self.winding = WindingTemperature(params.thermal)
 
@@ -161,22 +160,6 @@ class Plant:
         # The winding heated by the steps' current (time constants of seconds: its last value).
         self.winding.step(current, steps * dt)
 
-    def _spring_torque(self) -> Callable[[float], float]:
-        """τ_e,true(β): SpringModel.torque_at, operation for operation, without its memo and method
-        call (the belt's solve evaluates it some eight times a step)."""
-        zero, groups, l0, c, d, k = self._spring_constants
-        sqrt, cos, sin = math.sqrt, math.cos, math.sin
-
-        def torque(beta: float) -> float:
-            b = beta - zero
-            total = 0.0
-            for phi, count in groups:
-                a = b + phi
-                total += count * (1.0 - l0 / sqrt(c - d * cos(a))) * sin(a)
-            return k * total
-
-        return torque
-
     def _run_effects(self, steps: int, dt: float, mode: int, current_a: float, velocity_rad_s: float,
                      position_rad: float) -> None:
         """`run` with the drive-chain effects: the command delayed, the current lagging, cogging and
@@ -187,7 +170,6 @@ class Plant:
             self._effects_dt = dt
             self._lag = FirstOrderLag(fx.current_loop_hz, dt) if fx.current_loop_hz else None
             self._delay = TransportDelay(fx.transport_delay_s, dt, (0.0, 0.0, 0.0))
-            self._effects_spring = self._spring_torque()
         lag, delay, belt, spring = self._lag, self._delay, fx.belt, self._effects_spring
         assert delay is not None
         n, limit, loops, fixture = self.n, self.current_limit_a, self.loops, self.fixture

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property, lru_cache
 
@@ -113,6 +114,25 @@ class SpringModel:
         tau = self.stiffness_n_per_m * r1 * r2 * total
         object.__setattr__(self, "_memo", (memo_beta, tau))
         return tau
+
+    def torque_function(self) -> Callable[[float], float]:
+        """`torque_at` as a plain function, operation for operation (the same bits), without its
+        memo and method call: for a loop that evaluates it several times a step (the simulated
+        belt's solve)."""
+        r1, r2, l0, zero = self.inner_radius_m, self.outer_radius_m, self.rest_length_m, self.zero_offset_rad
+        c, d, k = r1 * r1 + r2 * r2, 2.0 * r1 * r2, self.stiffness_n_per_m * r1 * r2
+        groups = self._groups  # type: ignore[attr-defined]
+        sqrt, cos, sin = math.sqrt, math.cos, math.sin
+
+        def torque(beta_rad: float) -> float:
+            b = beta_rad - zero
+            total = 0.0
+            for phi, count in groups:
+                a = b + phi
+                total += count * (1.0 - l0 / sqrt(c - d * cos(a))) * sin(a)
+            return k * total
+
+        return torque
 
     def energy_at(self, beta_rad: float) -> float:
         """`energy_j` for one deflection, without numpy overhead."""
